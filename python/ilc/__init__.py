@@ -1,0 +1,49 @@
+"""ilc: iterative learning control of discrete-time nonlinear systems, after
+D. Wang, "Convergence and robustness of discrete time nonlinear systems with iterative
+learning control", Automatica 34(11), 1998. The plant, rollout and learning law (3) run
+in Rust (``ilc._core``); this package adds configuration, results, plots and the CLI.
+
+Convention: signals are arrays with one row per signal and one column per time step
+(as in python-control); histories add a leading trial axis.
+"""
+
+from ._core import __version__
+from .condition import ConditionReport, condition_rho
+from .config import ExperimentConfig, ReferenceConfig, RunConfig, config_from_dict, load_config
+from .disturbance import Disturbance
+from .errors import ArgumentTypeError, ConfigError, DimensionError, DivergenceError, IlcError, ParameterError
+from .experiment import paper_experiment
+from .hardware import TrialByTrial
+from .law import LearningLaw
+from .norms import alpha_norm, sup_norm
+from .plants import LinearTimeVarying, Plant, SingleLink, TwoLinkArm
+from .run import LearningResult, LearningRun
+
+__all__ = [
+    "__version__",
+    "ArgumentTypeError",
+    "ConditionReport",
+    "ConfigError",
+    "DimensionError",
+    "Disturbance",
+    "DivergenceError",
+    "ExperimentConfig",
+    "IlcError",
+    "LearningLaw",
+    "LearningResult",
+    "LearningRun",
+    "LinearTimeVarying",
+    "ParameterError",
+    "Plant",
+    "ReferenceConfig",
+    "RunConfig",
+    "SingleLink",
+    "TrialByTrial",
+    "TwoLinkArm",
+    "alpha_norm",
+    "condition_rho",
+    "config_from_dict",
+    "load_config",
+    "paper_experiment",
+    "sup_norm",
+]

@@ -1,0 +1,50 @@
+"""Condition (4): ``||I - L(k) A(k+1) B(x, k)|| <= rho < 1`` (spectral norm), and the
+rank part of assumption A3, evaluated by the Rust core."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from . import _core, _validate
+from .law import LearningLaw
+from .plants import Plant
+
+
+@dataclass(frozen=True)
+class ConditionReport:
+    """``rho``: the largest ||I - L(k) A(k+1) B(x(k), k)|| over k = 0..n-1 at the given
+    states, reached at ``worst_step``. ``exact`` is True when B does not depend on x:
+    then ``rho`` is the sup of condition (4) over all states; otherwise it is an estimate
+    along the given states. ``min_singular_value``: the smallest singular value of
+    A(k+1) B(x(k), k) over k (0 when A3's full rank fails)."""
+
+    rho: float
+    worst_step: int
+    exact: bool
+    min_singular_value: float
+
+    @property
+    def holds(self) -> bool:
+        return self.rho < 1.0 and self.min_singular_value > 0.0
+
+    def describe(self) -> str:
+        kind = "exact: B does not depend on x" if self.exact else "estimate along the given states"
+        verdict = "holds" if self.rho < 1.0 else "FAILS"
+        return f"condition (4): rho = {self.rho:.6g} ({kind}); rho < 1 {verdict}"
+
+
+def condition_rho(plant: Plant, law: LearningLaw, states: Any) -> ConditionReport:
+    """Condition (4) along a state trajectory of shape (p, n+1): x(k) for k = 0..n-1 is
+    used with A(k+1), for a horizon of n steps."""
+    p, r, m = plant.dims
+    x = _validate.array("states", states, (p, None), "(p, n+1)")
+    n = x.shape[1] - 1
+    if n < 1:
+        raise _validate.DimensionError(f"states: needs at least 2 time steps, got shape {x.shape}")
+    if law.shape != (r, m):
+        raise _validate.DimensionError(f"learning_gain: expected (r, m) = {(r, m)} for this plant, got {law.shape}")
+    out = _core.condition_rho(plant._native(), law.checked_gain(n), np.ascontiguousarray(x.T), n)
+    return ConditionReport(**out)

@@ -1,0 +1,159 @@
+"""Configuration of an experiment as frozen dataclasses, loadable from TOML.
+
+A TOML file has up to five tables; every key is optional and defaults to the paper's
+experiment as this project reproduces it (see :func:`ilc.experiment.paper_experiment`)::
+
+    [plant]                # model = "single_link" (default) | "two_link_arm" | "linear_time_varying"
+    model = "single_link"
+    n = 10.0               # any field of the plant class, e.g. Jm, Jl, Bm, Bl, M, g, l, dt
+    [reference]
+    horizon = 60           # n: time runs k = 0..n
+    final_angle_deg = 90.0 # single_link only: the end of eq. (28)
+    # values = [[...], ...]  a given y_d of shape (m, n+1), with x0 = [...] (p values)
+    [law]
+    learning_gain = [[2.0, 2.0]]   # (r, m), or (n, r, m) for a time-varying L(k)
+    [disturbance]
+    b_w = 1e-3             # bounds of w, v and the initial-state error (Euclidean norm)
+    b_v = 1e-4
+    b_x0 = 1e-3
+    seed = 0
+    [run]
+    trials = 50
+    alpha = 1.0            # alpha of the per-trial alpha-norm metric
+    keep_history = true
+
+Unknown tables or keys are refused, so a misspelt key cannot pass silently.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .disturbance import Disturbance
+from .errors import ConfigError, IlcError
+from .law import LearningLaw
+from .plants import PLANTS, Plant, SingleLink
+from .run import LearningRun
+
+#: The disturbance bounds of the reproduction: w in motor units (rad, rad/s), v in link
+#: units (rad, rad/s), initial-state error in motor units.
+DEFAULT_DISTURBANCE = Disturbance(b_w=1e-3, b_v=1e-4, b_x0=1e-3, seed=0)
+
+
+@dataclass(frozen=True, eq=False)
+class ReferenceConfig:
+    """``horizon`` n (time k = 0..n) and, for the single-link plant, the final angle of
+    eq. (28) in degrees; or a given reference ``values`` (m, n+1) with its start state
+    ``x0`` (p,). A given reference must be one the plant can produce (A1), or the error
+    keeps a floor."""
+
+    horizon: int = 60
+    final_angle_deg: float = 90.0
+    values: Any = None
+    x0: Any = None
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """``trials`` T, the ``alpha`` of the alpha-norm metric, and whether to keep every
+    trial's signals."""
+
+    trials: int = 50
+    alpha: float = 1.0
+    keep_history: bool = True
+
+
+@dataclass(frozen=True, eq=False)
+class ExperimentConfig:
+    """A whole experiment: plant, reference, law (3), disturbances and run options.
+    The defaults are the paper's experiment with this project's constants."""
+
+    plant: Plant = field(default_factory=SingleLink)
+    reference: ReferenceConfig = field(default_factory=ReferenceConfig)
+    law: LearningLaw = field(default_factory=lambda: LearningLaw([[2.0, 2.0]]))
+    disturbance: Disturbance = DEFAULT_DISTURBANCE
+    run: RunConfig = field(default_factory=RunConfig)
+
+    def reference_and_x0(self) -> tuple[np.ndarray, np.ndarray]:
+        """y_d (m, n+1) and x_d(0) (p,)."""
+        ref = self.reference
+        if ref.values is not None:
+            if ref.x0 is None:
+                raise ConfigError("reference.x0: a given reference needs its start state x0")
+            return np.asarray(ref.values, dtype=float), np.asarray(ref.x0, dtype=float)
+        if not isinstance(self.plant, SingleLink):
+            raise ConfigError(
+                f"reference.values: the built-in reference (28) is for single_link; give values and x0 for {self.plant.model}"
+            )
+        return self.plant.reference(ref.horizon, math.radians(ref.final_angle_deg))
+
+    def learning_run(self) -> LearningRun:
+        reference, x0 = self.reference_and_x0()
+        return LearningRun(
+            plant=self.plant,
+            law=self.law,
+            reference=reference,
+            x0=x0,
+            trials=self.run.trials,
+            disturbance=self.disturbance,
+            keep_history=self.run.keep_history,
+            alpha=self.run.alpha,
+        )
+
+
+def _take(table: dict[str, Any], cls: type, where: str, **extra: Any) -> Any:
+    known = {f.name for f in fields(cls)}
+    unknown = sorted(set(table) - known)
+    if unknown:
+        raise ConfigError(f"[{where}]: unknown key(s) {', '.join(unknown)}; known: {', '.join(sorted(known))}")
+    return cls(**table, **extra)
+
+
+def config_from_dict(data: dict[str, Any]) -> ExperimentConfig:
+    """An :class:`ExperimentConfig` from a parsed TOML document."""
+    unknown = sorted(set(data) - {"plant", "reference", "law", "disturbance", "run"})
+    if unknown:
+        raise ConfigError(f"unknown table(s) {', '.join(unknown)}; known: plant, reference, law, disturbance, run")
+    try:
+        kwargs: dict[str, Any] = {}
+        if "plant" in data:
+            plant = dict(data["plant"])
+            model = plant.pop("model", "single_link")
+            if model not in PLANTS:
+                raise ConfigError(f"[plant] model: unknown model {model!r}; known: {', '.join(PLANTS)}")
+            kwargs["plant"] = _take(plant, PLANTS[model], "plant")
+        if "reference" in data:
+            kwargs["reference"] = _take(data["reference"], ReferenceConfig, "reference")
+        if "law" in data:
+            kwargs["law"] = _take(data["law"], LearningLaw, "law")
+        if "disturbance" in data:
+            kwargs["disturbance"] = _take(data["disturbance"], Disturbance, "disturbance")
+        if "run" in data:
+            kwargs["run"] = _take(data["run"], RunConfig, "run")
+        return ExperimentConfig(**kwargs)
+    except ConfigError:
+        raise
+    except IlcError as exc:
+        raise ConfigError(f"invalid configuration: {exc}") from None
+    except TypeError as exc:
+        raise ConfigError(f"invalid configuration: {exc}") from None
+
+
+def load_config(path: str | Path) -> ExperimentConfig:
+    """Reads a TOML experiment file (see the module docstring for its keys)."""
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ConfigError(f"config: cannot read {str(p)!r}: {exc.strerror or exc}") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"config: {str(p)!r} is not valid TOML: {exc}") from None
+    return config_from_dict(data)

@@ -1,0 +1,55 @@
+"""The learning law (3): ``u_{i+1}(k) = u_i(k) + L(k) e_i(k+1)``, k = 0..n-1, with
+``e_i = y_d - y_i``. The law uses the error one step ahead: u(k) first moves y(k+1)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from . import _core, _validate
+
+
+@dataclass(frozen=True, eq=False)
+class LearningLaw:
+    """Law (3) with gain ``learning_gain``: an (r, m) array L, the same at every k, or an
+    (n, r, m) array of L(k), k = 0..n-1. Columns follow the order of the outputs y."""
+
+    learning_gain: Any
+
+    def __post_init__(self) -> None:
+        a = _validate.array("learning_gain", self.learning_gain)
+        if a.ndim not in (2, 3) or 0 in a.shape:
+            raise _validate.DimensionError(
+                f"learning_gain: expected an (r, m) or (n, r, m) array, got shape {a.shape}"
+            )
+        object.__setattr__(self, "learning_gain", a)
+
+    @property
+    def time_varying(self) -> bool:
+        return self.learning_gain.ndim == 3
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """(r, m)."""
+        r, m = self.learning_gain.shape[-2:]
+        return r, m
+
+    def gain_at(self, k: int) -> np.ndarray:
+        """L(k)."""
+        return self.learning_gain[k] if self.time_varying else self.learning_gain
+
+    def checked_gain(self, n: int) -> np.ndarray:
+        """The gain, checked for a horizon of n steps."""
+        r, m = self.shape
+        return _validate.gain(self.learning_gain, r, m, n)
+
+    def update(self, u: Any, e: Any) -> np.ndarray:
+        """u_{i+1} from u_i of shape (r, n) and e_i of shape (m, n+1)."""
+        r, m = self.shape
+        u = _validate.array("u", u, (r, None), "(r, n)")
+        n = u.shape[1]
+        e = _validate.array("e", e, (m, n + 1), "(m, n+1)")
+        out = _core.update(self.checked_gain(n), np.ascontiguousarray(u.T), np.ascontiguousarray(e.T))
+        return out.T

@@ -1,0 +1,67 @@
+"""Plots of a learning result. matplotlib is optional: ``pip install ilc[plot]``."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from .errors import ParameterError
+
+
+def _pyplot():
+    try:
+        import matplotlib.pyplot as plt  # picks a non-GUI backend when there is no display
+    except ImportError:
+        raise ImportError("plotting needs matplotlib: pip install 'ilc[plot]'") from None
+    return plt
+
+
+def plot_result(result: Any, trials: Any = None, path: Any = None):
+    """See :meth:`ilc.LearningResult.plot`."""
+    plt = _pyplot()
+    T = result.trials
+    m = result.max_abs_error.shape[1]
+    has_history = result.y is not None
+    if trials is None:
+        trials = sorted({0, T // 2, T - 1}) if T > 1 else [0]
+    trials = [int(t) for t in np.atleast_1d(trials)]
+    for t in trials:
+        if not -T <= t < T:
+            raise ParameterError(f"trials: trial {t} is outside 0..{T - 1}")
+    r = result.next_input.shape[0]
+    cols = max(m, r, 1)
+    rows = 3 if has_history else 1
+    fig = plt.figure(figsize=(4.2 * cols, 3.2 * rows), layout="constrained")
+    grid = fig.add_gridspec(rows, cols)
+
+    ax = fig.add_subplot(grid[0, :])
+    index = np.arange(1, T + 1)
+    for j in range(m):
+        ax.semilogy(index, np.maximum(result.max_abs_error[:, j], 1e-300), marker=".", label=f"output {j + 1}")
+    ax.set_xlabel("trial")
+    ax.set_ylabel("max_k |e_i(k)|")
+    ax.set_title("Maximum tracking error per trial (cf. Fig. 2)")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend()
+
+    if has_history:
+        k = np.arange(result.horizon + 1)
+        for j in range(m):
+            ax = fig.add_subplot(grid[1, j])
+            ax.plot(k, result.reference[j], "k--", lw=2, label="reference")
+            for t in trials:
+                ax.plot(k, result.y[t, j], label=f"trial {t % T + 1}")
+            ax.set_xlabel("k")
+            ax.set_title(f"output {j + 1}")
+            ax.legend(fontsize="small")
+        for j in range(r):
+            ax = fig.add_subplot(grid[2, j])
+            for t in trials:
+                ax.step(k[:-1], result.u[t, j], where="post", label=f"trial {t % T + 1}")
+            ax.set_xlabel("k")
+            ax.set_title(f"input {j + 1}")
+            ax.legend(fontsize="small")
+    if path is not None:
+        fig.savefig(path, dpi=110)
+    return fig

@@ -1,0 +1,138 @@
+"""A learning run: T trials of the plant (1)-(2) under law (3), in one call into Rust."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from . import _core, _validate
+from .disturbance import Disturbance
+from .law import LearningLaw
+from .norms import alpha_norm
+from .plants import Plant
+
+
+@dataclass(frozen=True, eq=False)
+class LearningResult:
+    """What a learning run produced. Trial i = 0..T-1 applied input ``u[i]``.
+
+    Shapes (signals as rows, time as columns): ``max_abs_error`` (T, m),
+    ``sup_norm_error`` and ``alpha_norm_error`` (T,), ``next_input`` (r, n), the input
+    law (3) computes after the last trial. With the history kept: ``u`` (T, r, n),
+    ``x`` (T, p, n+1), ``y`` and ``e`` (T, m, n+1); otherwise these are None.
+    """
+
+    reference: np.ndarray
+    alpha: float
+    max_abs_error: np.ndarray
+    sup_norm_error: np.ndarray
+    alpha_norm_error: np.ndarray
+    next_input: np.ndarray
+    u: np.ndarray | None = field(default=None, repr=False)
+    x: np.ndarray | None = field(default=None, repr=False)
+    y: np.ndarray | None = field(default=None, repr=False)
+    e: np.ndarray | None = field(default=None, repr=False)
+
+    @property
+    def trials(self) -> int:
+        return self.max_abs_error.shape[0]
+
+    @property
+    def horizon(self) -> int:
+        """n: time runs k = 0..n."""
+        return self.reference.shape[1] - 1
+
+    def error_alpha_norm(self, alpha: float) -> np.ndarray:
+        """The alpha-norm of each trial's error e_i for any alpha (needs the history)."""
+        if self.e is None:
+            raise _validate.ParameterError("keep_history: the run kept only metrics; run it with keep_history=True")
+        return np.array([alpha_norm(ei, alpha) for ei in self.e])
+
+    def plot(self, trials: Any = None, path: Any = None):
+        """Fig. 2-style max error per trial (log scale), outputs against the reference for
+        the chosen trials (default: first, a middle one, last) and the input over trials.
+        Needs matplotlib (``pip install ilc[plot]``). Returns the figure; with ``path``
+        also saves it."""
+        from .plotting import plot_result
+
+        return plot_result(self, trials=trials, path=path)
+
+
+@dataclass(frozen=True, eq=False)
+class LearningRun:
+    """T trials of ``plant`` under ``law`` towards ``reference`` (m, n+1).
+
+    Trial i starts from ``x0`` (= x_d(0), shape (p,)) plus its initial-state error, runs
+    input u_i with its disturbances, and law (3) gives u_{i+1}. ``u0`` is (r, n), zero
+    by default. ``alpha`` (>= 1) is the alpha of the per-trial alpha-norm metric.
+    ``keep_history=False`` keeps only the per-trial metrics.
+    """
+
+    plant: Plant
+    law: LearningLaw
+    reference: Any
+    x0: Any
+    trials: int = 50
+    u0: Any = None
+    disturbance: Disturbance = field(default_factory=Disturbance)
+    keep_history: bool = True
+    alpha: float = 1.0
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.plant, Plant):
+            raise _validate.ArgumentTypeError(f"plant: expected an ilc plant, got {type(self.plant).__name__}")
+        if not isinstance(self.law, LearningLaw):
+            raise _validate.ArgumentTypeError(f"law: expected an ilc.LearningLaw, got {type(self.law).__name__}")
+        if not isinstance(self.disturbance, Disturbance):
+            raise _validate.ArgumentTypeError(
+                f"disturbance: expected an ilc.Disturbance, got {type(self.disturbance).__name__}"
+            )
+        p, r, m = self.plant.dims
+        ref = _validate.array("reference", self.reference, (m, None), "(m, n+1)")
+        n = ref.shape[1] - 1
+        if n < 1:
+            raise _validate.DimensionError(f"reference: needs at least 2 time steps (n >= 1), got shape {ref.shape}")
+        object.__setattr__(self, "reference", ref)
+        object.__setattr__(self, "x0", _validate.array("x0", self.x0, (p,), "(p,)"))
+        u0 = np.zeros((r, n)) if self.u0 is None else _validate.array("u0", self.u0, (r, n), "(r, n)")
+        object.__setattr__(self, "u0", u0)
+        if self.law.shape != (r, m):
+            raise _validate.DimensionError(f"learning_gain: expected (r, m) = {(r, m)} for this plant, got {self.law.shape}")
+        self.law.checked_gain(n)
+        object.__setattr__(self, "trials", _validate.integer("trials", self.trials, minimum=1))
+        object.__setattr__(self, "alpha", _validate.real("alpha", self.alpha, minimum=1.0))
+        if not isinstance(self.keep_history, bool):
+            raise _validate.ArgumentTypeError(f"keep_history: expected a bool, got {type(self.keep_history).__name__}")
+
+    @property
+    def horizon(self) -> int:
+        return self.reference.shape[1] - 1
+
+    def run(self) -> LearningResult:
+        p, r, m = self.plant.dims
+        n = self.horizon
+        out = _core.learn(
+            self.plant._native(),
+            np.ascontiguousarray(self.reference.T),
+            self.x0,
+            np.ascontiguousarray(self.u0.T),
+            self.law.checked_gain(n),
+            self.trials,
+            self.keep_history,
+            self.alpha,
+            **self.disturbance._core_args(p, m, n, self.trials),
+        )
+        hist = {}
+        if self.keep_history:
+            hist = {k: out[k].transpose(0, 2, 1) for k in ("u", "x", "y", "e")}
+        return LearningResult(
+            reference=self.reference,
+            alpha=self.alpha,
+            max_abs_error=out["max_abs_error"],
+            sup_norm_error=out["sup_norm_error"],
+            alpha_norm_error=out["alpha_norm_error"],
+            next_input=out["next_input"].T,
+            **hist,
+        )

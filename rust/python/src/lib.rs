@@ -1,0 +1,310 @@
+//! The `ilc._core` extension module: conversion between numpy arrays and the core's
+//! flat time-major slices, error mapping, and GIL release. No maths lives here.
+//!
+//! Arrays cross this boundary time-major: a signal is (time, dim), a history is
+//! (trial, time, dim). The Python package turns them into its (dim, time) convention and
+//! checks shapes first, so that its messages speak of the user's arguments; the core
+//! checks lengths again.
+
+use ilc_core::nalgebra::DMatrix;
+use ilc_core::plants::{
+    BuiltinPlant, LinearTimeVarying, MatrixSequence, SingleLink, SingleLinkParams, TwoLinkArm,
+    TwoLinkArmParams,
+};
+use ilc_core::{Disturbance, IlcError, LearningGain, LearningSetup, Noise, Plant, RunOptions};
+use numpy::{IntoPyArray, PyArrayDyn, PyArrayMethods, PyReadonlyArrayDyn, PyUntypedArrayMethods};
+use pyo3::exceptions::PyTypeError;
+use pyo3::prelude::*;
+use pyo3::types::{PyDict, PyFloat, PyInt};
+
+/// Maps a core error to the exception class of `ilc.errors` with the same meaning.
+fn to_py_err(py: Python<'_>, err: IlcError) -> PyErr {
+    let message = err.to_string();
+    let (class, args): (&str, Vec<Py<PyAny>>) = match &err {
+        IlcError::DimensionMismatch { .. } => ("DimensionError", vec![]),
+        IlcError::Divergence { trial, step, completed, .. } => (
+            "DivergenceError",
+            vec![
+                trial.into_pyobject(py).map(|v| v.into_any().unbind()).unwrap_or_else(|_| py.None()),
+                step.into_pyobject(py).map(|v| v.into_any().unbind()).unwrap_or_else(|_| py.None()),
+                completed.into_pyobject(py).map(|v| v.into_any().unbind()).unwrap_or_else(|_| py.None()),
+            ],
+        ),
+        _ => ("ParameterError", vec![]),
+    };
+    let build = || -> PyResult<PyErr> {
+        let cls = py.import("ilc.errors")?.getattr(class)?;
+        let mut all: Vec<Py<PyAny>> = vec![message.clone().into_pyobject(py)?.into_any().unbind()];
+        all.extend(args);
+        let tuple = pyo3::types::PyTuple::new(py, all)?;
+        Ok(PyErr::from_value(cls.call1(tuple)?))
+    };
+    build().unwrap_or_else(|e| e)
+}
+
+fn core<T>(py: Python<'_>, r: Result<T, IlcError>) -> PyResult<T> {
+    r.map_err(|e| to_py_err(py, e))
+}
+
+fn to_vec(a: &PyReadonlyArrayDyn<'_, f64>) -> Vec<f64> {
+    a.as_array().iter().copied().collect()
+}
+
+fn matrix(a: &PyReadonlyArrayDyn<'_, f64>, what: &str) -> PyResult<DMatrix<f64>> {
+    let v = a.as_array();
+    if v.ndim() != 2 {
+        return Err(PyTypeError::new_err(format!("{what}: expected a 2-D array, got {}-D", v.ndim())));
+    }
+    let (rows, cols) = (v.shape()[0], v.shape()[1]);
+    Ok(DMatrix::from_fn(rows, cols, |i, j| v[[i, j]]))
+}
+
+/// A 2-D array is one matrix; a 3-D array (steps, rows, cols) is one per step.
+fn matrices(a: &PyReadonlyArrayDyn<'_, f64>, what: &str) -> PyResult<(Vec<DMatrix<f64>>, bool)> {
+    let v = a.as_array();
+    match v.ndim() {
+        2 => Ok((vec![matrix(a, what)?], false)),
+        3 => {
+            let (s, rows, cols) = (v.shape()[0], v.shape()[1], v.shape()[2]);
+            Ok(((0..s).map(|k| DMatrix::from_fn(rows, cols, |i, j| v[[k, i, j]])).collect(), true))
+        }
+        d => Err(PyTypeError::new_err(format!("{what}: expected a 2-D or 3-D array, got {d}-D"))),
+    }
+}
+
+fn sequence(a: &PyReadonlyArrayDyn<'_, f64>, what: &str) -> PyResult<MatrixSequence> {
+    let (mut ms, per_step) = matrices(a, what)?;
+    Ok(if per_step { MatrixSequence::PerStep(ms) } else { MatrixSequence::Constant(ms.remove(0)) })
+}
+
+fn gain(a: &PyReadonlyArrayDyn<'_, f64>) -> PyResult<LearningGain> {
+    let (mut ms, per_step) = matrices(a, "learning_gain")?;
+    Ok(if per_step { LearningGain::TimeVarying(ms) } else { LearningGain::Constant(ms.remove(0)) })
+}
+
+/// None: zero; a number: uniform in the ball of that radius; an array: given values
+/// (2-D: the same each trial; 3-D or (trials, p) for x0_error: one block per trial).
+fn noise(value: Option<&Bound<'_, PyAny>>, per_trial_ndim: usize) -> PyResult<Noise> {
+    let Some(value) = value else { return Ok(Noise::Zero) };
+    if value.is_none() {
+        return Ok(Noise::Zero);
+    }
+    if value.is_instance_of::<PyFloat>() || value.is_instance_of::<PyInt>() {
+        return Ok(Noise::UniformBall { bound: value.extract()? });
+    }
+    let a: PyReadonlyArrayDyn<'_, f64> = value.extract()?;
+    Ok(Noise::Given { per_trial: a.ndim() == per_trial_ndim, values: to_vec(&a) })
+}
+
+fn array<'py>(py: Python<'py>, v: Vec<f64>, shape: &[usize]) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
+    v.into_pyarray(py).reshape(shape.to_vec())
+}
+
+/// A built-in plant of the core. Build it through the `ilc` package's plant classes.
+#[pyclass(frozen, module = "ilc._core", name = "Plant")]
+struct PyPlant {
+    plant: BuiltinPlant,
+}
+
+#[pymethods]
+impl PyPlant {
+    #[staticmethod]
+    #[allow(clippy::too_many_arguments)]
+    fn single_link(
+        py: Python<'_>, n: f64, jm: f64, jl: f64, bm: f64, bl: f64, mass: f64, gravity: f64, length: f64, dt: f64,
+    ) -> PyResult<Self> {
+        let p = SingleLinkParams { n, jm, jl, bm, bl, mass, gravity, length, dt };
+        Ok(PyPlant { plant: BuiltinPlant::SingleLink(core(py, SingleLink::new(p))?) })
+    }
+
+    #[staticmethod]
+    fn linear_time_varying(
+        py: Python<'_>,
+        a: PyReadonlyArrayDyn<'_, f64>,
+        b: PyReadonlyArrayDyn<'_, f64>,
+        c: PyReadonlyArrayDyn<'_, f64>,
+    ) -> PyResult<Self> {
+        let plant = LinearTimeVarying::new(sequence(&a, "A")?, sequence(&b, "B")?, sequence(&c, "C")?);
+        Ok(PyPlant { plant: BuiltinPlant::LinearTimeVarying(core(py, plant)?) })
+    }
+
+    #[staticmethod]
+    #[allow(clippy::too_many_arguments)]
+    fn two_link_arm(
+        py: Python<'_>, m1: f64, m2: f64, l1: f64, lc1: f64, lc2: f64, inertia1: f64, inertia2: f64,
+        damping1: f64, damping2: f64, gravity: f64, dt: f64,
+    ) -> PyResult<Self> {
+        let p = TwoLinkArmParams { m1, m2, l1, lc1, lc2, inertia1, inertia2, damping1, damping2, gravity, dt };
+        Ok(PyPlant { plant: BuiltinPlant::TwoLinkArm(core(py, TwoLinkArm::new(p))?) })
+    }
+
+    /// (p, r, m): state, input and output dimensions.
+    #[getter]
+    fn dims(&self) -> (usize, usize, usize) {
+        (self.plant.state_dim(), self.plant.input_dim(), self.plant.output_dim())
+    }
+
+    #[getter]
+    fn max_horizon(&self) -> Option<usize> {
+        self.plant.max_horizon()
+    }
+
+    #[getter]
+    fn input_matrix_depends_on_state(&self) -> bool {
+        self.plant.input_matrix_depends_on_state()
+    }
+
+    /// B(x, k), p x r. `x` has length p (checked by the caller).
+    fn input_matrix<'py>(&self, py: Python<'py>, k: usize, x: PyReadonlyArrayDyn<'_, f64>) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
+        let (p, r, _) = self.dims();
+        let mut b = DMatrix::zeros(p, r);
+        self.plant.input_matrix(k, &to_vec(&x), &mut b);
+        array(py, b.transpose().as_slice().to_vec(), &[p, r])
+    }
+
+    /// A(k), m x p.
+    fn output_matrix<'py>(&self, py: Python<'py>, k: usize) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
+        let (p, _, m) = self.dims();
+        let mut a = DMatrix::zeros(m, p);
+        self.plant.output_matrix(k, &mut a);
+        array(py, a.transpose().as_slice().to_vec(), &[m, p])
+    }
+}
+
+/// One trial. Returns (x, y), time-major: (n+1, p) and (n+1, m).
+#[pyfunction]
+#[pyo3(signature = (plant, x0, u, w=None, v=None))]
+fn rollout<'py>(
+    py: Python<'py>,
+    plant: &PyPlant,
+    x0: PyReadonlyArrayDyn<'_, f64>,
+    u: PyReadonlyArrayDyn<'_, f64>,
+    w: Option<PyReadonlyArrayDyn<'_, f64>>,
+    v: Option<PyReadonlyArrayDyn<'_, f64>>,
+) -> PyResult<(Bound<'py, PyArrayDyn<f64>>, Bound<'py, PyArrayDyn<f64>>)> {
+    let (p, r, m) = plant.dims();
+    let (x0, u) = (to_vec(&x0), to_vec(&u));
+    let (w, v) = (w.as_ref().map(to_vec), v.as_ref().map(to_vec));
+    let n = u.len() / r.max(1);
+    let mut x = vec![0.0; (n + 1) * p];
+    let mut y = vec![0.0; (n + 1) * m];
+    let res = py.detach(|| {
+        ilc_core::rollout(&plant.plant, &x0, &u, w.as_deref(), v.as_deref(), &mut x, &mut y)
+    });
+    core(py, res)?;
+    Ok((array(py, x, &[n + 1, p])?, array(py, y, &[n + 1, m])?))
+}
+
+/// Law (3): returns u + L(k) e(k+1); u is (n, r), e is (n+1, m), time-major.
+#[pyfunction]
+fn update<'py>(
+    py: Python<'py>,
+    learning_gain: PyReadonlyArrayDyn<'_, f64>,
+    u: PyReadonlyArrayDyn<'_, f64>,
+    e: PyReadonlyArrayDyn<'_, f64>,
+) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
+    let shape = u.shape().to_vec();
+    let gain = gain(&learning_gain)?;
+    let mut u = to_vec(&u);
+    core(py, ilc_core::update(&gain, &mut u, &to_vec(&e)))?;
+    array(py, u, &shape)
+}
+
+/// T trials of rollout and law (3). Returns a dict of arrays (time-major).
+#[pyfunction]
+#[pyo3(signature = (plant, reference, x0, u0, learning_gain, trials, keep_history, alpha, w=None, v=None, x0_error=None, seed=0))]
+#[allow(clippy::too_many_arguments)]
+fn learn<'py>(
+    py: Python<'py>,
+    plant: &PyPlant,
+    reference: PyReadonlyArrayDyn<'_, f64>,
+    x0: PyReadonlyArrayDyn<'_, f64>,
+    u0: PyReadonlyArrayDyn<'_, f64>,
+    learning_gain: PyReadonlyArrayDyn<'_, f64>,
+    trials: usize,
+    keep_history: bool,
+    alpha: f64,
+    w: Option<&Bound<'py, PyAny>>,
+    v: Option<&Bound<'py, PyAny>>,
+    x0_error: Option<&Bound<'py, PyAny>>,
+    seed: u64,
+) -> PyResult<Bound<'py, PyDict>> {
+    let (p, r, m) = plant.dims();
+    let setup = LearningSetup {
+        reference: to_vec(&reference),
+        x0: to_vec(&x0),
+        u0: to_vec(&u0),
+        gain: gain(&learning_gain)?,
+        disturbance: Disturbance { w: noise(w, 3)?, v: noise(v, 3)?, x0: noise(x0_error, 2)?, seed },
+    };
+    let options = RunOptions { trials, keep_history, alpha };
+    let result = py.detach(|| ilc_core::learn(&plant.plant, &setup, &options));
+    let result = core(py, result)?;
+    let (t, n) = (result.trials, result.horizon);
+    let out = PyDict::new(py);
+    out.set_item("max_abs_error", array(py, result.max_abs_error, &[t, m])?)?;
+    out.set_item("sup_norm_error", array(py, result.sup_norm_error, &[t])?)?;
+    out.set_item("alpha_norm_error", array(py, result.alpha_norm_error, &[t])?)?;
+    out.set_item("next_input", array(py, result.next_input, &[n, r])?)?;
+    if let Some(h) = result.history {
+        out.set_item("u", array(py, h.u, &[t, n, r])?)?;
+        out.set_item("x", array(py, h.x, &[t, n + 1, p])?)?;
+        out.set_item("y", array(py, h.y, &[t, n + 1, m])?)?;
+        out.set_item("e", array(py, h.e, &[t, n + 1, m])?)?;
+    }
+    Ok(out)
+}
+
+/// sup_k ||z(k)|| alpha^-k for z of shape (time, dim).
+#[pyfunction]
+fn alpha_norm(py: Python<'_>, z: PyReadonlyArrayDyn<'_, f64>, alpha: f64) -> PyResult<f64> {
+    let dim = if z.ndim() == 2 { z.shape()[1] } else { 1 };
+    core(py, ilc_core::alpha_norm(&to_vec(&z), dim, alpha))
+}
+
+/// Condition (4) along states (time, p). Returns a dict.
+#[pyfunction]
+fn condition_rho<'py>(
+    py: Python<'py>,
+    plant: &PyPlant,
+    learning_gain: PyReadonlyArrayDyn<'_, f64>,
+    states: PyReadonlyArrayDyn<'_, f64>,
+    horizon: usize,
+) -> PyResult<Bound<'py, PyDict>> {
+    let report = core(py, ilc_core::condition_rho(&plant.plant, &gain(&learning_gain)?, &to_vec(&states), horizon))?;
+    let out = PyDict::new(py);
+    out.set_item("rho", report.rho)?;
+    out.set_item("worst_step", report.worst_step)?;
+    out.set_item("exact", report.exact)?;
+    out.set_item("min_singular_value", report.min_singular_value)?;
+    Ok(out)
+}
+
+/// The reachable reference of the paper's experiment for a single-link plant:
+/// returns (reference (n+1, 2), x_d(0) (2,)).
+#[pyfunction]
+fn single_link_reference<'py>(
+    py: Python<'py>,
+    plant: &PyPlant,
+    horizon: usize,
+    final_angle: f64,
+) -> PyResult<(Bound<'py, PyArrayDyn<f64>>, Bound<'py, PyArrayDyn<f64>>)> {
+    let BuiltinPlant::SingleLink(link) = &plant.plant else {
+        return Err(PyTypeError::new_err("plant: expected a SingleLink plant"));
+    };
+    let (y, x0) = core(py, ilc_core::single_link_reference(link, horizon, final_angle))?;
+    Ok((array(py, y, &[horizon + 1, 2])?, array(py, x0.to_vec(), &[2])?))
+}
+
+#[pymodule]
+fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add("__version__", env!("CARGO_PKG_VERSION"))?;
+    m.add_class::<PyPlant>()?;
+    m.add_function(wrap_pyfunction!(rollout, m)?)?;
+    m.add_function(wrap_pyfunction!(update, m)?)?;
+    m.add_function(wrap_pyfunction!(learn, m)?)?;
+    m.add_function(wrap_pyfunction!(alpha_norm, m)?)?;
+    m.add_function(wrap_pyfunction!(condition_rho, m)?)?;
+    m.add_function(wrap_pyfunction!(single_link_reference, m)?)?;
+    Ok(())
+}

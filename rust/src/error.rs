@@ -1,0 +1,71 @@
+//! The one error type of the core. Every check on user data returns one of these;
+//! nothing a caller passes can make the core panic.
+
+/// Errors of the core. Variants carry what the check was about, so the binding layer
+/// can turn them into messages that name the argument.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[non_exhaustive]
+pub enum IlcError {
+    /// An argument has the wrong length or shape.
+    #[error("{what}: expected {expected}, got {got}")]
+    DimensionMismatch {
+        what: &'static str,
+        expected: String,
+        got: String,
+    },
+    /// An argument is outside its allowed range, or not finite.
+    #[error("{what}: {message}")]
+    InvalidParameter { what: &'static str, message: String },
+    /// A trial produced a non-finite state or output.
+    #[error("trial {trial} diverged at step k = {step}: {what} is not finite ({completed} trials completed)")]
+    Divergence {
+        trial: usize,
+        step: usize,
+        what: &'static str,
+        completed: usize,
+    },
+}
+
+pub(crate) fn check_len(what: &'static str, got: usize, expected: usize) -> Result<(), IlcError> {
+    if got == expected {
+        Ok(())
+    } else {
+        Err(IlcError::DimensionMismatch {
+            what,
+            expected: format!("length {expected}"),
+            got: format!("length {got}"),
+        })
+    }
+}
+
+pub(crate) fn check_finite(what: &'static str, values: &[f64]) -> Result<(), IlcError> {
+    match values.iter().position(|v| !v.is_finite()) {
+        None => Ok(()),
+        Some(i) => Err(IlcError::InvalidParameter {
+            what,
+            message: format!("must be finite, element {i} is {}", values[i]),
+        }),
+    }
+}
+
+pub(crate) fn check_positive(what: &'static str, value: f64) -> Result<(), IlcError> {
+    if value.is_finite() && value > 0.0 {
+        Ok(())
+    } else {
+        Err(IlcError::InvalidParameter {
+            what,
+            message: format!("must be finite and > 0, got {value}"),
+        })
+    }
+}
+
+pub(crate) fn check_nonnegative(what: &'static str, value: f64) -> Result<(), IlcError> {
+    if value.is_finite() && value >= 0.0 {
+        Ok(())
+    } else {
+        Err(IlcError::InvalidParameter {
+            what,
+            message: format!("must be finite and >= 0, got {value}"),
+        })
+    }
+}

@@ -1,0 +1,57 @@
+//! # ilc-core
+//!
+//! Iterative learning control of discrete-time nonlinear systems, after D. Wang,
+//! "Convergence and robustness of discrete time nonlinear systems with iterative learning
+//! control", Automatica 34(11), 1998. Equation numbers below are the paper's.
+//!
+//! * [`Plant`]: the plant (1)-(2), `x(k+1) = f(x, k) + B(x, k) u + w`, `y = A(k) x + v`.
+//!   Built in: [`plants::SingleLink`] (the paper's experiment, eqs. 21-26),
+//!   [`plants::LinearTimeVarying`] and [`plants::TwoLinkArm`].
+//! * [`rollout()`]: one trial. [`update()`]: the learning law (3).
+//!   [`learn()`]: T trials in one call.
+//! * [`condition_rho()`]: condition (4). [`alpha_norm()`]: the paper's alpha-norm.
+//!
+//! Sequences are flat, time-major slices (`s[k*d..(k+1)*d]` is time k).
+//!
+//! ```
+//! use ilc_core::{learn, plants::{SingleLink, SingleLinkParams}, single_link_reference,
+//!                LearningGain, LearningSetup, RunOptions, Disturbance, nalgebra::DMatrix};
+//!
+//! let plant = SingleLink::new(SingleLinkParams::REPRODUCTION)?;
+//! let (reference, x0) = single_link_reference(&plant, 60, std::f64::consts::FRAC_PI_2)?;
+//! let setup = LearningSetup {
+//!     reference,
+//!     x0: x0.to_vec(),
+//!     u0: vec![0.0; 60],
+//!     // law (3) with L = [l2, l1] = [2, 2], in the order of y = (angle, rate)
+//!     gain: LearningGain::Constant(DMatrix::from_row_slice(1, 2, &[2.0, 2.0])),
+//!     disturbance: Disturbance::default(),
+//! };
+//! let result = learn(&plant, &setup, &RunOptions { trials: 100, keep_history: false, alpha: 1.0 })?;
+//! let last_angle_error = result.max_abs_error[2 * 99];
+//! assert!(last_angle_error < 1e-10);
+//! # Ok::<(), ilc_core::IlcError>(())
+//! ```
+
+pub use nalgebra;
+
+mod condition;
+mod error;
+mod law;
+mod learning;
+mod noise;
+mod norms;
+mod plant;
+pub mod plants;
+mod reference;
+mod rollout;
+
+pub use condition::{condition_rho, ConditionReport};
+pub use error::IlcError;
+pub use law::{update, LearningGain};
+pub use learning::{learn, History, LearningResult, LearningSetup, RunOptions};
+pub use noise::{Disturbance, Noise, Signal, SplitMix64};
+pub use norms::{alpha_norm, euclidean, sup_norm};
+pub use plant::Plant;
+pub use reference::{link_angle_reference, single_link_reference};
+pub use rollout::rollout;

@@ -1,0 +1,189 @@
+//! Bounded disturbances (A4, A5): w, v and the initial-state error, either zero, given,
+//! or drawn uniformly from the Euclidean ball of a given radius (the paper's norm).
+//!
+//! Reproducibility: every (trial, signal) pair has its own random stream, derived from
+//! the seed, the trial index and the signal. A trial's draw therefore depends only on
+//! (seed, trial), not on how many trials ran before it or on which other disturbances
+//! are on.
+
+use crate::error::{check_finite, check_len, check_nonnegative, IlcError};
+
+/// SplitMix64 (Steele, Lea, Flood 2014): a small, fast generator with 64 bits of state.
+#[derive(Debug, Clone)]
+pub struct SplitMix64 {
+    state: u64,
+}
+
+const GOLDEN_GAMMA: u64 = 0x9E37_79B9_7F4A_7C15;
+
+#[inline]
+fn mix64(mut z: u64) -> u64 {
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
+impl SplitMix64 {
+    pub fn new(seed: u64) -> Self {
+        SplitMix64 { state: seed }
+    }
+
+    /// The stream for one signal of one trial.
+    pub fn for_trial(seed: u64, trial: u64, signal: Signal) -> Self {
+        let s = mix64(seed ^ mix64(trial.wrapping_mul(GOLDEN_GAMMA) ^ (signal as u64 + 1)));
+        SplitMix64::new(s)
+    }
+
+    #[inline]
+    pub fn next_u64(&mut self) -> u64 {
+        self.state = self.state.wrapping_add(GOLDEN_GAMMA);
+        mix64(self.state)
+    }
+
+    /// Uniform in [0, 1), 53 random bits.
+    #[inline]
+    pub fn next_f64(&mut self) -> f64 {
+        (self.next_u64() >> 11) as f64 * (1.0 / (1u64 << 53) as f64)
+    }
+
+    /// Standard normal, by Box-Muller (one of the pair).
+    fn next_normal(&mut self) -> f64 {
+        let u1 = 1.0 - self.next_f64(); // (0, 1]: the log is finite
+        let u2 = self.next_f64();
+        (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
+    }
+
+    /// A point uniform in the Euclidean ball of radius `bound` in R^dim, into `out`:
+    /// a normal direction times `bound * U^(1/dim)`.
+    pub fn fill_ball(&mut self, bound: f64, out: &mut [f64]) {
+        if bound == 0.0 {
+            out.fill(0.0);
+            return;
+        }
+        let dim = out.len();
+        loop {
+            for o in out.iter_mut() {
+                *o = self.next_normal();
+            }
+            let norm = crate::norms::euclidean(out);
+            if norm > 0.0 {
+                let radius = bound * self.next_f64().powf(1.0 / dim as f64);
+                for o in out.iter_mut() {
+                    *o *= radius / norm;
+                }
+                return;
+            }
+        }
+    }
+}
+
+/// Which disturbance a stream is for.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Signal {
+    State = 0,
+    Output = 1,
+    InitialState = 2,
+}
+
+/// One disturbance signal.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Noise {
+    /// Zero.
+    Zero,
+    /// Given values: one block used in every trial, or one block per trial
+    /// (`per_trial`, trial-major).
+    Given { values: Vec<f64>, per_trial: bool },
+    /// Fresh each trial, uniform in the ball of radius `bound` at every time step.
+    UniformBall { bound: f64 },
+}
+
+impl Noise {
+    /// The bound this noise satisfies: the radius of a ball, or the largest norm of the
+    /// given vectors of dimension `dim`.
+    pub fn bound(&self, dim: usize) -> f64 {
+        match self {
+            Noise::Zero => 0.0,
+            Noise::UniformBall { bound } => *bound,
+            Noise::Given { values, .. } => values
+                .chunks_exact(dim.max(1))
+                .map(crate::norms::euclidean)
+                .fold(0.0, f64::max),
+        }
+    }
+
+    pub(crate) fn validate(
+        &self,
+        what: &'static str,
+        block: usize,
+        trials: usize,
+    ) -> Result<(), IlcError> {
+        match self {
+            Noise::Zero => Ok(()),
+            Noise::UniformBall { bound } => check_nonnegative(what, *bound),
+            Noise::Given { values, per_trial } => {
+                check_len(what, values.len(), if *per_trial { block * trials } else { block })?;
+                check_finite(what, values)
+            }
+        }
+    }
+
+    /// Writes trial `trial`'s block into `out`; `None` when the noise is zero.
+    pub(crate) fn fill<'a>(
+        &self,
+        seed: u64,
+        trial: usize,
+        signal: Signal,
+        dim: usize,
+        out: &'a mut [f64],
+    ) -> Option<&'a [f64]> {
+        match self {
+            Noise::Zero => None,
+            Noise::Given { values, per_trial } => {
+                let b = out.len();
+                let start = if *per_trial { trial * b } else { 0 };
+                out.copy_from_slice(&values[start..start + b]);
+                Some(out)
+            }
+            Noise::UniformBall { bound } => {
+                let mut rng = SplitMix64::for_trial(seed, trial as u64, signal);
+                for chunk in out.chunks_exact_mut(dim) {
+                    rng.fill_ball(*bound, chunk);
+                }
+                Some(out)
+            }
+        }
+    }
+}
+
+/// The disturbances of a learning run: w (A4), v (A4) and the initial-state error
+/// x_i(0) - x_d(0) (A5).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Disturbance {
+    pub w: Noise,
+    pub v: Noise,
+    pub x0: Noise,
+    pub seed: u64,
+}
+
+impl Default for Disturbance {
+    fn default() -> Self {
+        Disturbance {
+            w: Noise::Zero,
+            v: Noise::Zero,
+            x0: Noise::Zero,
+            seed: 0,
+        }
+    }
+}
+
+impl Disturbance {
+    /// Uniform noise in balls of radius b_w, b_v, b_x0, drawn fresh each trial.
+    pub fn uniform(b_w: f64, b_v: f64, b_x0: f64, seed: u64) -> Self {
+        Disturbance {
+            w: Noise::UniformBall { bound: b_w },
+            v: Noise::UniformBall { bound: b_v },
+            x0: Noise::UniformBall { bound: b_x0 },
+            seed,
+        }
+    }
+}

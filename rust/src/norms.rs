@@ -1,0 +1,55 @@
+//! The alpha-norm of the paper: for a sequence q(k) >= 0, k = 0..n,
+//! `||q||_alpha = sup_k q(k) alpha^-k` (alpha >= 1); for a vector sequence,
+//! q(k) = ||z(k)|| (Euclidean). `||q||_alpha <= ||q||_inf <= alpha^n ||q||_alpha`.
+
+use crate::error::IlcError;
+
+fn check_alpha(alpha: f64) -> Result<(), IlcError> {
+    if alpha.is_finite() && alpha >= 1.0 {
+        Ok(())
+    } else {
+        Err(IlcError::InvalidParameter {
+            what: "alpha",
+            message: format!("must be finite and >= 1, got {alpha}"),
+        })
+    }
+}
+
+/// Euclidean norm of a vector.
+#[inline]
+pub fn euclidean(z: &[f64]) -> f64 {
+    z.iter().map(|v| v * v).sum::<f64>().sqrt()
+}
+
+/// `sup_k ||z(k)|| alpha^-k` for a time-major sequence of vectors of dimension `dim`.
+/// With `dim = 1` and non-negative values this is the alpha-norm of a scalar sequence.
+pub fn alpha_norm(z: &[f64], dim: usize, alpha: f64) -> Result<f64, IlcError> {
+    check_alpha(alpha)?;
+    if dim == 0 || z.len() % dim != 0 {
+        return Err(IlcError::DimensionMismatch {
+            what: "sequence",
+            expected: format!("a multiple of the dimension {dim}"),
+            got: format!("length {}", z.len()),
+        });
+    }
+    Ok(alpha_norm_unchecked(z, dim, alpha))
+}
+
+#[inline]
+pub(crate) fn alpha_norm_unchecked(z: &[f64], dim: usize, alpha: f64) -> f64 {
+    let mut sup: f64 = 0.0;
+    for (k, zk) in z.chunks_exact(dim).enumerate() {
+        // powi keeps alpha^-k accurate to an ulp for large k (a running product drifts).
+        let scaled = euclidean(zk) * alpha.powi(-(k.min(i32::MAX as usize) as i32));
+        // NaN propagates instead of being skipped by f64::max.
+        if scaled.is_nan() || scaled > sup {
+            sup = scaled;
+        }
+    }
+    sup
+}
+
+/// `sup_k ||z(k)||`, the sup-norm (the alpha-norm with alpha = 1).
+pub fn sup_norm(z: &[f64], dim: usize) -> Result<f64, IlcError> {
+    alpha_norm(z, dim, 1.0)
+}

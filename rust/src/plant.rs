@@ -1,0 +1,83 @@
+//! The plant of eqs. (1)-(2):
+//!
+//! ```text
+//! x(k+1) = f(x(k), k) + B(x(k), k) u(k) + w(k)      (1)
+//! y(k)   = A(k) x(k) + v(k)                          (2)
+//! ```
+//!
+//! with x in R^p, u in R^r, y in R^m. The disturbances w, v are added by the rollout;
+//! a plant only describes f, B and A.
+
+use nalgebra::DMatrix;
+
+/// A plant of the form (1)-(2). Implement it for your own model.
+///
+/// All vectors are plain slices so that any storage works (arrays, `Vec`, nalgebra
+/// vectors via `as_slice()`); the rollout calls [`Plant::step`] and [`Plant::output`]
+/// once per time step with output parameters, so implementations should not allocate.
+/// Matrices are column-major nalgebra matrices, pre-sized by the caller.
+///
+/// The slices the rollout passes always have the lengths the plant declares; an
+/// implementation may index them without checks.
+pub trait Plant {
+    /// p, the state dimension.
+    fn state_dim(&self) -> usize;
+    /// r, the input dimension.
+    fn input_dim(&self) -> usize;
+    /// m, the output dimension.
+    fn output_dim(&self) -> usize;
+
+    /// `x_next = f(x, k) + B(x, k) u`, eq. (1) without the disturbance w.
+    fn step(&self, k: usize, x: &[f64], u: &[f64], x_next: &mut [f64]);
+
+    /// `y = A(k) x`, eq. (2) without the disturbance v.
+    fn output(&self, k: usize, x: &[f64], y: &mut [f64]);
+
+    /// Writes B(x, k) (p x r) into `out`.
+    fn input_matrix(&self, k: usize, x: &[f64], out: &mut DMatrix<f64>);
+
+    /// Writes A(k) (m x p, the paper's name for the output matrix) into `out`.
+    fn output_matrix(&self, k: usize, out: &mut DMatrix<f64>);
+
+    /// Whether B depends on x. When it does not, condition (4) evaluated at any state
+    /// is exact; when it does, an evaluation along chosen states is an estimate.
+    fn input_matrix_depends_on_state(&self) -> bool {
+        true
+    }
+
+    /// The longest horizon n the plant is defined for (a time-varying plant given as a
+    /// finite sequence); `None` for no limit. The rollout refuses longer horizons.
+    fn max_horizon(&self) -> Option<usize> {
+        None
+    }
+}
+
+impl<P: Plant + ?Sized> Plant for &P {
+    fn state_dim(&self) -> usize {
+        (**self).state_dim()
+    }
+    fn input_dim(&self) -> usize {
+        (**self).input_dim()
+    }
+    fn output_dim(&self) -> usize {
+        (**self).output_dim()
+    }
+    fn step(&self, k: usize, x: &[f64], u: &[f64], x_next: &mut [f64]) {
+        (**self).step(k, x, u, x_next)
+    }
+    fn output(&self, k: usize, x: &[f64], y: &mut [f64]) {
+        (**self).output(k, x, y)
+    }
+    fn input_matrix(&self, k: usize, x: &[f64], out: &mut DMatrix<f64>) {
+        (**self).input_matrix(k, x, out)
+    }
+    fn output_matrix(&self, k: usize, out: &mut DMatrix<f64>) {
+        (**self).output_matrix(k, out)
+    }
+    fn input_matrix_depends_on_state(&self) -> bool {
+        (**self).input_matrix_depends_on_state()
+    }
+    fn max_horizon(&self) -> Option<usize> {
+        (**self).max_horizon()
+    }
+}

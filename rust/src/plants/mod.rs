@@ -1,0 +1,63 @@
+//! The built-in plants.
+
+mod linear;
+mod single_link;
+mod two_link;
+
+pub use linear::{LinearTimeVarying, MatrixSequence};
+pub use single_link::{SingleLink, SingleLinkParams};
+pub use two_link::{TwoLinkArm, TwoLinkArmParams};
+
+use nalgebra::DMatrix;
+
+use crate::plant::Plant;
+
+/// Any of the built-in plants, dispatched by `match` (no virtual call per step).
+#[derive(Debug, Clone, PartialEq)]
+pub enum BuiltinPlant {
+    SingleLink(SingleLink),
+    LinearTimeVarying(LinearTimeVarying),
+    TwoLinkArm(TwoLinkArm),
+}
+
+macro_rules! dispatch {
+    ($self:ident, $p:ident => $e:expr) => {
+        match $self {
+            BuiltinPlant::SingleLink($p) => $e,
+            BuiltinPlant::LinearTimeVarying($p) => $e,
+            BuiltinPlant::TwoLinkArm($p) => $e,
+        }
+    };
+}
+
+impl Plant for BuiltinPlant {
+    fn state_dim(&self) -> usize {
+        dispatch!(self, p => p.state_dim())
+    }
+    fn input_dim(&self) -> usize {
+        dispatch!(self, p => p.input_dim())
+    }
+    fn output_dim(&self) -> usize {
+        dispatch!(self, p => p.output_dim())
+    }
+    #[inline]
+    fn step(&self, k: usize, x: &[f64], u: &[f64], x_next: &mut [f64]) {
+        dispatch!(self, p => p.step(k, x, u, x_next))
+    }
+    #[inline]
+    fn output(&self, k: usize, x: &[f64], y: &mut [f64]) {
+        dispatch!(self, p => p.output(k, x, y))
+    }
+    fn input_matrix(&self, k: usize, x: &[f64], out: &mut DMatrix<f64>) {
+        dispatch!(self, p => p.input_matrix(k, x, out))
+    }
+    fn output_matrix(&self, k: usize, out: &mut DMatrix<f64>) {
+        dispatch!(self, p => p.output_matrix(k, out))
+    }
+    fn input_matrix_depends_on_state(&self) -> bool {
+        dispatch!(self, p => p.input_matrix_depends_on_state())
+    }
+    fn max_horizon(&self) -> Option<usize> {
+        dispatch!(self, p => p.max_horizon())
+    }
+}
