@@ -110,14 +110,15 @@ def _experiment(config: ExperimentConfig, args: argparse.Namespace, out=sys.stdo
             f" = {abs(1 - l_rate * plant.dt / (plant.n * plant.inertia)):.6g}",
             file=out,
         )
+    # The single link's table is in degrees, as in the paper's Fig. 2.
     angle = isinstance(plant, SingleLink)
-    unit = "deg" if angle else ""
     scale = 180.0 / math.pi if angle else 1.0
-    header = "  ".join(f"max|e{j + 1}|{'(' + unit + ')' if unit else ''}".rjust(14) for j in range(m))
-    say(f"{'trial':>6}  {header}  {'sup_k ||e(k)||':>14}")
+    names = ("angle (deg)", "rate (deg/s)") if angle else tuple(plant.output_label(j) for j in range(m))
+    header = "  ".join(f"max|e| {name}".rjust(20) for name in names)
+    say(f"{'trial':>6}  {header}  {'sup_k ||e(k)||':>16}")
     for i in range(result.trials):
-        row = "  ".join(f"{v * scale:14.6e}" for v in result.max_abs_error[i])
-        say(f"{i + 1:6d}  {row}  {result.sup_norm_error[i]:14.6e}")
+        row = "  ".join(f"{v * scale:20.6e}" for v in result.max_abs_error[i])
+        say(f"{i + 1:6d}  {row}  {result.sup_norm_error[i]:16.6e}")
     first, last = result.max_abs_error[0] * scale, result.max_abs_error[-1] * scale
     print(
         f"max |e| per output, trial 1: {np.array2string(first, precision=4)}; trial {result.trials}:"

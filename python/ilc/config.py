@@ -22,14 +22,15 @@ experiment as this project reproduces it (see :func:`ilc.experiment.paper_experi
     alpha = 1.0            # alpha of the per-trial alpha-norm metric
     keep_history = true
 
-Unknown tables or keys are refused, so a misspelt key cannot pass silently.
+Keys a table leaves out take the defaults above (docs/configuration.md lists them all);
+unknown tables or keys are refused, so a misspelt key cannot pass silently.
 """
 
 from __future__ import annotations
 
 import math
 import tomllib
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
@@ -107,12 +108,14 @@ class ExperimentConfig:
         )
 
 
-def _take(table: dict[str, Any], cls: type, where: str, **extra: Any) -> Any:
+def _take(table: dict[str, Any], cls: type, where: str, defaults: Any = None) -> Any:
+    """``cls`` from a TOML table; keys it does not give come from ``defaults`` (an
+    instance) or, without one, from the class."""
     known = {f.name for f in fields(cls)}
     unknown = sorted(set(table) - known)
     if unknown:
         raise ConfigError(f"[{where}]: unknown key(s) {', '.join(unknown)}; known: {', '.join(sorted(known))}")
-    return cls(**table, **extra)
+    return cls(**table) if defaults is None else replace(defaults, **table)
 
 
 def config_from_dict(data: dict[str, Any]) -> ExperimentConfig:
@@ -133,7 +136,7 @@ def config_from_dict(data: dict[str, Any]) -> ExperimentConfig:
         if "law" in data:
             kwargs["law"] = _take(data["law"], LearningLaw, "law")
         if "disturbance" in data:
-            kwargs["disturbance"] = _take(data["disturbance"], Disturbance, "disturbance")
+            kwargs["disturbance"] = _take(data["disturbance"], Disturbance, "disturbance", DEFAULT_DISTURBANCE)
         if "run" in data:
             kwargs["run"] = _take(data["run"], RunConfig, "run")
         return ExperimentConfig(**kwargs)

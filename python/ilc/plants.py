@@ -21,6 +21,15 @@ class Plant:
     """What every built-in plant offers. Subclasses define ``model`` and ``_native()``."""
 
     model: ClassVar[str]
+    #: Labels of the outputs and inputs, for tables and plots.
+    output_names: ClassVar[tuple[str, ...]] = ()
+    input_names: ClassVar[tuple[str, ...]] = ()
+
+    def output_label(self, j: int) -> str:
+        return self.output_names[j] if j < len(self.output_names) else f"y{j + 1}"
+
+    def input_label(self, j: int) -> str:
+        return self.input_names[j] if j < len(self.input_names) else f"u{j + 1}"
 
     def _native(self) -> _core.Plant:  # pragma: no cover - abstract
         raise NotImplementedError
@@ -67,6 +76,8 @@ class SingleLink(Plant):
     """
 
     model: ClassVar[str] = "single_link"
+    output_names: ClassVar[tuple[str, ...]] = ("link angle (rad)", "link rate (rad/s)")
+    input_names: ClassVar[tuple[str, ...]] = ("motor torque (N m)",)
 
     n: float = 10.0
     """Gear ratio."""
@@ -157,6 +168,8 @@ class TwoLinkArm(Plant):
     (4) holds only over a region. See the Rust docs of ``TwoLinkArm`` for the equations."""
 
     model: ClassVar[str] = "two_link_arm"
+    output_names: ClassVar[tuple[str, ...]] = ("q1 (rad)", "q2 (rad)", "q1' (rad/s)", "q2' (rad/s)")
+    input_names: ClassVar[tuple[str, ...]] = ("tau1 (N m)", "tau2 (N m)")
 
     m1: float = 1.0
     m2: float = 0.8

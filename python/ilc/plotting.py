@@ -38,7 +38,7 @@ def plot_result(result: Any, trials: Any = None, path: Any = None):
     ax = fig.add_subplot(grid[0, :])
     index = np.arange(1, T + 1)
     for j in range(m):
-        ax.semilogy(index, np.maximum(result.max_abs_error[:, j], 1e-300), marker=".", label=f"output {j + 1}")
+        ax.semilogy(index, np.maximum(result.max_abs_error[:, j], 1e-300), marker=".", label=result.plant.output_label(j))
     ax.set_xlabel("trial")
     ax.set_ylabel("max_k |e_i(k)|")
     ax.set_title("Maximum tracking error per trial (cf. Fig. 2)")
@@ -53,14 +53,14 @@ def plot_result(result: Any, trials: Any = None, path: Any = None):
             for t in trials:
                 ax.plot(k, result.y[t, j], label=f"trial {t % T + 1}")
             ax.set_xlabel("k")
-            ax.set_title(f"output {j + 1}")
+            ax.set_title(result.plant.output_label(j))
             ax.legend(fontsize="small")
         for j in range(r):
             ax = fig.add_subplot(grid[2, j])
             for t in trials:
                 ax.step(k[:-1], result.u[t, j], where="post", label=f"trial {t % T + 1}")
             ax.set_xlabel("k")
-            ax.set_title(f"input {j + 1}")
+            ax.set_title(result.plant.input_label(j))
             ax.legend(fontsize="small")
     if path is not None:
         fig.savefig(path, dpi=110)

@@ -24,6 +24,7 @@ class LearningResult:
     ``x`` (T, p, n+1), ``y`` and ``e`` (T, m, n+1); otherwise these are None.
     """
 
+    plant: Plant
     reference: np.ndarray
     alpha: float
     max_abs_error: np.ndarray
@@ -128,6 +129,7 @@ class LearningRun:
         if self.keep_history:
             hist = {k: out[k].transpose(0, 2, 1) for k in ("u", "x", "y", "e")}
         return LearningResult(
+            plant=self.plant,
             reference=self.reference,
             alpha=self.alpha,
             max_abs_error=out["max_abs_error"],

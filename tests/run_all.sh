@@ -1,0 +1,18 @@
+#!/usr/bin/env bash
+# Every test of the project, Rust and Python, from a clean checkout: builds the wheel
+# into a fresh virtual environment (.venv-test), then runs the core's cargo tests and
+# doctests, the embedding example, one pass of the criterion bench, and pytest.
+# Exits non-zero when anything fails.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+python3 -m venv --clear .venv-test
+. .venv-test/bin/activate
+python -m pip install --quiet --upgrade pip
+python -m pip install --quiet ".[test]"
+
+cargo test --locked
+cargo run --locked --release --example embedded_simulation
+cargo bench --locked --bench rollout -- --test
+
+python -m pytest -p no:cacheprovider tests
