@@ -12,6 +12,11 @@ python -m pip install --quiet --upgrade pip
 python -m pip install --quiet ".[test]"
 
 cargo test --locked
+# The core must stay usable without Python: no pyo3 anywhere in its dependency tree.
+if cargo tree --locked -p ilc-core -e normal,build | grep -q pyo3; then
+    echo "ilc-core depends on pyo3 (cargo tree -p ilc-core)" >&2
+    exit 1
+fi
 cargo run --locked --release --example embedded_simulation
 cargo bench --locked --bench rollout -- --test
 

@@ -70,3 +70,16 @@ def test_every_default_is_documented(cls):
             assert shown == str(value).lower()
         else:
             assert float(shown) == pytest.approx(float(value), rel=1e-12), (f.name, shown, value)
+
+
+def test_configuration_objects_pickle(link):
+    import pickle
+
+    y_d, x0 = link.reference()
+    run = ilc.LearningRun(link, ilc.LearningLaw([[2.0, 2.0]]), y_d, x0, trials=5,
+                          disturbance=ilc.Disturbance(b_w=1e-3, seed=4))
+    again = pickle.loads(pickle.dumps(run))
+    np.testing.assert_array_equal(again.run().y, run.run().y)
+    assert pickle.loads(pickle.dumps(ilc.ExperimentConfig())).plant == ilc.SingleLink()
+    for obj in (ilc.TwoLinkArm(), ilc.LinearTimeVarying(np.eye(2), np.ones((2, 1)), np.ones((1, 2)))):
+        assert pickle.loads(pickle.dumps(obj)).dims == obj.dims

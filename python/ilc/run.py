@@ -25,7 +25,7 @@ class LearningResult:
     """
 
     plant: Plant
-    reference: np.ndarray
+    reference: np.ndarray = field(repr=False)
     alpha: float
     max_abs_error: np.ndarray
     sup_norm_error: np.ndarray
@@ -73,10 +73,10 @@ class LearningRun:
 
     plant: Plant
     law: LearningLaw
-    reference: Any
-    x0: Any
+    reference: Any = field(repr=False)
+    x0: Any = field(repr=False)
     trials: int = 50
-    u0: Any = None
+    u0: Any = field(default=None, repr=False)
     disturbance: Disturbance = field(default_factory=Disturbance)
     keep_history: bool = True
     alpha: float = 1.0
