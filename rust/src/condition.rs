@@ -30,6 +30,7 @@ pub fn condition_rho<P: Plant + ?Sized>(
     states: &[f64],
     horizon: usize,
 ) -> Result<ConditionReport, IlcError> {
+    crate::rollout::check_dims(plant)?;
     let (p, r, m) = (plant.state_dim(), plant.input_dim(), plant.output_dim());
     crate::rollout::check_horizon(plant, horizon)?;
     gain.validate(r, m, horizon)?;

@@ -9,12 +9,17 @@ use crate::error::{check_finite, check_len, IlcError};
 /// The learning gain L(k), r x m: constant, or one matrix for each k = 0..n-1.
 #[derive(Debug, Clone, PartialEq)]
 pub enum LearningGain {
+    /// The same L at every step k.
     Constant(DMatrix<f64>),
+    /// L(0), ..., L(n-1): one matrix per step, all r x m.
     TimeVarying(Vec<DMatrix<f64>>),
 }
 
 impl LearningGain {
     /// L(k).
+    ///
+    /// Panics if the gain is time-varying and has no matrix for k (use
+    /// [`LearningGain::validate`] first).
     #[inline]
     pub fn at(&self, k: usize) -> &DMatrix<f64> {
         match self {
@@ -49,9 +54,20 @@ impl LearningGain {
 
 /// Applies law (3) in place: `u(k) += L(k) e(k+1)` for k = 0..n-1.
 ///
-/// `u` is n x r and `e` is (n+1) x m, both time-major.
+/// `u` is n x r and `e` is (n+1) x m, both time-major; both must be finite.
 pub fn update(gain: &LearningGain, u: &mut [f64], e: &[f64]) -> Result<(), IlcError> {
-    let (r, m) = gain.at(0).shape();
+    let (r, m) = match gain {
+        LearningGain::Constant(l) => l.shape(),
+        LearningGain::TimeVarying(ls) => match ls.first() {
+            Some(l) => l.shape(),
+            None => {
+                return Err(IlcError::InvalidParameter {
+                    what: "learning_gain",
+                    message: "the time-varying gain has no matrices".into(),
+                })
+            }
+        },
+    };
     if r == 0 || u.len() % r != 0 {
         return Err(IlcError::DimensionMismatch {
             what: "u",
@@ -62,6 +78,8 @@ pub fn update(gain: &LearningGain, u: &mut [f64], e: &[f64]) -> Result<(), IlcEr
     let n = u.len() / r;
     gain.validate(r, m, n)?;
     check_len("e", e.len(), (n + 1) * m)?;
+    check_finite("u", u)?;
+    check_finite("e", e)?;
     update_unchecked(gain, u, e);
     Ok(())
 }

@@ -5,7 +5,7 @@ use crate::law::{update_unchecked, LearningGain};
 use crate::noise::{Disturbance, Signal};
 use crate::norms::{alpha_norm_unchecked, euclidean};
 use crate::plant::Plant;
-use crate::rollout::{check_horizon, rollout_unchecked};
+use crate::rollout::{check_dims, check_horizon, rollout_unchecked};
 
 /// What a learning run is given.
 #[derive(Debug, Clone, PartialEq)]
@@ -19,6 +19,7 @@ pub struct LearningSetup {
     pub u0: Vec<f64>,
     /// L(k) of law (3).
     pub gain: LearningGain,
+    /// w, v and the initial-state error of every trial.
     pub disturbance: Disturbance,
 }
 
@@ -37,16 +38,22 @@ pub struct RunOptions {
 /// `x[(i*(n+1) + k)*p ..][..p]`.
 #[derive(Debug, Clone, PartialEq)]
 pub struct History {
+    /// u_i, T x n x r.
     pub u: Vec<f64>,
+    /// x_i, T x (n+1) x p.
     pub x: Vec<f64>,
+    /// y_i, T x (n+1) x m (with the output disturbance).
     pub y: Vec<f64>,
+    /// e_i = y_d - y_i, T x (n+1) x m.
     pub e: Vec<f64>,
 }
 
 /// What a learning run returns.
 #[derive(Debug, Clone, PartialEq)]
 pub struct LearningResult {
+    /// T, the number of trials run.
     pub trials: usize,
+    /// n, the horizon (time steps k = 0..n).
     pub horizon: usize,
     /// T x m: max over k of |e_i(k)| per output.
     pub max_abs_error: Vec<f64>,
@@ -56,6 +63,7 @@ pub struct LearningResult {
     pub alpha_norm_error: Vec<f64>,
     /// u_T, the input law (3) computes after the last trial (n x r).
     pub next_input: Vec<f64>,
+    /// Every trial's signals when [`RunOptions::keep_history`] is set.
     pub history: Option<History>,
 }
 
@@ -69,6 +77,7 @@ pub fn learn<P: Plant + ?Sized>(
     setup: &LearningSetup,
     options: &RunOptions,
 ) -> Result<LearningResult, IlcError> {
+    check_dims(plant)?;
     let (p, r, m) = (plant.state_dim(), plant.input_dim(), plant.output_dim());
     if setup.reference.len() % m != 0 || setup.reference.len() < 2 * m {
         return Err(IlcError::DimensionMismatch {

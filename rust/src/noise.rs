@@ -24,6 +24,8 @@ fn mix64(mut z: u64) -> u64 {
 }
 
 impl SplitMix64 {
+    /// The generator with state `seed` (its first output is that of the reference
+    /// `splitmix64.c` seeded with `seed`).
     pub fn new(seed: u64) -> Self {
         SplitMix64 { state: seed }
     }
@@ -34,6 +36,7 @@ impl SplitMix64 {
         SplitMix64::new(s)
     }
 
+    /// The next 64 random bits.
     #[inline]
     pub fn next_u64(&mut self) -> u64 {
         self.state = self.state.wrapping_add(GOLDEN_GAMMA);
@@ -54,9 +57,9 @@ impl SplitMix64 {
     }
 
     /// A point uniform in the Euclidean ball of radius `bound` in R^dim, into `out`:
-    /// a normal direction times `bound * U^(1/dim)`.
+    /// a normal direction times `bound * U^(1/dim)`. An empty `out` is left as it is.
     pub fn fill_ball(&mut self, bound: f64, out: &mut [f64]) {
-        if bound == 0.0 {
+        if bound == 0.0 || out.is_empty() {
             out.fill(0.0);
             return;
         }
@@ -80,8 +83,11 @@ impl SplitMix64 {
 /// Which disturbance a stream is for.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Signal {
+    /// The state disturbance w.
     State = 0,
+    /// The output disturbance v.
     Output = 1,
+    /// The initial-state error x_i(0) - x_d(0).
     InitialState = 2,
 }
 
@@ -159,9 +165,13 @@ impl Noise {
 /// x_i(0) - x_d(0) (A5).
 #[derive(Debug, Clone, PartialEq)]
 pub struct Disturbance {
+    /// w, n x p per trial.
     pub w: Noise,
+    /// v, (n+1) x m per trial.
     pub v: Noise,
+    /// The initial-state error, p per trial.
     pub x0: Noise,
+    /// The seed of the random streams ([`SplitMix64::for_trial`]).
     pub seed: u64,
 }
 

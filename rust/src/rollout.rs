@@ -4,8 +4,22 @@
 //! dimension d is `s[k*d .. (k+1)*d]`. The input has n entries (k = 0..n-1; u(n) is never
 //! used), states and outputs have n + 1 (k = 0..n).
 
-use crate::error::{check_len, IlcError};
+use crate::error::{check_finite, check_len, IlcError};
 use crate::plant::Plant;
+
+/// Checks that a plant declares p, r, m >= 1 (a user-implemented [`Plant`] might not;
+/// every length computation divides by them).
+pub(crate) fn check_dims<P: Plant + ?Sized>(plant: &P) -> Result<(), IlcError> {
+    let (p, r, m) = (plant.state_dim(), plant.input_dim(), plant.output_dim());
+    if p == 0 || r == 0 || m == 0 {
+        return Err(IlcError::DimensionMismatch {
+            what: "plant",
+            expected: "state, input and output dimensions >= 1".into(),
+            got: format!("p = {p}, r = {r}, m = {m}"),
+        });
+    }
+    Ok(())
+}
 
 /// Checks that a plant can run a horizon of `n` steps.
 pub(crate) fn check_horizon<P: Plant + ?Sized>(plant: &P, n: usize) -> Result<(), IlcError> {
@@ -32,7 +46,7 @@ pub(crate) fn check_horizon<P: Plant + ?Sized>(plant: &P, n: usize) -> Result<()
 /// * `v`: (n+1) x m output disturbances, or `None` for zero.
 /// * `x`, `y`: outputs, (n+1) x p and (n+1) x m.
 ///
-/// Does not allocate.
+/// `x0`, `u`, `w` and `v` must be finite. Does not allocate.
 pub fn rollout<P: Plant + ?Sized>(
     plant: &P,
     x0: &[f64],
@@ -42,6 +56,7 @@ pub fn rollout<P: Plant + ?Sized>(
     x: &mut [f64],
     y: &mut [f64],
 ) -> Result<(), IlcError> {
+    check_dims(plant)?;
     let (p, r, m) = (plant.state_dim(), plant.input_dim(), plant.output_dim());
     if u.len() % r != 0 {
         return Err(IlcError::DimensionMismatch {
@@ -61,6 +76,10 @@ pub fn rollout<P: Plant + ?Sized>(
     if let Some(v) = v {
         check_len("v", v.len(), (n + 1) * m)?;
     }
+    check_finite("x0", x0)?;
+    check_finite("u", u)?;
+    check_finite("w", w.unwrap_or(&[]))?;
+    check_finite("v", v.unwrap_or(&[]))?;
     rollout_unchecked(plant, x0, u, w, v, x, y);
     Ok(())
 }

@@ -11,16 +11,27 @@ use crate::plant::Plant;
 /// and viscous joint damping `damping_i`.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct TwoLinkArmParams {
+    /// Mass of link 1.
     pub m1: f64,
+    /// Mass of link 2.
     pub m2: f64,
+    /// Length of link 1.
     pub l1: f64,
+    /// Distance of link 1's centre of mass from joint 1.
     pub lc1: f64,
+    /// Distance of link 2's centre of mass from joint 2.
     pub lc2: f64,
+    /// Inertia of link 1 about its centre of mass.
     pub inertia1: f64,
+    /// Inertia of link 2 about its centre of mass.
     pub inertia2: f64,
+    /// Viscous damping of joint 1.
     pub damping1: f64,
+    /// Viscous damping of joint 2.
     pub damping2: f64,
+    /// Gravitational acceleration g.
     pub gravity: f64,
+    /// Sampling interval of the Euler discretisation.
     pub dt: f64,
 }
 

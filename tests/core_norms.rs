@@ -1,0 +1,138 @@
+//! The alpha-norm and sup-norm against hand values, and condition (4) against its closed
+//! form for SingleLink and its state dependence for TwoLinkArm.
+
+use ilc_core::nalgebra::DMatrix;
+use ilc_core::plants::{SingleLink, SingleLinkParams, TwoLinkArm, TwoLinkArmParams};
+use ilc_core::{alpha_norm, condition_rho, euclidean, sup_norm, LearningGain, Plant};
+
+#[test]
+fn alpha_and_sup_norms_match_hand_values() {
+    // ||z(k)|| = 5, 0, 10, 1 (3-4-5 and 6-8-10 triangles).
+    let z = [3.0, 4.0, 0.0, 0.0, -6.0, 8.0, 1.0, 0.0];
+    assert_eq!(euclidean(&[3.0, -4.0]), 5.0);
+    assert_eq!(sup_norm(&z, 2).unwrap(), 10.0);
+    assert_eq!(alpha_norm(&z, 2, 1.0).unwrap(), 10.0);
+    // alpha = 2: max(5, 0, 10/4, 1/8) = 5.
+    assert_eq!(alpha_norm(&z, 2, 2.0).unwrap(), 5.0);
+    // alpha = 1.25: max(5, 0, 10/1.5625 = 6.4, 1/1.953125 = 0.512) = 6.4.
+    let a = alpha_norm(&z, 2, 1.25).unwrap();
+    assert!((a - 6.4).abs() <= 1e-15 * 6.4, "{a}");
+    // A scalar sequence: |q(k)| alpha^-k; here the last term wins for alpha close to 1.
+    let q = [1.0, -2.0, 3.0, -4.0];
+    assert_eq!(sup_norm(&q, 1).unwrap(), 4.0);
+    let a = alpha_norm(&q, 1, 1.1).unwrap();
+    assert!((a - 4.0 / 1.331).abs() <= 1e-15 * a, "{a}");
+    assert_eq!(alpha_norm(&q, 1, 10.0).unwrap(), 1.0);
+    // The equivalence ||q||_alpha <= ||q||_inf <= alpha^n ||q||_alpha of the remark.
+    let long: Vec<f64> = (0..61).map(|k| (0.3 * k as f64).sin() * k as f64).collect();
+    for alpha in [1.0, 1.01, 1.5, 3.0] {
+        let (an, sn) = (
+            alpha_norm(&long, 1, alpha).unwrap(),
+            sup_norm(&long, 1).unwrap(),
+        );
+        assert!(
+            an <= sn && sn <= alpha.powi(60) * an * (1.0 + 1e-14),
+            "alpha {alpha}"
+        );
+    }
+    // Large k stays accurate: 2^500 * 2^-500 = 1 exactly, and for alpha = 1.01 at
+    // k = 1000 the weight is alpha^-k to a few ulps.
+    let mut spike = vec![0.0; 1001];
+    spike[500] = 2f64.powi(500);
+    assert_eq!(alpha_norm(&spike, 1, 2.0).unwrap(), 1.0);
+    let mut spike = vec![0.0; 1001];
+    spike[1000] = 1.0;
+    let want = (-1000.0 * 1.01f64.ln()).exp();
+    let a = alpha_norm(&spike, 1, 1.01).unwrap();
+    assert!((a - want).abs() <= 1e-12 * want, "{a} vs {want}");
+    // Empty sequence: zero.
+    assert_eq!(sup_norm(&[], 3).unwrap(), 0.0);
+}
+
+#[test]
+fn single_link_condition_is_the_closed_form_and_exact() {
+    let params = SingleLinkParams::REPRODUCTION;
+    let plant = SingleLink::new(params).unwrap();
+    let j = params.jm + params.jl / (params.n * params.n);
+    let n_steps = 60;
+    // Any states: B does not depend on x.
+    let states: Vec<f64> = (0..2 * (n_steps + 1))
+        .map(|i| (i as f64).sin() * 10.0)
+        .collect();
+    for (l_angle, l_rate) in [
+        (2.0, 2.0),
+        (0.0, 2.0),
+        (-5.0, 2.0),
+        (1.0, 0.5),
+        (3.0, 4.0),
+        (0.0, -1.0),
+    ] {
+        let gain = LearningGain::Constant(DMatrix::from_row_slice(1, 2, &[l_angle, l_rate]));
+        let report = condition_rho(&plant, &gain, &states, n_steps).unwrap();
+        let closed = (1.0 - l_rate * params.dt / (params.n * j)).abs();
+        assert!(
+            (report.rho - closed).abs() <= 1e-15,
+            "L = [{l_angle}, {l_rate}]: {} vs {closed}",
+            report.rho
+        );
+        assert!(report.exact);
+        // A(k+1) B = (0, dt/(nJ)): its one singular value.
+        let sv = params.dt / (params.n * j);
+        assert!((report.min_singular_value - sv).abs() <= 1e-15 * sv);
+    }
+    // The paper's gains with the reproduction parameters: 7/17.
+    let gain = LearningGain::Constant(DMatrix::from_row_slice(1, 2, &[2.0, 2.0]));
+    let report = condition_rho(&plant, &gain, &states[..2 * n_steps], n_steps).unwrap();
+    assert!((report.rho - 7.0 / 17.0).abs() <= 1e-15, "{}", report.rho);
+    // Time-varying: the worst step is reported.
+    let gains: Vec<DMatrix<f64>> = (0..n_steps)
+        .map(|k| DMatrix::from_row_slice(1, 2, &[0.0, if k == 17 { 0.5 } else { 3.4 }]))
+        .collect();
+    let report =
+        condition_rho(&plant, &LearningGain::TimeVarying(gains), &states, n_steps).unwrap();
+    assert_eq!(report.worst_step, 17);
+    assert!((report.rho - (1.0 - 0.5 * params.dt / (params.n * j))).abs() <= 1e-15);
+}
+
+#[test]
+fn two_link_condition_depends_on_the_state_and_is_not_exact() {
+    let plant = TwoLinkArm::new(TwoLinkArmParams::DEFAULT).unwrap();
+    let n_steps = 10;
+    // L = gamma pinv(A B(x*)) for one fixed state x*: rho = 1 - gamma there only.
+    let x_star = [0.3, 0.0, 0.0, 0.0];
+    let mut a = DMatrix::zeros(4, 4);
+    let mut b = DMatrix::zeros(4, 2);
+    plant.output_matrix(1, &mut a);
+    plant.input_matrix(0, &x_star, &mut b);
+    let gamma = 0.6;
+    let gain = LearningGain::Constant((&a * &b).pseudo_inverse(1e-14).unwrap() * gamma);
+    let at_star: Vec<f64> = x_star.repeat(n_steps + 1);
+    let report = condition_rho(&plant, &gain, &at_star, n_steps).unwrap();
+    assert!((report.rho - (1.0 - gamma)).abs() < 1e-12, "{}", report.rho);
+    assert!(
+        !report.exact,
+        "B depends on x: the value along states is an estimate"
+    );
+    assert!(report.min_singular_value > 0.0);
+    // Elsewhere (q2 far from 0, where M(q) differs) the contraction is worse.
+    let states: Vec<f64> = (0..=n_steps)
+        .flat_map(|k| [0.3, 0.3 * k as f64, 0.0, 0.0])
+        .collect();
+    let report = condition_rho(&plant, &gain, &states, n_steps).unwrap();
+    assert!(report.rho > 1.0 - gamma + 1e-3, "{}", report.rho);
+    assert!(report.worst_step > 0);
+    assert!(!report.exact);
+    assert!(report.min_singular_value > 0.0);
+    // The smallest singular value of A B = dt M(q)^-1 is dt / lambda_max(M(q)).
+    let p = TwoLinkArmParams::DEFAULT;
+    let a1 = p.inertia1 + p.inertia2 + p.m1 * p.lc1.powi(2) + p.m2 * (p.l1.powi(2) + p.lc2.powi(2));
+    let (a2, a3) = (p.m2 * p.l1 * p.lc2, p.inertia2 + p.m2 * p.lc2.powi(2));
+    let m = DMatrix::from_row_slice(2, 2, &[a1 + 2.0 * a2, a3 + a2, a3 + a2, a3]); // q2 = 0
+    let lambda_max = m.symmetric_eigenvalues().max();
+    let report = condition_rho(&plant, &gain, &at_star, n_steps).unwrap();
+    assert!(
+        (report.min_singular_value - p.dt / lambda_max).abs() < 1e-15,
+        "{}",
+        report.min_singular_value
+    );
+}
