@@ -126,3 +126,54 @@ def test_malformed_config_gives_one_line_and_exit_2(tmp_path, text, needle):
     assert proc.returncode == 2, proc.stdout + proc.stderr
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and needle in lines[0], proc.stderr
+
+
+def test_reproduce_json_theory_is_consistent(tmp_path):
+    from test_theory import link_inverse, numpy_bounds
+
+    out = tmp_path / "out.json"
+    proc = ilc("reproduce", "--trials", "100", "--json", str(out), "--no-plot", "--quiet")
+    assert proc.returncode == 0, proc.stderr
+    assert "||dy|| (20)" in proc.stdout and "rho_hat (14)" in proc.stdout
+    d = json.loads(out.read_text())
+    th = d["theory"]
+    c = th["constants"]
+    prm = d["plant"]
+    n, dt = prm["n"], prm["dt"]
+    J = prm["Jm"] + prm["Jl"] / n**2
+    # the constants of the single link, by hand
+    assert c["b_L"] == pytest.approx(np.linalg.norm(d["learning_gain"], 2), rel=1e-12)
+    assert c["b_A"] == pytest.approx(1 / n, rel=1e-12)
+    assert c["b_B"] == pytest.approx(dt / J, rel=1e-12)
+    assert c["c_B"] == 0.0
+    Bt = prm["Bm"] + prm["Bl"] / n**2
+    gamma = dt / J * prm["M"] * prm["g"] * prm["l"] / n**2
+    c_f = max(np.linalg.norm([[1, dt], [-gamma * s, 1 - dt * Bt / J]], 2) for s in (-1.0, 1.0))
+    assert c["c_f"] == pytest.approx(c_f, rel=1e-12)
+    u_d = link_inverse(prm, np.array(d["reference"]))
+    assert c["b_ud"] == pytest.approx(np.abs(u_d).max(), rel=1e-10)
+    assert (c["b_w"], c["b_v"], c["b_x0"], c["n"]) == (d["disturbance"]["b_w"], d["disturbance"]["b_v"], d["disturbance"]["b_x0"], 60)
+    assert th["rho"] == pytest.approx(d["rho"], rel=1e-15)
+    # the derived numbers follow from the constants
+    mine = numpy_bounds(c | {"rho": th["rho"]}, th["alpha"])
+    for key, name in (("rho_hat", "rho_hat"), ("eps", "eps"), ("du", "bound_du_alpha"), ("dx", "bound_dx_alpha"), ("dy", "bound_dy_alpha")):
+        assert th[name] == pytest.approx(mine[key], rel=1e-11), name
+    assert th["rho_hat"] < 1
+    # measured alpha-norms, recomputed from u_d, x_d and... stay under the bounds
+    meas = th["measured"]
+    for key in ("du_alpha", "dx_alpha", "dy_alpha"):
+        assert len(meas[key]) == 100
+    assert max(meas["du_alpha"][50:]) <= th["bound_du_alpha"]
+    assert max(meas["dx_alpha"][50:]) <= th["bound_dx_alpha"]
+    assert max(meas["dy_alpha"][50:]) <= th["bound_dy_alpha"]
+    np.testing.assert_allclose(np.array(th["u_d"])[0], u_d, rtol=1e-10, atol=1e-12)
+
+
+def test_analyze_does_not_run(tmp_path):
+    out = tmp_path / "a.json"
+    proc = ilc("analyze", str(ROOT / "examples" / "single_link.toml"), "--json", str(out))
+    assert proc.returncode == 0, proc.stderr
+    assert "max|e|" not in proc.stdout and "rho_hat (14)" in proc.stdout
+    d = json.loads(out.read_text())
+    assert d["theory"]["rho"] == pytest.approx(7 / 17, rel=1e-12) and "measured" not in d["theory"]
+    assert ilc("analyze", "missing.toml").returncode == 2

@@ -50,7 +50,7 @@ def _documented_defaults(text):
 
 @pytest.mark.parametrize(
     "cls",
-    [ilc.SingleLink, ilc.TwoLinkArm, ilc.ReferenceConfig, ilc.RunConfig, ilc.Disturbance],
+    [ilc.SingleLink, ilc.TwoLinkArm, ilc.ReferenceConfig, ilc.RunConfig, ilc.Disturbance, ilc.TheoryConfig],
 )
 def test_every_default_is_documented(cls):
     text = (ROOT / "docs" / "configuration.md").read_text()

@@ -9,7 +9,8 @@ Convention: signals are arrays with one row per signal and one column per time s
 
 from ._core import __version__
 from .condition import ConditionReport, condition_rho
-from .config import ExperimentConfig, ReferenceConfig, RunConfig, config_from_dict, load_config
+from . import theory
+from .config import ExperimentConfig, ReferenceConfig, RunConfig, TheoryConfig, config_from_dict, load_config
 from .disturbance import Disturbance
 from .errors import ArgumentTypeError, ConfigError, DimensionError, DivergenceError, IlcError, ParameterError
 from .experiment import paper_experiment
@@ -38,6 +39,7 @@ __all__ = [
     "ReferenceConfig",
     "RunConfig",
     "SingleLink",
+    "TheoryConfig",
     "TrialByTrial",
     "TwoLinkArm",
     "alpha_norm",
@@ -46,4 +48,5 @@ __all__ = [
     "load_config",
     "paper_experiment",
     "sup_norm",
+    "theory",
 ]

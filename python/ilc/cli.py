@@ -2,6 +2,7 @@
 
     ilc reproduce [--trials N] [--no-disturbance] [--seed S] [--json PATH] [--plot PATH | --no-plot] [--quiet]
     ilc run CONFIG.toml [--json PATH] [--plot PATH | --no-plot] [--quiet]
+    ilc analyze CONFIG.toml [--json PATH]
 
 Errors are one line on stderr and exit code 2.
 """
@@ -12,7 +13,8 @@ import argparse
 import json
 import math
 import sys
-from dataclasses import asdict, fields
+import warnings
+from dataclasses import fields
 from pathlib import Path
 from typing import Any, Sequence
 
@@ -20,9 +22,10 @@ import numpy as np
 
 from .condition import condition_rho
 from .config import ExperimentConfig, load_config
-from .errors import IlcError
+from .errors import ConfigError, IlcError
 from .experiment import paper_experiment
 from .plants import SingleLink
+from .theory import ConditionWarning, RegionCondition, analyze, measured_alpha_norms
 
 
 class _Parser(argparse.ArgumentParser):
@@ -68,6 +71,10 @@ def _parser() -> argparse.ArgumentParser:
     run = sub.add_parser("run", help="run an experiment configured in a TOML file")
     run.add_argument("config", help="the TOML configuration file")
     _outputs(run, "ilc-run.png")
+    ana = sub.add_parser("analyze", help="condition (4), the constants and the bounds of a configured experiment, without running it")
+    ana.add_argument("config", help="the TOML configuration file")
+    ana.add_argument("--json", metavar="PATH", help="write the analysis as JSON to PATH")
+    ana.add_argument("--quiet", action="store_true", help="(no effect; accepted for symmetry)")
     return parser
 
 
@@ -79,37 +86,85 @@ def _plant_dict(plant: Any) -> dict[str, Any]:
     return out
 
 
-def _experiment(config: ExperimentConfig, args: argparse.Namespace, out=sys.stdout) -> dict[str, Any]:
-    run = config.learning_run()
-    plant, law = config.plant, config.law
-    p, r, m = plant.dims
-    if isinstance(plant, SingleLink):
-        # x_d = n y_d: the reference's own states, where condition (4) is exact anyway.
-        states, where = plant.n * run.reference, "the reference states"
-    else:
-        states, where = None, "the last trial's states"
-    result = run.run()
-    if states is None:
-        if result.x is None:
-            states = run.x0[:, None] + np.zeros((p, run.horizon + 1))
-            where = "the initial state"
-        else:
-            states = result.x[-1]
-    cond = condition_rho(plant, law, states)
+def _theory(config: ExperimentConfig, out) -> tuple[Any, Any]:
+    """The theory report of an experiment, or None with the reason printed."""
+    reference, x0 = config.reference_and_x0()
+    try:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always", ConditionWarning)
+            t = config.theory
+            report = analyze(config.plant, config.law, reference, x0, config.disturbance, region=t.region,
+                             alpha=t.alpha, lifted_power=t.lifted_power)
+        for w in caught:
+            print(f"warning: {w.message}", file=out)
+        return report, None
+    except IlcError as exc:
+        print(f"theory: not available ({exc})", file=out)
+        return None, str(exc)
 
-    say = (lambda *a: None) if args.quiet else (lambda *a: print(*a, file=out))
+
+def _print_header(config: ExperimentConfig, out) -> None:
+    plant, law, d = config.plant, config.law, config.disturbance
     print(f"plant: {plant!r}", file=out)
     print(f"law (3): L = {np.array2string(law.learning_gain, precision=6)} (columns in the order of y)", file=out)
-    d = config.disturbance
     print(f"disturbance: b_w = {d.b_w:g}, b_v = {d.b_v:g}, b_x0 = {d.b_x0:g}, seed = {d.seed}", file=out)
-    print(f"{cond.describe()}, evaluated along {where}", file=out)
-    if isinstance(plant, SingleLink):
+
+
+def _print_condition(config: ExperimentConfig, cond: Any, where: str, out) -> None:
+    plant, law = config.plant, config.law
+    if isinstance(cond, RegionCondition):
+        print(f"condition (4): rho = {cond.rho:.6g} (estimate over a box of states, worst at k = {cond.worst_step}); "
+              f"rho < 1 {'holds' if cond.rho < 1 else 'FAILS'}", file=out)
+    else:
+        print(f"{cond.describe()}, evaluated along {where}", file=out)
+    if isinstance(plant, SingleLink) and not law.time_varying:
         l_rate = law.gain_at(0)[0, 1]
         print(
             f"  single link: rho = |1 - l_rate dt / (n J)| = |1 - {l_rate:g} * {plant.dt:g} / ({plant.n:g} * {plant.inertia:g})|"
             f" = {abs(1 - l_rate * plant.dt / (plant.n * plant.inertia)):.6g}",
             file=out,
         )
+
+
+def _theory_json(theory: Any, measured: dict[str, np.ndarray] | None) -> dict[str, Any]:
+    c = theory.constants
+    out: dict[str, Any] = {
+        "rho": c.rho,
+        "exact": c.exact,
+        "constants": {k: getattr(c, k) for k in ("b_L", "b_A", "b_B", "c_f", "c_B", "b_ud", "b_w", "b_v", "b_x0", "n")},
+        "reference_residual": theory.inversion.max_residual,
+        "u_d": theory.inversion.u.tolist(),
+        "x_d": theory.inversion.x.tolist(),
+    }
+    b = theory.bounds
+    if b is not None:
+        out |= {k: getattr(b, k) for k in ("alpha", "alpha_min", "h1", "h2", "b1", "s", "rho_hat", "eps",
+                                           "bound_du_alpha", "bound_dx_alpha", "bound_dy_alpha",
+                                           "bound_du_sup", "bound_dx_sup", "bound_dy_sup")}
+    if theory.lifted is not None:
+        lf = theory.lifted
+        out["lifted"] = {"spectral_radius": lf.spectral_radius, "sigma_max": lf.sigma_max,
+                         "peak_norm": lf.peak_norm, "peak_power": lf.peak_power}
+    if measured is not None:
+        out["measured"] = {k: v.tolist() for k, v in measured.items()}
+    return out
+
+
+def _experiment(config: ExperimentConfig, args: argparse.Namespace, out=sys.stdout) -> dict[str, Any]:
+    run = config.learning_run()
+    plant, law = config.plant, config.law
+    m = plant.dims[2]
+    _print_header(config, out)
+    theory, _ = _theory(config, out)
+    result = run.run()
+    if theory is not None:
+        cond, where = theory.condition, "the reference states x_d"
+    else:
+        states = result.x[-1] if result.x is not None else np.repeat(run.x0[:, None], run.horizon + 1, axis=1)
+        cond, where = condition_rho(plant, law, states), "the last trial's states"
+    _print_condition(config, cond, where, out)
+
+    say = (lambda *a: None) if args.quiet else (lambda *a: print(*a, file=out))
     # The single link's table is in degrees, as in the paper's Fig. 2.
     angle = isinstance(plant, SingleLink)
     scale = 180.0 / math.pi if angle else 1.0
@@ -125,6 +180,13 @@ def _experiment(config: ExperimentConfig, args: argparse.Namespace, out=sys.stdo
         f" {np.array2string(last, precision=4)}{' (deg, deg/s)' if angle else ''}",
         file=out,
     )
+    measured = None
+    if theory is not None:
+        if theory.bounds is not None and result.u is not None:
+            measured = measured_alpha_norms(result, theory.inversion, theory.bounds.alpha)
+        print("theory (Wang 1998, proof of the theorem), measured values from the last trial:", file=out)
+        for line in theory.lines(measured):
+            print("  " + line, file=out)
     if not args.no_plot:
         try:
             fig = result.plot(path=args.plot)
@@ -135,7 +197,7 @@ def _experiment(config: ExperimentConfig, args: argparse.Namespace, out=sys.stdo
         except ImportError as exc:
             print(f"ilc: no figure ({exc})", file=sys.stderr)
     dist = config.disturbance
-    return {
+    report = {
         "plant": _plant_dict(plant),
         "learning_gain": law.learning_gain.tolist(),
         "x0": run.x0.tolist(),
@@ -143,13 +205,30 @@ def _experiment(config: ExperimentConfig, args: argparse.Namespace, out=sys.stdo
         "u0": run.u0.tolist(),
         "disturbance": {"b_w": dist.b_w, "b_v": dist.b_v, "b_x0": dist.b_x0, "seed": dist.seed},
         "rho": cond.rho,
-        "condition": asdict(cond) | {"evaluated_along": where},
+        "condition": {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in vars(cond).items()}
+        | {"evaluated_along": where},
         "trials": result.trials,
         "horizon": run.horizon,
         "units": "SI: radians, rad/s; x0 in the plant's state units (motor side for single_link)",
         "max_abs_error": result.max_abs_error.tolist(),
         "sup_norm_error": result.sup_norm_error.tolist(),
     }
+    if theory is not None:
+        report["theory"] = _theory_json(theory, measured)
+    return report
+
+
+def _analysis(config: ExperimentConfig, out=sys.stdout) -> dict[str, Any]:
+    """`ilc analyze`: the theory of a configured experiment, without running it."""
+    _print_header(config, out)
+    theory, reason = _theory(config, out)
+    if theory is None:
+        raise ConfigError(f"cannot analyze this experiment: {reason}")
+    _print_condition(config, theory.condition, "the reference states x_d", out)
+    for line in theory.lines():
+        print(line, file=out)
+    return {"plant": _plant_dict(config.plant), "learning_gain": config.law.learning_gain.tolist(),
+            "rho": theory.constants.rho, "theory": _theory_json(theory, None)}
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -159,7 +238,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             config = paper_experiment(trials=args.trials, disturbance=not args.no_disturbance, seed=args.seed)
         else:
             config = load_config(args.config)
-        report = _experiment(config, args)
+        report = _analysis(config) if args.command == "analyze" else _experiment(config, args)
         if args.json:
             Path(args.json).write_text(json.dumps(report, indent=1), encoding="utf-8")
             if not args.quiet:

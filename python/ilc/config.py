@@ -1,6 +1,6 @@
 """Configuration of an experiment as frozen dataclasses, loadable from TOML.
 
-A TOML file has up to five tables; every key is optional and defaults to the paper's
+A TOML file has up to six tables; every key is optional and defaults to the paper's
 experiment as this project reproduces it (see :func:`ilc.experiment.paper_experiment`)::
 
     [plant]                # model = "single_link" (default) | "two_link_arm" | "linear_time_varying"
@@ -21,6 +21,10 @@ experiment as this project reproduces it (see :func:`ilc.experiment.paper_experi
     trials = 50
     alpha = 1.0            # alpha of the per-trial alpha-norm metric
     keep_history = true
+    [theory]               # the analysis printed by ilc reproduce / run / analyze
+    # alpha = 2.5          # alpha of the bounds (default: the best one)
+    # region_lower = [...], region_upper = [...]   # box of states, for x-dependent B
+    lifted_power = 30
 
 Keys a table leaves out take the defaults above (docs/configuration.md lists them all);
 unknown tables or keys are refused, so a misspelt key cannot pass silently.
@@ -71,6 +75,26 @@ class RunConfig:
 
 
 @dataclass(frozen=True, eq=False)
+class TheoryConfig:
+    """Settings of the analysis (:func:`ilc.theory.analyze`): the ``alpha`` of the bounds
+    (None: the alpha that minimises the sup-norm form of bound (20)); the box of states
+    ``region_lower`` .. ``region_upper`` over which the constants and condition (4) are
+    estimated for plants whose B depends on x (None: around x_d); and ``lifted_power``,
+    the largest power j of I - L P whose norm the lifted view estimates (0: skip it)."""
+
+    alpha: float | None = None
+    region_lower: Any = None
+    region_upper: Any = None
+    lifted_power: int = 30
+
+    @property
+    def region(self) -> tuple[Any, Any] | None:
+        if (self.region_lower is None) != (self.region_upper is None):
+            raise ConfigError("theory.region_lower, theory.region_upper: give both corners of the box, or neither")
+        return None if self.region_lower is None else (self.region_lower, self.region_upper)
+
+
+@dataclass(frozen=True, eq=False)
 class ExperimentConfig:
     """A whole experiment: plant, reference, law (3), disturbances and run options.
     The defaults are the paper's experiment with this project's constants."""
@@ -80,6 +104,7 @@ class ExperimentConfig:
     law: LearningLaw = field(default_factory=lambda: LearningLaw([[2.0, 2.0]]))
     disturbance: Disturbance = DEFAULT_DISTURBANCE
     run: RunConfig = field(default_factory=RunConfig)
+    theory: TheoryConfig = field(default_factory=TheoryConfig)
 
     def reference_and_x0(self) -> tuple[np.ndarray, np.ndarray]:
         """y_d (m, n+1) and x_d(0) (p,)."""
@@ -120,9 +145,10 @@ def _take(table: dict[str, Any], cls: type, where: str, defaults: Any = None) ->
 
 def config_from_dict(data: dict[str, Any]) -> ExperimentConfig:
     """An :class:`ExperimentConfig` from a parsed TOML document."""
-    unknown = sorted(set(data) - {"plant", "reference", "law", "disturbance", "run"})
+    tables = ("plant", "reference", "law", "disturbance", "run", "theory")
+    unknown = sorted(set(data) - set(tables))
     if unknown:
-        raise ConfigError(f"unknown table(s) {', '.join(unknown)}; known: plant, reference, law, disturbance, run")
+        raise ConfigError(f"unknown table(s) {', '.join(unknown)}; known: {', '.join(tables)}")
     try:
         kwargs: dict[str, Any] = {}
         if "plant" in data:
@@ -139,6 +165,8 @@ def config_from_dict(data: dict[str, Any]) -> ExperimentConfig:
             kwargs["disturbance"] = _take(data["disturbance"], Disturbance, "disturbance", DEFAULT_DISTURBANCE)
         if "run" in data:
             kwargs["run"] = _take(data["run"], RunConfig, "run")
+        if "theory" in data:
+            kwargs["theory"] = _take(data["theory"], TheoryConfig, "theory")
         return ExperimentConfig(**kwargs)
     except ConfigError:
         raise

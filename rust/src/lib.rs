@@ -33,25 +33,39 @@
 //! # Ok::<(), ilc_core::IlcError>(())
 //! ```
 
+// Range checks are written `!(x < limit)` on purpose, so that NaN fails them too.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+
 pub use nalgebra;
 
 mod condition;
+mod constants;
 mod error;
 mod law;
 mod learning;
+mod lifted;
 mod noise;
 mod norms;
 mod plant;
 pub mod plants;
+mod reachability;
 mod reference;
 mod rollout;
+mod theory;
 
 pub use condition::{condition_rho, ConditionReport};
+pub use constants::{
+    condition_over_region, estimate_constants, gain_bound, plant_constants, ExactConstants, PlantConstants, RegionCondition,
+    StateBox,
+};
 pub use error::IlcError;
 pub use law::{update, LearningGain};
 pub use learning::{learn, History, LearningResult, LearningSetup, RunOptions};
 pub use noise::{Disturbance, Noise, Signal, SplitMix64};
 pub use norms::{alpha_norm, euclidean, sup_norm};
-pub use plant::Plant;
+pub use lifted::{LiftedReport, LiftedSystem};
+pub use plant::{finite_difference_jacobian, Plant};
+pub use reachability::{inverse_gain, invert_reference, law_fixed_point, Inversion};
+pub use theory::{Bounds, ProofConstants};
 pub use reference::{link_angle_reference, single_link_reference};
 pub use rollout::rollout;

@@ -45,6 +45,16 @@ pub trait Plant {
         true
     }
 
+    /// Writes the Jacobian d/dx [f(x, k) + B(x, k) u] (p x p) into `out`.
+    ///
+    /// The default is a central finite difference of [`Plant::step`] (step
+    /// 1e-6 max(1, |x_j|), error about 1e-10 relative for smooth plants); plants with a
+    /// closed form override it. Used by the analysis (linearisation, Lipschitz
+    /// estimates), not by the rollout.
+    fn state_jacobian(&self, k: usize, x: &[f64], u: &[f64], out: &mut DMatrix<f64>) {
+        finite_difference_jacobian(self, k, x, u, out)
+    }
+
     /// The longest horizon n the plant is defined for (a time-varying plant given as a
     /// finite sequence); `None` for no limit. The rollout refuses longer horizons.
     fn max_horizon(&self) -> Option<usize> {
@@ -79,5 +89,28 @@ impl<P: Plant + ?Sized> Plant for &P {
     }
     fn max_horizon(&self) -> Option<usize> {
         (**self).max_horizon()
+    }
+    fn state_jacobian(&self, k: usize, x: &[f64], u: &[f64], out: &mut DMatrix<f64>) {
+        (**self).state_jacobian(k, x, u, out)
+    }
+}
+
+/// Central finite-difference Jacobian of [`Plant::step`] in x: the default of
+/// [`Plant::state_jacobian`].
+pub fn finite_difference_jacobian<P: Plant + ?Sized>(plant: &P, k: usize, x: &[f64], u: &[f64], out: &mut DMatrix<f64>) {
+    let p = plant.state_dim();
+    let mut xp = x.to_vec();
+    let mut plus = vec![0.0; p];
+    let mut minus = vec![0.0; p];
+    for j in 0..p {
+        let h = 1e-6 * x[j].abs().max(1.0);
+        xp[j] = x[j] + h;
+        plant.step(k, &xp, u, &mut plus);
+        xp[j] = x[j] - h;
+        plant.step(k, &xp, u, &mut minus);
+        xp[j] = x[j];
+        for i in 0..p {
+            out[(i, j)] = (plus[i] - minus[i]) / (2.0 * h);
+        }
     }
 }

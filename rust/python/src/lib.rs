@@ -11,7 +11,7 @@ use ilc_core::plants::{
     BuiltinPlant, LinearTimeVarying, MatrixSequence, SingleLink, SingleLinkParams, TwoLinkArm,
     TwoLinkArmParams,
 };
-use ilc_core::{Disturbance, IlcError, LearningGain, LearningSetup, Noise, Plant, RunOptions};
+use ilc_core::{Disturbance, IlcError, LearningGain, LearningSetup, Noise, Plant, ProofConstants, RunOptions, StateBox};
 use numpy::{IntoPyArray, PyArrayDyn, PyArrayMethods, PyReadonlyArrayDyn, PyUntypedArrayMethods};
 use pyo3::exceptions::PyTypeError;
 use pyo3::prelude::*;
@@ -296,6 +296,274 @@ fn single_link_reference<'py>(
     Ok((array(py, y, &[horizon + 1, 2])?, array(py, x0.to_vec(), &[2])?))
 }
 
+fn region(lo: Option<PyReadonlyArrayDyn<'_, f64>>, hi: Option<PyReadonlyArrayDyn<'_, f64>>, samples: usize, seed: u64) -> Option<StateBox> {
+    match (lo, hi) {
+        (Some(lo), Some(hi)) => Some(StateBox { lo: to_vec(&lo), hi: to_vec(&hi), samples, seed }),
+        _ => None,
+    }
+}
+
+/// b_A, b_B, c_f, c_B of the plant over a horizon (closed forms, or estimates over the
+/// box lo..hi), and b_L of the gain.
+#[pyfunction]
+#[pyo3(signature = (plant, learning_gain, horizon, lo=None, hi=None, samples=256, seed=0))]
+#[allow(clippy::too_many_arguments)]
+fn plant_constants<'py>(
+    py: Python<'py>,
+    plant: &PyPlant,
+    learning_gain: PyReadonlyArrayDyn<'_, f64>,
+    horizon: usize,
+    lo: Option<PyReadonlyArrayDyn<'_, f64>>,
+    hi: Option<PyReadonlyArrayDyn<'_, f64>>,
+    samples: usize,
+    seed: u64,
+) -> PyResult<Bound<'py, PyDict>> {
+    let gain = gain(&learning_gain)?;
+    let (_, r, m) = plant.dims();
+    core(py, gain.validate(r, m, horizon))?;
+    let boxed = region(lo, hi, samples, seed);
+    let c = py.detach(|| ilc_core::plant_constants(&plant.plant, horizon, boxed.as_ref()));
+    let c = core(py, c)?;
+    let out = PyDict::new(py);
+    out.set_item("b_L", ilc_core::gain_bound(&gain, horizon))?;
+    out.set_item("b_A", c.b_a)?;
+    out.set_item("b_B", c.b_b)?;
+    out.set_item("c_f", c.c_f)?;
+    out.set_item("c_B", c.c_b)?;
+    out.set_item("exact", c.exact)?;
+    Ok(out)
+}
+
+/// Condition (4) sampled over the box lo..hi for all k < horizon.
+#[pyfunction]
+#[pyo3(signature = (plant, learning_gain, horizon, lo, hi, samples=256, seed=0))]
+#[allow(clippy::too_many_arguments)]
+fn condition_over_region<'py>(
+    py: Python<'py>,
+    plant: &PyPlant,
+    learning_gain: PyReadonlyArrayDyn<'_, f64>,
+    horizon: usize,
+    lo: PyReadonlyArrayDyn<'_, f64>,
+    hi: PyReadonlyArrayDyn<'_, f64>,
+    samples: usize,
+    seed: u64,
+) -> PyResult<Bound<'py, PyDict>> {
+    let gain = gain(&learning_gain)?;
+    let boxed = StateBox { lo: to_vec(&lo), hi: to_vec(&hi), samples, seed };
+    let rep = py.detach(|| ilc_core::condition_over_region(&plant.plant, &gain, horizon, &boxed));
+    let rep = core(py, rep)?;
+    let out = PyDict::new(py);
+    let p = rep.worst_state.len();
+    out.set_item("rho", rep.rho)?;
+    out.set_item("worst_step", rep.worst_step)?;
+    out.set_item("worst_state", array(py, rep.worst_state, &[p])?)?;
+    out.set_item("min_singular_value", rep.min_singular_value)?;
+    Ok(out)
+}
+
+fn inversion_dict<'py>(py: Python<'py>, inv: ilc_core::Inversion, dims: (usize, usize, usize)) -> PyResult<Bound<'py, PyDict>> {
+    let (p, r, m) = dims;
+    let n = inv.u.len() / r;
+    let out = PyDict::new(py);
+    out.set_item("u", array(py, inv.u, &[n, r])?)?;
+    out.set_item("x", array(py, inv.x, &[n + 1, p])?)?;
+    out.set_item("residual", array(py, inv.residual, &[n + 1, m])?)?;
+    out.set_item("max_residual", inv.max_residual)?;
+    out.set_item("worst_step", inv.worst_step)?;
+    Ok(out)
+}
+
+/// u_d, x_d from y_d (reference (n+1, m)) by least-squares inversion; with a gain, the
+/// rest point of law (3) instead.
+#[pyfunction]
+#[pyo3(signature = (plant, reference, x0, learning_gain=None))]
+fn invert_reference<'py>(
+    py: Python<'py>,
+    plant: &PyPlant,
+    reference: PyReadonlyArrayDyn<'_, f64>,
+    x0: PyReadonlyArrayDyn<'_, f64>,
+    learning_gain: Option<PyReadonlyArrayDyn<'_, f64>>,
+) -> PyResult<Bound<'py, PyDict>> {
+    let (reference, x0) = (to_vec(&reference), to_vec(&x0));
+    let inv = match learning_gain {
+        None => py.detach(|| ilc_core::invert_reference(&plant.plant, &reference, &x0)),
+        Some(g) => {
+            let g = gain(&g)?;
+            py.detach(|| ilc_core::law_fixed_point(&plant.plant, &reference, &x0, &g))
+        }
+    };
+    inversion_dict(py, core(py, inv)?, plant.dims())
+}
+
+fn proof_constants_from(c: &Bound<'_, PyDict>) -> PyResult<ProofConstants> {
+    let get = |k: &str| -> PyResult<f64> {
+        c.get_item(k)?.ok_or_else(|| PyTypeError::new_err(format!("constants: missing {k}")))?.extract()
+    };
+    let horizon: usize = c.get_item("n")?.ok_or_else(|| PyTypeError::new_err("constants: missing n"))?.extract()?;
+    Ok(ProofConstants {
+        rho: get("rho")?,
+        b_l: get("b_L")?,
+        b_a: get("b_A")?,
+        b_b: get("b_B")?,
+        c_f: get("c_f")?,
+        c_b: get("c_B")?,
+        b_ud: get("b_ud")?,
+        b_w: get("b_w")?,
+        b_v: get("b_v")?,
+        b_x0: get("b_x0")?,
+        horizon,
+    })
+}
+
+/// h1, h2, b1, the smallest and the best alpha, and the bounds (13)-(20) at `alpha`
+/// (None: the best alpha). `constants` is a dict with rho, b_L, b_A, b_B, c_f, c_B,
+/// b_ud, b_w, b_v, b_x0 and n.
+#[pyfunction]
+#[pyo3(signature = (constants, alpha=None))]
+fn theory_bounds<'py>(py: Python<'py>, constants: &Bound<'py, PyDict>, alpha: Option<f64>) -> PyResult<Bound<'py, PyDict>> {
+    let c = proof_constants_from(constants)?;
+    core(py, c.validate())?;
+    let out = PyDict::new(py);
+    out.set_item("h1", c.h1())?;
+    out.set_item("h2", c.h2())?;
+    out.set_item("b1", c.b1())?;
+    out.set_item("alpha_floor", c.alpha_floor())?;
+    out.set_item("alpha_min", c.smallest_alpha())?;
+    out.set_item("alpha_best", c.best_alpha())?;
+    let alpha = alpha.or(c.best_alpha());
+    if let Some(alpha) = alpha {
+        let b = core(py, c.bounds(alpha))?;
+        out.set_item("alpha", b.alpha)?;
+        out.set_item("s", b.s)?;
+        out.set_item("rho_hat", b.rho_hat)?;
+        out.set_item("eps", b.eps)?;
+        out.set_item("bound_du_alpha", b.du_alpha)?;
+        out.set_item("bound_dx_alpha", b.dx_alpha)?;
+        out.set_item("bound_dy_alpha", b.dy_alpha)?;
+        out.set_item("bound_du_sup", b.du_sup)?;
+        out.set_item("bound_dx_sup", b.dx_sup)?;
+        out.set_item("bound_dy_sup", b.dy_sup)?;
+    }
+    Ok(out)
+}
+
+/// The lifted analysis of law (3) along (states (n+1, p), inputs (n, r)); with
+/// `initial_error` (n, r), also ||M^j du_0|| for j = 0..=max_power.
+#[pyfunction]
+#[pyo3(signature = (plant, states, inputs, learning_gain, max_power, iterations, seed=0, initial_error=None))]
+#[allow(clippy::too_many_arguments)]
+fn lifted_analysis<'py>(
+    py: Python<'py>,
+    plant: &PyPlant,
+    states: PyReadonlyArrayDyn<'_, f64>,
+    inputs: PyReadonlyArrayDyn<'_, f64>,
+    learning_gain: PyReadonlyArrayDyn<'_, f64>,
+    max_power: usize,
+    iterations: usize,
+    seed: u64,
+    initial_error: Option<PyReadonlyArrayDyn<'_, f64>>,
+) -> PyResult<Bound<'py, PyDict>> {
+    let gain = gain(&learning_gain)?;
+    let (x, u) = (to_vec(&states), to_vec(&inputs));
+    let du0 = initial_error.as_ref().map(to_vec);
+    let res = py.detach(|| -> Result<_, IlcError> {
+        let sys = ilc_core::LiftedSystem::new(&plant.plant, &x, &u, &gain)?;
+        let report = sys.analyze(max_power, iterations, seed)?;
+        let predicted = match du0 {
+            None => None,
+            Some(mut v) => {
+                if v.len() != sys.dim() {
+                    return Err(IlcError::DimensionMismatch {
+                        what: "initial_error",
+                        expected: format!("{} values (n x r)", sys.dim()),
+                        got: format!("{}", v.len()),
+                    });
+                }
+                let mut norms = vec![ilc_core::euclidean(&v)];
+                for _ in 0..max_power {
+                    sys.apply_m_power(1, &mut v);
+                    norms.push(ilc_core::euclidean(&v));
+                }
+                Some(norms)
+            }
+        };
+        Ok((report, predicted))
+    });
+    let (report, predicted) = core(py, res)?;
+    let out = PyDict::new(py);
+    out.set_item("sigma_max", report.sigma_max)?;
+    out.set_item("spectral_radius", report.spectral_radius)?;
+    let j = report.power_norms.len();
+    out.set_item("power_norms", array(py, report.power_norms, &[j])?)?;
+    out.set_item("peak_norm", report.peak_norm)?;
+    out.set_item("peak_power", report.peak_power)?;
+    if let Some(p) = predicted {
+        let j = p.len();
+        out.set_item("predicted_input_error", array(py, p, &[j])?)?;
+    }
+    Ok(out)
+}
+
+/// Products with the lifted P, P^T and M = I - L P (for checks against a dense matrix):
+/// `which` is "P", "PT", "M" or "MT"; v is time-major.
+#[pyfunction]
+fn lifted_apply<'py>(
+    py: Python<'py>,
+    plant: &PyPlant,
+    states: PyReadonlyArrayDyn<'_, f64>,
+    inputs: PyReadonlyArrayDyn<'_, f64>,
+    learning_gain: PyReadonlyArrayDyn<'_, f64>,
+    which: &str,
+    v: PyReadonlyArrayDyn<'_, f64>,
+) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
+    let gain = gain(&learning_gain)?;
+    let sys = core(py, ilc_core::LiftedSystem::new(&plant.plant, &to_vec(&states), &to_vec(&inputs), &gain))?;
+    let (_, r, m) = plant.dims();
+    let n = sys.dim() / r;
+    let v = to_vec(&v);
+    let (in_len, out_len) = match which {
+        "P" => (n * r, n * m),
+        "PT" => (n * m, n * r),
+        "M" | "MT" => (n * r, n * r),
+        _ => return Err(PyTypeError::new_err(format!("which: expected P, PT, M or MT, got {which:?}"))),
+    };
+    if v.len() != in_len {
+        return Err(to_py_err(py, IlcError::DimensionMismatch { what: "v", expected: format!("{in_len} values"), got: format!("{}", v.len()) }));
+    }
+    let mut out = vec![0.0; out_len];
+    let mut scratch = vec![0.0; n * m];
+    match which {
+        "P" => sys.apply_p(&v, &mut out),
+        "PT" => sys.apply_pt(&v, &mut out),
+        "M" => sys.apply_m(&v, &mut out, &mut scratch),
+        _ => sys.apply_mt(&v, &mut out, &mut scratch),
+    }
+    array(py, out, &[out_len])
+}
+
+/// L(k) = gamma (A(k+1) B(x(k), k))^+ along states (n+1, p): returns (n, r, m).
+#[pyfunction]
+fn inverse_gain<'py>(
+    py: Python<'py>,
+    plant: &PyPlant,
+    states: PyReadonlyArrayDyn<'_, f64>,
+    horizon: usize,
+    gamma: f64,
+) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
+    let (_, r, m) = plant.dims();
+    let g = core(py, ilc_core::inverse_gain(&plant.plant, &to_vec(&states), horizon, gamma))?;
+    let mut flat = Vec::with_capacity(horizon * r * m);
+    for k in 0..horizon {
+        let l = g.at(k);
+        for i in 0..r {
+            for j in 0..m {
+                flat.push(l[(i, j)]);
+            }
+        }
+    }
+    array(py, flat, &[horizon, r, m])
+}
+
 #[pymodule]
 fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
@@ -306,5 +574,12 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(alpha_norm, m)?)?;
     m.add_function(wrap_pyfunction!(condition_rho, m)?)?;
     m.add_function(wrap_pyfunction!(single_link_reference, m)?)?;
+    m.add_function(wrap_pyfunction!(plant_constants, m)?)?;
+    m.add_function(wrap_pyfunction!(condition_over_region, m)?)?;
+    m.add_function(wrap_pyfunction!(invert_reference, m)?)?;
+    m.add_function(wrap_pyfunction!(theory_bounds, m)?)?;
+    m.add_function(wrap_pyfunction!(lifted_analysis, m)?)?;
+    m.add_function(wrap_pyfunction!(lifted_apply, m)?)?;
+    m.add_function(wrap_pyfunction!(inverse_gain, m)?)?;
     Ok(())
 }

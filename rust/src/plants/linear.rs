@@ -149,4 +149,8 @@ impl Plant for LinearTimeVarying {
     fn input_matrix_depends_on_state(&self) -> bool {
         false
     }
+
+    fn state_jacobian(&self, k: usize, _x: &[f64], _u: &[f64], out: &mut DMatrix<f64>) {
+        out.copy_from(self.a.at(k));
+    }
 }

@@ -15,8 +15,11 @@ use crate::plant::Plant;
 /// Any of the built-in plants, dispatched by `match` (no virtual call per step).
 #[derive(Debug, Clone, PartialEq)]
 pub enum BuiltinPlant {
+    /// [`SingleLink`].
     SingleLink(SingleLink),
+    /// [`LinearTimeVarying`].
     LinearTimeVarying(LinearTimeVarying),
+    /// [`TwoLinkArm`].
     TwoLinkArm(TwoLinkArm),
 }
 
@@ -59,5 +62,8 @@ impl Plant for BuiltinPlant {
     }
     fn max_horizon(&self) -> Option<usize> {
         dispatch!(self, p => p.max_horizon())
+    }
+    fn state_jacobian(&self, k: usize, x: &[f64], u: &[f64], out: &mut DMatrix<f64>) {
+        dispatch!(self, p => p.state_jacobian(k, x, u, out))
     }
 }

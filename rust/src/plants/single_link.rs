@@ -172,4 +172,11 @@ impl Plant for SingleLink {
     fn input_matrix_depends_on_state(&self) -> bool {
         false
     }
+
+    fn state_jacobian(&self, _k: usize, x: &[f64], _u: &[f64], out: &mut DMatrix<f64>) {
+        out[(0, 0)] = 1.0;
+        out[(0, 1)] = self.dt;
+        out[(1, 0)] = -self.dt_over_j * self.gravity_torque / self.n * (x[0] / self.n).cos();
+        out[(1, 1)] = 1.0 - self.dt_over_j * self.damping;
+    }
 }

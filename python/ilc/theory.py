@@ -1,0 +1,390 @@
+"""The theory of the paper, computed: condition (4), the constants of the proof, the
+robustness bounds (13)-(20), reachability of the reference (A1), gain design, and,
+beyond the paper, the lifted view of law (3) along a trajectory.
+
+All the numerics run in the Rust core; this module gathers them into results that say
+what is exact and what is an estimate.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import numpy as np
+
+from . import _core, _validate
+from .condition import ConditionReport, condition_rho
+from .disturbance import Disturbance
+from .errors import ParameterError
+from .law import LearningLaw
+from .norms import alpha_norm
+from .plants import Plant
+
+
+class ConditionWarning(UserWarning):
+    """Condition (4) or assumption A3 fails, or the theorem gives no bound."""
+
+
+# --------------------------------------------------------------------------- A1
+
+
+@dataclass(frozen=True, eq=False)
+class Inversion:
+    """A trajectory computed from a reference: ``u`` (r, n), ``x`` (p, n+1), and the
+    ``residual`` y_d - A(k) x(k) (m, n+1), with its largest norm ``max_residual`` at
+    ``worst_step``."""
+
+    u: np.ndarray = field(repr=False)
+    x: np.ndarray = field(repr=False)
+    residual: np.ndarray = field(repr=False)
+    max_residual: float
+    worst_step: int
+
+    def reachable(self, tol: float = 1e-9) -> bool:
+        """Whether the reference is produced by ``u`` from x_d(0) (A1), up to round-off:
+        max_residual <= tol (in the units of the outputs)."""
+        return self.max_residual <= tol
+
+    @classmethod
+    def _from(cls, d: dict) -> "Inversion":
+        return cls(u=d["u"].T, x=d["x"].T, residual=d["residual"].T, max_residual=d["max_residual"], worst_step=d["worst_step"])
+
+
+def _checked(plant: Plant, reference: Any, x0: Any) -> tuple[np.ndarray, np.ndarray]:
+    p, r, m = plant.dims
+    ref = _validate.array("reference", reference, (m, None), "(m, n+1)")
+    if ref.shape[1] < 2:
+        raise _validate.DimensionError(f"reference: needs at least 2 time steps, got shape {ref.shape}")
+    return ref, _validate.array("x0", x0, (p,), "(p,)")
+
+
+def invert_reference(plant: Plant, reference: Any, x0: Any) -> Inversion:
+    """u_d and x_d from y_d, by least-squares inversion of the plant step by step:
+    u_d(k) = (A(k+1) B)^+ (y_d(k+1) - A(k+1) f(x_d(k), k)). A zero residual means the
+    reference is reachable (A1); otherwise it cannot be tracked exactly. Raises
+    ``ParameterError`` when A(k+1) B has no full column rank (A3)."""
+    ref, x0 = _checked(plant, reference, x0)
+    return Inversion._from(_core.invert_reference(plant._native(), np.ascontiguousarray(ref.T), x0))
+
+
+def law_rest_point(plant: Plant, law: LearningLaw, reference: Any, x0: Any) -> Inversion:
+    """Where law (3) comes to rest: the input with L(k) e(k+1) = 0 for every k. Its
+    ``residual`` is the error floor to expect when the reference is not reachable (zero
+    when it is). If the run converges, it converges to this point."""
+    ref, x0 = _checked(plant, reference, x0)
+    n = ref.shape[1] - 1
+    out = _core.invert_reference(plant._native(), np.ascontiguousarray(ref.T), x0, law.checked_gain(n))
+    return Inversion._from(out)
+
+
+# --------------------------------------------------------------------------- gain
+
+
+def inverse_gain(plant: Plant, states: Any, gamma: float) -> LearningLaw:
+    """The time-varying gain L(k) = gamma (A(k+1) B(x(k), k))^+ along states (p, n+1).
+    Where B does not depend on x it gives rho = |1 - gamma| in condition (4) for all x;
+    otherwise along the given states."""
+    p, _, _ = plant.dims
+    x = _validate.array("states", states, (p, None), "(p, n+1)")
+    n = x.shape[1] - 1
+    if n < 1:
+        raise _validate.DimensionError(f"states: needs at least 2 time steps, got shape {x.shape}")
+    gamma = _validate.real("gamma", gamma)
+    return LearningLaw(_core.inverse_gain(plant._native(), np.ascontiguousarray(x.T), n, gamma))
+
+
+# --------------------------------------------------------------------------- (4) over a box
+
+
+@dataclass(frozen=True, eq=False)
+class RegionCondition:
+    """Condition (4) sampled over a box of states and every k: the largest value found
+    (an estimate: the sup over the box may be larger), at ``worst_step`` and
+    ``worst_state``; ``min_singular_value`` of A(k+1) B(x, k) found (A3)."""
+
+    rho: float
+    worst_step: int
+    worst_state: np.ndarray
+    min_singular_value: float
+
+
+def condition_over_region(plant: Plant, law: LearningLaw, horizon: int, lower: Any, upper: Any,
+                          samples: int = 256, seed: int = 0) -> RegionCondition:
+    """Condition (4) over the box lower <= x <= upper (its corners, then uniform samples)."""
+    p, r, m = plant.dims
+    n = _validate.integer("horizon", horizon, minimum=1)
+    lo = _validate.array("lower", lower, (p,), "(p,)")
+    hi = _validate.array("upper", upper, (p,), "(p,)")
+    out = _core.condition_over_region(plant._native(), law.checked_gain(n), n, lo, hi,
+                                      _validate.integer("samples", samples, minimum=1), _validate.integer("seed", seed))
+    return RegionCondition(**out)
+
+
+# --------------------------------------------------------------------------- constants, bounds
+
+
+@dataclass(frozen=True)
+class ProofConstants:
+    """The constants of the proof (NOTES.md, "Constants of the proof"). ``exact`` is True
+    when every one is a closed form or exact computation valid for all x; False when some
+    are estimates over a region of states."""
+
+    rho: float
+    b_L: float
+    b_A: float
+    b_B: float
+    c_f: float
+    c_B: float
+    b_ud: float
+    b_w: float
+    b_v: float
+    b_x0: float
+    n: int
+    exact: bool
+
+    def bounds(self, alpha: float | None = None) -> "Bounds":
+        """The bounds at ``alpha``; by default at the alpha that minimises the sup-norm
+        form of bound (20). Raises ``ParameterError`` when rho_hat(alpha) >= 1 or
+        alpha <= max(1, h1)."""
+        d = {k: v for k, v in asdict(self).items() if k != "exact"}
+        if alpha is not None:
+            alpha = _validate.real("alpha", alpha)
+        out = _core.theory_bounds(d, alpha)
+        if "alpha" not in out:
+            raise ParameterError(
+                f"rho: condition (4) gives rho = {self.rho:.6g} >= 1, so no alpha makes rho_hat < 1: the theorem gives no bound"
+            )
+        return Bounds(**out)
+
+
+@dataclass(frozen=True)
+class Bounds:
+    """h1, h2, b1 of (6); the admissible alphas (> ``alpha_floor`` = max(1, h1); rho_hat
+    < 1 from ``alpha_min`` on; ``alpha_best`` minimises alpha^n times bound (20)); and at
+    ``alpha``: s, rho_hat (14), eps (13), the limsup bounds (15), (18), (20) in the
+    alpha-norm (``bound_*_alpha``) and in the sup-norm (``bound_*_sup``, times alpha^n)."""
+
+    h1: float
+    h2: float
+    b1: float
+    alpha_floor: float
+    alpha_min: float | None
+    alpha_best: float | None
+    alpha: float
+    s: float
+    rho_hat: float
+    eps: float
+    bound_du_alpha: float
+    bound_dx_alpha: float
+    bound_dy_alpha: float
+    bound_du_sup: float
+    bound_dx_sup: float
+    bound_dy_sup: float
+
+
+def disturbance_bounds(disturbance: Disturbance) -> tuple[float, float, float]:
+    """(b_w, b_v, b_x0): the radii of generated noise, or the largest norms of given
+    arrays (per time step, over all trials)."""
+    def given(a: np.ndarray | None, bound: float, axis: int) -> float:
+        return bound if a is None else float(np.linalg.norm(a, axis=axis).max())
+
+    w_axis = 0 if disturbance.w is None or disturbance.w.ndim == 2 else 1
+    v_axis = 0 if disturbance.v is None or disturbance.v.ndim == 2 else 1
+    x_axis = 0 if disturbance.x0_error is None or disturbance.x0_error.ndim == 1 else 1
+    return (given(disturbance.w, disturbance.b_w, w_axis), given(disturbance.v, disturbance.b_v, v_axis),
+            given(disturbance.x0_error, disturbance.b_x0, x_axis))
+
+
+def proof_constants(plant: Plant, law: LearningLaw, reference: Any, x0: Any,
+                    disturbance: Disturbance | None = None, region: tuple[Any, Any] | None = None,
+                    samples: int = 256, seed: int = 0) -> tuple[ProofConstants, Inversion, ConditionReport | RegionCondition]:
+    """The constants of the proof for a plant, law and reference, with the inversion
+    that gives u_d (hence b_ud) and the condition (4) evaluation that gives rho.
+
+    For the single-link and linear plants every constant is exact. For a plant whose B
+    depends on x (the two-link arm), c_f, b_B, c_B and rho are estimated over ``region``
+    = (lower, upper) corners of a box of states (default: the box around x_d, widened
+    by 10% of its size plus 0.1 in every coordinate), and ``exact`` is False.
+    """
+    ref, x0 = _checked(plant, reference, x0)
+    n = ref.shape[1] - 1
+    gain = law.checked_gain(n)
+    inv = invert_reference(plant, ref, x0)
+    native = plant._native()
+    state_dependent = native.input_matrix_depends_on_state
+    if state_dependent and region is None:
+        lo, hi = inv.x.min(axis=1), inv.x.max(axis=1)
+        pad = 0.1 * (hi - lo) + 0.1
+        region = (lo - pad, hi + pad)
+    lo = hi = None
+    if region is not None:
+        p = plant.dims[0]
+        lo = _validate.array("region lower corner", region[0], (p,), "(p,)")
+        hi = _validate.array("region upper corner", region[1], (p,), "(p,)")
+    pc = _core.plant_constants(native, gain, n, lo, hi, samples, seed)
+    along = condition_rho(plant, law, inv.x)
+    cond: ConditionReport | RegionCondition = along
+    rho = along.rho
+    if state_dependent and lo is not None:
+        over = condition_over_region(plant, law, n, lo, hi, samples, seed)
+        if over.rho > rho:
+            cond, rho = over, over.rho
+    b_w, b_v, b_x0 = disturbance_bounds(disturbance or Disturbance())
+    b_ud = float(np.linalg.norm(inv.u, axis=0).max())
+    constants = ProofConstants(
+        rho=rho, b_L=pc["b_L"], b_A=pc["b_A"], b_B=pc["b_B"], c_f=pc["c_f"], c_B=pc["c_B"], b_ud=b_ud,
+        b_w=b_w, b_v=b_v, b_x0=b_x0, n=n, exact=bool(pc["exact"] and along.exact),
+    )
+    if rho >= 1.0:
+        warnings.warn(f"condition (4) fails: rho = {rho:.6g} >= 1", ConditionWarning, stacklevel=2)
+    if not (along.min_singular_value > 0.0):
+        warnings.warn("assumption A3 fails: A(k+1) B(x, k) has no full rank", ConditionWarning, stacklevel=2)
+    return constants, inv, cond
+
+
+# --------------------------------------------------------------------------- measured
+
+
+def measured_alpha_norms(result: Any, inversion: Inversion, alpha: float) -> dict[str, np.ndarray]:
+    """Per trial, the alpha-norms of u_d - u_i (k = 0..n-1), x_d - x_i and y_d - y_i
+    (k = 0..n): the quantities bounded by (15), (18) and (20) (keys ``du_alpha``,
+    ``dx_alpha``, ``dy_alpha``), and the same in the sup-norm (``du_sup``, ...).
+    Needs the history."""
+    if result.u is None:
+        raise ParameterError("keep_history: the measured alpha-norms need the run's history (keep_history=True)")
+    alpha = _validate.real("alpha", alpha, minimum=1.0)
+    out = {}
+    for name, a in (("alpha", alpha), ("sup", 1.0)):
+        out["du_" + name] = np.array([alpha_norm(inversion.u - u, a) for u in result.u])
+        out["dx_" + name] = np.array([alpha_norm(inversion.x - x, a) for x in result.x])
+        out["dy_" + name] = np.array([alpha_norm(e, a) for e in result.e])
+    return out
+
+
+# --------------------------------------------------------------------------- lifted view
+
+
+@dataclass(frozen=True, eq=False)
+class LiftedReport:
+    """Law (3) linearised along a trajectory, du_{i+1} = M du_i with M = I - L P.
+
+    ``spectral_radius``: of M, i.e. the largest spectral radius of I - L(k) A(k+1) B
+    (the asymptotic rate; the paper's condition (4) bounds the norm of these blocks).
+    ``sigma_max``: ||M||_2; below 1 the input error falls monotonically trial by trial.
+    ``power_norms``: ||M^j||_2 for j = 0..max_power; ``peak_norm`` and ``peak_power``
+    their maximum: the worst growth of the input error (the learning transient).
+    ``predicted_input_error``: ||M^j du_0|| for a given initial input error du_0.
+    Norms are Lanczos estimates (from below; exact once ``iterations`` >= n r)."""
+
+    sigma_max: float
+    spectral_radius: float
+    power_norms: np.ndarray = field(repr=False)
+    peak_norm: float
+    peak_power: int
+    predicted_input_error: np.ndarray | None = field(default=None, repr=False)
+
+    @property
+    def monotonic(self) -> bool:
+        return self.sigma_max < 1.0
+
+
+def lifted_analysis(plant: Plant, law: LearningLaw, states: Any, inputs: Any, max_power: int = 30,
+                    iterations: int = 30, initial_input_error: Any = None, seed: int = 0) -> LiftedReport:
+    """The lifted view of law (3) along states (p, n+1) and inputs (r, n), without forming
+    P: products with P and P^T are forward and adjoint sweeps of the linearised plant, so
+    memory and time per product grow linearly with the horizon."""
+    p, r, m = plant.dims
+    u = _validate.array("inputs", inputs, (r, None), "(r, n)")
+    n = u.shape[1]
+    x = _validate.array("states", states, (p, n + 1), "(p, n+1)")
+    du0 = None
+    if initial_input_error is not None:
+        du0 = np.ascontiguousarray(_validate.array("initial_input_error", initial_input_error, (r, n), "(r, n)").T)
+    out = _core.lifted_analysis(
+        plant._native(), np.ascontiguousarray(x.T), np.ascontiguousarray(u.T), law.checked_gain(n),
+        _validate.integer("max_power", max_power, minimum=1), _validate.integer("iterations", iterations, minimum=1),
+        _validate.integer("seed", seed), du0,
+    )
+    return LiftedReport(**out)
+
+
+# --------------------------------------------------------------------------- everything
+
+
+@dataclass(frozen=True, eq=False)
+class TheoryReport:
+    """What :func:`analyze` finds before anything runs."""
+
+    constants: ProofConstants
+    condition: Any
+    inversion: Inversion
+    rest_point: Inversion | None
+    bounds: Bounds | None
+    lifted: LiftedReport | None
+
+    def lines(self, measured: dict[str, np.ndarray] | None = None) -> list[str]:
+        """A human-readable summary; with ``measured`` (from :func:`measured_alpha_norms`)
+        the bounds stand next to the measured values of the last trial."""
+        c = self.constants
+        kind = "exact" if c.exact else "ESTIMATES over a region of states"
+        out = [
+            f"constants of the proof ({kind}): b_L = {c.b_L:.6g}, b_A = {c.b_A:.6g}, b_B = {c.b_B:.6g}, "
+            f"c_f = {c.c_f:.6g}, c_B = {c.c_B:.6g}, b_ud = {c.b_ud:.6g}",
+            f"  disturbance bounds: b_w = {c.b_w:.6g}, b_v = {c.b_v:.6g}, b_x0 = {c.b_x0:.6g}; horizon n = {c.n}",
+            f"reference (A1): inversion residual {self.inversion.max_residual:.3g}"
+            + (" (reachable)" if self.inversion.reachable() else f" at k = {self.inversion.worst_step}: NOT reachable"),
+        ]
+        if self.rest_point is not None and not self.inversion.reachable():
+            out.append(f"  law (3) comes to rest with error floor max_k ||e(k)|| = {self.rest_point.max_residual:.3g}")
+        b = self.bounds
+        if b is None:
+            out.append("bounds: none (rho >= 1: the theorem does not apply)")
+        else:
+            why = ("no disturbance, so every bound is 0; this alpha gives rho_hat = (1 + rho)/2" if b.eps == 0
+                   else "minimises alpha^n x bound (20)")
+            out += [
+                f"h1 = {b.h1:.6g}, h2 = {b.h2:.6g}, b1 = {b.b1:.6g}; rho_hat < 1 for alpha > {b.alpha_min:.6g}",
+                f"alpha = {b.alpha:.6g} ({why}): s = {b.s:.6g}, rho_hat (14) = {b.rho_hat:.6g}, eps (13) = {b.eps:.6g}",
+                f"{'limsup bound':<18}{'alpha-norm':>13}{'sup-norm (x alpha^n)':>22}"
+                + (f"{'measured, last trial':>22}{'measured sup':>14}" if measured else ""),
+            ]
+            scale = b.alpha ** c.n
+            for name, eq, bound in (("du", 15, b.bound_du_alpha), ("dx", 18, b.bound_dx_alpha), ("dy", 20, b.bound_dy_alpha)):
+                row = f"{'||' + name + '|| (' + str(eq) + ')':<18}{bound:>13.4g}{bound * scale:>22.4g}"
+                if measured:
+                    last = measured[name + "_alpha"][-1]
+                    row += f"{last:>22.4g}{measured[name + '_sup'][-1]:>14.4g}"
+                out.append(row)
+            if b.eps > 0 and c.n * math.log10(b.alpha) > 3:
+                out.append(f"  (the sup-norm bounds carry alpha^n = {scale:.3g}: they certify convergence but are very loose)")
+        if self.lifted is not None:
+            lf = self.lifted
+            out.append(
+                f"lifted view along x_d: spectral radius {lf.spectral_radius:.4g}, ||I - L P|| = {lf.sigma_max:.4g} "
+                f"({'monotonic' if lf.monotonic else 'not monotonic'}), peak ||(I - L P)^j|| = {lf.peak_norm:.4g} at j = {lf.peak_power}"
+            )
+        return out
+
+
+def analyze(plant: Plant, law: LearningLaw, reference: Any, x0: Any, disturbance: Disturbance | None = None,
+            region: tuple[Any, Any] | None = None, alpha: float | None = None, lifted_power: int = 30) -> TheoryReport:
+    """Condition (4), the constants, the bounds at ``alpha`` (default: the best alpha),
+    reachability of the reference and the lifted view, all before running anything."""
+    constants, inv, cond = proof_constants(plant, law, reference, x0, disturbance, region)
+    rest = None
+    try:
+        rest = law_rest_point(plant, law, reference, x0)
+    except ParameterError:
+        pass
+    bounds = None
+    if constants.rho < 1.0:
+        bounds = constants.bounds(alpha)
+    else:
+        warnings.warn("the theorem gives no bound: rho >= 1", ConditionWarning, stacklevel=2)
+    lifted = None
+    if lifted_power > 0:
+        lifted = lifted_analysis(plant, law, inv.x, inv.u, max_power=lifted_power)
+    return TheoryReport(constants=constants, condition=cond, inversion=inv, rest_point=rest, bounds=bounds, lifted=lifted)

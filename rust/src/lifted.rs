@@ -1,0 +1,268 @@
+//! Beyond the paper: the lifted (trial-domain) view of law (3) along a trajectory.
+//!
+//! Linearised about (x_bar, u_bar), a trial maps input deviations to output deviations,
+//! `dx(k+1) = F_k dx(k) + G_k du(k)`, `dy(k) = H_k dx(k)`, with F_k = d step / d x,
+//! G_k = B(x_bar(k), k), H_k = A(k). Stacking du(0..n-1) and dy(1..n) gives the lifted
+//! map P (block lower triangular), and law (3) becomes `du_{i+1} = (I - L P) du_i` with
+//! L = blockdiag(L(0), ..., L(n-1)).
+//!
+//! * The spectral radius of M = I - L P is the largest spectral radius of its diagonal
+//!   blocks I - L(k) A(k+1) B(x_bar(k), k): the paper's asymptotic condition (4) is about
+//!   these blocks.
+//! * sigma_max(M) < 1 means monotonic convergence of ||du|| (2-norm over the trial).
+//! * The learning transient is ||M^j|| over j; its peak can be huge even when (4) holds.
+//!
+//! P is never formed: products with P and P^T are forward and adjoint sweeps, so memory
+//! and time per product are linear in the horizon n.
+
+use nalgebra::{DMatrix, DVector, DVectorView};
+
+use crate::error::{check_finite, check_len, IlcError};
+use crate::law::LearningGain;
+use crate::plant::Plant;
+
+/// The linearisation of a plant along a trajectory, with the gain of law (3).
+#[derive(Debug, Clone)]
+pub struct LiftedSystem {
+    n: usize,
+    p: usize,
+    r: usize,
+    m: usize,
+    f: Vec<DMatrix<f64>>, // F_k, k = 0..n-1
+    g: Vec<DMatrix<f64>>, // G_k, k = 0..n-1
+    h: Vec<DMatrix<f64>>, // H_k, k = 1..n (stored at k-1)
+    gain: LearningGain,
+}
+
+/// What [`LiftedSystem::analyze`] finds.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LiftedReport {
+    /// sigma_max(I - L P), by Lanczos (a lower estimate that converges to it).
+    pub sigma_max: f64,
+    /// max_k spectral radius of I - L(k) A(k+1) B(x_bar(k), k) = spectral radius of M.
+    pub spectral_radius: f64,
+    /// ||M^j||_2 for j = 0..=max_power (Lanczos estimates; 1 at j = 0).
+    pub power_norms: Vec<f64>,
+    /// max_j ||M^j||_2 and the j where it is reached.
+    pub peak_norm: f64,
+    pub peak_power: usize,
+}
+
+impl LiftedSystem {
+    /// Linearises `plant` along states `x_bar` ((n+1) x p) and inputs `u_bar` (n x r).
+    pub fn new<P: Plant + ?Sized>(plant: &P, x_bar: &[f64], u_bar: &[f64], gain: &LearningGain) -> Result<Self, IlcError> {
+        let (p, r, m) = (plant.state_dim(), plant.input_dim(), plant.output_dim());
+        if r == 0 || u_bar.len() % r != 0 || u_bar.is_empty() {
+            return Err(IlcError::DimensionMismatch {
+                what: "inputs",
+                expected: format!("n x r values with r = {r} and n >= 1"),
+                got: format!("{} values", u_bar.len()),
+            });
+        }
+        let n = u_bar.len() / r;
+        crate::rollout::check_horizon(plant, n)?;
+        check_len("states", x_bar.len(), (n + 1) * p)?;
+        check_finite("states", x_bar)?;
+        check_finite("inputs", u_bar)?;
+        gain.validate(r, m, n)?;
+        let mut f = Vec::with_capacity(n);
+        let mut g = Vec::with_capacity(n);
+        let mut h = Vec::with_capacity(n);
+        for k in 0..n {
+            let xk = &x_bar[k * p..(k + 1) * p];
+            let mut fk = DMatrix::zeros(p, p);
+            plant.state_jacobian(k, xk, &u_bar[k * r..(k + 1) * r], &mut fk);
+            let mut gk = DMatrix::zeros(p, r);
+            plant.input_matrix(k, xk, &mut gk);
+            let mut hk = DMatrix::zeros(m, p);
+            plant.output_matrix(k + 1, &mut hk);
+            check_finite("plant jacobian", fk.as_slice())?;
+            f.push(fk);
+            g.push(gk);
+            h.push(hk);
+        }
+        Ok(LiftedSystem { n, p, r, m, f, g, h, gain: gain.clone() })
+    }
+
+    /// n r, the dimension of the lifted input.
+    pub fn dim(&self) -> usize {
+        self.n * self.r
+    }
+
+    /// `out = P v`: v is du(0..n-1) (n x r), out is dy(1..n) (n x m).
+    pub fn apply_p(&self, v: &[f64], out: &mut [f64]) {
+        let (p, r, m) = (self.p, self.r, self.m);
+        let mut dx = DVector::<f64>::zeros(p);
+        for k in 0..self.n {
+            dx = &self.f[k] * &dx + &self.g[k] * DVectorView::from_slice(&v[k * r..(k + 1) * r], r);
+            let dy = &self.h[k] * &dx;
+            out[k * m..(k + 1) * m].copy_from_slice(dy.as_slice());
+        }
+    }
+
+    /// `out = P^T w` by the adjoint sweep: w is (n x m), out is (n x r).
+    pub fn apply_pt(&self, w: &[f64], out: &mut [f64]) {
+        let (p, r, m) = (self.p, self.r, self.m);
+        let mut lambda = DVector::<f64>::zeros(p);
+        for k in (0..self.n).rev() {
+            // lambda(k+1) = H_{k+1}^T w(k+1) + F_{k+1}^T lambda(k+2)
+            let wk = DVectorView::from_slice(&w[k * m..(k + 1) * m], m);
+            lambda = self.h[k].tr_mul(&wk) + lambda;
+            let uk = self.g[k].tr_mul(&lambda);
+            out[k * r..(k + 1) * r].copy_from_slice(uk.as_slice());
+            lambda = self.f[k].tr_mul(&lambda);
+        }
+    }
+
+    /// `out = (I - L P) v`.
+    pub fn apply_m(&self, v: &[f64], out: &mut [f64], scratch: &mut [f64]) {
+        let (r, m) = (self.r, self.m);
+        self.apply_p(v, scratch);
+        for k in 0..self.n {
+            let lz = self.gain.at(k) * DVectorView::from_slice(&scratch[k * m..(k + 1) * m], m);
+            for j in 0..r {
+                out[k * r + j] = v[k * r + j] - lz[j];
+            }
+        }
+    }
+
+    /// `out = (I - L P)^T v = v - P^T L^T v`.
+    pub fn apply_mt(&self, v: &[f64], out: &mut [f64], scratch: &mut [f64]) {
+        let (r, m) = (self.r, self.m);
+        for k in 0..self.n {
+            let ltv = self.gain.at(k).tr_mul(&DVectorView::from_slice(&v[k * r..(k + 1) * r], r));
+            scratch[k * m..(k + 1) * m].copy_from_slice(ltv.as_slice());
+        }
+        self.apply_pt(scratch, out);
+        for (o, vi) in out.iter_mut().zip(v) {
+            *o = vi - *o;
+        }
+    }
+
+    /// `v <- M^j v`.
+    pub fn apply_m_power(&self, j: usize, v: &mut Vec<f64>) {
+        let mut tmp = vec![0.0; v.len()];
+        let mut scratch = vec![0.0; self.n * self.m];
+        for _ in 0..j {
+            self.apply_m(v, &mut tmp, &mut scratch);
+            std::mem::swap(v, &mut tmp);
+        }
+    }
+
+    /// max_k spectral radius of the diagonal blocks I - L(k) A(k+1) B.
+    pub fn spectral_radius(&self) -> f64 {
+        let identity = DMatrix::<f64>::identity(self.r, self.r);
+        (0..self.n)
+            .map(|k| {
+                let block = &identity - self.gain.at(k) * (&self.h[k] * &self.g[k]);
+                block.complex_eigenvalues().iter().map(|z| z.norm()).fold(0.0, f64::max)
+            })
+            .fold(0.0, f64::max)
+    }
+
+    /// sigma_max(M) and ||M^j|| for j = 1..=max_power: for each j, the largest Ritz
+    /// value of a Lanczos process with full reorthogonalisation on (M^j)^T M^j, with
+    /// `iterations` Krylov vectors (at most n r), started from a deterministic vector
+    /// derived from `seed`. Ritz values approach the top eigenvalue from below, so the
+    /// norms are lower estimates that converge fast (exact once the Krylov space is the
+    /// whole space). Memory: `iterations` vectors of length n r.
+    pub fn analyze(&self, max_power: usize, iterations: usize, seed: u64) -> Result<LiftedReport, IlcError> {
+        if max_power == 0 || iterations == 0 {
+            return Err(IlcError::InvalidParameter {
+                what: if max_power == 0 { "max_power" } else { "iterations" },
+                message: "must be >= 1".into(),
+            });
+        }
+        let d = self.dim();
+        let mut rng = crate::noise::SplitMix64::new(seed);
+        let start: Vec<f64> = (0..d).map(|_| rng.next_f64() - 0.5).collect();
+        let mut norms = vec![1.0];
+        for j in 1..=max_power {
+            norms.push(self.lanczos_norm(j, &start, iterations.min(d)));
+        }
+        let (peak_power, peak_norm) = norms
+            .iter()
+            .copied()
+            .enumerate()
+            .fold((0, 0.0), |best, (j, s)| if s > best.1 { (j, s) } else { best });
+        Ok(LiftedReport {
+            sigma_max: norms[1],
+            spectral_radius: self.spectral_radius(),
+            power_norms: norms,
+            peak_norm,
+            peak_power,
+        })
+    }
+
+    /// ||M^j||_2 by Lanczos on (M^j)^T M^j with `k` Krylov vectors.
+    fn lanczos_norm(&self, j: usize, start: &[f64], k: usize) -> f64 {
+        let d = start.len();
+        let mut tmp = vec![0.0; d];
+        let mut scratch = vec![0.0; self.n * self.m];
+        // w = (M^j)^T M^j q
+        let apply = |q: &[f64], w: &mut Vec<f64>, tmp: &mut Vec<f64>, scratch: &mut Vec<f64>| {
+            w.copy_from_slice(q);
+            for _ in 0..j {
+                self.apply_m(w, tmp, scratch);
+                std::mem::swap(w, tmp);
+            }
+            for _ in 0..j {
+                self.apply_mt(w, tmp, scratch);
+                std::mem::swap(w, tmp);
+            }
+        };
+        let mut basis: Vec<Vec<f64>> = Vec::with_capacity(k);
+        let mut q = start.to_vec();
+        if normalize(&mut q) == 0.0 {
+            return 0.0;
+        }
+        let (mut alphas, mut betas) = (Vec::with_capacity(k), Vec::with_capacity(k));
+        let mut w = vec![0.0; d];
+        for i in 0..k {
+            apply(&q, &mut w, &mut tmp, &mut scratch);
+            let a = dot(&q, &w);
+            alphas.push(a);
+            basis.push(q.clone());
+            // full reorthogonalisation (twice is enough) keeps the Ritz values honest
+            for _ in 0..2 {
+                for b in &basis {
+                    let c = dot(b, &w);
+                    for (wi, bi) in w.iter_mut().zip(b) {
+                        *wi -= c * bi;
+                    }
+                }
+            }
+            let beta = crate::norms::euclidean(&w);
+            if i + 1 == k || beta <= 1e-14 * a.abs().max(f64::MIN_POSITIVE) {
+                break;
+            }
+            betas.push(beta);
+            q.iter_mut().zip(&w).for_each(|(qi, wi)| *qi = wi / beta);
+        }
+        let t = alphas.len();
+        let mut tri = DMatrix::<f64>::zeros(t, t);
+        for i in 0..t {
+            tri[(i, i)] = alphas[i];
+            if i + 1 < t {
+                tri[(i, i + 1)] = betas[i];
+                tri[(i + 1, i)] = betas[i];
+            }
+        }
+        let top = tri.symmetric_eigenvalues().max();
+        top.max(0.0).sqrt()
+    }
+}
+
+fn dot(a: &[f64], b: &[f64]) -> f64 {
+    a.iter().zip(b).map(|(x, y)| x * y).sum()
+}
+
+fn normalize(v: &mut [f64]) -> f64 {
+    let n = crate::norms::euclidean(v);
+    if n > 0.0 {
+        for x in v.iter_mut() {
+            *x /= n;
+        }
+    }
+    n
+}

@@ -1,0 +1,176 @@
+//! Assumption A1: is the reference y_d produced by some input u_d from x_d(0)?
+//!
+//! [`invert_reference`] inverts the plant step by step where A(k+1) B(x, k) has full
+//! column rank: `u_d(k) = (A(k+1) B)^+ (y_d(k+1) - A(k+1) f(x_d(k), k))`, then
+//! `x_d(k+1) = f + B u_d(k)`. The residual y_d - A x_d is zero (to round-off) exactly
+//! when the reference is reachable.
+//!
+//! [`law_fixed_point`] is where law (3) can come to rest when it is not: the input with
+//! `L(k) e(k+1) = 0` for every k, `u(k) = (L A B)^-1 L (y_d(k+1) - A f)`. Its error is
+//! the floor that no number of trials removes (NOTES.md, "Reachability").
+
+use nalgebra::{DMatrix, DVector};
+
+use crate::error::{check_finite, check_len, IlcError};
+use crate::law::LearningGain;
+use crate::plant::Plant;
+
+/// A state and input trajectory computed from a reference.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Inversion {
+    /// n x r, time-major.
+    pub u: Vec<f64>,
+    /// (n+1) x p.
+    pub x: Vec<f64>,
+    /// y_d - A(k) x(k), (n+1) x m.
+    pub residual: Vec<f64>,
+    /// max over k of ||residual(k)||.
+    pub max_residual: f64,
+    /// The step where that maximum is reached.
+    pub worst_step: usize,
+}
+
+enum Solve<'a> {
+    LeastSquares,
+    Law(&'a LearningGain),
+}
+
+/// Relative singular-value tolerance below which A(k+1) B counts as rank deficient.
+const RANK_TOL: f64 = 1e-12;
+
+fn sweep<P: Plant + ?Sized>(plant: &P, reference: &[f64], x0: &[f64], how: Solve<'_>) -> Result<Inversion, IlcError> {
+    let (p, r, m) = (plant.state_dim(), plant.input_dim(), plant.output_dim());
+    if m == 0 || reference.len() % m != 0 || reference.len() < 2 * m {
+        return Err(IlcError::DimensionMismatch {
+            what: "reference",
+            expected: format!("(n+1) x m values with m = {m} and n >= 1"),
+            got: format!("{} values", reference.len()),
+        });
+    }
+    let n = reference.len() / m - 1;
+    crate::rollout::check_horizon(plant, n)?;
+    check_finite("reference", reference)?;
+    check_len("x0", x0.len(), p)?;
+    check_finite("x0", x0)?;
+    if let Solve::Law(gain) = &how {
+        gain.validate(r, m, n)?;
+    }
+    let mut x = vec![0.0; (n + 1) * p];
+    let mut u = vec![0.0; n * r];
+    x[..p].copy_from_slice(x0);
+    let zero_u = vec![0.0; r];
+    let mut f = vec![0.0; p];
+    let mut a = DMatrix::zeros(m, p);
+    let mut b = DMatrix::zeros(p, r);
+    for k in 0..n {
+        let xk = x[k * p..(k + 1) * p].to_vec();
+        plant.step(k, &xk, &zero_u, &mut f);
+        plant.output_matrix(k + 1, &mut a);
+        plant.input_matrix(k, &xk, &mut b);
+        let ab = &a * &b;
+        let target = DVector::from_column_slice(&reference[(k + 1) * m..(k + 2) * m]) - &a * DVector::from_column_slice(&f);
+        let uk: DVector<f64> = match &how {
+            Solve::LeastSquares => {
+                let svd = ab.clone().svd(true, true);
+                let (smax, smin) = (svd.singular_values.max(), if m >= r { svd.singular_values.min() } else { 0.0 });
+                if !(smin > RANK_TOL * smax) {
+                    return Err(IlcError::InvalidParameter {
+                        what: "plant",
+                        message: format!(
+                            "A(k+1) B(x, k) has no full column rank at k = {k} (singular values {:?}): assumption A3 fails",
+                            svd.singular_values.as_slice()
+                        ),
+                    });
+                }
+                svd.solve(&target, RANK_TOL * smax).map_err(|e| IlcError::InvalidParameter {
+                    what: "plant",
+                    message: format!("least-squares inversion failed at k = {k}: {e}"),
+                })?
+            }
+            Solve::Law(gain) => {
+                let l = gain.at(k);
+                (l * &ab).lu().solve(&(l * &target)).ok_or_else(|| IlcError::InvalidParameter {
+                    what: "learning_gain",
+                    message: format!("L(k) A(k+1) B(x, k) is singular at k = {k}: law (3) has no rest point there"),
+                })?
+            }
+        };
+        u[k * r..(k + 1) * r].copy_from_slice(uk.as_slice());
+        let xn = DVector::from_column_slice(&f) + &b * &uk;
+        if !xn.iter().all(|v| v.is_finite()) {
+            return Err(IlcError::Divergence { trial: 0, step: k + 1, what: "the inverted state", completed: 0 });
+        }
+        x[(k + 1) * p..(k + 2) * p].copy_from_slice(xn.as_slice());
+    }
+    let mut residual = vec![0.0; (n + 1) * m];
+    let mut y = vec![0.0; m];
+    let (mut max_residual, mut worst_step) = (0.0_f64, 0);
+    for k in 0..=n {
+        plant.output(k, &x[k * p..(k + 1) * p], &mut y);
+        for j in 0..m {
+            residual[k * m + j] = reference[k * m + j] - y[j];
+        }
+        let norm = crate::norms::euclidean(&residual[k * m..(k + 1) * m]);
+        if norm > max_residual {
+            max_residual = norm;
+            worst_step = k;
+        }
+    }
+    Ok(Inversion { u, x, residual, max_residual, worst_step })
+}
+
+/// u_d and x_d from y_d by least-squares inversion of the plant (see the module docs).
+/// Errors when A(k+1) B(x_d(k), k) has no full column rank (A3).
+pub fn invert_reference<P: Plant + ?Sized>(plant: &P, reference: &[f64], x0: &[f64]) -> Result<Inversion, IlcError> {
+    sweep(plant, reference, x0, Solve::LeastSquares)
+}
+
+/// The rest point of law (3) with gain `gain`: the input with L(k) e(k+1) = 0 for all k,
+/// its states, and its error (the residual), which is the error floor when the
+/// reference is not reachable. Errors when L(k) A(k+1) B is singular.
+pub fn law_fixed_point<P: Plant + ?Sized>(
+    plant: &P,
+    reference: &[f64],
+    x0: &[f64],
+    gain: &LearningGain,
+) -> Result<Inversion, IlcError> {
+    sweep(plant, reference, x0, Solve::Law(gain))
+}
+
+/// The gain L(k) = gamma (A(k+1) B(x(k), k))^+ along states x ((n or n+1) x p), for
+/// k = 0..n-1. Where B does not depend on x, I - L(k) A(k+1) B = (1 - gamma) I, so
+/// condition (4) holds with rho = |1 - gamma| for all x (when A(k+1) B has full column
+/// rank, A3). Where B depends on x, that rho holds along the given states only.
+pub fn inverse_gain<P: Plant + ?Sized>(plant: &P, states: &[f64], horizon: usize, gamma: f64) -> Result<LearningGain, IlcError> {
+    let (p, r, m) = (plant.state_dim(), plant.input_dim(), plant.output_dim());
+    crate::rollout::check_horizon(plant, horizon)?;
+    if states.len() != (horizon + 1) * p {
+        check_len("states", states.len(), horizon * p)?;
+    }
+    check_finite("states", states)?;
+    if !gamma.is_finite() {
+        return Err(IlcError::InvalidParameter { what: "gamma", message: format!("must be finite, got {gamma}") });
+    }
+    let mut a = DMatrix::zeros(m, p);
+    let mut b = DMatrix::zeros(p, r);
+    let mut gains = Vec::with_capacity(horizon);
+    for k in 0..horizon {
+        plant.output_matrix(k + 1, &mut a);
+        plant.input_matrix(k, &states[k * p..(k + 1) * p], &mut b);
+        let ab = &a * &b;
+        let sv = ab.singular_values();
+        let (smax, smin) = (sv.max(), if m >= r { sv.min() } else { 0.0 });
+        if !(smin > RANK_TOL * smax) {
+            return Err(IlcError::InvalidParameter {
+                what: "plant",
+                message: format!("A(k+1) B(x, k) has no full column rank at k = {k}: assumption A3 fails"),
+            });
+        }
+        let pinv = ab.pseudo_inverse(RANK_TOL * smax).map_err(|e| IlcError::InvalidParameter {
+            what: "plant",
+            message: format!("pseudo-inverse failed at k = {k}: {e}"),
+        })?;
+        gains.push(pinv * gamma);
+    }
+    Ok(LearningGain::TimeVarying(gains))
+}
