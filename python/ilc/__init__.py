@@ -10,6 +10,7 @@ Convention: signals are arrays with one row per signal and one column per time s
 from ._core import __version__
 from .condition import ConditionReport, condition_rho
 from . import theory
+from .batch import BatchResult, BatchRun
 from .config import ExperimentConfig, ReferenceConfig, RunConfig, TheoryConfig, config_from_dict, load_config
 from .disturbance import Disturbance
 from .errors import ArgumentTypeError, ConfigError, DimensionError, DivergenceError, IlcError, ParameterError
@@ -23,6 +24,8 @@ from .run import LearningResult, LearningRun
 __all__ = [
     "__version__",
     "ArgumentTypeError",
+    "BatchResult",
+    "BatchRun",
     "ConditionReport",
     "ConfigError",
     "DimensionError",

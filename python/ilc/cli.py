@@ -1,6 +1,6 @@
 """The ``ilc`` command.
 
-    ilc reproduce [--trials N] [--no-disturbance] [--seed S] [--json PATH] [--plot PATH | --no-plot] [--quiet]
+    ilc reproduce [--trials N] [--no-disturbance] [--seed S] [--batch B] [--json PATH] [--plot PATH | --no-plot] [--quiet]
     ilc run CONFIG.toml [--json PATH] [--plot PATH | --no-plot] [--quiet]
     ilc analyze CONFIG.toml [--json PATH]
 
@@ -24,6 +24,7 @@ from .condition import condition_rho
 from .config import ExperimentConfig, load_config
 from .errors import ConfigError, IlcError
 from .experiment import paper_experiment
+from .batch import BatchRun
 from .plants import SingleLink
 from .theory import ConditionWarning, RegionCondition, analyze, measured_alpha_norms
 
@@ -67,6 +68,8 @@ def _parser() -> argparse.ArgumentParser:
     rep.add_argument("--trials", type=_positive_int, default=50, help="number of trials (default 50)")
     rep.add_argument("--no-disturbance", action="store_true", help="set all disturbance bounds to 0")
     rep.add_argument("--seed", type=_seed, default=0, help="seed of the disturbance draws (default 0)")
+    rep.add_argument("--batch", type=_positive_int, default=None, metavar="B",
+                     help="run B independent realizations in parallel, each its own disturbance draw")
     _outputs(rep, "ilc-reproduce.png")
     run = sub.add_parser("run", help="run an experiment configured in a TOML file")
     run.add_argument("config", help="the TOML configuration file")
@@ -218,6 +221,65 @@ def _experiment(config: ExperimentConfig, args: argparse.Namespace, out=sys.stdo
     return report
 
 
+def _batch_experiment(config: ExperimentConfig, args: argparse.Namespace, batch: int, out=sys.stdout) -> dict[str, Any]:
+    """`ilc reproduce --batch B`: B realizations; the table and the JSON hold, for each
+    trial, the largest max_k |e(k)| over the batch."""
+    single = config.learning_run()
+    plant, law = config.plant, config.law
+    run = BatchRun(plant, law, single.reference, single.x0, realizations=batch, trials=single.trials,
+                   u0=single.u0, disturbance=config.disturbance, per_realization=False)
+    _print_header(config, out)
+    cond = condition_rho(plant, law, plant.n * single.reference) if isinstance(plant, SingleLink) else None
+    if cond is not None:
+        _print_condition(config, cond, "the reference states x_d", out)
+    result = run.run()
+    say = (lambda *a: None) if args.quiet else (lambda *a: print(*a, file=out))
+    angle = isinstance(plant, SingleLink)
+    scale = 180.0 / math.pi if angle else 1.0
+    m = result.batch_max_abs_error.shape[1]
+    names = ("angle (deg)", "rate (deg/s)") if angle else tuple(plant.output_label(j) for j in range(m))
+    say(f"{'trial':>6}  " + "  ".join(f"max over batch |e| {name}".rjust(30) for name in names))
+    for i in range(result.trials):
+        say(f"{i + 1:6d}  " + "  ".join(f"{v * scale:30.6e}" for v in result.batch_max_abs_error[i]))
+    last = result.batch_max_abs_error[-1] * scale
+    print(f"{batch} realizations ({'vectorised kernel' if result.vectorized else 'generic kernel'}); largest max |e| per output"
+          f" in trial {result.trials}: {np.array2string(last, precision=4)}{' (deg, deg/s)' if angle else ''}", file=out)
+    if not args.no_plot:
+        try:
+            import matplotlib.pyplot as plt
+
+            fig, ax = plt.subplots(figsize=(7, 4), layout="constrained")
+            for j in range(m):
+                ax.semilogy(np.arange(1, result.trials + 1), np.maximum(result.batch_max_abs_error[:, j], 1e-300),
+                            marker=".", label=plant.output_label(j))
+            ax.set_xlabel("trial")
+            ax.set_ylabel("max over the batch of max_k |e_i(k)|")
+            ax.set_title(f"{batch} realizations (cf. Fig. 2)")
+            ax.grid(True, which="both", alpha=0.3)
+            ax.legend()
+            fig.savefig(args.plot, dpi=110)
+            plt.close(fig)
+            print(f"figure: {args.plot}", file=out)
+        except ImportError as exc:
+            print(f"ilc: no figure ({exc})", file=sys.stderr)
+    dist = config.disturbance
+    return {
+        "plant": _plant_dict(plant),
+        "learning_gain": law.learning_gain.tolist(),
+        "x0": single.x0.tolist(),
+        "reference": single.reference.tolist(),
+        "u0": single.u0.tolist(),
+        "disturbance": {"b_w": dist.b_w, "b_v": dist.b_v, "b_x0": dist.b_x0, "seed": dist.seed},
+        "rho": None if cond is None else cond.rho,
+        "batch": batch,
+        "trials": result.trials,
+        "horizon": single.horizon,
+        "units": "SI: radians, rad/s; x0 in the plant's state units (motor side for single_link)",
+        "max_abs_error": result.batch_max_abs_error.tolist(),
+        "max_abs_error_is": "for each trial, the largest over the batch of max_k |e(k)| per output",
+    }
+
+
 def _analysis(config: ExperimentConfig, out=sys.stdout) -> dict[str, Any]:
     """`ilc analyze`: the theory of a configured experiment, without running it."""
     _print_header(config, out)
@@ -238,7 +300,12 @@ def main(argv: Sequence[str] | None = None) -> int:
             config = paper_experiment(trials=args.trials, disturbance=not args.no_disturbance, seed=args.seed)
         else:
             config = load_config(args.config)
-        report = _analysis(config) if args.command == "analyze" else _experiment(config, args)
+        if args.command == "analyze":
+            report = _analysis(config)
+        elif getattr(args, "batch", None):
+            report = _batch_experiment(config, args, args.batch)
+        else:
+            report = _experiment(config, args)
         if args.json:
             Path(args.json).write_text(json.dumps(report, indent=1), encoding="utf-8")
             if not args.quiet:

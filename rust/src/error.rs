@@ -24,6 +24,9 @@ pub enum IlcError {
         what: &'static str,
         completed: usize,
     },
+    /// The run was cancelled (Ctrl-C) before it finished.
+    #[error("interrupted after {completed} completed trials")]
+    Interrupted { completed: usize },
 }
 
 pub(crate) fn check_len(what: &'static str, got: usize, expected: usize) -> Result<(), IlcError> {

@@ -2,7 +2,7 @@
 //! with e_i = y_d - y_i. The one-step advance is what the theorem needs: u(k) first
 //! moves the output at k + 1.
 
-use nalgebra::{DMatrix, DVectorView, DVectorViewMut};
+use nalgebra::DMatrix;
 
 use crate::error::{check_finite, check_len, IlcError};
 
@@ -89,8 +89,14 @@ pub(crate) fn update_unchecked(gain: &LearningGain, u: &mut [f64], e: &[f64]) {
     let (r, m) = gain.at(0).shape();
     let n = u.len() / r;
     for k in 0..n {
-        let mut uk = DVectorViewMut::from_slice(&mut u[k * r..(k + 1) * r], r);
-        let ek = DVectorView::from_slice(&e[(k + 1) * m..(k + 2) * m], m);
-        uk.gemv(1.0, gain.at(k), &ek, 1.0);
+        // L(k) is column-major r x m; a plain loop beats a general gemv at these sizes.
+        let l = gain.at(k).as_slice();
+        let ek = &e[(k + 1) * m..(k + 2) * m];
+        let uk = &mut u[k * r..(k + 1) * r];
+        for (j, &ej) in ek.iter().enumerate() {
+            for (i, ui) in uk.iter_mut().enumerate() {
+                *ui += l[i + j * r] * ej;
+            }
+        }
     }
 }

@@ -1,9 +1,11 @@
 //! The learning run: T trials of rollout and law (3) in one call.
 
+use std::sync::atomic::{AtomicBool, Ordering};
+
 use crate::error::{check_finite, check_len, IlcError};
 use crate::law::{update_unchecked, LearningGain};
 use crate::noise::{Disturbance, Signal};
-use crate::norms::{alpha_norm_unchecked, euclidean};
+use crate::norms::euclidean;
 use crate::plant::Plant;
 use crate::rollout::{check_dims, check_horizon, rollout_unchecked};
 
@@ -77,6 +79,17 @@ pub fn learn<P: Plant + ?Sized>(
     setup: &LearningSetup,
     options: &RunOptions,
 ) -> Result<LearningResult, IlcError> {
+    learn_cancellable(plant, setup, options, &AtomicBool::new(false))
+}
+
+/// [`learn`] that stops with [`IlcError::Interrupted`] before the next trial once
+/// `cancel` is set (from another thread, e.g. on Ctrl-C).
+pub fn learn_cancellable<P: Plant + ?Sized>(
+    plant: &P,
+    setup: &LearningSetup,
+    options: &RunOptions,
+    cancel: &AtomicBool,
+) -> Result<LearningResult, IlcError> {
     check_dims(plant)?;
     let (p, r, m) = (plant.state_dim(), plant.input_dim(), plant.output_dim());
     if setup.reference.len() % m != 0 || setup.reference.len() < 2 * m {
@@ -121,6 +134,7 @@ pub fn learn<P: Plant + ?Sized>(
     let mut x0 = vec![0.0; p];
     let mut x0_err = vec![0.0; p];
 
+    let alpha_weights = crate::norms::alpha_weights(options.alpha, n);
     let mut max_abs_error = vec![0.0_f64; t * m];
     let mut sup_norm_error = vec![0.0; t];
     let mut alpha_norm_error = vec![0.0; t];
@@ -132,6 +146,9 @@ pub fn learn<P: Plant + ?Sized>(
     });
 
     for i in 0..t {
+        if cancel.load(Ordering::Relaxed) {
+            return Err(IlcError::Interrupted { completed: i });
+        }
         x0.copy_from_slice(&setup.x0);
         if let Some(err) = d.x0.fill(d.seed, i, Signal::InitialState, p, &mut x0_err) {
             for (a, b) in x0.iter_mut().zip(err) {
@@ -143,7 +160,7 @@ pub fn learn<P: Plant + ?Sized>(
         rollout_unchecked(plant, &x0, &u, w, v, &mut x, &mut y);
 
         let maxes = &mut max_abs_error[i * m..(i + 1) * m];
-        let mut sup: f64 = 0.0;
+        let (mut sup, mut alpha_sup) = (0.0_f64, 0.0_f64);
         for k in 0..=n {
             let ek = &mut e[k * m..(k + 1) * m];
             for j in 0..m {
@@ -158,10 +175,12 @@ pub fn learn<P: Plant + ?Sized>(
                 }
                 maxes[j] = maxes[j].max(ek[j].abs());
             }
-            sup = sup.max(euclidean(ek));
+            let norm = euclidean(ek);
+            sup = sup.max(norm);
+            alpha_sup = alpha_sup.max(norm * alpha_weights[k]);
         }
         sup_norm_error[i] = sup;
-        alpha_norm_error[i] = alpha_norm_unchecked(&e, m, options.alpha);
+        alpha_norm_error[i] = alpha_sup;
         if let Some(h) = history.as_mut() {
             h.u.extend_from_slice(&u);
             h.x.extend_from_slice(&x);

@@ -38,6 +38,7 @@
 
 pub use nalgebra;
 
+mod batch;
 mod condition;
 mod constants;
 mod error;
@@ -53,6 +54,7 @@ mod reference;
 mod rollout;
 mod theory;
 
+pub use batch::{learn_batch, sin_lanes, BatchOptions, BatchResult, BatchSetup, LANES};
 pub use condition::{condition_rho, ConditionReport};
 pub use constants::{
     condition_over_region, estimate_constants, gain_bound, plant_constants, ExactConstants, PlantConstants, RegionCondition,
@@ -60,7 +62,7 @@ pub use constants::{
 };
 pub use error::IlcError;
 pub use law::{update, LearningGain};
-pub use learning::{learn, History, LearningResult, LearningSetup, RunOptions};
+pub use learning::{learn, learn_cancellable, History, LearningResult, LearningSetup, RunOptions};
 pub use noise::{Disturbance, Noise, Signal, SplitMix64};
 pub use norms::{alpha_norm, euclidean, sup_norm};
 pub use lifted::{LiftedReport, LiftedSystem};

@@ -36,6 +36,13 @@ impl SplitMix64 {
         SplitMix64::new(s)
     }
 
+    /// The seed of realization `index` of a batch whose seed is `seed`: realization 0 is
+    /// `seed` itself (a single run), the others are decorrelated from it and each other.
+    pub fn realization_seed(seed: u64, index: u64) -> u64 {
+        // mix64(0) = 0, so index 0 keeps the seed.
+        seed ^ mix64(index.wrapping_mul(0xD1B5_4A32_D192_ED03))
+    }
+
     /// The next 64 random bits.
     #[inline]
     pub fn next_u64(&mut self) -> u64 {

@@ -35,11 +35,16 @@ pub fn alpha_norm(z: &[f64], dim: usize, alpha: f64) -> Result<f64, IlcError> {
     Ok(alpha_norm_unchecked(z, dim, alpha))
 }
 
+/// alpha^-k for k = 0..=n. powi keeps each accurate to an ulp for large k (a running
+/// product drifts).
+pub(crate) fn alpha_weights(alpha: f64, n: usize) -> Vec<f64> {
+    (0..=n).map(|k| alpha.powi(-(k.min(i32::MAX as usize) as i32))).collect()
+}
+
 #[inline]
 pub(crate) fn alpha_norm_unchecked(z: &[f64], dim: usize, alpha: f64) -> f64 {
     let mut sup: f64 = 0.0;
     for (k, zk) in z.chunks_exact(dim).enumerate() {
-        // powi keeps alpha^-k accurate to an ulp for large k (a running product drifts).
         let scaled = euclidean(zk) * alpha.powi(-(k.min(i32::MAX as usize) as i32));
         // NaN propagates instead of being skipped by f64::max.
         if scaled.is_nan() || scaled > sup {

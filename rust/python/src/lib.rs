@@ -11,11 +11,16 @@ use ilc_core::plants::{
     BuiltinPlant, LinearTimeVarying, MatrixSequence, SingleLink, SingleLinkParams, TwoLinkArm,
     TwoLinkArmParams,
 };
-use ilc_core::{Disturbance, IlcError, LearningGain, LearningSetup, Noise, Plant, ProofConstants, RunOptions, StateBox};
+use ilc_core::{
+    BatchOptions, BatchSetup, Disturbance, IlcError, LearningGain, LearningSetup, Noise, Plant, ProofConstants, RunOptions,
+    StateBox,
+};
 use numpy::{IntoPyArray, PyArrayDyn, PyArrayMethods, PyReadonlyArrayDyn, PyUntypedArrayMethods};
 use pyo3::exceptions::PyTypeError;
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyFloat, PyInt};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
 
 /// Maps a core error to the exception class of `ilc.errors` with the same meaning.
 fn to_py_err(py: Python<'_>, err: IlcError) -> PyErr {
@@ -30,6 +35,7 @@ fn to_py_err(py: Python<'_>, err: IlcError) -> PyErr {
                 completed.into_pyobject(py).map(|v| v.into_any().unbind()).unwrap_or_else(|_| py.None()),
             ],
         ),
+        IlcError::Interrupted { .. } => ("IlcError", vec![]),
         _ => ("ParameterError", vec![]),
     };
     let build = || -> PyResult<PyErr> {
@@ -44,6 +50,37 @@ fn to_py_err(py: Python<'_>, err: IlcError) -> PyErr {
 
 fn core<T>(py: Python<'_>, r: Result<T, IlcError>) -> PyResult<T> {
     r.map_err(|e| to_py_err(py, e))
+}
+
+/// Runs `work` on a worker thread with the GIL released, checking for Ctrl-C every
+/// 20 ms: on a signal, the work is cancelled (it stops at its next trial) and the
+/// signal's exception (KeyboardInterrupt) is raised.
+fn interruptible<T: Send>(py: Python<'_>, work: impl FnOnce(&AtomicBool) -> Result<T, IlcError> + Send) -> PyResult<T> {
+    let cancel = AtomicBool::new(false);
+    std::thread::scope(|scope| {
+        let handle = scope.spawn(|| work(&cancel));
+        loop {
+            let finished = py.detach(|| {
+                let deadline = Instant::now() + Duration::from_millis(20);
+                while !handle.is_finished() && Instant::now() < deadline {
+                    std::thread::sleep(Duration::from_micros(200));
+                }
+                handle.is_finished()
+            });
+            if finished {
+                break;
+            }
+            if let Err(signal) = py.check_signals() {
+                cancel.store(true, Ordering::Relaxed);
+                let _ = handle.join();
+                return Err(signal);
+            }
+        }
+        match handle.join() {
+            Ok(result) => core(py, result),
+            Err(_) => Err(pyo3::exceptions::PyRuntimeError::new_err("the computation panicked (a bug in ilc)")),
+        }
+    })
 }
 
 fn to_vec(a: &PyReadonlyArrayDyn<'_, f64>) -> Vec<f64> {
@@ -238,8 +275,7 @@ fn learn<'py>(
         disturbance: Disturbance { w: noise(w, 3)?, v: noise(v, 3)?, x0: noise(x0_error, 2)?, seed },
     };
     let options = RunOptions { trials, keep_history, alpha };
-    let result = py.detach(|| ilc_core::learn(&plant.plant, &setup, &options));
-    let result = core(py, result)?;
+    let result = interruptible(py, |cancel| ilc_core::learn_cancellable(&plant.plant, &setup, &options, cancel))?;
     let (t, n) = (result.trials, result.horizon);
     let out = PyDict::new(py);
     out.set_item("max_abs_error", array(py, result.max_abs_error, &[t, m])?)?;
@@ -564,6 +600,55 @@ fn inverse_gain<'py>(
     array(py, flat, &[horizon, r, m])
 }
 
+/// B realizations in parallel. Returns a dict: batch_max_abs_error (T, m),
+/// max_abs_error (B, T, m) or None, next_input (B, n, r), vectorized.
+#[pyfunction]
+#[pyo3(signature = (plants, realizations, first_realization, reference, x0, u0, learning_gain, trials, per_realization, b_w, b_v, b_x0, seed))]
+#[allow(clippy::too_many_arguments)]
+fn learn_batch<'py>(
+    py: Python<'py>,
+    plants: Vec<PyRef<'py, PyPlant>>,
+    realizations: usize,
+    first_realization: u64,
+    reference: PyReadonlyArrayDyn<'_, f64>,
+    x0: PyReadonlyArrayDyn<'_, f64>,
+    u0: PyReadonlyArrayDyn<'_, f64>,
+    learning_gain: PyReadonlyArrayDyn<'_, f64>,
+    trials: usize,
+    per_realization: bool,
+    b_w: f64,
+    b_v: f64,
+    b_x0: f64,
+    seed: u64,
+) -> PyResult<Bound<'py, PyDict>> {
+    if plants.is_empty() {
+        return Err(to_py_err(py, IlcError::InvalidParameter { what: "plants", message: "at least one plant is needed".into() }));
+    }
+    let (_, r, m) = plants[0].dims();
+    let setup = BatchSetup {
+        plants: plants.iter().map(|p| p.plant.clone()).collect(),
+        realizations,
+        first_realization,
+        reference: to_vec(&reference),
+        x0: to_vec(&x0),
+        u0: to_vec(&u0),
+        gain: gain(&learning_gain)?,
+        disturbance: Disturbance::uniform(b_w, b_v, b_x0, seed),
+    };
+    let n = setup.u0.len() / r.max(1);
+    let options = BatchOptions { trials, per_realization };
+    let res = interruptible(py, |cancel| ilc_core::learn_batch(&setup, &options, cancel))?;
+    let out = PyDict::new(py);
+    out.set_item("batch_max_abs_error", array(py, res.batch_max_abs_error, &[trials, m])?)?;
+    match res.max_abs_error {
+        Some(per) => out.set_item("max_abs_error", array(py, per, &[realizations, trials, m])?)?,
+        None => out.set_item("max_abs_error", py.None())?,
+    }
+    out.set_item("next_input", array(py, res.next_input, &[realizations, n, r])?)?;
+    out.set_item("vectorized", res.vectorized)?;
+    Ok(out)
+}
+
 #[pymodule]
 fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
@@ -581,5 +666,6 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(lifted_analysis, m)?)?;
     m.add_function(wrap_pyfunction!(lifted_apply, m)?)?;
     m.add_function(wrap_pyfunction!(inverse_gain, m)?)?;
+    m.add_function(wrap_pyfunction!(learn_batch, m)?)?;
     Ok(())
 }

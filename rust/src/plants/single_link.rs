@@ -28,7 +28,9 @@ pub struct SingleLink {
     gravity: f64,
     length: f64,
     dt: f64,
-    // Derived once: the step uses only these.
+    // Derived once: the step uses only these. x * (1/n) instead of x / n: a division is
+    // the slowest operation of the step.
+    inv_n: f64,
     dt_over_j: f64,
     damping: f64,
     gravity_torque: f64,
@@ -100,6 +102,7 @@ impl SingleLink {
             gravity: p.gravity,
             length: p.length,
             dt: p.dt,
+            inv_n: 1.0 / p.n,
             dt_over_j: p.dt / j,
             damping: p.bm + p.bl / (p.n * p.n),
             gravity_torque: p.mass * p.gravity * p.length / p.n,
@@ -126,6 +129,12 @@ impl SingleLink {
         self.jm + self.jl / (self.n * self.n)
     }
 
+    /// The constants the step uses, (1/n, dt, dt/J, Bt, M g l / n), for kernels that
+    /// repeat its arithmetic.
+    pub(crate) fn step_constants(&self) -> (f64, f64, f64, f64, f64) {
+        (self.inv_n, self.dt, self.dt_over_j, self.damping, self.gravity_torque)
+    }
+
     /// The state x = n y that produces link output y (the inverse of eq. 26).
     pub fn state_from_output(&self, y: &[f64; 2]) -> [f64; 2] {
         [self.n * y[0], self.n * y[1]]
@@ -148,14 +157,14 @@ impl Plant for SingleLink {
         let (x1, x2) = (x[0], x[1]);
         x_next[0] = x1 + self.dt * x2;
         x_next[1] = x2
-            + self.dt_over_j * (-self.damping * x2 - self.gravity_torque * (x1 / self.n).sin())
+            + self.dt_over_j * (-self.damping * x2 - self.gravity_torque * (x1 * self.inv_n).sin())
             + self.dt_over_j * u[0];
     }
 
     #[inline]
     fn output(&self, _k: usize, x: &[f64], y: &mut [f64]) {
-        y[0] = x[0] / self.n;
-        y[1] = x[1] / self.n;
+        y[0] = x[0] * self.inv_n;
+        y[1] = x[1] * self.inv_n;
     }
 
     fn input_matrix(&self, _k: usize, _x: &[f64], out: &mut DMatrix<f64>) {
@@ -176,7 +185,7 @@ impl Plant for SingleLink {
     fn state_jacobian(&self, _k: usize, x: &[f64], _u: &[f64], out: &mut DMatrix<f64>) {
         out[(0, 0)] = 1.0;
         out[(0, 1)] = self.dt;
-        out[(1, 0)] = -self.dt_over_j * self.gravity_torque / self.n * (x[0] / self.n).cos();
+        out[(1, 0)] = -self.dt_over_j * self.gravity_torque * self.inv_n * (x[0] * self.inv_n).cos();
         out[(1, 1)] = 1.0 - self.dt_over_j * self.damping;
     }
 }

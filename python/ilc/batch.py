@@ -1,0 +1,168 @@
+"""Batch learning: B independent realizations (each its own disturbance draw, plants
+that may differ) in one call into Rust, on all cores, with the GIL released and Ctrl-C
+honoured. For more than one machine, ``run(executor=...)`` sends chunks of
+realizations to any ``concurrent.futures.Executor`` (a process pool, Dask's
+``Client.get_executor()``, ...): realization b always draws the same disturbances,
+however the batch is split, so the numbers do not depend on the split.
+"""
+
+from __future__ import annotations
+
+from concurrent.futures import Executor
+from dataclasses import dataclass, field, replace
+from typing import Any, Sequence
+
+import numpy as np
+
+from . import _core, _validate
+from .disturbance import Disturbance
+from .law import LearningLaw
+from .plants import Plant
+
+
+@dataclass(frozen=True, eq=False)
+class BatchResult:
+    """``batch_max_abs_error`` (T, m): for each trial, the largest max_k |e(k)| per output
+    over the batch. ``max_abs_error`` (B, T, m): per realization, when kept.
+    ``next_input`` (B, r, n): each realization's u_T. ``vectorized``: whether the
+    single-link lane kernel ran."""
+
+    batch_max_abs_error: np.ndarray
+    max_abs_error: np.ndarray | None = field(repr=False)
+    next_input: np.ndarray = field(repr=False)
+    vectorized: bool
+    first_realization: int = 0
+
+    @property
+    def realizations(self) -> int:
+        return self.next_input.shape[0]
+
+    @property
+    def trials(self) -> int:
+        return self.batch_max_abs_error.shape[0]
+
+    def quantiles(self, q: Any) -> np.ndarray:
+        """Quantiles over the batch of max_k |e(k)|: shape (len(q), T, m). Needs the
+        per-realization metrics."""
+        if self.max_abs_error is None:
+            raise _validate.ParameterError("per_realization: the batch kept only its maximum; run it with per_realization=True")
+        return np.quantile(self.max_abs_error, np.atleast_1d(np.asarray(q, dtype=float)), axis=0)
+
+    @staticmethod
+    def concatenate(parts: Sequence["BatchResult"]) -> "BatchResult":
+        """The result of consecutive chunks of one batch, in order."""
+        parts = sorted(parts, key=lambda p: p.first_realization)
+        per = None if any(p.max_abs_error is None for p in parts) else np.concatenate([p.max_abs_error for p in parts])
+        return BatchResult(
+            batch_max_abs_error=np.max([p.batch_max_abs_error for p in parts], axis=0),
+            max_abs_error=per,
+            next_input=np.concatenate([p.next_input for p in parts]),
+            vectorized=all(p.vectorized for p in parts),
+            first_realization=parts[0].first_realization,
+        )
+
+
+@dataclass(frozen=True, eq=False)
+class BatchRun:
+    """``realizations`` independent learning runs of law (3) towards one ``reference``
+    (m, n+1) from ``x0`` (p,), in parallel.
+
+    ``plant`` is one plant for all realizations or a sequence of plants, one per
+    realization (parameters may differ; dimensions must agree). Each realization draws
+    its own disturbances from ``disturbance``'s bounds and seed (given arrays are for
+    single runs). ``per_realization=False`` keeps only the batch maximum per trial, so
+    memory does not grow with B x T. ``first_realization`` numbers the realizations of
+    a chunk within a larger batch.
+    """
+
+    plant: Any
+    law: LearningLaw
+    reference: Any = field(repr=False)
+    x0: Any = field(repr=False)
+    realizations: int | None = None
+    trials: int = 50
+    u0: Any = field(default=None, repr=False)
+    disturbance: Disturbance = field(default_factory=Disturbance)
+    per_realization: bool = True
+    first_realization: int = 0
+
+    def __post_init__(self) -> None:
+        plants = list(self.plant) if isinstance(self.plant, (list, tuple)) else [self.plant]
+        if not plants or not all(isinstance(p, Plant) for p in plants):
+            raise _validate.ArgumentTypeError("plant: expected an ilc plant or a non-empty sequence of ilc plants")
+        object.__setattr__(self, "plant", plants[0] if len(plants) == 1 and not isinstance(self.plant, (list, tuple)) else tuple(plants))
+        b = self.realizations
+        if b is None:
+            b = len(plants)
+        b = _validate.integer("realizations", b, minimum=1)
+        if len(plants) not in (1, b):
+            raise _validate.DimensionError(f"plant: expected 1 plant or {b} (one per realization), got {len(plants)}")
+        object.__setattr__(self, "realizations", b)
+        if not isinstance(self.law, LearningLaw):
+            raise _validate.ArgumentTypeError(f"law: expected an ilc.LearningLaw, got {type(self.law).__name__}")
+        if not isinstance(self.disturbance, Disturbance):
+            raise _validate.ArgumentTypeError(f"disturbance: expected an ilc.Disturbance, got {type(self.disturbance).__name__}")
+        d = self.disturbance
+        for name in ("w", "v", "x0_error"):
+            if getattr(d, name) is not None:
+                raise _validate.ParameterError(f"disturbance.{name}: a batch draws its disturbances from bounds; given arrays are for single runs")
+        p, r, m = plants[0].dims
+        ref = _validate.array("reference", self.reference, (m, None), "(m, n+1)")
+        n = ref.shape[1] - 1
+        if n < 1:
+            raise _validate.DimensionError(f"reference: needs at least 2 time steps (n >= 1), got shape {ref.shape}")
+        object.__setattr__(self, "reference", ref)
+        object.__setattr__(self, "x0", _validate.array("x0", self.x0, (p,), "(p,)"))
+        u0 = np.zeros((r, n)) if self.u0 is None else _validate.array("u0", self.u0, (r, n), "(r, n)")
+        object.__setattr__(self, "u0", u0)
+        if self.law.shape != (r, m):
+            raise _validate.DimensionError(f"learning_gain: expected (r, m) = {(r, m)} for this plant, got {self.law.shape}")
+        self.law.checked_gain(n)
+        object.__setattr__(self, "trials", _validate.integer("trials", self.trials, minimum=1))
+        object.__setattr__(self, "first_realization", _validate.integer("first_realization", self.first_realization))
+        if not isinstance(self.per_realization, bool):
+            raise _validate.ArgumentTypeError("per_realization: expected a bool")
+
+    @property
+    def plants(self) -> tuple[Plant, ...]:
+        return self.plant if isinstance(self.plant, tuple) else (self.plant,)
+
+    def chunk(self, start: int, count: int) -> "BatchRun":
+        """Realizations start .. start+count-1 of this batch, as a batch of their own."""
+        plants = self.plants
+        part = plants if len(plants) == 1 else plants[start:start + count]
+        return replace(self, plant=part if len(part) > 1 else part[0], realizations=count,
+                       first_realization=self.first_realization + start)
+
+    def run(self, executor: Executor | None = None, chunk_size: int | None = None) -> BatchResult:
+        """Runs the batch here, on all cores; or, with ``executor``, as chunks of
+        ``chunk_size`` realizations (default: the batch split in 4 x the executor's
+        workers when it says, else in 8) submitted to it. The results are the same."""
+        if executor is None:
+            return self._run_here()
+        size = chunk_size or max(1, -(-self.realizations // 8))
+        size = _validate.integer("chunk_size", size, minimum=1)
+        futures = [executor.submit(_run_chunk, self.chunk(s, min(size, self.realizations - s)))
+                   for s in range(0, self.realizations, size)]
+        return BatchResult.concatenate([f.result() for f in futures])
+
+    def _run_here(self) -> BatchResult:
+        d = self.disturbance
+        out = _core.learn_batch(
+            [p._native() for p in self.plants], self.realizations, self.first_realization,
+            np.ascontiguousarray(self.reference.T), self.x0, np.ascontiguousarray(self.u0.T),
+            self.law.checked_gain(self.reference.shape[1] - 1), self.trials, self.per_realization,
+            d.b_w, d.b_v, d.b_x0, d.seed,
+        )
+        return BatchResult(
+            batch_max_abs_error=out["batch_max_abs_error"],
+            max_abs_error=out["max_abs_error"],
+            next_input=out["next_input"].transpose(0, 2, 1),
+            vectorized=out["vectorized"],
+            first_realization=self.first_realization,
+        )
+
+
+def _run_chunk(run: BatchRun) -> BatchResult:
+    """Module-level so that executors can pickle it."""
+    return run._run_here()

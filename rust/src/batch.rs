@@ -1,0 +1,689 @@
+//! Batch learning: B independent realizations (plants that may differ, each with its own
+//! disturbance draw) in one call, in parallel over all cores.
+//!
+//! Realization b uses the disturbance streams of seed
+//! [`SplitMix64::realization_seed`]`(seed, first_realization + b)`, so a batch can be
+//! split into chunks (threads, processes, machines) without changing any number, and
+//! realization 0 of a batch is the single run with the same seed.
+//!
+//! When every plant is a [`SingleLink`] and L(k) is 1 x 2, a lane kernel runs
+//! [`LANES`] realizations side by side (structure of arrays, realizations innermost) so
+//! that the compiler vectorises across them; it is compiled twice, for the baseline
+//! x86-64 target and for AVX2, and the faster one is chosen at run time. Its only
+//! difference from the single-run arithmetic is `sin`, evaluated by
+//! [`sin_lanes`] (fdlibm's kernels, within 1 ulp of the standard `sin`).
+
+use std::sync::atomic::{AtomicBool, Ordering};
+
+use crate::error::{check_finite, check_len, IlcError};
+use crate::law::LearningGain;
+use crate::learning::{learn_cancellable, LearningSetup, RunOptions};
+use crate::noise::{Disturbance, Noise, Signal, SplitMix64};
+use crate::plant::Plant;
+use crate::plants::{BuiltinPlant, SingleLink};
+
+/// Realizations per lane group of the vectorised kernel.
+pub const LANES: usize = 16;
+
+/// What a batch is given. `plants` holds one plant for all realizations, or one per
+/// realization. The reference, x_d(0), u_0 and the gain are shared.
+#[derive(Debug, Clone, PartialEq)]
+pub struct BatchSetup {
+    pub plants: Vec<BuiltinPlant>,
+    pub realizations: usize,
+    /// The index of this batch's first realization in a larger batch (0 for a whole one).
+    pub first_realization: u64,
+    pub reference: Vec<f64>,
+    pub x0: Vec<f64>,
+    pub u0: Vec<f64>,
+    pub gain: LearningGain,
+    /// Zero or uniform-ball noise (given arrays are for single runs).
+    pub disturbance: Disturbance,
+}
+
+/// How a batch is run.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct BatchOptions {
+    pub trials: usize,
+    /// Keep max |e| per output for every realization and trial (B x T x m); otherwise
+    /// only the largest over the batch per trial (T x m), whatever B is.
+    pub per_realization: bool,
+}
+
+/// What a batch returns.
+#[derive(Debug, Clone, PartialEq)]
+pub struct BatchResult {
+    pub realizations: usize,
+    pub trials: usize,
+    /// T x m: for each trial, the largest max_k |e(k)| per output over the batch.
+    pub batch_max_abs_error: Vec<f64>,
+    /// B x T x m when `per_realization`.
+    pub max_abs_error: Option<Vec<f64>>,
+    /// B x n x r: each realization's u_T.
+    pub next_input: Vec<f64>,
+    /// Whether the vectorised single-link kernel ran.
+    pub vectorized: bool,
+}
+
+impl BatchSetup {
+    fn plant(&self, b: usize) -> &BuiltinPlant {
+        if self.plants.len() == 1 {
+            &self.plants[0]
+        } else {
+            &self.plants[b]
+        }
+    }
+
+    fn validate(&self, options: &BatchOptions) -> Result<(usize, usize, usize, usize), IlcError> {
+        if self.realizations == 0 {
+            return Err(IlcError::InvalidParameter { what: "realizations", message: "must be >= 1".into() });
+        }
+        if self.plants.len() != 1 && self.plants.len() != self.realizations {
+            return Err(IlcError::DimensionMismatch {
+                what: "plants",
+                expected: format!("1 or {} (one per realization)", self.realizations),
+                got: format!("{}", self.plants.len()),
+            });
+        }
+        if options.trials == 0 {
+            return Err(IlcError::InvalidParameter { what: "trials", message: "must be >= 1".into() });
+        }
+        let first = &self.plants[0];
+        let dims = (first.state_dim(), first.input_dim(), first.output_dim());
+        for (b, plant) in self.plants.iter().enumerate() {
+            let d = (plant.state_dim(), plant.input_dim(), plant.output_dim());
+            if d != dims {
+                return Err(IlcError::DimensionMismatch {
+                    what: "plants",
+                    expected: format!("(p, r, m) = {dims:?} for every plant"),
+                    got: format!("{d:?} for plant {b}"),
+                });
+            }
+        }
+        for (what, noise) in [("w", &self.disturbance.w), ("v", &self.disturbance.v), ("x0_error", &self.disturbance.x0)] {
+            if let Noise::Given { .. } = noise {
+                return Err(IlcError::InvalidParameter {
+                    what,
+                    message: "a batch draws its disturbances (bounds); given arrays are for single runs".into(),
+                });
+            }
+            noise.validate(what, 0, 0)?;
+        }
+        let (p, r, m) = dims;
+        if self.reference.len() % m != 0 || self.reference.len() < 2 * m {
+            return Err(IlcError::DimensionMismatch {
+                what: "reference",
+                expected: format!("(n+1) x m values with m = {m} and n >= 1"),
+                got: format!("{} values", self.reference.len()),
+            });
+        }
+        let n = self.reference.len() / m - 1;
+        check_finite("reference", &self.reference)?;
+        check_len("x0", self.x0.len(), p)?;
+        check_finite("x0", &self.x0)?;
+        check_len("u0", self.u0.len(), n * r)?;
+        check_finite("u0", &self.u0)?;
+        self.gain.validate(r, m, n)?;
+        for plant in &self.plants {
+            crate::rollout::check_horizon(plant, n)?;
+        }
+        Ok((p, r, m, n))
+    }
+
+    fn realization_disturbance(&self, b: usize) -> Disturbance {
+        let mut d = self.disturbance.clone();
+        d.seed = SplitMix64::realization_seed(self.disturbance.seed, self.first_realization + b as u64);
+        d
+    }
+}
+
+/// Runs the batch on the rayon thread pool. `cancel` stops it (with
+/// [`IlcError::Interrupted`]) within one trial of one lane group.
+pub fn learn_batch(setup: &BatchSetup, options: &BatchOptions, cancel: &AtomicBool) -> Result<BatchResult, IlcError> {
+    use rayon::prelude::*;
+    let (_, r, m, n) = setup.validate(options)?;
+    let (big_b, t) = (setup.realizations, options.trials);
+    let vectorized = single_link_kernel_applies(setup);
+    let group = if vectorized { LANES } else { 1 };
+    let groups = big_b.div_ceil(group);
+    // Each group returns its realizations' metrics (T x m each) and u_T.
+    let outputs: Vec<Result<(Vec<f64>, Vec<f64>), IlcError>> = (0..groups)
+        .into_par_iter()
+        .map(|g| {
+            let start = g * group;
+            let count = group.min(big_b - start);
+            if vectorized {
+                single_link_group(setup, start, count, t, n, cancel)
+            } else {
+                let plant = setup.plant(start);
+                let run = LearningSetup {
+                    reference: setup.reference.clone(),
+                    x0: setup.x0.clone(),
+                    u0: setup.u0.clone(),
+                    gain: setup.gain.clone(),
+                    disturbance: setup.realization_disturbance(start),
+                };
+                let res = learn_cancellable(plant, &run, &RunOptions { trials: t, keep_history: false, alpha: 1.0 }, cancel)
+                    .map_err(|e| tag_realization(e, setup.first_realization + start as u64))?;
+                Ok((res.max_abs_error, res.next_input))
+            }
+        })
+        .collect();
+    let mut batch_max = vec![0.0_f64; t * m];
+    let mut per = options.per_realization.then(|| Vec::with_capacity(big_b * t * m));
+    let mut next_input = Vec::with_capacity(big_b * n * r);
+    for out in outputs {
+        let (metrics, inputs) = out?;
+        for chunk in metrics.chunks_exact(t * m) {
+            for (a, b) in batch_max.iter_mut().zip(chunk) {
+                *a = a.max(*b);
+            }
+        }
+        if let Some(p) = per.as_mut() {
+            p.extend_from_slice(&metrics);
+        }
+        next_input.extend_from_slice(&inputs);
+    }
+    Ok(BatchResult { realizations: big_b, trials: t, batch_max_abs_error: batch_max, max_abs_error: per, next_input, vectorized })
+}
+
+fn tag_realization(err: IlcError, b: u64) -> IlcError {
+    match err {
+        IlcError::Divergence { trial, step, what, completed } => IlcError::InvalidParameter {
+            what: "realization",
+            message: format!("realization {b}: trial {trial} diverged at step k = {step}: {what} is not finite ({completed} trials completed)"),
+        },
+        other => other,
+    }
+}
+
+fn single_link_kernel_applies(setup: &BatchSetup) -> bool {
+    let gain_ok = match &setup.gain {
+        LearningGain::Constant(l) => l.shape() == (1, 2),
+        LearningGain::TimeVarying(ls) => ls.iter().all(|l| l.shape() == (1, 2)),
+    };
+    gain_ok && setup.plants.iter().all(|p| matches!(p, BuiltinPlant::SingleLink(_)))
+}
+
+// ------------------------------------------------------------------ the lane kernel
+
+const SIN_LIMIT: f64 = 1e5;
+
+/// sin of each lane: Cody-Waite reduction by pi/2 in three parts (exact products for
+/// |x| < 2^20 pi/2) and fdlibm's minimax kernels for sin and cos on [-pi/4, pi/4];
+/// within 1 ulp of the standard `sin` for |x| < 1e5, which is used beyond that (and
+/// for NaN/inf). Branch-free so that the loop vectorises.
+#[inline(always)]
+pub fn sin_lanes(x: &[f64; LANES], out: &mut [f64; LANES]) {
+    const FRAC_2_PI: f64 = 6.36619772367581382433e-01;
+    const SHIFT: f64 = 6755399441055744.0; // 1.5 * 2^52: adding it rounds to an integer
+    const P1: f64 = 1.57079632673412561417e+00; // first 33 bits of pi/2
+    const P2: f64 = 6.07710050630396597660e-11; // next 33 bits
+    const P3: f64 = 2.02226624871116645580e-21; // the rest
+    const S1: f64 = -1.66666666666666324348e-01;
+    const S2: f64 = 8.33333333332248946124e-03;
+    const S3: f64 = -1.98412698298579493134e-04;
+    const S4: f64 = 2.75573137070700676789e-06;
+    const S5: f64 = -2.50507602534068634195e-08;
+    const S6: f64 = 1.58969099521155010221e-10;
+    const C1: f64 = 4.16666666666666019037e-02;
+    const C2: f64 = -1.38888888888741095749e-03;
+    const C3: f64 = 2.48015872894767294178e-05;
+    const C4: f64 = -2.75573143513906633035e-07;
+    const C5: f64 = 2.08757232129817482790e-09;
+    const C6: f64 = -1.13596475577881948265e-11;
+    let mut large = false;
+    for l in 0..LANES {
+        let xl = x[l];
+        let shifted = xl * FRAC_2_PI + SHIFT;
+        let quadrant = shifted.to_bits();
+        let k = shifted - SHIFT;
+        let r = ((xl - k * P1) - k * P2) - k * P3;
+        let z = r * r;
+        let sin_r = r + (z * r) * (S1 + z * (S2 + z * (S3 + z * (S4 + z * (S5 + z * S6)))));
+        let hz = 0.5 * z;
+        let w = 1.0 - hz;
+        let cos_r = w + (((1.0 - w) - hz) + z * (z * (C1 + z * (C2 + z * (C3 + z * (C4 + z * (C5 + z * C6)))))));
+        let v = if quadrant & 1 == 0 { sin_r } else { cos_r };
+        out[l] = if quadrant & 2 == 0 { v } else { -v };
+        large |= !(xl.abs() < SIN_LIMIT);
+    }
+    if large {
+        for l in 0..LANES {
+            if !(x[l].abs() < SIN_LIMIT) {
+                out[l] = x[l].sin();
+            }
+        }
+    }
+}
+
+/// Per-lane constants of the single link, in the order its step uses them.
+struct LinkLanes {
+    inv_n: [f64; LANES],
+    dt: [f64; LANES],
+    dt_over_j: [f64; LANES],
+    damping: [f64; LANES],
+    gravity_torque: [f64; LANES],
+}
+
+fn single_link_group(
+    setup: &BatchSetup,
+    start: usize,
+    count: usize,
+    t: usize,
+    n: usize,
+    cancel: &AtomicBool,
+) -> Result<(Vec<f64>, Vec<f64>), IlcError> {
+    let link = |b: usize| -> &SingleLink {
+        match setup.plant(b) {
+            BuiltinPlant::SingleLink(l) => l,
+            _ => unreachable!("checked by single_link_kernel_applies"),
+        }
+    };
+    // Padding lanes repeat the group's first realization; their results are dropped.
+    let lane_b = |l: usize| start + if l < count { l } else { 0 };
+    let mut lanes = LinkLanes { inv_n: [0.0; LANES], dt: [0.0; LANES], dt_over_j: [0.0; LANES], damping: [0.0; LANES], gravity_torque: [0.0; LANES] };
+    for l in 0..LANES {
+        let c = link(lane_b(l)).step_constants();
+        lanes.inv_n[l] = c.0;
+        lanes.dt[l] = c.1;
+        lanes.dt_over_j[l] = c.2;
+        lanes.damping[l] = c.3;
+        lanes.gravity_torque[l] = c.4;
+    }
+    let gains: Vec<[f64; 2]> = (0..n)
+        .map(|k| {
+            let l = setup.gain.at(k);
+            [l[(0, 0)], l[(0, 1)]]
+        })
+        .collect();
+    let d = &setup.disturbance;
+    let silent = |s: &Noise| matches!(s, Noise::Zero) || matches!(s, Noise::UniformBall { bound } if *bound == 0.0);
+    let noisy = !(silent(&d.w) && silent(&d.v) && silent(&d.x0));
+    let seeds: Vec<u64> = (0..LANES).map(|l| setup.realization_disturbance(lane_b(l)).seed).collect();
+
+    let mut u: Vec<[f64; LANES]> = (0..n).map(|k| [setup.u0[k]; LANES]).collect();
+    let mut metrics = vec![0.0; LANES * t * 2];
+    // Noise of one trial, per lane: drawn by the same streams as a single run.
+    let (mut w, mut v, mut e0) = (vec![0.0; n * 2], vec![0.0; (n + 1) * 2], [0.0; 2]);
+    let steps = |count: usize| if noisy { count } else { 0 };
+    let mut wl = vec![[[0.0; LANES]; 2]; steps(n)];
+    let mut vl = vec![[[0.0; LANES]; 2]; steps(n + 1)];
+    for i in 0..t {
+        if cancel.load(Ordering::Relaxed) {
+            return Err(IlcError::Interrupted { completed: i });
+        }
+        let mut x1 = [setup.x0[0]; LANES];
+        let mut x2 = [setup.x0[1]; LANES];
+        if noisy {
+            for l in 0..LANES {
+                if let Some(err) = d.x0.fill(seeds[l], i, Signal::InitialState, 2, &mut e0) {
+                    x1[l] += err[0];
+                    x2[l] += err[1];
+                }
+                let has_w = d.w.fill(seeds[l], i, Signal::State, 2, &mut w).is_some();
+                let has_v = d.v.fill(seeds[l], i, Signal::Output, 2, &mut v).is_some();
+                for (k, wk) in wl.iter_mut().enumerate() {
+                    for j in 0..2 {
+                        wk[j][l] = if has_w { w[k * 2 + j] } else { 0.0 };
+                    }
+                }
+                for (k, vk) in vl.iter_mut().enumerate() {
+                    for j in 0..2 {
+                        vk[j][l] = if has_v { v[k * 2 + j] } else { 0.0 };
+                    }
+                }
+            }
+        }
+        let out = &mut metrics[i * 2 * LANES..(i + 1) * 2 * LANES];
+        if let Some((l, k)) = dispatch_trial(&lanes, &setup.reference, &gains, &mut u, &mut x1, &mut x2, noisy, &wl, &vl, out) {
+            if l < count {
+                return Err(IlcError::InvalidParameter {
+                    what: "realization",
+                    message: format!(
+                        "realization {}: trial {i} diverged at step k = {k}: the output is not finite ({i} trials completed)",
+                        setup.first_realization + (start + l) as u64
+                    ),
+                });
+            }
+        }
+    }
+    // metrics are trial-major, output, lane; return realization-major T x m per lane
+    let mut out = Vec::with_capacity(count * t * 2);
+    for l in 0..count {
+        for i in 0..t {
+            for j in 0..2 {
+                out.push(metrics[(i * 2 + j) * LANES + l]);
+            }
+        }
+    }
+    let mut inputs = Vec::with_capacity(count * n);
+    for l in 0..count {
+        for uk in u.iter() {
+            inputs.push(uk[l]);
+        }
+    }
+    Ok((out, inputs))
+}
+
+/// One trial of the lane kernel on the best instruction set available.
+#[allow(clippy::too_many_arguments)]
+fn dispatch_trial(
+    c: &LinkLanes,
+    reference: &[f64],
+    gains: &[[f64; 2]],
+    u: &mut [[f64; LANES]],
+    x1: &mut [f64; LANES],
+    x2: &mut [f64; LANES],
+    noisy: bool,
+    w: &[[[f64; LANES]; 2]],
+    v: &[[[f64; LANES]; 2]],
+    metrics: &mut [f64],
+) -> Option<(usize, usize)> {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU supports AVX2, checked just above.
+            return unsafe { trial_avx2(c, reference, gains, u, x1, x2, noisy, w, v, metrics) };
+        }
+    }
+    trial_lanes(c, reference, gains, u, x1, x2, noisy, w, v, metrics)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+#[allow(clippy::too_many_arguments)]
+unsafe fn trial_avx2(
+    c: &LinkLanes,
+    reference: &[f64],
+    gains: &[[f64; 2]],
+    u: &mut [[f64; LANES]],
+    x1: &mut [f64; LANES],
+    x2: &mut [f64; LANES],
+    noisy: bool,
+    w: &[[[f64; LANES]; 2]],
+    v: &[[[f64; LANES]; 2]],
+    metrics: &mut [f64],
+) -> Option<(usize, usize)> {
+    // SAFETY: AVX2 is available (the caller checked).
+    unsafe { avx2::trial_quads(c, reference, gains, u, x1, x2, noisy, w, v, metrics) }
+}
+
+#[cfg(target_arch = "x86_64")]
+mod avx2 {
+    //! The lane kernel for 4 lanes in AVX2 registers: the same operations, in the same
+    //! order, as `trial_lanes` and `sin_lanes` (no FMA), so the results are identical.
+    use super::*;
+    use std::arch::x86_64::*;
+
+    #[inline(always)]
+    unsafe fn ld(p: &[f64; LANES], o: usize) -> __m256d {
+        unsafe { _mm256_loadu_pd(p.as_ptr().add(o)) }
+    }
+
+    #[target_feature(enable = "avx2")]
+    unsafe fn sin4(x: __m256d) -> __m256d {
+        let c = |v: f64| _mm256_set1_pd(v);
+        let shifted = _mm256_add_pd(_mm256_mul_pd(x, c(6.36619772367581382433e-01)), c(6755399441055744.0));
+        let q = _mm256_castpd_si256(shifted);
+        let k = _mm256_sub_pd(shifted, c(6755399441055744.0));
+        let r = _mm256_sub_pd(
+            _mm256_sub_pd(_mm256_sub_pd(x, _mm256_mul_pd(k, c(1.57079632673412561417e+00))), _mm256_mul_pd(k, c(6.07710050630396597660e-11))),
+            _mm256_mul_pd(k, c(2.02226624871116645580e-21)),
+        );
+        let z = _mm256_mul_pd(r, r);
+        let horner = |coef: &[f64]| {
+            let mut acc = c(coef[coef.len() - 1]);
+            for &a in coef[..coef.len() - 1].iter().rev() {
+                acc = _mm256_add_pd(c(a), _mm256_mul_pd(z, acc));
+            }
+            acc
+        };
+        let sp = horner(&[-1.66666666666666324348e-01, 8.33333333332248946124e-03, -1.98412698298579493134e-04,
+            2.75573137070700676789e-06, -2.50507602534068634195e-08, 1.58969099521155010221e-10]);
+        let sin_r = _mm256_add_pd(r, _mm256_mul_pd(_mm256_mul_pd(z, r), sp));
+        let cp = horner(&[4.16666666666666019037e-02, -1.38888888888741095749e-03, 2.48015872894767294178e-05,
+            -2.75573143513906633035e-07, 2.08757232129817482790e-09, -1.13596475577881948265e-11]);
+        let hz = _mm256_mul_pd(c(0.5), z);
+        let w = _mm256_sub_pd(c(1.0), hz);
+        let tail = _mm256_add_pd(_mm256_sub_pd(_mm256_sub_pd(c(1.0), w), hz), _mm256_mul_pd(z, _mm256_mul_pd(z, cp)));
+        let cos_r = _mm256_add_pd(w, tail);
+        let one = _mm256_set1_epi64x(1);
+        let odd = _mm256_castsi256_pd(_mm256_cmpeq_epi64(_mm256_and_si256(q, one), one));
+        let v = _mm256_blendv_pd(sin_r, cos_r, odd);
+        let neg = _mm256_castsi256_pd(_mm256_slli_epi64(_mm256_and_si256(q, _mm256_set1_epi64x(2)), 62));
+        _mm256_xor_pd(v, neg)
+    }
+
+    const Q: usize = LANES / 4;
+
+    /// All LANES lanes as Q groups of 4, interleaved at every step so that the Q
+    /// dependency chains (x1 -> sin -> x2) overlap in the pipeline.
+    #[target_feature(enable = "avx2")]
+    #[allow(clippy::too_many_arguments)]
+    pub(super) unsafe fn trial_quads(
+        c: &LinkLanes,
+        reference: &[f64],
+        gains: &[[f64; 2]],
+        u: &mut [[f64; LANES]],
+        x1s: &mut [f64; LANES],
+        x2s: &mut [f64; LANES],
+        noisy: bool,
+        w: &[[[f64; LANES]; 2]],
+        v: &[[[f64; LANES]; 2]],
+        metrics: &mut [f64],
+    ) -> Option<(usize, usize)> {
+        unsafe {
+            let n = u.len();
+            let abs_mask = _mm256_castsi256_pd(_mm256_set1_epi64x(i64::MAX));
+            let zero = _mm256_setzero_pd();
+            let limit = _mm256_set1_pd(SIN_LIMIT);
+            let neg_zero = _mm256_set1_pd(-0.0);
+            let mut x1: [__m256d; Q] = std::array::from_fn(|q| ld(x1s, 4 * q));
+            let mut x2: [__m256d; Q] = std::array::from_fn(|q| ld(x2s, 4 * q));
+            let mut max1 = [zero; Q];
+            let mut max2 = [zero; Q];
+            // the first k with a non-finite error (e * 0 is NaN for NaN and inf), or inf
+            let mut bad_k = [_mm256_set1_pd(f64::INFINITY); Q];
+            for k in 0..=n {
+                let (r1, r2) = (_mm256_set1_pd(reference[2 * k]), _mm256_set1_pd(reference[2 * k + 1]));
+                let kf = _mm256_set1_pd(k as f64);
+                let mut arg = [zero; Q];
+                let mut e1 = [zero; Q];
+                let mut e2 = [zero; Q];
+                for q in 0..Q {
+                    let o = 4 * q;
+                    let inv_n = ld(&c.inv_n, o);
+                    arg[q] = _mm256_mul_pd(x1[q], inv_n);
+                    let mut y1 = arg[q];
+                    let mut y2 = _mm256_mul_pd(x2[q], inv_n);
+                    if noisy {
+                        y1 = _mm256_add_pd(y1, ld(&v[k][0], o));
+                        y2 = _mm256_add_pd(y2, ld(&v[k][1], o));
+                    }
+                    e1[q] = _mm256_sub_pd(r1, y1);
+                    e2[q] = _mm256_sub_pd(r2, y2);
+                    max1[q] = _mm256_max_pd(_mm256_and_pd(e1[q], abs_mask), max1[q]);
+                    max2[q] = _mm256_max_pd(_mm256_and_pd(e2[q], abs_mask), max2[q]);
+                    let probe = _mm256_add_pd(_mm256_mul_pd(e1[q], zero), _mm256_mul_pd(e2[q], zero));
+                    let is_bad = _mm256_cmp_pd::<_CMP_UNORD_Q>(probe, probe);
+                    bad_k[q] = _mm256_blendv_pd(bad_k[q], _mm256_min_pd(bad_k[q], kf), is_bad);
+                }
+                if k > 0 {
+                    let g = gains[k - 1];
+                    let (g0, g1) = (_mm256_set1_pd(g[0]), _mm256_set1_pd(g[1]));
+                    for q in 0..Q {
+                        let p = u[k - 1].as_mut_ptr().add(4 * q);
+                        let un = _mm256_add_pd(_mm256_add_pd(_mm256_loadu_pd(p), _mm256_mul_pd(g0, e1[q])), _mm256_mul_pd(g1, e2[q]));
+                        _mm256_storeu_pd(p, un);
+                    }
+                }
+                if k == n {
+                    break;
+                }
+                let mut all_in_range = true;
+                let mut s = [zero; Q];
+                for q in 0..Q {
+                    s[q] = sin4(arg[q]);
+                    let in_range = _mm256_cmp_pd::<_CMP_LT_OQ>(_mm256_and_pd(arg[q], abs_mask), limit);
+                    all_in_range &= _mm256_movemask_pd(in_range) == 0b1111;
+                }
+                if !all_in_range {
+                    for q in 0..Q {
+                        let mut a = [0.0; 4];
+                        let mut sv = [0.0; 4];
+                        _mm256_storeu_pd(a.as_mut_ptr(), arg[q]);
+                        _mm256_storeu_pd(sv.as_mut_ptr(), s[q]);
+                        for l in 0..4 {
+                            if !(a[l].abs() < SIN_LIMIT) {
+                                sv[l] = a[l].sin();
+                            }
+                        }
+                        s[q] = _mm256_loadu_pd(sv.as_ptr());
+                    }
+                }
+                for q in 0..Q {
+                    let o = 4 * q;
+                    let (dt, dtj, damp, gt) = (ld(&c.dt, o), ld(&c.dt_over_j, o), ld(&c.damping, o), ld(&c.gravity_torque, o));
+                    let uk = _mm256_loadu_pd(u[k].as_ptr().add(o));
+                    let (a, b) = (x1[q], x2[q]);
+                    x1[q] = _mm256_add_pd(a, _mm256_mul_pd(dt, b));
+                    let inner = _mm256_sub_pd(_mm256_mul_pd(_mm256_xor_pd(damp, neg_zero), b), _mm256_mul_pd(gt, s[q]));
+                    x2[q] = _mm256_add_pd(_mm256_add_pd(b, _mm256_mul_pd(dtj, inner)), _mm256_mul_pd(dtj, uk));
+                    if noisy {
+                        x1[q] = _mm256_add_pd(x1[q], ld(&w[k][0], o));
+                        x2[q] = _mm256_add_pd(x2[q], ld(&w[k][1], o));
+                    }
+                }
+            }
+            let mut bk = [0.0; LANES];
+            for q in 0..Q {
+                let o = 4 * q;
+                _mm256_storeu_pd(x1s.as_mut_ptr().add(o), x1[q]);
+                _mm256_storeu_pd(x2s.as_mut_ptr().add(o), x2[q]);
+                _mm256_storeu_pd(metrics.as_mut_ptr().add(o), max1[q]);
+                _mm256_storeu_pd(metrics.as_mut_ptr().add(LANES + o), max2[q]);
+                _mm256_storeu_pd(bk.as_mut_ptr().add(o), bad_k[q]);
+            }
+            (0..LANES).find(|&l| bk[l].is_finite()).map(|l| (l, bk[l] as usize))
+        }
+    }
+}
+
+/// One trial for LANES realizations, fused: output, error and law (3) for u(k-1) at
+/// each k, then the step. The arithmetic is that of `SingleLink::step`, `output` and
+/// `update`, in the same order, lane by lane. Returns the first (lane, k) with a
+/// non-finite error, if any.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn trial_lanes(
+    c: &LinkLanes,
+    reference: &[f64],
+    gains: &[[f64; 2]],
+    u: &mut [[f64; LANES]],
+    x1: &mut [f64; LANES],
+    x2: &mut [f64; LANES],
+    noisy: bool,
+    w: &[[[f64; LANES]; 2]],
+    v: &[[[f64; LANES]; 2]],
+    metrics: &mut [f64],
+) -> Option<(usize, usize)> {
+    let n = u.len();
+    let mut max1 = [0.0_f64; LANES];
+    let mut max2 = [0.0_f64; LANES];
+    let mut bad_k = [usize::MAX; LANES];
+    let mut s = [0.0; LANES];
+    let mut arg = [0.0; LANES];
+    for k in 0..=n {
+        let (r1, r2) = (reference[2 * k], reference[2 * k + 1]);
+        let mut e1 = [0.0; LANES];
+        let mut e2 = [0.0; LANES];
+        for l in 0..LANES {
+            arg[l] = x1[l] * c.inv_n[l];
+            let mut y1 = arg[l];
+            let mut y2 = x2[l] * c.inv_n[l];
+            if noisy {
+                y1 += v[k][0][l];
+                y2 += v[k][1][l];
+            }
+            e1[l] = r1 - y1;
+            e2[l] = r2 - y2;
+            max1[l] = max1[l].max(e1[l].abs());
+            max2[l] = max2[l].max(e2[l].abs());
+            if !(e1[l].is_finite() && e2[l].is_finite()) && bad_k[l] == usize::MAX {
+                bad_k[l] = k;
+            }
+        }
+        if k > 0 {
+            let g = gains[k - 1];
+            let uk = &mut u[k - 1];
+            for l in 0..LANES {
+                uk[l] = (uk[l] + g[0] * e1[l]) + g[1] * e2[l];
+            }
+        }
+        if k == n {
+            break;
+        }
+        sin_lanes(&arg, &mut s);
+        let uk = &u[k];
+        for l in 0..LANES {
+            let (a, b) = (x1[l], x2[l]);
+            x1[l] = a + c.dt[l] * b;
+            x2[l] = b + c.dt_over_j[l] * (-c.damping[l] * b - c.gravity_torque[l] * s[l]) + c.dt_over_j[l] * uk[l];
+            if noisy {
+                x1[l] += w[k][0][l];
+                x2[l] += w[k][1][l];
+            }
+        }
+    }
+    metrics[..LANES].copy_from_slice(&max1);
+    metrics[LANES..2 * LANES].copy_from_slice(&max2);
+    (0..LANES).find(|&l| bad_k[l] != usize::MAX).map(|l| (l, bad_k[l]))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The AVX2 kernel and the portable one give the same bits.
+    #[test]
+    fn avx2_kernel_equals_portable_kernel() {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if !std::is_x86_feature_detected!("avx2") {
+                return;
+            }
+            let mut rng = SplitMix64::new(3);
+            let mut f = |scale: f64| (rng.next_f64() - 0.5) * scale;
+            for noisy in [false, true] {
+                let lanes = LinkLanes {
+                    inv_n: std::array::from_fn(|_| 1.0 / (5.0 + f(4.0))),
+                    dt: std::array::from_fn(|_| 0.05 + f(0.02)),
+                    dt_over_j: std::array::from_fn(|_| 3.0 + f(1.0)),
+                    damping: std::array::from_fn(|_| 0.2 + f(0.1)),
+                    gravity_torque: std::array::from_fn(|_| 0.5 + f(0.5)),
+                };
+                let n = 40;
+                let reference: Vec<f64> = (0..2 * (n + 1)).map(|_| f(3.0)).collect();
+                let gains: Vec<[f64; 2]> = (0..n).map(|_| [f(4.0), f(4.0)]).collect();
+                let u0: Vec<[f64; LANES]> = (0..n).map(|_| std::array::from_fn(|_| f(2.0))).collect();
+                let w: Vec<[[f64; LANES]; 2]> = (0..n).map(|_| [std::array::from_fn(|_| f(1e-2)), std::array::from_fn(|_| f(1e-2))]).collect();
+                let v: Vec<[[f64; LANES]; 2]> = (0..=n).map(|_| [std::array::from_fn(|_| f(1e-2)), std::array::from_fn(|_| f(1e-2))]).collect();
+                let x1: [f64; LANES] = std::array::from_fn(|_| f(20.0));
+                let x2: [f64; LANES] = std::array::from_fn(|_| f(2.0));
+                let (mut ua, mut ub) = (u0.clone(), u0);
+                let (mut x1a, mut x2a, mut x1b, mut x2b) = (x1, x2, x1, x2);
+                let (mut ma, mut mb) = (vec![0.0; 2 * LANES], vec![0.0; 2 * LANES]);
+                for _ in 0..5 {
+                    let ra = trial_lanes(&lanes, &reference, &gains, &mut ua, &mut x1a, &mut x2a, noisy, &w, &v, &mut ma);
+                    // SAFETY: AVX2 checked above.
+                    let rb = unsafe { trial_avx2(&lanes, &reference, &gains, &mut ub, &mut x1b, &mut x2b, noisy, &w, &v, &mut mb) };
+                    assert_eq!(ra, rb);
+                    assert_eq!(ma, mb);
+                    assert_eq!(ua, ub);
+                    assert_eq!((x1a, x2a), (x1b, x2b));
+                }
+            }
+        }
+    }
+}
