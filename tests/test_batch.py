@@ -1,0 +1,132 @@
+"""Batch runs: against single runs, the same numbers for any split and executor, a real
+Dask cluster, the CLI, and Ctrl-C."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
+
+import numpy as np
+import pytest
+
+import ilc
+
+
+@pytest.fixture
+def paper(link):
+    y_d, x0 = link.reference()
+    return link, ilc.LearningLaw([[2.0, 2.0]]), y_d, x0
+
+
+NOISE = ilc.Disturbance(b_w=1e-3, b_v=1e-4, b_x0=1e-3, seed=8)
+
+
+def test_batch_realizations_are_single_runs(paper):
+    link, law, y_d, x0 = paper
+    res = ilc.BatchRun(link, law, y_d, x0, realizations=21, trials=30, disturbance=NOISE).run()
+    assert res.vectorized and res.max_abs_error.shape == (21, 30, 2) and res.next_input.shape == (21, 1, 60)
+    # realization 0 is the single run with the same seed (the lane kernel's sin differs
+    # from the standard one by at most an ulp)
+    one = ilc.LearningRun(link, law, y_d, x0, trials=30, disturbance=NOISE, keep_history=False).run()
+    np.testing.assert_allclose(res.max_abs_error[0], one.max_abs_error, rtol=1e-12, atol=1e-14)
+    np.testing.assert_allclose(res.next_input[0], one.next_input, rtol=1e-12, atol=1e-13)
+    # realizations differ (their own draws) and the batch maximum is their maximum
+    assert not np.array_equal(res.max_abs_error[1], res.max_abs_error[2])
+    np.testing.assert_array_equal(res.batch_max_abs_error, res.max_abs_error.max(axis=0))
+    q = res.quantiles([0.5, 1.0])
+    np.testing.assert_array_equal(q[1], res.batch_max_abs_error)
+
+
+def test_batch_with_different_plants_and_the_generic_kernel(paper):
+    link, law, y_d, x0 = paper
+    plants = [ilc.SingleLink(Jm=0.012 * (1 + 0.05 * b)) for b in range(5)]
+    res = ilc.BatchRun(plants, law, y_d, x0, trials=60).run()
+    assert res.realizations == 5
+    for b, p in enumerate(plants):
+        one = ilc.LearningRun(p, law, y_d, x0, trials=60, keep_history=False).run()
+        np.testing.assert_allclose(res.max_abs_error[b], one.max_abs_error, rtol=1e-12, atol=1e-14)
+    lin = ilc.LinearTimeVarying([[1.0, 0.1], [0.0, 0.9]], [[0.0], [0.1]], [[1.0, 1.0]])
+    ref = np.array([np.linspace(0, 1, 11)])
+    gen = ilc.BatchRun(lin, ilc.LearningLaw([[5.0]]), ref, np.zeros(2), realizations=4, trials=40,
+                       disturbance=ilc.Disturbance(b_w=1e-3, seed=2)).run()
+    assert not gen.vectorized
+    # the generic kernel is the single run itself: realization 0 is bit-identical
+    one = ilc.LearningRun(lin, ilc.LearningLaw([[5.0]]), ref, np.zeros(2), trials=40,
+                          disturbance=ilc.Disturbance(b_w=1e-3, seed=2), keep_history=False).run()
+    np.testing.assert_array_equal(gen.max_abs_error[0], one.max_abs_error)
+
+
+def test_same_numbers_for_any_split_and_executor(paper):
+    link, law, y_d, x0 = paper
+    run = ilc.BatchRun(link, law, y_d, x0, realizations=45, trials=20, disturbance=NOISE)
+    whole = run.run()
+    with ProcessPoolExecutor(2) as pool:
+        split = run.run(executor=pool, chunk_size=7)
+    np.testing.assert_array_equal(split.max_abs_error, whole.max_abs_error)
+    np.testing.assert_array_equal(split.next_input, whole.next_input)
+    np.testing.assert_array_equal(split.batch_max_abs_error, whole.batch_max_abs_error)
+    # a chunk is the same realizations as in the whole batch
+    part = run.chunk(10, 5).run()
+    np.testing.assert_array_equal(part.max_abs_error, whole.max_abs_error[10:15])
+
+
+def test_dask_local_cluster_gives_identical_results(paper):
+    distributed = pytest.importorskip("distributed")
+    link, law, y_d, x0 = paper
+    run = ilc.BatchRun(link, law, y_d, x0, realizations=64, trials=25, disturbance=NOISE)
+    local = run.run()
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
+        with distributed.Client(cluster) as client:
+            remote = run.run(executor=client.get_executor(), chunk_size=16)
+    np.testing.assert_array_equal(remote.max_abs_error, local.max_abs_error)
+    np.testing.assert_array_equal(remote.next_input, local.next_input)
+
+
+def test_summary_mode_and_bad_batches(paper):
+    link, law, y_d, x0 = paper
+    lean = ilc.BatchRun(link, law, y_d, x0, realizations=40, trials=10, disturbance=NOISE, per_realization=False).run()
+    full = ilc.BatchRun(link, law, y_d, x0, realizations=40, trials=10, disturbance=NOISE).run()
+    assert lean.max_abs_error is None
+    np.testing.assert_array_equal(lean.batch_max_abs_error, full.batch_max_abs_error)
+    with pytest.raises(ilc.ParameterError, match="per_realization"):
+        lean.quantiles([0.5])
+    with pytest.raises(ilc.ParameterError, match="realizations"):
+        ilc.BatchRun(link, law, y_d, x0, realizations=0)
+    with pytest.raises(ilc.DimensionError, match="plant"):
+        ilc.BatchRun([link, link], law, y_d, x0, realizations=3)
+    with pytest.raises(ilc.ParameterError, match="disturbance.w"):
+        ilc.BatchRun(link, law, y_d, x0, disturbance=ilc.Disturbance(w=np.zeros((2, 60))))
+    with pytest.raises(ilc.ParameterError, match="realization"):
+        ilc.BatchRun(link, ilc.LearningLaw([[2.0, 400.0]]), y_d, x0, realizations=3, trials=400).run()
+
+
+def test_cli_batch_json(tmp_path):
+    out = tmp_path / "b.json"
+    proc = subprocess.run([sys.executable, "-m", "ilc", "reproduce", "--batch", "200", "--trials", "30", "--json", str(out),
+                           "--no-plot", "--quiet"], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    d = json.loads(out.read_text())
+    assert d["batch"] == 200 and np.array(d["max_abs_error"]).shape == (30, 2)
+    link = ilc.SingleLink()
+    y_d, x0 = link.reference()
+    ref = ilc.BatchRun(link, ilc.LearningLaw([[2.0, 2.0]]), y_d, x0, realizations=200, trials=30,
+                       disturbance=ilc.config.DEFAULT_DISTURBANCE).run()
+    np.testing.assert_array_equal(np.array(d["max_abs_error"]), ref.batch_max_abs_error)
+
+
+@pytest.mark.skipif(os.name != "posix", reason="SIGINT")
+def test_ctrl_c_stops_a_long_batch_quickly():
+    code = ("import ilc; l = ilc.SingleLink(); r, x0 = l.reference(); print('ready', flush=True); "
+            "ilc.BatchRun(l, ilc.LearningLaw([[2.0, 2.0]]), r, x0, realizations=200000, trials=2000, per_realization=False).run()")
+    proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    assert proc.stdout.readline().strip() == "ready"
+    time.sleep(0.5)  # well inside the run (it would take minutes)
+    sent = time.monotonic()
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=10)
+    elapsed = time.monotonic() - sent
+    assert "KeyboardInterrupt" in err
+    assert elapsed < 1.0, elapsed
