@@ -2,7 +2,8 @@
 //! arithmetic (the `hand/...` entries of each group), so that the cost of the generic
 //! plant interface, the checks and nalgebra's small-matrix products is visible as a ratio.
 //!
-//! Groups: `single_link_step`, `rollout_60`, `law3_update_60`, `learn_50_trials`.
+//! Groups: `single_link_step`, `rollout_60`, `law3_update_60`, `learn_50_trials`,
+//! `batch_1000x50` (the batch on all cores against a hand-written loop on two threads).
 //! Kept short (20 samples, 1.5 s each) so that `cargo bench` ends in well under two
 //! minutes on two cores.
 
@@ -13,10 +14,12 @@ use std::time::Duration;
 use criterion::measurement::WallTime;
 use criterion::{criterion_group, criterion_main, BenchmarkGroup, Criterion};
 use ilc_core::nalgebra::DMatrix;
-use ilc_core::plants::{SingleLink, SingleLinkParams};
+use std::sync::atomic::AtomicBool;
+
+use ilc_core::plants::{BuiltinPlant, SingleLink, SingleLinkParams};
 use ilc_core::{
-    learn, rollout, single_link_reference, update, Disturbance, LearningGain, LearningSetup, Plant,
-    RunOptions,
+    learn, learn_batch, rollout, single_link_reference, update, BatchOptions, BatchSetup, Disturbance, LearningGain,
+    LearningSetup, Plant, RunOptions,
 };
 
 const N: usize = 60;
@@ -26,7 +29,7 @@ const TRIALS: usize = 50;
 #[derive(Clone, Copy)]
 struct HandLink {
     dt: f64,
-    n: f64,
+    inv_n: f64,
     dt_over_j: f64,
     damping: f64,
     gravity_torque: f64,
@@ -37,7 +40,7 @@ impl HandLink {
         let j = p.jm + p.jl / (p.n * p.n);
         HandLink {
             dt: p.dt,
-            n: p.n,
+            inv_n: 1.0 / p.n,
             dt_over_j: p.dt / j,
             damping: p.bm + p.bl / (p.n * p.n),
             gravity_torque: p.mass * p.gravity * p.length / p.n,
@@ -49,7 +52,7 @@ impl HandLink {
         [
             x[0] + self.dt * x[1],
             x[1] + self.dt_over_j
-                * (-self.damping * x[1] - self.gravity_torque * (x[0] / self.n).sin())
+                * (-self.damping * x[1] - self.gravity_torque * (x[0] * self.inv_n).sin())
                 + self.dt_over_j * u,
         ]
     }
@@ -61,15 +64,15 @@ impl HandLink {
         for k in 0..u.len() {
             x[2 * k] = s[0];
             x[2 * k + 1] = s[1];
-            y[2 * k] = s[0] / self.n;
-            y[2 * k + 1] = s[1] / self.n;
+            y[2 * k] = s[0] * self.inv_n;
+            y[2 * k + 1] = s[1] * self.inv_n;
             s = self.step(s, u[k]);
         }
         let n = u.len();
         x[2 * n] = s[0];
         x[2 * n + 1] = s[1];
-        y[2 * n] = s[0] / self.n;
-        y[2 * n + 1] = s[1] / self.n;
+        y[2 * n] = s[0] * self.inv_n;
+        y[2 * n + 1] = s[1] * self.inv_n;
     }
 }
 
@@ -100,6 +103,7 @@ fn hand_learn(
     let mut max_abs = vec![0.0_f64; 2 * trials];
     let mut sup = vec![0.0; trials];
     let mut alpha_norm = vec![0.0; trials];
+    let weights: Vec<f64> = (0..=N).map(|k| alpha.powi(-(k as i32))).collect();
     for i in 0..trials {
         link.rollout(x0, &u, &mut x, &mut y);
         let (mut s, mut a) = (0.0_f64, 0.0_f64);
@@ -112,7 +116,7 @@ fn hand_learn(
             max_abs[2 * i + 1] = max_abs[2 * i + 1].max(e1.abs());
             let norm = (e0 * e0 + e1 * e1).sqrt();
             s = s.max(norm);
-            a = a.max(norm * alpha.powi(-(k as i32)));
+            a = a.max(norm * weights[k]);
         }
         sup[i] = s;
         alpha_norm[i] = a;
@@ -280,12 +284,83 @@ fn bench_learn(c: &mut Criterion, f: &Fixture) {
     group.finish();
 }
 
+const BATCH: usize = 1000;
+
+/// What `learn_batch` computes, by hand on two threads with the standard `sin`: for
+/// each plant the learning run of `hand_learn` without the norms, and per trial the
+/// largest max |e| per output over the batch.
+fn hand_batch(link: &HandLink, reference: &[f64], x0: [f64; 2], l: [f64; 2], plants: usize, trials: usize) -> Vec<f64> {
+    let half = plants / 2;
+    let run = |count: usize| {
+        let mut batch_max = vec![0.0_f64; 2 * trials];
+        let mut e = vec![0.0; 2 * (N + 1)];
+        for _ in 0..count {
+            let mut u = vec![0.0; N];
+            for i in 0..trials {
+                let mut s = x0;
+                for k in 0..=N {
+                    let e0 = reference[2 * k] - s[0] * link.inv_n;
+                    let e1 = reference[2 * k + 1] - s[1] * link.inv_n;
+                    e[2 * k] = e0;
+                    e[2 * k + 1] = e1;
+                    batch_max[2 * i] = batch_max[2 * i].max(e0.abs());
+                    batch_max[2 * i + 1] = batch_max[2 * i + 1].max(e1.abs());
+                    if k < N {
+                        s = link.step(s, u[k]);
+                    }
+                }
+                hand_update(l, &mut u, &e);
+            }
+        }
+        batch_max
+    };
+    let (a, b) = std::thread::scope(|scope| {
+        let other = scope.spawn(|| run(plants - half));
+        let mine = run(half);
+        (mine, other.join().expect("hand batch thread"))
+    });
+    a.iter().zip(&b).map(|(x, y)| x.max(*y)).collect()
+}
+
+fn bench_batch(c: &mut Criterion, f: &Fixture) {
+    let mut group = c.benchmark_group("batch_1000x50");
+    configure(&mut group);
+    let setup = BatchSetup {
+        plants: vec![BuiltinPlant::SingleLink(f.plant.clone())],
+        realizations: BATCH,
+        first_realization: 0,
+        reference: f.reference.clone(),
+        x0: f.x0.to_vec(),
+        u0: vec![0.0; N],
+        gain: LearningGain::Constant(DMatrix::from_row_slice(1, 2, &[2.0, 2.0])),
+        disturbance: Disturbance::default(),
+    };
+    let options = BatchOptions { trials: TRIALS, per_realization: false };
+    let cancel = AtomicBool::new(false);
+    // The lane kernel's sin is within 1 ulp of the standard one, so the outputs agree
+    // to 1e-12 relative to their size (that of the reference), and so do the errors.
+    let ours = learn_batch(&setup, &options, &cancel).unwrap();
+    let hand = hand_batch(&f.hand, &f.reference, f.x0, [2.0, 2.0], BATCH, TRIALS);
+    let scale = f.reference.iter().fold(0.0_f64, |m, v| m.max(v.abs()));
+    for (i, (a, b)) in ours.batch_max_abs_error.iter().zip(&hand).enumerate() {
+        assert!((a - b).abs() <= 1e-12 * scale, "trial {}, output {}: {a} vs {b}", i / 2, i % 2);
+    }
+    group.bench_function("ilc_core/learn_batch", |b| {
+        b.iter(|| black_box(learn_batch(black_box(&setup), &options, &cancel).unwrap()))
+    });
+    group.bench_function("hand/two_threads", |b| {
+        b.iter(|| black_box(hand_batch(&f.hand, black_box(&f.reference), f.x0, [2.0, 2.0], BATCH, TRIALS)))
+    });
+    group.finish();
+}
+
 fn benches(c: &mut Criterion) {
     let f = fixture();
     bench_step(c, &f);
     bench_rollout(c, &f);
     bench_update(c, &f);
     bench_learn(c, &f);
+    bench_batch(c, &f);
 }
 
 criterion_group!(rollout_benches, benches);

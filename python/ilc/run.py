@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from typing import Any
 
 import numpy as np
@@ -101,30 +101,41 @@ class LearningRun:
         object.__setattr__(self, "u0", u0)
         if self.law.shape != (r, m):
             raise _validate.DimensionError(f"learning_gain: expected (r, m) = {(r, m)} for this plant, got {self.law.shape}")
-        self.law.checked_gain(n)
+        gain = self.law.checked_gain(n)
         object.__setattr__(self, "trials", _validate.integer("trials", self.trials, minimum=1))
         object.__setattr__(self, "alpha", _validate.real("alpha", self.alpha, minimum=1.0))
         if not isinstance(self.keep_history, bool):
             raise _validate.ArgumentTypeError(f"keep_history: expected a bool, got {type(self.keep_history).__name__}")
+        # The arguments of the native call, converted once: run() only calls it.
+        object.__setattr__(
+            self,
+            "_native_args",
+            (
+                (
+                    self.plant._native(),
+                    np.ascontiguousarray(ref.T),
+                    self.x0,
+                    np.ascontiguousarray(u0.T),
+                    gain,
+                    self.trials,
+                    self.keep_history,
+                    self.alpha,
+                ),
+                self.disturbance._core_args(p, m, n, self.trials),
+            ),
+        )
+
+    def __reduce__(self):
+        # Rebuilt from the fields (and checked again); the native arguments are not pickled.
+        return (type(self), tuple(getattr(self, f.name) for f in fields(self)))
 
     @property
     def horizon(self) -> int:
         return self.reference.shape[1] - 1
 
     def run(self) -> LearningResult:
-        p, r, m = self.plant.dims
-        n = self.horizon
-        out = _core.learn(
-            self.plant._native(),
-            np.ascontiguousarray(self.reference.T),
-            self.x0,
-            np.ascontiguousarray(self.u0.T),
-            self.law.checked_gain(n),
-            self.trials,
-            self.keep_history,
-            self.alpha,
-            **self.disturbance._core_args(p, m, n, self.trials),
-        )
+        args, disturbance = self._native_args
+        out = _core.learn(*args, **disturbance)
         hist = {}
         if self.keep_history:
             hist = {k: out[k].transpose(0, 2, 1) for k in ("u", "x", "y", "e")}

@@ -4,9 +4,10 @@ use std::sync::atomic::{AtomicBool, Ordering};
 
 use crate::error::{check_finite, check_len, IlcError};
 use crate::law::{update_unchecked, LearningGain};
-use crate::noise::{Disturbance, Signal};
+use crate::noise::{Disturbance, Noise, Signal};
 use crate::norms::euclidean;
 use crate::plant::Plant;
+use crate::plants::SingleLink;
 use crate::rollout::{check_dims, check_horizon, rollout_unchecked};
 
 /// What a learning run is given.
@@ -83,47 +84,29 @@ pub fn learn<P: Plant + ?Sized>(
 }
 
 /// [`learn`] that stops with [`IlcError::Interrupted`] before the next trial once
-/// `cancel` is set (from another thread, e.g. on Ctrl-C).
+/// `cancel` is set (from another thread, e.g. on Ctrl-C). Runs the plant's
+/// [`Plant::learning_run`].
 pub fn learn_cancellable<P: Plant + ?Sized>(
     plant: &P,
     setup: &LearningSetup,
     options: &RunOptions,
     cancel: &AtomicBool,
 ) -> Result<LearningResult, IlcError> {
-    check_dims(plant)?;
+    plant.learning_run(setup, options, cancel)
+}
+
+/// The general learning loop over the [`Plant`] methods: per trial a rollout, the
+/// error and its metrics, then law (3).
+pub(crate) fn learn_general<P: Plant + ?Sized>(
+    plant: &P,
+    setup: &LearningSetup,
+    options: &RunOptions,
+    cancel: &AtomicBool,
+) -> Result<LearningResult, IlcError> {
+    let n = check_run(plant, setup, options)?;
     let (p, r, m) = (plant.state_dim(), plant.input_dim(), plant.output_dim());
-    if setup.reference.len() % m != 0 || setup.reference.len() < 2 * m {
-        return Err(IlcError::DimensionMismatch {
-            what: "reference",
-            expected: format!("(n+1) x m values with m = {m} and n >= 1"),
-            got: format!("{} values", setup.reference.len()),
-        });
-    }
-    let n = setup.reference.len() / m - 1;
-    check_horizon(plant, n)?;
-    check_finite("reference", &setup.reference)?;
-    check_len("x0", setup.x0.len(), p)?;
-    check_finite("x0", &setup.x0)?;
-    check_len("u0", setup.u0.len(), n * r)?;
-    check_finite("u0", &setup.u0)?;
-    setup.gain.validate(r, m, n)?;
-    if options.trials == 0 {
-        return Err(IlcError::InvalidParameter {
-            what: "trials",
-            message: "must be >= 1".into(),
-        });
-    }
-    if !(options.alpha.is_finite() && options.alpha >= 1.0) {
-        return Err(IlcError::InvalidParameter {
-            what: "alpha",
-            message: format!("must be finite and >= 1, got {}", options.alpha),
-        });
-    }
     let t = options.trials;
     let d = &setup.disturbance;
-    d.w.validate("w", n * p, t)?;
-    d.v.validate("v", (n + 1) * m, t)?;
-    d.x0.validate("x0_error", p, t)?;
 
     let mut u = setup.u0.clone();
     let mut x = vec![0.0; (n + 1) * p];
@@ -201,4 +184,244 @@ pub fn learn_cancellable<P: Plant + ?Sized>(
         next_input: u,
         history,
     })
+}
+
+/// Checks a run's arguments against the plant; returns the horizon n.
+fn check_run<P: Plant + ?Sized>(plant: &P, setup: &LearningSetup, options: &RunOptions) -> Result<usize, IlcError> {
+    check_dims(plant)?;
+    let (p, r, m) = (plant.state_dim(), plant.input_dim(), plant.output_dim());
+    if setup.reference.len() % m != 0 || setup.reference.len() < 2 * m {
+        return Err(IlcError::DimensionMismatch {
+            what: "reference",
+            expected: format!("(n+1) x m values with m = {m} and n >= 1"),
+            got: format!("{} values", setup.reference.len()),
+        });
+    }
+    let n = setup.reference.len() / m - 1;
+    check_horizon(plant, n)?;
+    check_finite("reference", &setup.reference)?;
+    check_len("x0", setup.x0.len(), p)?;
+    check_finite("x0", &setup.x0)?;
+    check_len("u0", setup.u0.len(), n * r)?;
+    check_finite("u0", &setup.u0)?;
+    setup.gain.validate(r, m, n)?;
+    if options.trials == 0 {
+        return Err(IlcError::InvalidParameter {
+            what: "trials",
+            message: "must be >= 1".into(),
+        });
+    }
+    if !(options.alpha.is_finite() && options.alpha >= 1.0) {
+        return Err(IlcError::InvalidParameter {
+            what: "alpha",
+            message: format!("must be finite and >= 1, got {}", options.alpha),
+        });
+    }
+    let t = options.trials;
+    let d = &setup.disturbance;
+    d.w.validate("w", n * p, t)?;
+    d.v.validate("v", (n + 1) * m, t)?;
+    d.x0.validate("x0_error", p, t)?;
+    Ok(n)
+}
+
+/// The learning run of the single link ([`Plant::learning_run`]): per trial one pass
+/// over k that steps the plant, observes y and e, takes the metrics and applies law (3)
+/// to u(k-1) as soon as e(k) is known; scalars in registers, no intermediate arrays
+/// unless the history is kept. Each operation is that of the
+/// general loop, in the same order, so the numbers are the same bit for bit (a test
+/// checks it). A non-finite value sends the run to the general loop, which stops at the
+/// first one and says where.
+pub(crate) fn learn_single_link(
+    link: &SingleLink,
+    setup: &LearningSetup,
+    options: &RunOptions,
+    cancel: &AtomicBool,
+) -> Result<LearningResult, IlcError> {
+    // The check makes L(k) 1 x 2 (r = 1, m = 2).
+    let n = check_run(link, setup, options)?;
+    let d = &setup.disturbance;
+    let noisy = !(matches!(d.w, Noise::Zero) && matches!(d.v, Noise::Zero) && matches!(d.x0, Noise::Zero));
+    let keep = options.keep_history;
+    let unit_alpha = options.alpha == 1.0;
+    // The common cases compiled without their branches.
+    macro_rules! run {
+        ($($noisy:literal, $keep:literal, $unit:literal);*) => {
+            match (noisy, keep, unit_alpha) {
+                $(($noisy, $keep, $unit) => single_link_kernel::<$noisy, $keep, $unit>(link, setup, options, cancel, n),)*
+            }
+        };
+    }
+    run!(false, false, true; false, false, false; false, true, true; false, true, false;
+         true, false, true; true, false, false; true, true, true; true, true, false)
+}
+
+#[inline(always)]
+fn single_link_kernel<const NOISY: bool, const KEEP: bool, const UNIT_ALPHA: bool>(
+    link: &SingleLink,
+    setup: &LearningSetup,
+    options: &RunOptions,
+    cancel: &AtomicBool,
+    n: usize,
+) -> Result<LearningResult, IlcError> {
+    let t = options.trials;
+    let gains: Vec<[f64; 2]> = (0..n).map(|k| [setup.gain.at(k)[(0, 0)], setup.gain.at(k)[(0, 1)]]).collect();
+    let (inv_n, dt, dt_over_j, damping, gravity_torque) = link.step_constants();
+    let alpha_weights = crate::norms::alpha_weights(options.alpha, n);
+    let reference = &setup.reference[..2 * (n + 1)];
+    let d = &setup.disturbance;
+
+    let mut max_abs_error = vec![0.0_f64; t * 2];
+    let mut sup_norm_error = vec![0.0; t];
+    let mut alpha_norm_error = vec![0.0; t];
+    // Appended to, never zeroed first: zeroing would cost as much as the writes.
+    let keep_len = |len: usize| if KEEP { t * len } else { 0 };
+    let mut h = History {
+        u: Vec::with_capacity(keep_len(n)),
+        x: Vec::with_capacity(keep_len(2 * (n + 1))),
+        y: Vec::with_capacity(keep_len(2 * (n + 1))),
+        e: Vec::with_capacity(keep_len(2 * (n + 1))),
+    };
+    let mut u = setup.u0.clone();
+    let (mut w, mut v) = (vec![0.0; 2 * n], vec![0.0; 2 * (n + 1)]);
+    let mut x0_err = [0.0; 2];
+
+    for i in 0..t {
+        if cancel.load(Ordering::Relaxed) {
+            return Err(IlcError::Interrupted { completed: i });
+        }
+        let mut x = [setup.x0[0], setup.x0[1]];
+        let (mut has_w, mut has_v) = (false, false);
+        if NOISY {
+            if let Some(err) = d.x0.fill(d.seed, i, Signal::InitialState, 2, &mut x0_err) {
+                x[0] += err[0];
+                x[1] += err[1];
+            }
+            has_w = d.w.fill(d.seed, i, Signal::State, 2, &mut w).is_some();
+            has_v = d.v.fill(d.seed, i, Signal::Output, 2, &mut v).is_some();
+        }
+        let (mut max0, mut max1, mut sup, mut alpha_sup) = (0.0_f64, 0.0_f64, 0.0_f64, 0.0_f64);
+        let mut finite = true;
+        if KEEP {
+            h.u.extend_from_slice(&u);
+        }
+        for k in 0..=n {
+            // y = A x + v, e = y_d - y, as Plant::output and the general loop.
+            let mut y = [x[0] * inv_n, x[1] * inv_n];
+            if has_v {
+                y[0] += v[2 * k];
+                y[1] += v[2 * k + 1];
+            }
+            let e0 = reference[2 * k] - y[0];
+            let e1 = reference[2 * k + 1] - y[1];
+            if k == 0 {
+                // e(0) enters no input; the others do, so the inputs' check covers them.
+                finite = e0.is_finite() & e1.is_finite();
+            } else {
+                // Law (3) for u(k-1), used already: in the order of update_unchecked.
+                let uk = &mut u[k - 1];
+                *uk += gains[k - 1][0] * e0;
+                *uk += gains[k - 1][1] * e1;
+                finite &= uk.is_finite();
+            }
+            // `a > m` picks what f64::max picks for the values here (no NaN reaches a
+            // result: a NaN or inf in e(k+1) makes u(k) non-finite, checked below), in
+            // one instruction instead of four.
+            let (a0, a1) = (e0.abs(), e1.abs());
+            max0 = if a0 > max0 { a0 } else { max0 };
+            max1 = if a1 > max1 { a1 } else { max1 };
+            // sup_k sqrt(s_k) = sqrt(sup_k s_k) exactly (sqrt is monotone and correctly
+            // rounded): one sqrt per trial, unless alpha > 1 needs one per step.
+            let square = e0 * e0 + e1 * e1;
+            sup = if square > sup { square } else { sup };
+            if !UNIT_ALPHA {
+                alpha_sup = alpha_sup.max(square.sqrt() * alpha_weights[k]);
+            }
+            if KEEP {
+                h.x.extend_from_slice(&x);
+                h.y.extend_from_slice(&y);
+                h.e.extend_from_slice(&[e0, e1]);
+            }
+            if k < n {
+                // Plant::step of SingleLink, then w.
+                let [x1, x2] = x;
+                x = [
+                    x1 + dt * x2,
+                    x2 + dt_over_j * (-damping * x2 - gravity_torque * (x1 * inv_n).sin()) + dt_over_j * u[k],
+                ];
+                if has_w {
+                    x[0] += w[2 * k];
+                    x[1] += w[2 * k + 1];
+                }
+            }
+        }
+        if !finite {
+            // The general loop stops at the first non-finite value and says where (the
+            // numbers are the same up to there).
+            return learn_general(link, setup, options, cancel);
+        }
+        max_abs_error[2 * i] = max0;
+        max_abs_error[2 * i + 1] = max1;
+        sup_norm_error[i] = sup.sqrt();
+        alpha_norm_error[i] = if UNIT_ALPHA { sup_norm_error[i] } else { alpha_sup };
+    }
+    let history = KEEP.then_some(h);
+    Ok(LearningResult { trials: t, horizon: n, max_abs_error, sup_norm_error, alpha_norm_error, next_input: u, history })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::plants::SingleLinkParams;
+    use nalgebra::DMatrix;
+
+    fn setup(gain: LearningGain, disturbance: Disturbance) -> (SingleLink, LearningSetup) {
+        let link = SingleLink::new(SingleLinkParams::REPRODUCTION).unwrap();
+        let (reference, x0) = crate::single_link_reference(&link, 60, std::f64::consts::FRAC_PI_2).unwrap();
+        let u0 = (0..60).map(|k| 0.01 * k as f64).collect();
+        (link, LearningSetup { reference, x0: x0.to_vec(), u0, gain, disturbance })
+    }
+
+    /// The fused single-link kernel gives the general loop's numbers bit for bit, for
+    /// trial counts that fill a wave or not, any disturbance source, time-varying gains
+    /// and with or without the history.
+    #[test]
+    fn fused_single_link_equals_the_general_loop() {
+        let constant = LearningGain::Constant(DMatrix::from_row_slice(1, 2, &[2.0, 2.0]));
+        let varying = LearningGain::TimeVarying((0..60).map(|k| DMatrix::from_row_slice(1, 2, &[1.5 + 0.01 * k as f64, 2.0])).collect());
+        let given = |trials: usize| Disturbance {
+            w: Noise::Given { values: (0..trials * 120).map(|i| 1e-4 * ((i as f64) * 0.37).sin()).collect(), per_trial: true },
+            v: Noise::Given { values: (0..122).map(|i| 1e-5 * ((i as f64) * 0.11).cos()).collect(), per_trial: false },
+            x0: Noise::Given { values: vec![1e-3, -2e-3], per_trial: false },
+            seed: 0,
+        };
+        let cancel = AtomicBool::new(false);
+        for gain in [constant, varying] {
+            for source in 0..3 {
+                for trials in [1, 3, 4, 5, 7] {
+                    let disturbance = [Disturbance::default(), Disturbance::uniform(1e-3, 1e-4, 1e-3, 7), given(trials)][source].clone();
+                    for (keep_history, alpha) in [(false, 1.0), (true, 1.0), (false, 1.3), (true, 1.3)] {
+                        let (link, s) = setup(gain.clone(), disturbance.clone());
+                        let options = RunOptions { trials, keep_history, alpha };
+                        let fused = learn_single_link(&link, &s, &options, &cancel).unwrap();
+                        let general = learn_general(&link, &s, &options, &cancel).unwrap();
+                        assert_eq!(fused, general, "trials {trials}, history {keep_history}, {:?}", disturbance.w);
+                    }
+                }
+            }
+        }
+    }
+
+    /// A gain that violates condition (4) badly diverges; the fused kernel reports the
+    /// same trial and step as the general loop.
+    #[test]
+    fn fused_single_link_reports_divergence_like_the_general_loop() {
+        let (link, s) = setup(LearningGain::Constant(DMatrix::from_row_slice(1, 2, &[400.0, 400.0])), Disturbance::default());
+        let cancel = AtomicBool::new(false);
+        let options = RunOptions { trials: 200, keep_history: false, alpha: 1.0 };
+        let fused = learn_single_link(&link, &s, &options, &cancel);
+        let general = learn_general(&link, &s, &options, &cancel);
+        assert!(matches!(fused, Err(IlcError::Divergence { .. })), "{fused:?}");
+        assert_eq!(fused, general);
+    }
 }

@@ -60,6 +60,18 @@ pub trait Plant {
     fn max_horizon(&self) -> Option<usize> {
         None
     }
+
+    /// T trials of rollout and law (3), as [`crate::learn_cancellable`] documents. The
+    /// default is the general loop over this trait's methods; a plant may override it
+    /// with a fused kernel that gives the same numbers (the single link does).
+    fn learning_run(
+        &self,
+        setup: &crate::LearningSetup,
+        options: &crate::RunOptions,
+        cancel: &std::sync::atomic::AtomicBool,
+    ) -> Result<crate::LearningResult, crate::IlcError> {
+        crate::learning::learn_general(self, setup, options, cancel)
+    }
 }
 
 impl<P: Plant + ?Sized> Plant for &P {
@@ -92,6 +104,14 @@ impl<P: Plant + ?Sized> Plant for &P {
     }
     fn state_jacobian(&self, k: usize, x: &[f64], u: &[f64], out: &mut DMatrix<f64>) {
         (**self).state_jacobian(k, x, u, out)
+    }
+    fn learning_run(
+        &self,
+        setup: &crate::LearningSetup,
+        options: &crate::RunOptions,
+        cancel: &std::sync::atomic::AtomicBool,
+    ) -> Result<crate::LearningResult, crate::IlcError> {
+        (**self).learning_run(setup, options, cancel)
     }
 }
 

@@ -20,7 +20,8 @@ use pyo3::exceptions::PyTypeError;
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyFloat, PyInt};
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::time::{Duration, Instant};
+use std::sync::mpsc::{self, RecvTimeoutError};
+use std::time::Duration;
 
 /// Maps a core error to the exception class of `ilc.errors` with the same meaning.
 fn to_py_err(py: Python<'_>, err: IlcError) -> PyErr {
@@ -52,33 +53,63 @@ fn core<T>(py: Python<'_>, r: Result<T, IlcError>) -> PyResult<T> {
     r.map_err(|e| to_py_err(py, e))
 }
 
-/// Runs `work` on a worker thread with the GIL released, checking for Ctrl-C every
-/// 20 ms: on a signal, the work is cancelled (it stops at its next trial) and the
-/// signal's exception (KeyboardInterrupt) is raised.
-fn interruptible<T: Send>(py: Python<'_>, work: impl FnOnce(&AtomicBool) -> Result<T, IlcError> + Send) -> PyResult<T> {
+/// Work below this many plant-step operations (a few milliseconds) runs on the calling
+/// thread: starting a thread costs ~50 us, more than a short learning run.
+const INLINE_WORK: f64 = 1e7;
+
+/// An estimate of a run's operations: trials x steps x the matrix products of a step.
+fn work_estimate(plant: &PyPlant, runs: usize, trials: usize, steps: usize) -> f64 {
+    let (p, r, m) = plant.dims();
+    (runs as f64) * (trials as f64) * (steps as f64) * ((p * (p + r) + m * (p + r) + 16) as f64)
+}
+
+/// Runs `work` with the GIL released and Ctrl-C honoured. Short work (`estimate` below
+/// [`INLINE_WORK`]) runs on this thread and ends before a signal needs an answer. Longer
+/// work runs on a worker thread while this one checks for Ctrl-C every 20 ms: on a
+/// signal, the work is cancelled (it stops at its next trial) and the signal's exception
+/// (KeyboardInterrupt) is raised. The result arrives by a channel, so the call returns
+/// as soon as the work is done.
+fn interruptible<T: Send>(
+    py: Python<'_>,
+    estimate: f64,
+    work: impl FnOnce(&AtomicBool) -> Result<T, IlcError> + Send,
+) -> PyResult<T> {
     let cancel = AtomicBool::new(false);
+    if estimate < INLINE_WORK {
+        return core(py, py.detach(|| work(&cancel)));
+    }
     std::thread::scope(|scope| {
-        let handle = scope.spawn(|| work(&cancel));
+        let (sender, receiver) = mpsc::channel();
+        let cancel = &cancel;
+        let handle = scope.spawn(move || {
+            // The receiver lives until the result is taken or the thread is joined.
+            let _ = sender.send(work(cancel));
+        });
+        let mut receiver = receiver;
         loop {
-            let finished = py.detach(|| {
-                let deadline = Instant::now() + Duration::from_millis(20);
-                while !handle.is_finished() && Instant::now() < deadline {
-                    std::thread::sleep(Duration::from_micros(200));
-                }
-                handle.is_finished()
+            // The receiver is Send but not Sync: move it into the GIL-free closure and back.
+            let (back, received) = py.detach(move || {
+                let received = receiver.recv_timeout(Duration::from_millis(20));
+                (receiver, received)
             });
-            if finished {
-                break;
+            receiver = back;
+            match received {
+                Ok(result) => {
+                    let _ = handle.join();
+                    return core(py, result);
+                }
+                Err(RecvTimeoutError::Timeout) => {
+                    if let Err(signal) = py.check_signals() {
+                        cancel.store(true, Ordering::Relaxed);
+                        let _ = py.detach(|| handle.join());
+                        return Err(signal);
+                    }
+                }
+                Err(RecvTimeoutError::Disconnected) => {
+                    let _ = handle.join();
+                    return Err(pyo3::exceptions::PyRuntimeError::new_err("the computation panicked (a bug in ilc)"));
+                }
             }
-            if let Err(signal) = py.check_signals() {
-                cancel.store(true, Ordering::Relaxed);
-                let _ = handle.join();
-                return Err(signal);
-            }
-        }
-        match handle.join() {
-            Ok(result) => core(py, result),
-            Err(_) => Err(pyo3::exceptions::PyRuntimeError::new_err("the computation panicked (a bug in ilc)")),
         }
     })
 }
@@ -275,7 +306,7 @@ fn learn<'py>(
         disturbance: Disturbance { w: noise(w, 3)?, v: noise(v, 3)?, x0: noise(x0_error, 2)?, seed },
     };
     let options = RunOptions { trials, keep_history, alpha };
-    let result = interruptible(py, |cancel| ilc_core::learn_cancellable(&plant.plant, &setup, &options, cancel))?;
+    let result = interruptible(py, work_estimate(plant, 1, trials, setup.u0.len() / r.max(1)), |cancel| ilc_core::learn_cancellable(&plant.plant, &setup, &options, cancel))?;
     let (t, n) = (result.trials, result.horizon);
     let out = PyDict::new(py);
     out.set_item("max_abs_error", array(py, result.max_abs_error, &[t, m])?)?;
@@ -637,7 +668,7 @@ fn learn_batch<'py>(
     };
     let n = setup.u0.len() / r.max(1);
     let options = BatchOptions { trials, per_realization };
-    let res = interruptible(py, |cancel| ilc_core::learn_batch(&setup, &options, cancel))?;
+    let res = interruptible(py, work_estimate(&plants[0], realizations, trials, n), |cancel| ilc_core::learn_batch(&setup, &options, cancel))?;
     let out = PyDict::new(py);
     out.set_item("batch_max_abs_error", array(py, res.batch_max_abs_error, &[trials, m])?)?;
     match res.max_abs_error {

@@ -66,4 +66,13 @@ impl Plant for BuiltinPlant {
     fn state_jacobian(&self, k: usize, x: &[f64], u: &[f64], out: &mut DMatrix<f64>) {
         dispatch!(self, p => p.state_jacobian(k, x, u, out))
     }
+    /// On the concrete plant: the `match` happens once per run, not at every step.
+    fn learning_run(
+        &self,
+        setup: &crate::LearningSetup,
+        options: &crate::RunOptions,
+        cancel: &std::sync::atomic::AtomicBool,
+    ) -> Result<crate::LearningResult, crate::IlcError> {
+        dispatch!(self, p => p.learning_run(setup, options, cancel))
+    }
 }

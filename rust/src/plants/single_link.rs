@@ -182,6 +182,16 @@ impl Plant for SingleLink {
         false
     }
 
+    /// A fused kernel with the general loop's numbers (see `learning::learn_single_link`).
+    fn learning_run(
+        &self,
+        setup: &crate::LearningSetup,
+        options: &crate::RunOptions,
+        cancel: &std::sync::atomic::AtomicBool,
+    ) -> Result<crate::LearningResult, IlcError> {
+        crate::learning::learn_single_link(self, setup, options, cancel)
+    }
+
     fn state_jacobian(&self, _k: usize, x: &[f64], _u: &[f64], out: &mut DMatrix<f64>) {
         out[(0, 0)] = 1.0;
         out[(0, 1)] = self.dt;
