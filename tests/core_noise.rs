@@ -82,7 +82,7 @@ fn per_trial_streams_differ_by_trial_and_signal() {
 fn fill_ball_draws_are_bounded_and_uniform_in_the_ball() {
     let bound = 0.37;
     let draws = 20_000;
-    for dim in [1_usize, 2, 5, 64] {
+    for dim in [1_usize, 2, 3, 4, 5, 64] {
         let mut rng = SplitMix64::new(1000 + dim as u64);
         let mut z = vec![0.0; dim];
         let (mut sum_u, mut sum_r2, mut below_quarter) = (0.0, 0.0, 0_usize);
@@ -224,6 +224,7 @@ fn applied_disturbances_obey_their_bounds() {
             per_trial: true,
         },
         seed: 0,
+        first_trial: 0,
     };
     let (plant, s) = setup(given.clone());
     let res = learn(&plant, &s, &opts).unwrap();

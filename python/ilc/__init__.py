@@ -13,10 +13,11 @@ from . import theory
 from .batch import BatchResult, BatchRun
 from .config import ExperimentConfig, ReferenceConfig, RunConfig, TheoryConfig, config_from_dict, load_config
 from .disturbance import Disturbance
-from .errors import ArgumentTypeError, ConfigError, DimensionError, DivergenceError, IlcError, ParameterError
+from .errors import ArgumentTypeError, ConfigError, DimensionError, DivergenceError, IlcError, LogError, ParameterError
 from .experiment import paper_experiment
 from .hardware import TrialByTrial
 from .law import LearningLaw
+from .log import TrialLog
 from .norms import alpha_norm, sup_norm
 from .plants import LinearTimeVarying, Plant, SingleLink, TwoLinkArm
 from .run import LearningResult, LearningRun
@@ -37,6 +38,7 @@ __all__ = [
     "LearningResult",
     "LearningRun",
     "LinearTimeVarying",
+    "LogError",
     "ParameterError",
     "Plant",
     "ReferenceConfig",
@@ -44,6 +46,7 @@ __all__ = [
     "SingleLink",
     "TheoryConfig",
     "TrialByTrial",
+    "TrialLog",
     "TwoLinkArm",
     "alpha_norm",
     "condition_rho",

@@ -72,7 +72,9 @@ class BatchRun:
     its own disturbances from ``disturbance``'s bounds and seed (given arrays are for
     single runs). ``per_realization=False`` keeps only the batch maximum per trial, so
     memory does not grow with B x T. ``first_realization`` numbers the realizations of
-    a chunk within a larger batch.
+    a chunk within a larger batch. ``u0`` is (r, n) for all realizations or (B, r, n),
+    one each; with ``first_trial`` = c and ``u0`` the ``next_input`` after c trials, a
+    batch continues where it stopped (as :class:`~ilc.LearningRun` documents).
     """
 
     plant: Any
@@ -85,6 +87,7 @@ class BatchRun:
     disturbance: Disturbance = field(default_factory=Disturbance)
     per_realization: bool = True
     first_realization: int = 0
+    first_trial: int = 0
 
     def __post_init__(self) -> None:
         plants = list(self.plant) if isinstance(self.plant, (list, tuple)) else [self.plant]
@@ -113,13 +116,22 @@ class BatchRun:
             raise _validate.DimensionError(f"reference: needs at least 2 time steps (n >= 1), got shape {ref.shape}")
         object.__setattr__(self, "reference", ref)
         object.__setattr__(self, "x0", _validate.array("x0", self.x0, (p,), "(p,)"))
-        u0 = np.zeros((r, n)) if self.u0 is None else _validate.array("u0", self.u0, (r, n), "(r, n)")
+        if self.u0 is None:
+            u0 = np.zeros((r, n))
+        elif np.ndim(self.u0) == 3:
+            u0 = _validate.array("u0", self.u0, (b, r, n), "(B, r, n), one input per realization")
+        else:
+            u0 = _validate.array("u0", self.u0, (r, n), "(r, n), or (B, r, n) one per realization")
         object.__setattr__(self, "u0", u0)
         if self.law.shape != (r, m):
             raise _validate.DimensionError(f"learning_gain: expected (r, m) = {(r, m)} for this plant, got {self.law.shape}")
         self.law.checked_gain(n)
         object.__setattr__(self, "trials", _validate.integer("trials", self.trials, minimum=1))
         object.__setattr__(self, "first_realization", _validate.integer("first_realization", self.first_realization))
+        object.__setattr__(self, "first_trial", _validate.integer("first_trial", self.first_trial))
+        for name in ("first_realization", "first_trial"):
+            if getattr(self, name) >= 2**64:
+                raise _validate.ParameterError(f"{name}: must be < 2**64, got {getattr(self, name)}")
         if not isinstance(self.per_realization, bool):
             raise _validate.ArgumentTypeError("per_realization: expected a bool")
 
@@ -131,13 +143,21 @@ class BatchRun:
         """Realizations start .. start+count-1 of this batch, as a batch of their own."""
         plants = self.plants
         part = plants if len(plants) == 1 else plants[start:start + count]
-        return replace(self, plant=part if len(part) > 1 else part[0], realizations=count,
+        u0 = self.u0[start:start + count] if self.u0.ndim == 3 else self.u0
+        return replace(self, plant=part if len(part) > 1 else part[0], realizations=count, u0=u0,
                        first_realization=self.first_realization + start)
 
-    def run(self, executor: Executor | None = None, chunk_size: int | None = None) -> BatchResult:
+    def run(self, executor: Executor | None = None, chunk_size: int | None = None, log: Any = None,
+            resume: bool = False) -> BatchResult:
         """Runs the batch here, on all cores; or, with ``executor``, as chunks of
-        ``chunk_size`` realizations (default: the batch split in 4 x the executor's
-        workers when it says, else in 8) submitted to it. The results are the same."""
+        ``chunk_size`` realizations (default: the batch split in 8) submitted to it. The
+        results are the same. With ``log`` (a directory), the batch runs a few trials
+        at a time and records each completed trial there; ``resume=True`` continues a
+        logged batch from its last complete trial (see :mod:`ilc.log`)."""
+        if log is not None:
+            from .log import run_logged
+
+            return run_logged(self, log, resume, executor=executor, chunk_size=chunk_size)
         if executor is None:
             return self._run_here()
         size = chunk_size or max(1, -(-self.realizations // 8))
@@ -150,9 +170,9 @@ class BatchRun:
         d = self.disturbance
         out = _core.learn_batch(
             [p._native() for p in self.plants], self.realizations, self.first_realization,
-            np.ascontiguousarray(self.reference.T), self.x0, np.ascontiguousarray(self.u0.T),
+            np.ascontiguousarray(self.reference.T), self.x0, np.ascontiguousarray(np.swapaxes(self.u0, -1, -2)),
             self.law.checked_gain(self.reference.shape[1] - 1), self.trials, self.per_realization,
-            d.b_w, d.b_v, d.b_x0, d.seed,
+            d.b_w, d.b_v, d.b_x0, d.seed, self.first_trial,
         )
         return BatchResult(
             batch_max_abs_error=out["batch_max_abs_error"],

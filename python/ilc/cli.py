@@ -1,10 +1,12 @@
 """The ``ilc`` command.
 
     ilc reproduce [--trials N] [--no-disturbance] [--seed S] [--batch B] [--json PATH] [--plot PATH | --no-plot] [--quiet]
-    ilc run CONFIG.toml [--json PATH] [--plot PATH | --no-plot] [--quiet]
+                  [--log DIR [--resume]]
+    ilc run CONFIG.toml [--json PATH] [--plot PATH | --no-plot] [--quiet] [--log DIR [--resume]]
     ilc analyze CONFIG.toml [--json PATH]
 
-Errors are one line on stderr and exit code 2.
+Errors are one line on stderr and exit code 2; Ctrl-C exits with code 130 (a run with
+--log keeps every completed trial).
 """
 
 from __future__ import annotations
@@ -59,6 +61,8 @@ def _outputs(p: argparse.ArgumentParser, plot_default: str) -> None:
     p.add_argument("--plot", metavar="PATH", default=plot_default, help=f"PNG figure path (default {plot_default})")
     p.add_argument("--no-plot", action="store_true", help="do not draw the figure")
     p.add_argument("--quiet", action="store_true", help="print no per-trial table")
+    p.add_argument("--log", metavar="DIR", help="record every completed trial in the trial log DIR (see ilc.log)")
+    p.add_argument("--resume", action="store_true", help="continue the run logged in --log DIR from its last complete trial")
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -159,7 +163,7 @@ def _experiment(config: ExperimentConfig, args: argparse.Namespace, out=sys.stdo
     m = plant.dims[2]
     _print_header(config, out)
     theory, _ = _theory(config, out)
-    result = run.run()
+    result = run.run(log=args.log, resume=args.resume) if args.log else run.run()
     if theory is not None:
         cond, where = theory.condition, "the reference states x_d"
     else:
@@ -232,7 +236,7 @@ def _batch_experiment(config: ExperimentConfig, args: argparse.Namespace, batch:
     cond = condition_rho(plant, law, plant.n * single.reference) if isinstance(plant, SingleLink) else None
     if cond is not None:
         _print_condition(config, cond, "the reference states x_d", out)
-    result = run.run()
+    result = run.run(log=args.log, resume=args.resume) if args.log else run.run()
     say = (lambda *a: None) if args.quiet else (lambda *a: print(*a, file=out))
     angle = isinstance(plant, SingleLink)
     scale = 180.0 / math.pi if angle else 1.0
@@ -295,6 +299,11 @@ def _analysis(config: ExperimentConfig, out=sys.stdout) -> dict[str, Any]:
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
+    if getattr(args, "resume", False) and not args.log:
+        print("ilc: error: --resume: needs --log DIR, the log of the run to continue", file=sys.stderr)
+        return 2
+    # Warnings (a condition that fails, a record dropped on resume) as one line each.
+    warnings.formatwarning = lambda message, category, *rest, **kw: f"ilc: {category.__name__}: {message}\n"
     try:
         if args.command == "reproduce":
             config = paper_experiment(trials=args.trials, disturbance=not args.no_disturbance, seed=args.seed)
@@ -316,6 +325,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     except OSError as exc:
         print(f"ilc: error: {exc}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt as exc:
+        done = getattr(exc, "log_completed", None)
+        where = f"; {done} trials are complete in the log {args.log} (continue with --resume)" if done is not None else ""
+        print(f"ilc: interrupted{where}", file=sys.stderr)
+        return 130
     return 0
 
 

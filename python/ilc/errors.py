@@ -25,11 +25,16 @@ class ConfigError(IlcError, ValueError):
     """A configuration file is missing, malformed, or names unknown keys."""
 
 
+class LogError(IlcError, ValueError):
+    """A trial log cannot be used: another run's, or a record is corrupted or missing."""
+
+
 class DivergenceError(IlcError, ValueError):
     """A trial produced a non-finite state, output or input.
 
     Attributes: ``trial`` and ``step`` where it happened, ``completed`` the number of
-    trials that finished before it.
+    trials that finished before it, and (from a learning run) ``result``, those trials
+    as a :class:`~ilc.LearningResult`.
     """
 
     def __init__(self, message: str, trial: int = -1, step: int = -1, completed: int = 0):

@@ -8,6 +8,7 @@ from typing import Any
 import numpy as np
 
 from . import _core, _validate
+from .errors import IlcError
 from .disturbance import Disturbance
 from .law import LearningLaw
 from .norms import alpha_norm
@@ -68,7 +69,11 @@ class LearningRun:
     Trial i starts from ``x0`` (= x_d(0), shape (p,)) plus its initial-state error, runs
     input u_i with its disturbances, and law (3) gives u_{i+1}. ``u0`` is (r, n), zero
     by default. ``alpha`` (>= 1) is the alpha of the per-trial alpha-norm metric.
-    ``keep_history=False`` keeps only the per-trial metrics.
+    ``keep_history=False`` keeps only the per-trial metrics. ``first_trial`` is the
+    index, in a longer experiment, of this run's first trial: trial i draws the
+    disturbances of trial ``first_trial + i``, so a run continued from trial c with
+    ``u0`` = u_c (the ``next_input`` after c trials) and ``first_trial=c`` gives what the
+    uninterrupted run gave, bit for bit.
     """
 
     plant: Plant
@@ -80,6 +85,7 @@ class LearningRun:
     disturbance: Disturbance = field(default_factory=Disturbance)
     keep_history: bool = True
     alpha: float = 1.0
+    first_trial: int = 0
 
     def __post_init__(self) -> None:
         if not isinstance(self.plant, Plant):
@@ -106,6 +112,9 @@ class LearningRun:
         object.__setattr__(self, "alpha", _validate.real("alpha", self.alpha, minimum=1.0))
         if not isinstance(self.keep_history, bool):
             raise _validate.ArgumentTypeError(f"keep_history: expected a bool, got {type(self.keep_history).__name__}")
+        object.__setattr__(self, "first_trial", _validate.integer("first_trial", self.first_trial))
+        if self.first_trial >= 2**64:
+            raise _validate.ParameterError(f"first_trial: must be < 2**64, got {self.first_trial}")
         # The arguments of the native call, converted once: run() only calls it.
         object.__setattr__(
             self,
@@ -121,7 +130,7 @@ class LearningRun:
                     self.keep_history,
                     self.alpha,
                 ),
-                self.disturbance._core_args(p, m, n, self.trials),
+                {**self.disturbance._core_args(p, m, n, self.trials), "first_trial": self.first_trial},
             ),
         )
 
@@ -133,9 +142,31 @@ class LearningRun:
     def horizon(self) -> int:
         return self.reference.shape[1] - 1
 
-    def run(self) -> LearningResult:
+    def run(self, log: Any = None, resume: bool = False) -> LearningResult:
+        """Runs the trials in one call into Rust.
+
+        A run that stops early (:class:`~ilc.DivergenceError`, or ``KeyboardInterrupt``
+        on Ctrl-C) carries the trials it completed as the exception's ``result``
+        attribute, a :class:`LearningResult` (its ``next_input`` is the input of the
+        first trial not completed). With ``log`` (a directory), every completed trial
+        is recorded there as it finishes and ``resume=True`` continues a logged run
+        from its last complete trial (see :mod:`ilc.log`); the result is the same.
+        """
+        if log is not None:
+            from .log import run_logged
+
+            return run_logged(self, log, resume)
         args, disturbance = self._native_args
-        out = _core.learn(*args, **disturbance)
+        try:
+            out = _core.learn(*args, **disturbance)
+        except (IlcError, KeyboardInterrupt) as exc:
+            partial = getattr(exc, "partial", None)
+            if partial is not None:
+                exc.result = self._result(partial)
+            raise
+        return self._result(out)
+
+    def _result(self, out: dict) -> LearningResult:
         hist = {}
         if self.keep_history:
             hist = {k: out[k].transpose(0, 2, 1) for k in ("u", "x", "y", "e")}

@@ -35,6 +35,8 @@ pub struct BatchSetup {
     pub first_realization: u64,
     pub reference: Vec<f64>,
     pub x0: Vec<f64>,
+    /// u_0: n x r for all realizations, or B x n x r, one per realization (as a run
+    /// resumed from a checkpoint needs).
     pub u0: Vec<f64>,
     pub gain: LearningGain,
     /// Zero or uniform-ball noise (given arrays are for single runs).
@@ -121,13 +123,28 @@ impl BatchSetup {
         check_finite("reference", &self.reference)?;
         check_len("x0", self.x0.len(), p)?;
         check_finite("x0", &self.x0)?;
-        check_len("u0", self.u0.len(), n * r)?;
+        if self.u0.len() != n * r && self.u0.len() != self.realizations * n * r {
+            return Err(IlcError::DimensionMismatch {
+                what: "u0",
+                expected: format!("n x r = {} values, or B x n x r = {} (one input per realization)", n * r, self.realizations * n * r),
+                got: format!("{} values", self.u0.len()),
+            });
+        }
         check_finite("u0", &self.u0)?;
         self.gain.validate(r, m, n)?;
         for plant in &self.plants {
             crate::rollout::check_horizon(plant, n)?;
         }
         Ok((p, r, m, n))
+    }
+
+    /// Realization b's u_0 (n x r values).
+    fn u0_of(&self, b: usize, len: usize) -> &[f64] {
+        if self.u0.len() == len {
+            &self.u0
+        } else {
+            &self.u0[b * len..(b + 1) * len]
+        }
     }
 
     fn realization_disturbance(&self, b: usize) -> Disturbance {
@@ -146,45 +163,60 @@ pub fn learn_batch(setup: &BatchSetup, options: &BatchOptions, cancel: &AtomicBo
     let vectorized = single_link_kernel_applies(setup);
     let group = if vectorized { LANES } else { 1 };
     let groups = big_b.div_ceil(group);
-    // Each group returns its realizations' metrics (T x m each) and u_T.
-    let outputs: Vec<Result<(Vec<f64>, Vec<f64>), IlcError>> = (0..groups)
-        .into_par_iter()
-        .map(|g| {
-            let start = g * group;
-            let count = group.min(big_b - start);
-            if vectorized {
-                single_link_group(setup, start, count, t, n, cancel)
-            } else {
-                let plant = setup.plant(start);
-                let run = LearningSetup {
-                    reference: setup.reference.clone(),
-                    x0: setup.x0.clone(),
-                    u0: setup.u0.clone(),
-                    gain: setup.gain.clone(),
-                    disturbance: setup.realization_disturbance(start),
-                };
-                let res = learn_cancellable(plant, &run, &RunOptions { trials: t, keep_history: false, alpha: 1.0 }, cancel)
-                    .map_err(|e| tag_realization(e, setup.first_realization + start as u64))?;
-                Ok((res.max_abs_error, res.next_input))
-            }
-        })
-        .collect();
+    let per_realization = options.per_realization;
     let mut batch_max = vec![0.0_f64; t * m];
-    let mut per = options.per_realization.then(|| Vec::with_capacity(big_b * t * m));
+    let mut per = per_realization.then(|| Vec::with_capacity(big_b * t * m));
     let mut next_input = Vec::with_capacity(big_b * n * r);
-    for out in outputs {
-        let (metrics, inputs) = out?;
-        for chunk in metrics.chunks_exact(t * m) {
-            for (a, b) in batch_max.iter_mut().zip(chunk) {
+    // Groups run a wave at a time and their metrics are folded in before the next wave,
+    // so that without per-realization metrics the memory does not grow with B x T.
+    for wave in (0..groups).step_by(GROUPS_PER_WAVE) {
+        let outputs: Vec<Result<GroupOutput, IlcError>> = (wave..groups.min(wave + GROUPS_PER_WAVE))
+            .into_par_iter()
+            .map(|g| {
+                let start = g * group;
+                let count = group.min(big_b - start);
+                if vectorized {
+                    single_link_group(setup, start, count, t, n, per_realization, cancel)
+                } else {
+                    let plant = setup.plant(start);
+                    let run = LearningSetup {
+                        reference: setup.reference.clone(),
+                        x0: setup.x0.clone(),
+                        u0: setup.u0_of(start, n * r).to_vec(),
+                        gain: setup.gain.clone(),
+                        disturbance: setup.realization_disturbance(start),
+                    };
+                    let res = learn_cancellable(plant, &run, &RunOptions { trials: t, keep_history: false, alpha: 1.0 }, cancel)
+                        .map_err(|e| tag_realization(e, setup.first_realization + start as u64))?;
+                    let per = if per_realization { res.max_abs_error.clone() } else { Vec::new() };
+                    Ok(GroupOutput { max: res.max_abs_error, per, inputs: res.next_input })
+                }
+            })
+            .collect();
+        for out in outputs {
+            let out = out?;
+            for (a, b) in batch_max.iter_mut().zip(&out.max) {
                 *a = a.max(*b);
             }
+            if let Some(p) = per.as_mut() {
+                p.extend_from_slice(&out.per);
+            }
+            next_input.extend_from_slice(&out.inputs);
         }
-        if let Some(p) = per.as_mut() {
-            p.extend_from_slice(&metrics);
-        }
-        next_input.extend_from_slice(&inputs);
     }
     Ok(BatchResult { realizations: big_b, trials: t, batch_max_abs_error: batch_max, max_abs_error: per, next_input, vectorized })
+}
+
+/// Groups in flight between two folds of their metrics (enough to keep every core busy).
+const GROUPS_PER_WAVE: usize = 256;
+
+/// What a group of realizations returns: for each trial the largest max |e| per output
+/// over the group (T x m), each realization's (count x T x m, when asked), and u_T of
+/// each (count x n x r).
+struct GroupOutput {
+    max: Vec<f64>,
+    per: Vec<f64>,
+    inputs: Vec<f64>,
 }
 
 fn tag_realization(err: IlcError, b: u64) -> IlcError {
@@ -272,8 +304,9 @@ fn single_link_group(
     count: usize,
     t: usize,
     n: usize,
+    per_realization: bool,
     cancel: &AtomicBool,
-) -> Result<(Vec<f64>, Vec<f64>), IlcError> {
+) -> Result<GroupOutput, IlcError> {
     let link = |b: usize| -> &SingleLink {
         match setup.plant(b) {
             BuiltinPlant::SingleLink(l) => l,
@@ -302,8 +335,12 @@ fn single_link_group(
     let noisy = !(silent(&d.w) && silent(&d.v) && silent(&d.x0));
     let seeds: Vec<u64> = (0..LANES).map(|l| setup.realization_disturbance(lane_b(l)).seed).collect();
 
-    let mut u: Vec<[f64; LANES]> = (0..n).map(|k| [setup.u0[k]; LANES]).collect();
-    let mut metrics = vec![0.0; LANES * t * 2];
+    let mut u: Vec<[f64; LANES]> = (0..n).map(|k| std::array::from_fn(|l| setup.u0_of(lane_b(l), n)[k])).collect();
+    // One trial's max |e| per output and lane; then folded over the lanes, and kept per
+    // realization only when asked (count x T x 2).
+    let mut metrics = vec![0.0; 2 * LANES];
+    let mut group_max = vec![0.0_f64; t * 2];
+    let mut per = vec![0.0; if per_realization { count * t * 2 } else { 0 }];
     // Noise of one trial, per lane: drawn by the same streams as a single run.
     let (mut w, mut v, mut e0) = (vec![0.0; n * 2], vec![0.0; (n + 1) * 2], [0.0; 2]);
     let steps = |count: usize| if noisy { count } else { 0 };
@@ -317,12 +354,12 @@ fn single_link_group(
         let mut x2 = [setup.x0[1]; LANES];
         if noisy {
             for l in 0..LANES {
-                if let Some(err) = d.x0.fill(seeds[l], i, Signal::InitialState, 2, &mut e0) {
+                if let Some(err) = d.fill(Signal::InitialState, seeds[l], i, 2, &mut e0) {
                     x1[l] += err[0];
                     x2[l] += err[1];
                 }
-                let has_w = d.w.fill(seeds[l], i, Signal::State, 2, &mut w).is_some();
-                let has_v = d.v.fill(seeds[l], i, Signal::Output, 2, &mut v).is_some();
+                let has_w = d.fill(Signal::State, seeds[l], i, 2, &mut w).is_some();
+                let has_v = d.fill(Signal::Output, seeds[l], i, 2, &mut v).is_some();
                 for (k, wk) in wl.iter_mut().enumerate() {
                     for j in 0..2 {
                         wk[j][l] = if has_w { w[k * 2 + j] } else { 0.0 };
@@ -335,8 +372,7 @@ fn single_link_group(
                 }
             }
         }
-        let out = &mut metrics[i * 2 * LANES..(i + 1) * 2 * LANES];
-        if let Some((l, k)) = dispatch_trial(&lanes, &setup.reference, &gains, &mut u, &mut x1, &mut x2, noisy, &wl, &vl, out) {
+        if let Some((l, k)) = dispatch_trial(&lanes, &setup.reference, &gains, &mut u, &mut x1, &mut x2, noisy, &wl, &vl, &mut metrics) {
             if l < count {
                 return Err(IlcError::InvalidParameter {
                     what: "realization",
@@ -347,13 +383,14 @@ fn single_link_group(
                 });
             }
         }
-    }
-    // metrics are trial-major, output, lane; return realization-major T x m per lane
-    let mut out = Vec::with_capacity(count * t * 2);
-    for l in 0..count {
-        for i in 0..t {
-            for j in 0..2 {
-                out.push(metrics[(i * 2 + j) * LANES + l]);
+        // metrics are output-major, then lane
+        for j in 0..2 {
+            let lanes_of_output = &metrics[j * LANES..j * LANES + count];
+            group_max[i * 2 + j] = lanes_of_output.iter().fold(0.0, |a, &b| a.max(b));
+            if per_realization {
+                for (l, &v) in lanes_of_output.iter().enumerate() {
+                    per[(l * t + i) * 2 + j] = v;
+                }
             }
         }
     }
@@ -363,7 +400,7 @@ fn single_link_group(
             inputs.push(uk[l]);
         }
     }
-    Ok((out, inputs))
+    Ok(GroupOutput { max: group_max, per, inputs })
 }
 
 /// One trial of the lane kernel on the best instruction set available.

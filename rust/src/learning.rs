@@ -84,15 +84,63 @@ pub fn learn<P: Plant + ?Sized>(
 }
 
 /// [`learn`] that stops with [`IlcError::Interrupted`] before the next trial once
-/// `cancel` is set (from another thread, e.g. on Ctrl-C). Runs the plant's
-/// [`Plant::learning_run`].
+/// `cancel` is set (from another thread, e.g. on Ctrl-C).
 pub fn learn_cancellable<P: Plant + ?Sized>(
     plant: &P,
     setup: &LearningSetup,
     options: &RunOptions,
     cancel: &AtomicBool,
 ) -> Result<LearningResult, IlcError> {
+    learn_until_stopped(plant, setup, options, cancel).map_err(|stopped| stopped.error)
+}
+
+/// [`learn_cancellable`] that, when a run stops early (divergence, cancel), also
+/// returns the trials it completed. Runs the plant's [`Plant::learning_run`].
+pub fn learn_until_stopped<P: Plant + ?Sized>(
+    plant: &P,
+    setup: &LearningSetup,
+    options: &RunOptions,
+    cancel: &AtomicBool,
+) -> Result<LearningResult, Stopped> {
     plant.learning_run(setup, options, cancel)
+}
+
+/// A learning run that did not finish: why, and what it completed.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Stopped {
+    /// Why it stopped.
+    pub error: IlcError,
+    /// The trials completed before it stopped (`trials` of them, maybe 0), with
+    /// `next_input` the input of the first trial not completed; `None` when the
+    /// arguments were refused before any trial.
+    pub completed: Option<LearningResult>,
+}
+
+impl From<IlcError> for Stopped {
+    /// An error before any trial ran.
+    fn from(error: IlcError) -> Self {
+        Stopped { error, completed: None }
+    }
+}
+
+impl LearningResult {
+    /// The first `trials` trials of this result of a plant of dimensions (p, r, m), with
+    /// `next_input` as given.
+    fn truncated(mut self, trials: usize, next_input: Vec<f64>, (p, r, m): (usize, usize, usize)) -> Self {
+        let n = self.horizon;
+        self.max_abs_error.truncate(trials * m);
+        self.sup_norm_error.truncate(trials);
+        self.alpha_norm_error.truncate(trials);
+        if let Some(h) = self.history.as_mut() {
+            h.u.truncate(trials * n * r);
+            h.x.truncate(trials * (n + 1) * p);
+            h.y.truncate(trials * (n + 1) * m);
+            h.e.truncate(trials * (n + 1) * m);
+        }
+        self.trials = trials;
+        self.next_input = next_input;
+        self
+    }
 }
 
 /// The general learning loop over the [`Plant`] methods: per trial a rollout, the
@@ -102,7 +150,7 @@ pub(crate) fn learn_general<P: Plant + ?Sized>(
     setup: &LearningSetup,
     options: &RunOptions,
     cancel: &AtomicBool,
-) -> Result<LearningResult, IlcError> {
+) -> Result<LearningResult, Stopped> {
     let n = check_run(plant, setup, options)?;
     let (p, r, m) = (plant.state_dim(), plant.input_dim(), plant.output_dim());
     let t = options.trials;
@@ -128,18 +176,37 @@ pub(crate) fn learn_general<P: Plant + ?Sized>(
         e: Vec::with_capacity(t * (n + 1) * m),
     });
 
+    let mut u_before = vec![0.0; n * r];
+    let result = |max_abs_error, sup_norm_error, alpha_norm_error, next_input, history| LearningResult {
+        trials: t,
+        horizon: n,
+        max_abs_error,
+        sup_norm_error,
+        alpha_norm_error,
+        next_input,
+        history,
+    };
     for i in 0..t {
+        // Stops with the i trials completed and u_i.
+        macro_rules! stop {
+            ($error:expr, $u:expr) => {
+                return Err(Stopped {
+                    error: $error,
+                    completed: Some(result(max_abs_error, sup_norm_error, alpha_norm_error, Vec::new(), history).truncated(i, $u, (p, r, m))),
+                })
+            };
+        }
         if cancel.load(Ordering::Relaxed) {
-            return Err(IlcError::Interrupted { completed: i });
+            stop!(IlcError::Interrupted { completed: i }, u);
         }
         x0.copy_from_slice(&setup.x0);
-        if let Some(err) = d.x0.fill(d.seed, i, Signal::InitialState, p, &mut x0_err) {
+        if let Some(err) = d.fill(Signal::InitialState, d.seed, i, p, &mut x0_err) {
             for (a, b) in x0.iter_mut().zip(err) {
                 *a += b;
             }
         }
-        let w = d.w.fill(d.seed, i, Signal::State, p, &mut w_buf);
-        let v = d.v.fill(d.seed, i, Signal::Output, m, &mut v_buf);
+        let w = d.fill(Signal::State, d.seed, i, p, &mut w_buf);
+        let v = d.fill(Signal::Output, d.seed, i, m, &mut v_buf);
         rollout_unchecked(plant, &x0, &u, w, v, &mut x, &mut y);
 
         let maxes = &mut max_abs_error[i * m..(i + 1) * m];
@@ -154,7 +221,7 @@ pub(crate) fn learn_general<P: Plant + ?Sized>(
                     } else {
                         "the state"
                     };
-                    return Err(IlcError::Divergence { trial: i, step: k, what, completed: i });
+                    stop!(IlcError::Divergence { trial: i, step: k, what, completed: i }, u);
                 }
                 maxes[j] = maxes[j].max(ek[j].abs());
             }
@@ -170,20 +237,13 @@ pub(crate) fn learn_general<P: Plant + ?Sized>(
             h.y.extend_from_slice(&y);
             h.e.extend_from_slice(&e);
         }
+        u_before.copy_from_slice(&u);
         update_unchecked(&setup.gain, &mut u, &e);
         if let Some(k) = u.iter().position(|v| !v.is_finite()) {
-            return Err(IlcError::Divergence { trial: i, step: k / r, what: "the next input", completed: i });
+            stop!(IlcError::Divergence { trial: i, step: k / r, what: "the next input", completed: i }, u_before);
         }
     }
-    Ok(LearningResult {
-        trials: t,
-        horizon: n,
-        max_abs_error,
-        sup_norm_error,
-        alpha_norm_error,
-        next_input: u,
-        history,
-    })
+    Ok(result(max_abs_error, sup_norm_error, alpha_norm_error, u, history))
 }
 
 /// Checks a run's arguments against the plant; returns the horizon n.
@@ -237,7 +297,7 @@ pub(crate) fn learn_single_link(
     setup: &LearningSetup,
     options: &RunOptions,
     cancel: &AtomicBool,
-) -> Result<LearningResult, IlcError> {
+) -> Result<LearningResult, Stopped> {
     // The check makes L(k) 1 x 2 (r = 1, m = 2).
     let n = check_run(link, setup, options)?;
     let d = &setup.disturbance;
@@ -263,7 +323,7 @@ fn single_link_kernel<const NOISY: bool, const KEEP: bool, const UNIT_ALPHA: boo
     options: &RunOptions,
     cancel: &AtomicBool,
     n: usize,
-) -> Result<LearningResult, IlcError> {
+) -> Result<LearningResult, Stopped> {
     let t = options.trials;
     let gains: Vec<[f64; 2]> = (0..n).map(|k| [setup.gain.at(k)[(0, 0)], setup.gain.at(k)[(0, 1)]]).collect();
     let (inv_n, dt, dt_over_j, damping, gravity_torque) = link.step_constants();
@@ -288,17 +348,18 @@ fn single_link_kernel<const NOISY: bool, const KEEP: bool, const UNIT_ALPHA: boo
 
     for i in 0..t {
         if cancel.load(Ordering::Relaxed) {
-            return Err(IlcError::Interrupted { completed: i });
+            let result = LearningResult { trials: t, horizon: n, max_abs_error, sup_norm_error, alpha_norm_error, next_input: Vec::new(), history: KEEP.then_some(h) };
+            return Err(Stopped { error: IlcError::Interrupted { completed: i }, completed: Some(result.truncated(i, u, (2, 1, 2))) });
         }
         let mut x = [setup.x0[0], setup.x0[1]];
         let (mut has_w, mut has_v) = (false, false);
         if NOISY {
-            if let Some(err) = d.x0.fill(d.seed, i, Signal::InitialState, 2, &mut x0_err) {
+            if let Some(err) = d.fill(Signal::InitialState, d.seed, i, 2, &mut x0_err) {
                 x[0] += err[0];
                 x[1] += err[1];
             }
-            has_w = d.w.fill(d.seed, i, Signal::State, 2, &mut w).is_some();
-            has_v = d.v.fill(d.seed, i, Signal::Output, 2, &mut v).is_some();
+            has_w = d.fill(Signal::State, d.seed, i, 2, &mut w).is_some();
+            has_v = d.fill(Signal::Output, d.seed, i, 2, &mut v).is_some();
         }
         let (mut max0, mut max1, mut sup, mut alpha_sup) = (0.0_f64, 0.0_f64, 0.0_f64, 0.0_f64);
         let mut finite = true;
@@ -394,6 +455,7 @@ mod tests {
             v: Noise::Given { values: (0..122).map(|i| 1e-5 * ((i as f64) * 0.11).cos()).collect(), per_trial: false },
             x0: Noise::Given { values: vec![1e-3, -2e-3], per_trial: false },
             seed: 0,
+            first_trial: 0,
         };
         let cancel = AtomicBool::new(false);
         for gain in [constant, varying] {
@@ -421,7 +483,7 @@ mod tests {
         let options = RunOptions { trials: 200, keep_history: false, alpha: 1.0 };
         let fused = learn_single_link(&link, &s, &options, &cancel);
         let general = learn_general(&link, &s, &options, &cancel);
-        assert!(matches!(fused, Err(IlcError::Divergence { .. })), "{fused:?}");
+        assert!(matches!(fused, Err(Stopped { error: IlcError::Divergence { .. }, .. })), "{fused:?}");
         assert_eq!(fused, general);
     }
 }

@@ -62,7 +62,7 @@ pub use constants::{
 };
 pub use error::IlcError;
 pub use law::{update, LearningGain};
-pub use learning::{learn, learn_cancellable, History, LearningResult, LearningSetup, RunOptions};
+pub use learning::{learn, learn_cancellable, learn_until_stopped, History, LearningResult, LearningSetup, RunOptions, Stopped};
 pub use noise::{Disturbance, Noise, Signal, SplitMix64};
 pub use norms::{alpha_norm, euclidean, sup_norm};
 pub use lifted::{LiftedReport, LiftedSystem};

@@ -38,6 +38,10 @@ pub fn alpha_norm(z: &[f64], dim: usize, alpha: f64) -> Result<f64, IlcError> {
 /// alpha^-k for k = 0..=n. powi keeps each accurate to an ulp for large k (a running
 /// product drifts).
 pub(crate) fn alpha_weights(alpha: f64, n: usize) -> Vec<f64> {
+    if alpha == 1.0 {
+        // powi costs ~40 ns per k: at a horizon of 10^6, more than a trial.
+        return vec![1.0; n + 1];
+    }
     (0..=n).map(|k| alpha.powi(-(k.min(i32::MAX as usize) as i32))).collect()
 }
 

@@ -69,7 +69,7 @@ pub trait Plant {
         setup: &crate::LearningSetup,
         options: &crate::RunOptions,
         cancel: &std::sync::atomic::AtomicBool,
-    ) -> Result<crate::LearningResult, crate::IlcError> {
+    ) -> Result<crate::LearningResult, crate::Stopped> {
         crate::learning::learn_general(self, setup, options, cancel)
     }
 }
@@ -110,7 +110,7 @@ impl<P: Plant + ?Sized> Plant for &P {
         setup: &crate::LearningSetup,
         options: &crate::RunOptions,
         cancel: &std::sync::atomic::AtomicBool,
-    ) -> Result<crate::LearningResult, crate::IlcError> {
+    ) -> Result<crate::LearningResult, crate::Stopped> {
         (**self).learning_run(setup, options, cancel)
     }
 }

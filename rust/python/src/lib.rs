@@ -12,7 +12,8 @@ use ilc_core::plants::{
     TwoLinkArmParams,
 };
 use ilc_core::{
-    BatchOptions, BatchSetup, Disturbance, IlcError, LearningGain, LearningSetup, Noise, Plant, ProofConstants, RunOptions,
+    BatchOptions, BatchSetup, Disturbance, IlcError, LearningGain, LearningResult, LearningSetup, Noise, Plant, ProofConstants,
+    RunOptions,
     StateBox,
 };
 use numpy::{IntoPyArray, PyArrayDyn, PyArrayMethods, PyReadonlyArrayDyn, PyUntypedArrayMethods};
@@ -63,20 +64,23 @@ fn work_estimate(plant: &PyPlant, runs: usize, trials: usize, steps: usize) -> f
     (runs as f64) * (trials as f64) * (steps as f64) * ((p * (p + r) + m * (p + r) + 16) as f64)
 }
 
+/// How an interruptible call ended: the work's own outcome, or a signal (Ctrl-C) that
+/// cancelled it, with what the cancelled work returned.
+enum Outcome<T> {
+    Done(T),
+    Signalled(PyErr, T),
+}
+
 /// Runs `work` with the GIL released and Ctrl-C honoured. Short work (`estimate` below
 /// [`INLINE_WORK`]) runs on this thread and ends before a signal needs an answer. Longer
 /// work runs on a worker thread while this one checks for Ctrl-C every 20 ms: on a
-/// signal, the work is cancelled (it stops at its next trial) and the signal's exception
-/// (KeyboardInterrupt) is raised. The result arrives by a channel, so the call returns
-/// as soon as the work is done.
-fn interruptible<T: Send>(
-    py: Python<'_>,
-    estimate: f64,
-    work: impl FnOnce(&AtomicBool) -> Result<T, IlcError> + Send,
-) -> PyResult<T> {
+/// signal, the work is cancelled (it stops at its next trial) and its outcome comes
+/// back with the signal's exception (KeyboardInterrupt). The result arrives by a
+/// channel, so the call returns as soon as the work is done.
+fn interruptible<T: Send>(py: Python<'_>, estimate: f64, work: impl FnOnce(&AtomicBool) -> T + Send) -> PyResult<Outcome<T>> {
     let cancel = AtomicBool::new(false);
     if estimate < INLINE_WORK {
-        return core(py, py.detach(|| work(&cancel)));
+        return Ok(Outcome::Done(py.detach(|| work(&cancel))));
     }
     std::thread::scope(|scope| {
         let (sender, receiver) = mpsc::channel();
@@ -86,6 +90,7 @@ fn interruptible<T: Send>(
             let _ = sender.send(work(cancel));
         });
         let mut receiver = receiver;
+        let mut signal = None;
         loop {
             // The receiver is Send but not Sync: move it into the GIL-free closure and back.
             let (back, received) = py.detach(move || {
@@ -96,13 +101,17 @@ fn interruptible<T: Send>(
             match received {
                 Ok(result) => {
                     let _ = handle.join();
-                    return core(py, result);
+                    return Ok(match signal {
+                        None => Outcome::Done(result),
+                        Some(err) => Outcome::Signalled(err, result),
+                    });
                 }
                 Err(RecvTimeoutError::Timeout) => {
-                    if let Err(signal) = py.check_signals() {
-                        cancel.store(true, Ordering::Relaxed);
-                        let _ = py.detach(|| handle.join());
-                        return Err(signal);
+                    if signal.is_none() {
+                        if let Err(err) = py.check_signals() {
+                            cancel.store(true, Ordering::Relaxed);
+                            signal = Some(err);
+                        }
                     }
                 }
                 Err(RecvTimeoutError::Disconnected) => {
@@ -112,6 +121,35 @@ fn interruptible<T: Send>(
             }
         }
     })
+}
+
+/// The result of a learning run as a dict of arrays (time-major).
+fn learning_dict<'py>(py: Python<'py>, result: LearningResult, (p, r, m): (usize, usize, usize)) -> PyResult<Bound<'py, PyDict>> {
+    let (t, n) = (result.trials, result.horizon);
+    let out = PyDict::new(py);
+    out.set_item("max_abs_error", array(py, result.max_abs_error, &[t, m])?)?;
+    out.set_item("sup_norm_error", array(py, result.sup_norm_error, &[t])?)?;
+    out.set_item("alpha_norm_error", array(py, result.alpha_norm_error, &[t])?)?;
+    out.set_item("next_input", array(py, result.next_input, &[n, r])?)?;
+    if let Some(h) = result.history {
+        out.set_item("u", array(py, h.u, &[t, n, r])?)?;
+        out.set_item("x", array(py, h.x, &[t, n + 1, p])?)?;
+        out.set_item("y", array(py, h.y, &[t, n + 1, m])?)?;
+        out.set_item("e", array(py, h.e, &[t, n + 1, m])?)?;
+    }
+    Ok(out)
+}
+
+/// `err` with the trials a stopped run completed as its `partial` attribute (a dict
+/// like the result of `learn`).
+fn with_partial(py: Python<'_>, err: PyErr, completed: Option<LearningResult>, dims: (usize, usize, usize)) -> PyErr {
+    if let Some(result) = completed {
+        let attach = || -> PyResult<()> { err.value(py).setattr("partial", learning_dict(py, result, dims)?) };
+        if let Err(e) = attach() {
+            return e;
+        }
+    }
+    err
 }
 
 fn to_vec(a: &PyReadonlyArrayDyn<'_, f64>) -> Vec<f64> {
@@ -280,7 +318,7 @@ fn update<'py>(
 
 /// T trials of rollout and law (3). Returns a dict of arrays (time-major).
 #[pyfunction]
-#[pyo3(signature = (plant, reference, x0, u0, learning_gain, trials, keep_history, alpha, w=None, v=None, x0_error=None, seed=0))]
+#[pyo3(signature = (plant, reference, x0, u0, learning_gain, trials, keep_history, alpha, w=None, v=None, x0_error=None, seed=0, first_trial=0))]
 #[allow(clippy::too_many_arguments)]
 fn learn<'py>(
     py: Python<'py>,
@@ -296,6 +334,7 @@ fn learn<'py>(
     v: Option<&Bound<'py, PyAny>>,
     x0_error: Option<&Bound<'py, PyAny>>,
     seed: u64,
+    first_trial: u64,
 ) -> PyResult<Bound<'py, PyDict>> {
     let (p, r, m) = plant.dims();
     let setup = LearningSetup {
@@ -303,23 +342,17 @@ fn learn<'py>(
         x0: to_vec(&x0),
         u0: to_vec(&u0),
         gain: gain(&learning_gain)?,
-        disturbance: Disturbance { w: noise(w, 3)?, v: noise(v, 3)?, x0: noise(x0_error, 2)?, seed },
+        disturbance: Disturbance { w: noise(w, 3)?, v: noise(v, 3)?, x0: noise(x0_error, 2)?, seed, first_trial },
     };
     let options = RunOptions { trials, keep_history, alpha };
-    let result = interruptible(py, work_estimate(plant, 1, trials, setup.u0.len() / r.max(1)), |cancel| ilc_core::learn_cancellable(&plant.plant, &setup, &options, cancel))?;
-    let (t, n) = (result.trials, result.horizon);
-    let out = PyDict::new(py);
-    out.set_item("max_abs_error", array(py, result.max_abs_error, &[t, m])?)?;
-    out.set_item("sup_norm_error", array(py, result.sup_norm_error, &[t])?)?;
-    out.set_item("alpha_norm_error", array(py, result.alpha_norm_error, &[t])?)?;
-    out.set_item("next_input", array(py, result.next_input, &[n, r])?)?;
-    if let Some(h) = result.history {
-        out.set_item("u", array(py, h.u, &[t, n, r])?)?;
-        out.set_item("x", array(py, h.x, &[t, n + 1, p])?)?;
-        out.set_item("y", array(py, h.y, &[t, n + 1, m])?)?;
-        out.set_item("e", array(py, h.e, &[t, n + 1, m])?)?;
+    let dims = (p, r, m);
+    let estimate = work_estimate(plant, 1, trials, setup.u0.len() / r.max(1));
+    match interruptible(py, estimate, |cancel| ilc_core::learn_until_stopped(&plant.plant, &setup, &options, cancel))? {
+        Outcome::Done(Ok(result)) => learning_dict(py, result, dims),
+        Outcome::Done(Err(stopped)) => Err(with_partial(py, to_py_err(py, stopped.error), stopped.completed, dims)),
+        Outcome::Signalled(signal, Ok(result)) => Err(with_partial(py, signal, Some(result), dims)),
+        Outcome::Signalled(signal, Err(stopped)) => Err(with_partial(py, signal, stopped.completed, dims)),
     }
-    Ok(out)
 }
 
 /// sup_k ||z(k)|| alpha^-k for z of shape (time, dim).
@@ -634,7 +667,7 @@ fn inverse_gain<'py>(
 /// B realizations in parallel. Returns a dict: batch_max_abs_error (T, m),
 /// max_abs_error (B, T, m) or None, next_input (B, n, r), vectorized.
 #[pyfunction]
-#[pyo3(signature = (plants, realizations, first_realization, reference, x0, u0, learning_gain, trials, per_realization, b_w, b_v, b_x0, seed))]
+#[pyo3(signature = (plants, realizations, first_realization, reference, x0, u0, learning_gain, trials, per_realization, b_w, b_v, b_x0, seed, first_trial=0))]
 #[allow(clippy::too_many_arguments)]
 fn learn_batch<'py>(
     py: Python<'py>,
@@ -651,6 +684,7 @@ fn learn_batch<'py>(
     b_v: f64,
     b_x0: f64,
     seed: u64,
+    first_trial: u64,
 ) -> PyResult<Bound<'py, PyDict>> {
     if plants.is_empty() {
         return Err(to_py_err(py, IlcError::InvalidParameter { what: "plants", message: "at least one plant is needed".into() }));
@@ -664,11 +698,15 @@ fn learn_batch<'py>(
         x0: to_vec(&x0),
         u0: to_vec(&u0),
         gain: gain(&learning_gain)?,
-        disturbance: Disturbance::uniform(b_w, b_v, b_x0, seed),
+        disturbance: Disturbance { first_trial, ..Disturbance::uniform(b_w, b_v, b_x0, seed) },
     };
-    let n = setup.u0.len() / r.max(1);
+    let n = (setup.reference.len() / m.max(1)).saturating_sub(1);
     let options = BatchOptions { trials, per_realization };
-    let res = interruptible(py, work_estimate(&plants[0], realizations, trials, n), |cancel| ilc_core::learn_batch(&setup, &options, cancel))?;
+    let res = match interruptible(py, work_estimate(&plants[0], realizations, trials, n), |cancel| ilc_core::learn_batch(&setup, &options, cancel))? {
+        Outcome::Done(result) => core(py, result)?,
+        // A batch completes its trials for all realizations at the end only.
+        Outcome::Signalled(signal, _) => return Err(signal),
+    };
     let out = PyDict::new(py);
     out.set_item("batch_max_abs_error", array(py, res.batch_max_abs_error, &[trials, m])?)?;
     match res.max_abs_error {

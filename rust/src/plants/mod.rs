@@ -72,7 +72,7 @@ impl Plant for BuiltinPlant {
         setup: &crate::LearningSetup,
         options: &crate::RunOptions,
         cancel: &std::sync::atomic::AtomicBool,
-    ) -> Result<crate::LearningResult, crate::IlcError> {
+    ) -> Result<crate::LearningResult, crate::Stopped> {
         dispatch!(self, p => p.learning_run(setup, options, cancel))
     }
 }

@@ -188,7 +188,7 @@ impl Plant for SingleLink {
         setup: &crate::LearningSetup,
         options: &crate::RunOptions,
         cancel: &std::sync::atomic::AtomicBool,
-    ) -> Result<crate::LearningResult, IlcError> {
+    ) -> Result<crate::LearningResult, crate::Stopped> {
         crate::learning::learn_single_link(self, setup, options, cancel)
     }
 

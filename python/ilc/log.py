@@ -1,0 +1,338 @@
+"""Trial logs: every completed trial recorded on disk as it finishes, so that a crash,
+a Ctrl-C or a power cut loses none, and a run resumes from its last complete trial.
+
+A log is a directory with three files:
+
+- ``run.json``: what run wrote it (written once, atomically). Resuming with a run that
+  differs in any of these fields is refused, naming the field.
+- ``trials.log``: append-only records, one per trial, each
+  ``b"ILCR" | payload bytes (u32) | trial (u64) | payload (float64) | crc32 (u32)``,
+  little-endian; the crc covers the header and the payload. The payload is the trial's
+  metrics (a single run: max |e| per output, sup-norm, alpha-norm, and with
+  ``keep_history`` its u, x, y, e; a batch: the largest max |e| per output over the
+  batch, and with ``per_realization`` every realization's).
+- ``checkpoint.bin``: the learning state resuming needs, the number c of complete
+  trials and the inputs u_c (``b"ILCC" | c (u64) | values (u64) | float64 | crc32``),
+  replaced atomically (temporary file, fsync, rename, fsync of the directory) after the
+  records of its trials are on disk.
+
+A run resumed at trial c continues with u_c and draws the disturbances of trials c, c+1,
+... (``first_trial``), so its result equals the uninterrupted run's bit for bit. On
+resume a record that is truncated or whose crc fails is named: after the checkpoint it
+was being written when the run stopped and is dropped (see ``TrialLog.notes``); before
+it, the log is damaged and :class:`~ilc.errors.LogError` says where.
+
+The size per trial is the payload: 16 bytes of metrics for a 2-output batch of any size
+(plus the checkpoint, B x n x r values, rewritten after each group of trials).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import os
+import struct
+import time
+import warnings
+import zlib
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from . import _validate
+from .errors import IlcError, LogError
+
+_RECORD = struct.Struct("<4sIQ")
+_CHECKPOINT = struct.Struct("<4sQQ")
+_CRC = struct.Struct("<I")
+_FORMAT = 1
+# A group of trials runs for about this long between checkpoints: long enough that the
+# checkpoint's writes cost little, short enough that little work is redone on resume.
+_GROUP_SECONDS = 0.5
+
+
+def _fsync_dir(path: Path) -> None:
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def _write_atomically(path: Path, data: bytes) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "wb") as f:
+        f.write(data)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+    _fsync_dir(path.parent)
+
+
+def digest(a: Any) -> str:
+    """A short hash of an array's shape and float64 values (for run descriptions)."""
+    a = np.ascontiguousarray(a, dtype=np.float64)
+    return hashlib.sha256(repr(a.shape).encode() + a.tobytes()).hexdigest()[:32]
+
+
+class TrialLog:
+    """The log in ``directory`` of the run described by ``description`` (a JSON-able
+    dict), whose records are ``width`` floats. ``resume=False`` refuses a directory that
+    already holds a log; ``resume=True`` opens it (or starts one), checks the records
+    and truncates what follows the checkpoint."""
+
+    def __init__(self, directory: Any, description: dict, width: int, resume: bool):
+        self.directory = Path(directory)
+        self.width = width
+        self.notes: list[str] = []
+        self._meta = {"format": _FORMAT, "width": width, **description}
+        self._records = self.directory / "trials.log"
+        self._checkpoint = self.directory / "checkpoint.bin"
+        meta_path = self.directory / "run.json"
+        try:
+            self.directory.mkdir(parents=True, exist_ok=True)
+            if meta_path.exists():
+                if not resume:
+                    raise LogError(f"log: {self.directory} already holds a run's log; resume it (--resume) or choose "
+                                   "another directory")
+                self._check_meta(json.loads(meta_path.read_text(encoding="utf-8")))
+                self.completed, self.inputs = self._read_checkpoint()
+                self.metrics = self._read_records()
+            else:
+                if any(self.directory.iterdir()):
+                    raise LogError(f"log: {self.directory} is not empty and holds no trial log")
+                _write_atomically(meta_path, json.dumps(self._meta, indent=1).encode())
+                self._records.touch()
+                self.completed, self.inputs = 0, None
+                self.metrics = np.zeros((0, width))
+        except (OSError, ValueError) as exc:
+            if isinstance(exc, IlcError):
+                raise
+            raise LogError(f"log: {self.directory}: {exc}") from None
+
+    def _check_meta(self, found: dict) -> None:
+        for key in sorted(set(found) | set(self._meta)):
+            if found.get(key) != self._meta.get(key):
+                raise LogError(f"log: {self.directory} was written by a different run: {key} is {found.get(key)!r} "
+                               f"there, {self._meta.get(key)!r} here")
+
+    def _read_checkpoint(self) -> tuple[int, np.ndarray | None]:
+        if not self._checkpoint.exists():
+            return 0, None
+        data = self._checkpoint.read_bytes()
+        size = _CHECKPOINT.size
+        if len(data) < size + _CRC.size:
+            raise LogError(f"log: {self._checkpoint} is truncated ({len(data)} bytes)")
+        magic, completed, count = _CHECKPOINT.unpack_from(data)
+        end = size + 8 * count
+        if magic != b"ILCC" or len(data) != end + _CRC.size:
+            raise LogError(f"log: {self._checkpoint} is corrupted (bad header or length)")
+        if zlib.crc32(data[:end]) != _CRC.unpack_from(data, end)[0]:
+            raise LogError(f"log: {self._checkpoint} is corrupted (crc mismatch)")
+        return int(completed), np.frombuffer(data[size:end], dtype="<f8").copy()
+
+    def _read_records(self) -> np.ndarray:
+        """The records of trials 0..completed-1; drops whatever follows them."""
+        data = self._records.read_bytes() if self._records.exists() else b""
+        payload = 8 * self.width
+        size = _RECORD.size + payload + _CRC.size
+        rows = []
+        offset = 0
+        for trial in range(self.completed):
+            problem = self._check_record(data, offset, trial, payload)
+            if problem:
+                raise LogError(f"log: the record of trial {trial} in {self._records} (byte {offset}) is {problem}; "
+                               f"the checkpoint says {self.completed} trials are complete")
+            start = offset + _RECORD.size
+            rows.append(np.frombuffer(data[start:start + payload], dtype="<f8"))
+            offset += size
+        if offset < len(data):
+            problem = self._check_record(data, offset, self.completed, payload)
+            what = problem or "complete"
+            self.notes.append(f"dropped {len(data) - offset} bytes after the checkpoint of trial {self.completed} "
+                              f"(the next record is {what}; it was written after the last checkpoint)")
+            with open(self._records, "r+b") as f:
+                f.truncate(offset)
+                f.flush()
+                os.fsync(f.fileno())
+        return np.array(rows).reshape(self.completed, self.width)
+
+    @staticmethod
+    def _check_record(data: bytes, offset: int, trial: int, payload: int) -> str:
+        end = offset + _RECORD.size + payload + _CRC.size
+        if end > len(data):
+            return f"truncated ({len(data) - offset} of {end - offset} bytes)"
+        magic, length, index = _RECORD.unpack_from(data, offset)
+        if magic != b"ILCR" or length != payload:
+            return "corrupted (bad header)"
+        if index != trial:
+            return f"out of order (it is trial {index})"
+        if zlib.crc32(data[offset:end - _CRC.size]) != _CRC.unpack_from(data, end - _CRC.size)[0]:
+            return "corrupted (crc mismatch)"
+        return ""
+
+    def append(self, rows: np.ndarray, inputs: np.ndarray) -> None:
+        """Records the trials ``completed .. completed + len(rows) - 1`` and then the
+        checkpoint with ``inputs``, the input of the trial after them."""
+        rows = np.ascontiguousarray(rows, dtype="<f8").reshape(-1, self.width)
+        if len(rows) == 0:
+            return
+        chunks = []
+        for j, row in enumerate(rows):
+            head = _RECORD.pack(b"ILCR", 8 * self.width, self.completed + j) + row.tobytes()
+            chunks.append(head + _CRC.pack(zlib.crc32(head)))
+        try:
+            with open(self._records, "ab") as f:
+                f.write(b"".join(chunks))
+                f.flush()
+                os.fsync(f.fileno())
+            completed = self.completed + len(rows)
+            values = np.ascontiguousarray(inputs, dtype="<f8").ravel()
+            body = _CHECKPOINT.pack(b"ILCC", completed, values.size) + values.tobytes()
+            _write_atomically(self._checkpoint, body + _CRC.pack(zlib.crc32(body)))
+        except OSError as exc:
+            raise LogError(f"log: cannot write to {self.directory}: {exc}") from None
+        self.completed = completed
+        self.inputs = values.copy()
+        self.metrics = np.concatenate([self.metrics, rows])
+
+
+def _describe(run: Any) -> dict:
+    """The fields of a run that determine its numbers (arrays by digest)."""
+    out: dict[str, Any] = {"kind": type(run).__name__}
+    for f in dataclasses.fields(run):
+        if f.name in ("first_trial", "first_realization") and getattr(run, f.name) == 0:
+            continue
+        value = getattr(run, f.name)
+        if isinstance(value, np.ndarray):
+            out[f.name] = digest(value)
+        elif isinstance(value, (tuple, list)):
+            out[f.name] = [repr(v) for v in value]
+        elif dataclasses.is_dataclass(value):
+            out[f.name] = {g.name: (digest(getattr(value, g.name)) if isinstance(getattr(value, g.name), np.ndarray)
+                                    else repr(getattr(value, g.name))) for g in dataclasses.fields(value)}
+        else:
+            out[f.name] = value if isinstance(value, (bool, int, float, str, type(None))) else repr(value)
+    return out
+
+
+class LogNote(UserWarning):
+    """Something a resumed log dropped (a record written after the last checkpoint)."""
+
+
+def _groups(log: TrialLog, total: int, run_group: Callable[[int, int, np.ndarray | None], tuple[np.ndarray, np.ndarray]]):
+    """Runs trials log.completed .. total-1 in groups of about _GROUP_SECONDS, each
+    appended to the log as it completes. On Ctrl-C, the KeyboardInterrupt carries the
+    number of complete trials as ``log_completed``."""
+    for note in log.notes:
+        warnings.warn(f"{log.directory}: {note}", LogNote, stacklevel=4)
+    try:
+        _run_groups(log, total, run_group)
+    except KeyboardInterrupt as exc:
+        exc.log_completed = log.completed
+        raise
+
+
+def _run_groups(log: TrialLog, total: int, run_group) -> None:
+    count = 1
+    while log.completed < total:
+        count = min(count, total - log.completed)
+        start = time.perf_counter()
+        rows, inputs = run_group(log.completed, count, log.inputs)
+        log.append(rows, inputs)
+        elapsed = time.perf_counter() - start
+        count = max(1, min(4 * count, int(count * _GROUP_SECONDS / max(elapsed, 1e-6))))
+
+
+def _sliced(disturbance: Any, start: int, count: int) -> Any:
+    """The disturbance of trials start .. start+count-1 (given per-trial arrays sliced)."""
+    changes = {}
+    for name, per_trial_ndim in (("w", 3), ("v", 3), ("x0_error", 2)):
+        value = getattr(disturbance, name)
+        if value is not None and value.ndim == per_trial_ndim:
+            changes[name] = value[start:start + count]
+    return dataclasses.replace(disturbance, **changes) if changes else disturbance
+
+
+def run_logged(run: Any, directory: Any, resume: bool, executor: Any = None, chunk_size: Any = None) -> Any:
+    """``run.run()`` of a :class:`~ilc.LearningRun` or :class:`~ilc.BatchRun`, with
+    every completed trial recorded in the log in ``directory``."""
+    from .batch import BatchResult, BatchRun
+    from .run import LearningRun
+
+    if not isinstance(resume, bool):
+        raise _validate.ArgumentTypeError(f"resume: expected a bool, got {type(resume).__name__}")
+    if not isinstance(directory, (str, os.PathLike)):
+        raise _validate.ArgumentTypeError(f"log: expected a directory path, got {type(directory).__name__}")
+    p, r, m = (run.plants[0] if isinstance(run, BatchRun) else run.plant).dims
+    n = run.reference.shape[1] - 1
+    if isinstance(run, LearningRun):
+        hist = (n * r + (n + 1) * (p + 2 * m)) if run.keep_history else 0
+        log = TrialLog(directory, _describe(run), m + 2 + hist, resume)
+
+        def group(first: int, count: int, inputs: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+            u0 = run.u0 if inputs is None else inputs.reshape(r, n)
+            part = dataclasses.replace(run, u0=u0, trials=count, first_trial=run.first_trial + first,
+                                       disturbance=_sliced(run.disturbance, first, count))
+            try:
+                res = part.run()
+            except (IlcError, KeyboardInterrupt) as exc:
+                done = getattr(exc, "result", None)
+                if done is not None and done.trials > 0:
+                    log.append(_single_rows(done), done.next_input)
+                raise
+            return _single_rows(res), res.next_input
+
+        _groups(log, run.trials, group)
+        return _single_result(run, log.metrics, log.inputs.reshape(r, n), (p, r, m, n))
+    if isinstance(run, BatchRun):
+        b = run.realizations
+        log = TrialLog(directory, _describe(run), m + (b * m if run.per_realization else 0), resume)
+
+        def group(first: int, count: int, inputs: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+            u0 = run.u0 if inputs is None else inputs.reshape(b, r, n)
+            res = dataclasses.replace(run, u0=u0, trials=count, first_trial=run.first_trial + first).run(
+                executor=executor, chunk_size=chunk_size)
+            rows = res.batch_max_abs_error
+            if run.per_realization:
+                rows = np.concatenate([rows, res.max_abs_error.transpose(1, 0, 2).reshape(count, b * m)], axis=1)
+            return rows, res.next_input
+
+        _groups(log, run.trials, group)
+        rows = log.metrics
+        per = rows[:, m:].reshape(run.trials, b, m).transpose(1, 0, 2) if run.per_realization else None
+        return BatchResult(batch_max_abs_error=rows[:, :m].copy(), max_abs_error=per,
+                           next_input=log.inputs.reshape(b, r, n), vectorized=_vectorized(run),
+                           first_realization=run.first_realization)
+    raise _validate.ArgumentTypeError(f"run: expected an ilc.LearningRun or ilc.BatchRun, got {type(run).__name__}")
+
+
+def _vectorized(run: Any) -> bool:
+    # As the core decides: every plant a single link (the gain is then 1 x 2).
+    return all(p.model == "single_link" for p in run.plants)
+
+
+def _single_rows(res: Any) -> np.ndarray:
+    rows = [res.max_abs_error, res.sup_norm_error[:, None], res.alpha_norm_error[:, None]]
+    if res.u is not None:
+        rows += [a.reshape(res.trials, -1) for a in (res.u, res.x, res.y, res.e)]
+    return np.concatenate(rows, axis=1)
+
+
+def _single_result(run: Any, rows: np.ndarray, next_input: np.ndarray, dims: tuple[int, int, int, int]) -> Any:
+    from .run import LearningResult
+
+    p, r, m, n = dims
+    t = rows.shape[0]
+    hist = {}
+    if run.keep_history:
+        at = m + 2
+        for name, shape in (("u", (r, n)), ("x", (p, n + 1)), ("y", (m, n + 1)), ("e", (m, n + 1))):
+            size = shape[0] * shape[1]
+            hist[name] = rows[:, at:at + size].reshape(t, *shape).copy()
+            at += size
+    return LearningResult(plant=run.plant, reference=run.reference, alpha=run.alpha,
+                          max_abs_error=rows[:, :m].copy(), sup_norm_error=rows[:, m].copy(),
+                          alpha_norm_error=rows[:, m + 1].copy(), next_input=next_input, **hist)
