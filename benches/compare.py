@@ -9,13 +9,17 @@ per-trial metric) and the update u_{i+1}(k) = u_i(k) + L e_i(k+1).
 
 Implementations, each computing the same numbers:
 
-- one plant (B = 1): ``numpy loop`` (Python loops over trials and k), ``numba njit``,
+- one plant (B = 1): ``numpy loop`` (Python loops over trials and k, scalar arithmetic),
+  ``numpy vector form`` (the same loops on small numpy arrays, x = f(x) + B u, y = A x,
+  u + L @ e, as the equations read), ``numba njit``,
   ``python-control`` (only if ``control`` is importable), ``ilc single run``
   (``LearningRun(..., keep_history=False).run()``, construction and checks included)
-  and ``ilc run() only`` (the same ``LearningRun`` built once, only ``run()`` timed);
+  ``ilc run() only`` (the same ``LearningRun`` built once, only ``run()`` timed), and
+  the same plant defined as expressions (``ilc expression plant``) and as Python
+  functions (``ilc python plant``, ``ilc.plants.single_link_as``);
 - B plants: ``numpy vectorised`` (loops over trials and k, vector operations over the
   plants), ``numba prange`` (``@njit(parallel=True)``, ``prange`` over the plants) and
-  ``ilc batch`` (``BatchRun(..., realizations=B).run()``).
+  ``ilc batch`` (``BatchRun(..., realizations=B).run()``) and ``ilc expression batch``.
 
 Each is called once to warm up (numba compiles on a tiny problem before that, so JIT
 time is excluded), then timed ``--repeats`` times with ``time.perf_counter``; a repeat
@@ -67,7 +71,7 @@ TOLERANCE = 1e-9
 GAIN = (2.0, 2.0)  # the paper's l2 = l1 = 2, in the order of y = (angle, rate)
 # Plant-steps per call of the pure-Python loops (numpy loop 3000 = the defaults in full;
 # python-control is some 10x slower per step).
-LOOP_BUDGET = {"numpy loop": 3000, "python-control": 600}
+LOOP_BUDGET = {"numpy loop": 3000, "numpy vector form": 3000, "ilc python plant": 3000, "python-control": 600}
 
 
 @dataclass(frozen=True)
@@ -126,6 +130,29 @@ def numpy_loop(pb: Problem, trials: int) -> tuple[np.ndarray, np.ndarray]:
         max_err[i] = np.abs(e).max(axis=1)
         u = u + l0 * e[0, 1:] + l1 * e[1, 1:]
     return max_err[None], u[None]
+
+
+def numpy_vector_form(pb: Problem, trials: int) -> tuple[np.ndarray, np.ndarray]:
+    """One plant in the vector form of eqs. (1)-(3) as a control engineer first writes
+    it: x(k+1) = f(x) + B u with numpy arrays, y = A x, law (3) with L @ e."""
+    c, y_d, n = pb.link, pb.y_d, pb.n
+    inv_n, dt, dtj, damp, gt = c.inv_n, c.dt, c.dt_over_j, c.damping, c.gravity_torque
+    b = np.array([0.0, dtj])
+    a = np.eye(2) * inv_n
+    gain = np.array([GAIN])
+    u = np.zeros((1, n))
+    max_err = np.empty((trials, 2))
+    for i in range(trials):
+        x = np.array(pb.x0, dtype=float)
+        e = np.empty((2, n + 1))
+        e[:, 0] = y_d[:, 0] - a @ x
+        for k in range(n):
+            f = np.array([x[0] + dt * x[1], x[1] + dtj * (-damp * x[1] - gt * np.sin(x[0] * inv_n))])
+            x = f + b * u[0, k]
+            e[:, k + 1] = y_d[:, k + 1] - a @ x
+        max_err[i] = np.abs(e).max(axis=1)
+        u = u + gain @ e[:, 1:]
+    return max_err[None], u
 
 
 def numpy_vectorised(pb: Problem, trials: int, big_b: int) -> tuple[np.ndarray, np.ndarray]:
@@ -247,6 +274,25 @@ def ilc_single_built(pb: Problem, trials: int) -> Callable[[], tuple[np.ndarray,
     return call
 
 
+def ilc_defined(pb: Problem, trials: int, definition: str) -> Callable[[], tuple[np.ndarray, np.ndarray]]:
+    """The single link defined as expressions or Python functions
+    (``ilc.plants.single_link_as``), the LearningRun built once."""
+    plant = ilc.plants.single_link_as(pb.plant, definition)
+    run = ilc.LearningRun(plant, ilc.LearningLaw([list(GAIN)]), pb.y_d, pb.x0, trials=trials, keep_history=False)
+
+    def call() -> tuple[np.ndarray, np.ndarray]:
+        res = run.run()
+        return res.max_abs_error[None], res.next_input.reshape(1, -1)
+
+    return call
+
+
+def ilc_batch_expression(pb: Problem, trials: int, big_b: int) -> tuple[np.ndarray, np.ndarray]:
+    plant = ilc.plants.single_link_as(pb.plant, "expression")
+    res = ilc.BatchRun(plant, ilc.LearningLaw([list(GAIN)]), pb.y_d, pb.x0, realizations=big_b, trials=trials).run()
+    return res.max_abs_error, res.next_input[:, 0, :]
+
+
 def ilc_batch(pb: Problem, trials: int, big_b: int) -> tuple[np.ndarray, np.ndarray]:
     res = ilc.BatchRun(pb.plant, ilc.LearningLaw([list(GAIN)]), pb.y_d, pb.x0, realizations=big_b,
                        trials=trials).run()
@@ -355,6 +401,9 @@ def main(argv: list[str] | None = None) -> int:
     t_loop = loop_trials("numpy loop")
     entries.append(Entry("numpy loop", "single", 1, t_loop, lambda: numpy_loop(pb, t_loop),
                          f"{t_loop} of {trials} trials, scaled per plant-step" if t_loop < trials else ""))
+    t_vec = loop_trials("numpy vector form")
+    entries.append(Entry("numpy vector form", "single", 1, t_vec, lambda: numpy_vector_form(pb, t_vec),
+                         f"{t_vec} of {trials} trials, scaled per plant-step" if t_vec < trials else ""))
     if numba is not None:
         # compile on a tiny problem of the same types: JIT time stays out of the timing
         t0 = time.perf_counter()
@@ -374,10 +423,17 @@ def main(argv: list[str] | None = None) -> int:
         skipped.append({"implementation": "python-control", "reason": "control is not importable"})
     entries.append(Entry("ilc single run", "single", 1, trials, lambda: ilc_single(pb, trials)))
     entries.append(Entry("ilc run() only", "single", 1, trials, ilc_single_built(pb, trials), "LearningRun built once"))
+    entries.append(Entry("ilc expression plant", "single", 1, trials, ilc_defined(pb, trials, "expression"),
+                         "run() only; the plant as expressions"))
+    t_py = loop_trials("ilc python plant")
+    entries.append(Entry("ilc python plant", "single", 1, t_py, ilc_defined(pb, t_py, "python"),
+                         "run() only; f, B, A as Python functions"
+                         + (f"; {t_py} of {trials} trials, scaled per plant-step" if t_py < trials else "")))
     entries.append(Entry("numpy vectorised", "batch", big_b, trials, lambda: numpy_vectorised(pb, trials, big_b)))
     if numba is not None:
         entries.append(Entry("numba prange", "batch", big_b, trials, lambda: numba_prange(pb, trials, big_b)))
     entries.append(Entry("ilc batch", "batch", big_b, trials, lambda: ilc_batch(pb, trials, big_b)))
+    entries.append(Entry("ilc expression batch", "batch", big_b, trials, lambda: ilc_batch_expression(pb, trials, big_b)))
 
     info = machine_info()
     print(f"single link, horizon n = {n}, {trials} trials, B = {big_b}, median of {a.repeats} repeats; "

@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import resource
 import statistics
 import subprocess
 import sys
@@ -121,15 +120,21 @@ def batch_rows(sizes, trials: int, repeats: int) -> list[dict]:
     return rows
 
 
+# VmHWM, not ru_maxrss: a child's ru_maxrss starts from its parent's peak at the fork.
 MEMORY_CHILD = """
-import resource, sys, ilc
+import sys, ilc
+
+def peak_kib():
+    with open("/proc/self/status") as f:
+        return next(int(line.split()[1]) for line in f if line.startswith("VmHWM:"))
+
 b, t, per = int(sys.argv[1]), int(sys.argv[2]), sys.argv[3] == "1"
 plant = ilc.SingleLink(); ref, x0 = plant.reference(horizon=60)
 run = ilc.BatchRun(plant, ilc.LearningLaw([[2.0, 2.0]]), ref, x0, realizations=b, trials=t, per_realization=per,
                    disturbance=ilc.Disturbance(b_w=1e-3, b_v=1e-4, b_x0=1e-3))
-before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+before = peak_kib()
 res = run.run()
-after = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+after = peak_kib()
 print(before, after, res.batch_max_abs_error.shape[0])
 """
 

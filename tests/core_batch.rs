@@ -170,7 +170,7 @@ fn summary_mode_keeps_no_per_realization_metrics() {
 fn cancellation_and_bad_setups_are_errors() {
     let setup = link_batch(16, 0, Disturbance::default(), false);
     let cancelled = AtomicBool::new(true);
-    let err = learn_batch(&setup, &BatchOptions { trials: 5, per_realization: false }, &cancelled).err().expect("cancelled");
+    let err = learn_batch(&setup, &BatchOptions { trials: 5, per_realization: false }, &cancelled).expect_err("cancelled");
     assert_eq!(err, IlcError::Interrupted { completed: 0 });
     let mut bad = setup.clone();
     bad.realizations = 0;
@@ -181,7 +181,6 @@ fn cancellation_and_bad_setups_are_errors() {
     let mut bad = setup;
     bad.gain = LearningGain::Constant(DMatrix::from_row_slice(1, 2, &[2.0, 400.0]));
     let err = learn_batch(&bad, &BatchOptions { trials: 400, per_realization: false }, &AtomicBool::new(false))
-        .err()
-        .expect("an exploding run is an error");
+        .expect_err("an exploding run is an error");
     assert!(matches!(err, IlcError::InvalidParameter { what: "realization", .. }), "{err:?}");
 }

@@ -114,7 +114,7 @@ fn a_diverging_run_returns_the_trials_it_completed() {
     assert!(completed > 0);
     let partial = stopped.completed.expect("trials completed");
     let shorter = learn(&link(), &setup, &RunOptions { trials: completed, keep_history: true, alpha: 1.0 }).expect("fits");
-    assert_eq!(partial, shorter);
+    assert_eq!(*partial, shorter);
 }
 
 #[test]

@@ -45,7 +45,8 @@ def test_quick_run_writes_well_formed_figures_and_agrees(tmp_path):
         assert key in d["machine"]
     assert d["machine"]["cpu_count"] >= 1
 
-    expected = {"numpy loop", "ilc single run", "ilc run() only", "numpy vectorised", "ilc batch"}
+    expected = {"numpy loop", "numpy vector form", "ilc single run", "ilc run() only", "ilc expression plant",
+                "ilc python plant", "numpy vectorised", "ilc batch", "ilc expression batch"}
     if HAS_NUMBA:
         expected |= {"numba njit", "numba prange"}
     if HAS_CONTROL:

@@ -19,7 +19,16 @@ from .hardware import TrialByTrial
 from .law import LearningLaw
 from .log import TrialLog
 from .norms import alpha_norm, sup_norm
-from .plants import LinearTimeVarying, Plant, SingleLink, TwoLinkArm
+from .plants import (
+    CallablePlant,
+    ControlPlant,
+    ExpressionPlant,
+    LinearTimeVarying,
+    Plant,
+    SingleLink,
+    TwoLinkArm,
+    from_control,
+)
 from .run import LearningResult, LearningRun
 
 __all__ = [
@@ -27,12 +36,15 @@ __all__ = [
     "ArgumentTypeError",
     "BatchResult",
     "BatchRun",
+    "CallablePlant",
     "ConditionReport",
     "ConfigError",
+    "ControlPlant",
     "DimensionError",
     "Disturbance",
     "DivergenceError",
     "ExperimentConfig",
+    "ExpressionPlant",
     "IlcError",
     "LearningLaw",
     "LearningResult",
@@ -51,6 +63,7 @@ __all__ = [
     "alpha_norm",
     "condition_rho",
     "config_from_dict",
+    "from_control",
     "load_config",
     "paper_experiment",
     "sup_norm",

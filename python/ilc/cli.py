@@ -1,7 +1,7 @@
 """The ``ilc`` command.
 
     ilc reproduce [--trials N] [--no-disturbance] [--seed S] [--batch B] [--json PATH] [--plot PATH | --no-plot] [--quiet]
-                  [--log DIR [--resume]]
+                  [--log DIR [--resume]] [--plant builtin|expression|python]
     ilc run CONFIG.toml [--json PATH] [--plot PATH | --no-plot] [--quiet] [--log DIR [--resume]]
     ilc analyze CONFIG.toml [--json PATH]
 
@@ -15,8 +15,9 @@ import argparse
 import json
 import math
 import sys
+import time
 import warnings
-from dataclasses import fields
+from dataclasses import fields, replace
 from pathlib import Path
 from typing import Any, Sequence
 
@@ -27,7 +28,7 @@ from .config import ExperimentConfig, load_config
 from .errors import ConfigError, IlcError
 from .experiment import paper_experiment
 from .batch import BatchRun
-from .plants import SingleLink
+from .plants import SingleLink, single_link_as
 from .theory import ConditionWarning, RegionCondition, analyze, measured_alpha_norms
 
 
@@ -74,6 +75,9 @@ def _parser() -> argparse.ArgumentParser:
     rep.add_argument("--seed", type=_seed, default=0, help="seed of the disturbance draws (default 0)")
     rep.add_argument("--batch", type=_positive_int, default=None, metavar="B",
                      help="run B independent realizations in parallel, each its own disturbance draw")
+    rep.add_argument("--plant", choices=("builtin", "expression", "python"), default="builtin",
+                     help="define the single link as the built-in plant (default), as expressions compiled in Rust, "
+                          "or as Python functions: the same numbers, at different costs")
     _outputs(rep, "ilc-reproduce.png")
     run = sub.add_parser("run", help="run an experiment configured in a TOML file")
     run.add_argument("config", help="the TOML configuration file")
@@ -157,13 +161,21 @@ def _theory_json(theory: Any, measured: dict[str, np.ndarray] | None) -> dict[st
     return out
 
 
-def _experiment(config: ExperimentConfig, args: argparse.Namespace, out=sys.stdout) -> dict[str, Any]:
+def _experiment(config: ExperimentConfig, args: argparse.Namespace, out=sys.stdout,
+                theory_config: ExperimentConfig | None = None) -> dict[str, Any]:
     run = config.learning_run()
     plant, law = config.plant, config.law
     m = plant.dims[2]
     _print_header(config, out)
-    theory, _ = _theory(config, out)
+    theory, _ = _theory(theory_config or config, out)
+    start = time.perf_counter()
     result = run.run(log=args.log, resume=args.resume) if args.log else run.run()
+    seconds = time.perf_counter() - start
+    described = (theory_config or config).plant
+    if described is not plant:
+        steps = result.trials * run.horizon
+        print(f"plant defined as {getattr(args, 'plant', plant.model)}: {steps} plant-steps in {seconds:.3g} s "
+              f"({seconds / steps * 1e9:.0f} ns per step)", file=out)
     if theory is not None:
         cond, where = theory.condition, "the reference states x_d"
     else:
@@ -173,7 +185,7 @@ def _experiment(config: ExperimentConfig, args: argparse.Namespace, out=sys.stdo
 
     say = (lambda *a: None) if args.quiet else (lambda *a: print(*a, file=out))
     # The single link's table is in degrees, as in the paper's Fig. 2.
-    angle = isinstance(plant, SingleLink)
+    angle = isinstance(described, SingleLink)
     scale = 180.0 / math.pi if angle else 1.0
     names = ("angle (deg)", "rate (deg/s)") if angle else tuple(plant.output_label(j) for j in range(m))
     header = "  ".join(f"max|e| {name}".rjust(20) for name in names)
@@ -205,7 +217,7 @@ def _experiment(config: ExperimentConfig, args: argparse.Namespace, out=sys.stdo
             print(f"ilc: no figure ({exc})", file=sys.stderr)
     dist = config.disturbance
     report = {
-        "plant": _plant_dict(plant),
+        "plant": _plant_dict(described) | ({"definition": getattr(args, "plant", "builtin")} if described is not plant else {}),
         "learning_gain": law.learning_gain.tolist(),
         "x0": run.x0.tolist(),
         "reference": run.reference.tolist(),
@@ -305,16 +317,26 @@ def main(argv: Sequence[str] | None = None) -> int:
     # Warnings (a condition that fails, a record dropped on resume) as one line each.
     warnings.formatwarning = lambda message, category, *rest, **kw: f"ilc: {category.__name__}: {message}\n"
     try:
+        theory_config = None
         if args.command == "reproduce":
             config = paper_experiment(trials=args.trials, disturbance=not args.no_disturbance, seed=args.seed)
+            if args.plant != "builtin":
+                # The theory is the single link's (closed forms); the run uses the plant
+                # defined the chosen way.
+                theory_config = config
+                values, x0 = config.reference_and_x0()
+                config = replace(config, plant=single_link_as(config.plant, args.plant),
+                                 reference=replace(config.reference, values=values, x0=x0))
         else:
             config = load_config(args.config)
         if args.command == "analyze":
             report = _analysis(config)
         elif getattr(args, "batch", None):
             report = _batch_experiment(config, args, args.batch)
+            if theory_config is not None:
+                report["plant"] = _plant_dict(theory_config.plant) | {"definition": args.plant}
         else:
-            report = _experiment(config, args)
+            report = _experiment(config, args, theory_config=theory_config)
         if args.json:
             Path(args.json).write_text(json.dumps(report, indent=1), encoding="utf-8")
             if not args.quiet:

@@ -15,6 +15,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from . import _core, _validate
+from .errors import DivergenceError
 
 
 class Plant:
@@ -26,9 +27,11 @@ class Plant:
     input_names: ClassVar[tuple[str, ...]] = ()
 
     def output_label(self, j: int) -> str:
+        j = _validate.integer("j", j)
         return self.output_names[j] if j < len(self.output_names) else f"y{j + 1}"
 
     def input_label(self, j: int) -> str:
+        j = _validate.integer("j", j)
         return self.input_names[j] if j < len(self.input_names) else f"u{j + 1}"
 
     def _native(self) -> _core.Plant:  # pragma: no cover - abstract
@@ -61,6 +64,10 @@ class Plant:
         wt = None if w is None else np.ascontiguousarray(_validate.array("w", w, (p, n), "(p, n)").T)
         vt = None if v is None else np.ascontiguousarray(_validate.array("v", v, (m, n + 1), "(m, n+1)").T)
         x, y = _core.rollout(native, x0, np.ascontiguousarray(u.T), wt, vt)
+        bad = ~(np.isfinite(x).all(axis=1) & np.isfinite(y).all(axis=1))
+        if bad.any():  # finite arguments whose trajectory overflows
+            k = int(np.argmax(bad))
+            raise DivergenceError(f"rollout diverged at step k = {k}: the state or output is not finite", step=k)
         return x.T, y.T
 
 
@@ -109,7 +116,7 @@ class SingleLink(Plant):
     @property
     def inertia(self) -> float:
         """J = Jm + Jl / n^2, the inertia seen by the motor."""
-        return self.Jm + self.Jl / self.n**2
+        return self.Jm + self.Jl / (self.n * self.n)  # n**2 raises OverflowError for n > 1.3e154
 
     def reference(self, horizon: int = 60, final_angle: float = math.pi / 2) -> tuple[np.ndarray, np.ndarray]:
         """The reference of eq. (28) that this model can produce exactly (assumption A1).
@@ -122,6 +129,8 @@ class SingleLink(Plant):
         y, x0 = _core.single_link_reference(
             self._native(), _validate.integer("horizon", horizon, minimum=1), _validate.real("final_angle", final_angle)
         )
+        if not (np.isfinite(y).all() and np.isfinite(x0).all()):
+            raise _validate.ParameterError(f"final_angle: {final_angle!r} is too large: the reference is not finite in floating point")
         return y.T, x0
 
 
@@ -160,6 +169,21 @@ class LinearTimeVarying(Plant):
         """The longest horizon the sequences cover, or None when all are constant."""
         return self._native().max_horizon
 
+    def input_matrix(self, k: int, x: Any) -> np.ndarray:
+        """B_k (p x r); k must be covered by B (k < steps of a B sequence)."""
+        return super().input_matrix(self._step("B", k), x)
+
+    def output_matrix(self, k: int) -> np.ndarray:
+        """C_k (m x p); k must be covered by C (k < steps of a C sequence)."""
+        return super().output_matrix(self._step("C", k))
+
+    def _step(self, name: str, k: Any) -> int:
+        k = _validate.integer("k", k)
+        seq = getattr(self, name)
+        if seq.ndim == 3 and k >= seq.shape[0]:
+            raise _validate.ParameterError(f"k: {name} is given for k = 0..{seq.shape[0] - 1}, got k = {k}")
+        return k
+
 
 @dataclass(frozen=True)
 class TwoLinkArm(Plant):
@@ -195,4 +219,196 @@ class TwoLinkArm(Plant):
         )
 
 
-PLANTS: dict[str, type[Plant]] = {cls.model: cls for cls in (SingleLink, LinearTimeVarying, TwoLinkArm)}
+def _dimension(name: str, value: Any) -> int:
+    return _validate.integer(name, value, minimum=1, maximum=10**6)
+
+
+@dataclass(frozen=True, eq=False)
+class CallablePlant(Plant):
+    """A plant of Python functions, in the form of eqs. (1)-(2):
+    ``x(k+1) = f(x, k) + B(x, k) u``, ``y(k) = A(k) x``.
+
+    ``f(x, k)`` returns p values, ``B(x, k)`` a (p, r) array and ``A(k)`` an (m, p)
+    array; ``x`` is a float64 array of shape (p,) and ``k`` the step (t = k dt). Every
+    step calls into Python, so a step costs microseconds, not nanoseconds
+    (docs/performance.md); an expression plant runs the same model at native speed. A
+    function that raises, or returns the wrong shape or a non-finite value, stops the
+    run with its error (a ValueError names the function). Batches need native plants.
+    """
+
+    model: ClassVar[str] = "python"
+
+    f: Any
+    B: Any
+    A: Any
+    state_dim: int
+    input_dim: int
+    output_dim: int
+
+    def __post_init__(self) -> None:
+        for name in ("f", "B", "A"):
+            if not callable(getattr(self, name)):
+                raise _validate.ArgumentTypeError(f"{name}: expected a function, got {type(getattr(self, name)).__name__}")
+        dims = tuple(_dimension(n, getattr(self, n)) for n in ("state_dim", "input_dim", "output_dim"))
+        object.__setattr__(self, "_plant", _core.Plant.callable(self.f, self.B, self.A, dims))
+
+    def _native(self) -> _core.Plant:
+        return self._plant
+
+
+@dataclass(frozen=True, eq=False)
+class ControlPlant(Plant):
+    """A discrete-time ``control.NonlinearIOSystem`` (``control.nlsys(updfcn, outfcn,
+    dt=...)``) as a plant: x(k+1) = updfcn(t, x, u, params), y = outfcn(t, x, u, params)
+    with t = k dt (u = 0 in the output: eq. (2) has no feedthrough). Build it with
+    :func:`from_control`. B(x, k), for the theory toolkit, is dF/du by central
+    differences. Each step calls into Python, as for :class:`CallablePlant`."""
+
+    model: ClassVar[str] = "python_control"
+
+    system: Any = field(repr=False)
+    params: Any = None
+
+    def __post_init__(self) -> None:
+        sys = self.system
+        dt = getattr(sys, "dt", None)
+        if dt is None or dt is False or dt == 0:
+            raise _validate.ParameterError(f"system: expected a discrete-time system (dt > 0), got dt = {dt!r}")
+        dt = 1.0 if dt is True else _validate.real("system.dt", dt, positive=True)
+        params = dict(getattr(sys, "params", {}) or {}) | dict(self.params or {})
+        update = sys.updfcn
+        output = sys.outfcn if sys.outfcn is not None else (lambda t, x, u, params: x)
+        dims = (_dimension("system.nstates", sys.nstates), _dimension("system.ninputs", sys.ninputs),
+                _dimension("system.noutputs", sys.noutputs))
+        object.__setattr__(self, "_plant", _core.Plant.control_update(update, output, params, dt, dims))
+
+    def _native(self) -> _core.Plant:
+        return self._plant
+
+
+def from_control(system: Any, params: Any = None) -> Plant:
+    """A python-control system as a plant: a discrete ``StateSpace`` (D = 0) becomes the
+    native :class:`LinearTimeVarying` (A, B, C), which runs at native speed; a
+    discrete ``NonlinearIOSystem`` becomes a :class:`ControlPlant`."""
+    if hasattr(system, "A") and hasattr(system, "B") and hasattr(system, "C") and hasattr(system, "D"):
+        dt = getattr(system, "dt", None)
+        if dt is None or dt is False or dt == 0:
+            raise _validate.ParameterError(f"system: expected a discrete-time StateSpace (dt > 0), got dt = {dt!r}")
+        d = np.asarray(system.D, dtype=float)
+        if d.size and np.any(d != 0):
+            raise _validate.ParameterError("system: D must be 0 (eq. (2), y = A(k) x, has no feedthrough)")
+        return LinearTimeVarying(A=np.asarray(system.A, float), B=np.asarray(system.B, float),
+                                 C=np.asarray(system.C, float))
+    if hasattr(system, "updfcn") and hasattr(system, "nstates"):
+        return ControlPlant(system, params)
+    raise _validate.ArgumentTypeError(f"system: expected a python-control StateSpace or NonlinearIOSystem, got "
+                                      f"{type(system).__name__}")
+
+
+def _strings(name: str, value: Any, shape: tuple[int, ...]) -> tuple:
+    """Nested tuples of strings of the given shape (a tuple of rows for 2-D)."""
+    if isinstance(value, str) or not hasattr(value, "__iter__"):
+        raise _validate.ArgumentTypeError(f"{name}: expected a sequence of expression strings, got {type(value).__name__}")
+    items = tuple(value)
+    if len(items) != shape[0]:
+        raise _validate.DimensionError(f"{name}: expected {shape[0]} entries, got {len(items)}")
+    if len(shape) == 1:
+        for i, s in enumerate(items):
+            if not isinstance(s, str):
+                raise _validate.ArgumentTypeError(f"{name}[{i}]: expected an expression string, got {type(s).__name__}")
+        return items
+    return tuple(_strings(f"{name}[{i}]", row, shape[1:]) for i, row in enumerate(items))
+
+
+@dataclass(frozen=True)
+class ExpressionPlant(Plant):
+    """A plant given as expressions, compiled once in Rust and evaluated at native speed:
+    ``x(k+1) = f(x, k) + B(x, k) u``, ``y(k) = A(k) x`` (eqs. 1-2).
+
+    ``states`` and ``inputs`` name x and u; ``f`` holds p expressions, ``B`` p rows of r,
+    ``A`` m rows of p, over the states (not in A), the ``parameters`` (a name -> value
+    mapping), ``k``, ``t = k dt``, ``dt``, ``pi`` and ``e``, with Python's operators and
+    precedence (``**`` is the power; ``-2**2 == -4``) and the functions sin, cos, tan,
+    exp, log, sqrt, abs, tanh, atan2, min, max, pow. Jacobians are symbolic, so the
+    theory toolkit gets exact derivatives. A malformed expression raises
+    :class:`~ilc.ParameterError` naming the expression and the position, e.g.
+    ``f[1]: unknown name 'omegax' at position 12``.
+    """
+
+    model: ClassVar[str] = "expression"
+
+    states: tuple
+    inputs: tuple
+    f: tuple
+    B: tuple
+    A: tuple
+    parameters: Any = field(default_factory=dict)
+    dt: float = 1.0
+
+    def __post_init__(self) -> None:
+        for name in ("states", "inputs"):
+            value = getattr(self, name)
+            if isinstance(value, str) or not hasattr(value, "__iter__"):
+                raise _validate.ArgumentTypeError(f"{name}: expected a sequence of names, got {type(value).__name__}")
+            names = tuple(value)
+            if not names or not all(isinstance(v, str) for v in names):
+                raise _validate.ArgumentTypeError(f"{name}: expected a non-empty sequence of names (strings)")
+            object.__setattr__(self, name, names)
+        p, r = len(self.states), len(self.inputs)
+        object.__setattr__(self, "f", _strings("f", self.f, (p,)))
+        object.__setattr__(self, "B", _strings("B", self.B, (p, r)))
+        a = tuple(self.A) if hasattr(self.A, "__iter__") and not isinstance(self.A, str) else self.A
+        m = len(a) if isinstance(a, tuple) else 0
+        object.__setattr__(self, "A", _strings("A", self.A, (max(m, 1), p)))
+        if not isinstance(self.parameters, dict) or not all(isinstance(k, str) for k in self.parameters):
+            raise _validate.ArgumentTypeError("parameters: expected a mapping of names to numbers")
+        object.__setattr__(self, "parameters", {k: _validate.real(f"parameters[{k!r}]", v) for k, v in self.parameters.items()})
+        object.__setattr__(self, "dt", _validate.real("dt", self.dt, positive=True))
+        self._native()
+
+    def __hash__(self) -> int:
+        return hash((self.states, self.inputs, self.f, self.B, self.A, tuple(self.parameters.items()), self.dt))
+
+    def _native(self) -> _core.Plant:
+        cached = self.__dict__.get("_compiled")
+        if cached is None:
+            cached = _core.Plant.expression(list(self.states), list(self.inputs), list(self.parameters.items()), self.dt,
+                                            list(self.f), [list(r) for r in self.B], [list(r) for r in self.A])
+            object.__setattr__(self, "_compiled", cached)
+        return cached
+
+    def __getstate__(self) -> dict:
+        # The compiled program is rebuilt after unpickling.
+        return {k: v for k, v in self.__dict__.items() if k != "_compiled"}
+
+
+#: The plants a TOML configuration can name in ``[plant] model``.
+PLANTS: dict[str, type[Plant]] = {cls.model: cls for cls in (SingleLink, LinearTimeVarying, TwoLinkArm, ExpressionPlant)}
+
+
+def single_link_as(link: SingleLink, definition: str) -> Plant:
+    """The single link ``link`` defined another way, with the same numbers:
+    ``"builtin"`` (itself), ``"expression"`` (an :class:`ExpressionPlant` of eqs. 23-26
+    over the constants the built-in step uses, so the same arithmetic bit for bit) or
+    ``"python"`` (a :class:`CallablePlant` of f, B, A written with ``math.sin``)."""
+    if definition == "builtin":
+        return link
+    n = link.n
+    inertia = link.Jm + link.Jl / (n * n)
+    inv_n, dt, dt_over_j = 1.0 / n, link.dt, link.dt / inertia
+    damping, gravity_torque = link.Bm + link.Bl / (n * n), link.M * link.g * link.l / n
+    if definition == "expression":
+        return ExpressionPlant(
+            states=("theta_m", "omega_m"), inputs=("torque",),
+            f=("theta_m + dt*omega_m", "omega_m + dt_over_j*(-damping*omega_m - gravity_torque*sin(theta_m*inv_n))"),
+            B=(("0",), ("dt_over_j",)), A=(("inv_n", "0"), ("0", "inv_n")),
+            parameters={"inv_n": inv_n, "dt_over_j": dt_over_j, "damping": damping, "gravity_torque": gravity_torque},
+            dt=dt)
+    if definition == "python":
+        b, a = np.array([[0.0], [dt_over_j]]), np.eye(2) * inv_n
+
+        def f(x, k):
+            return np.array([x[0] + dt * x[1], x[1] + dt_over_j * (-damping * x[1] - gravity_torque * math.sin(x[0] * inv_n))])
+
+        return CallablePlant(f, lambda x, k: b, lambda k: a, 2, 1, 2)
+    raise _validate.ParameterError(f"definition: expected 'builtin', 'expression' or 'python', got {definition!r}")

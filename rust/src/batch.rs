@@ -246,6 +246,8 @@ const SIN_LIMIT: f64 = 1e5;
 /// within 1 ulp of the standard `sin` for |x| < 1e5, which is used beyond that (and
 /// for NaN/inf). Branch-free so that the loop vectorises.
 #[inline(always)]
+// fdlibm's constants, as printed there (FRAC_2_PI is std's, written out with the others).
+#[allow(clippy::approx_constant, clippy::excessive_precision)]
 pub fn sin_lanes(x: &[f64; LANES], out: &mut [f64; LANES]) {
     const FRAC_2_PI: f64 = 6.36619772367581382433e-01;
     const SHIFT: f64 = 6755399441055744.0; // 1.5 * 2^52: adding it rounds to an integer
@@ -447,6 +449,7 @@ unsafe fn trial_avx2(
 }
 
 #[cfg(target_arch = "x86_64")]
+#[allow(clippy::approx_constant, clippy::excessive_precision)]
 mod avx2 {
     //! The lane kernel for 4 lanes in AVX2 registers: the same operations, in the same
     //! order, as `trial_lanes` and `sin_lanes` (no FMA), so the results are identical.

@@ -113,7 +113,7 @@ pub struct Stopped {
     /// The trials completed before it stopped (`trials` of them, maybe 0), with
     /// `next_input` the input of the first trial not completed; `None` when the
     /// arguments were refused before any trial.
-    pub completed: Option<LearningResult>,
+    pub completed: Option<Box<LearningResult>>,
 }
 
 impl From<IlcError> for Stopped {
@@ -192,7 +192,7 @@ pub(crate) fn learn_general<P: Plant + ?Sized>(
             ($error:expr, $u:expr) => {
                 return Err(Stopped {
                     error: $error,
-                    completed: Some(result(max_abs_error, sup_norm_error, alpha_norm_error, Vec::new(), history).truncated(i, $u, (p, r, m))),
+                    completed: Some(Box::new(result(max_abs_error, sup_norm_error, alpha_norm_error, Vec::new(), history).truncated(i, $u, (p, r, m)))),
                 })
             };
         }
@@ -349,7 +349,7 @@ fn single_link_kernel<const NOISY: bool, const KEEP: bool, const UNIT_ALPHA: boo
     for i in 0..t {
         if cancel.load(Ordering::Relaxed) {
             let result = LearningResult { trials: t, horizon: n, max_abs_error, sup_norm_error, alpha_norm_error, next_input: Vec::new(), history: KEEP.then_some(h) };
-            return Err(Stopped { error: IlcError::Interrupted { completed: i }, completed: Some(result.truncated(i, u, (2, 1, 2))) });
+            return Err(Stopped { error: IlcError::Interrupted { completed: i }, completed: Some(Box::new(result.truncated(i, u, (2, 1, 2)))) });
         }
         let mut x = [setup.x0[0], setup.x0[1]];
         let (mut has_w, mut has_v) = (false, false);

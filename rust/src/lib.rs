@@ -42,6 +42,7 @@ mod batch;
 mod condition;
 mod constants;
 mod error;
+pub mod expr;
 mod law;
 mod learning;
 mod lifted;

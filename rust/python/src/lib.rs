@@ -60,6 +60,11 @@ const INLINE_WORK: f64 = 1e7;
 
 /// An estimate of a run's operations: trials x steps x the matrix products of a step.
 fn work_estimate(plant: &PyPlant, runs: usize, trials: usize, steps: usize) -> f64 {
+    if let NativePlant::Callback(_) = plant.plant {
+        // On this (the main) thread: a worker thread would create a Python thread state
+        // at every callback (~20 us a step). The callbacks check for Ctrl-C themselves.
+        return 0.0;
+    }
     let (p, r, m) = plant.dims();
     (runs as f64) * (trials as f64) * (steps as f64) * ((p * (p + r) + m * (p + r) + 16) as f64)
 }
@@ -142,9 +147,9 @@ fn learning_dict<'py>(py: Python<'py>, result: LearningResult, (p, r, m): (usize
 
 /// `err` with the trials a stopped run completed as its `partial` attribute (a dict
 /// like the result of `learn`).
-fn with_partial(py: Python<'_>, err: PyErr, completed: Option<LearningResult>, dims: (usize, usize, usize)) -> PyErr {
+fn with_partial(py: Python<'_>, err: PyErr, completed: Option<Box<LearningResult>>, dims: (usize, usize, usize)) -> PyErr {
     if let Some(result) = completed {
-        let attach = || -> PyResult<()> { err.value(py).setattr("partial", learning_dict(py, result, dims)?) };
+        let attach = || -> PyResult<()> { err.value(py).setattr("partial", learning_dict(py, *result, dims)?) };
         if let Err(e) = attach() {
             return e;
         }
@@ -206,10 +211,106 @@ fn array<'py>(py: Python<'py>, v: Vec<f64>, shape: &[usize]) -> PyResult<Bound<'
     v.into_pyarray(py).reshape(shape.to_vec())
 }
 
-/// A built-in plant of the core. Build it through the `ilc` package's plant classes.
+mod callback;
+
+use callback::{CallbackPlant, Form};
+
+/// A plant of the core, or one whose step calls Python.
+enum NativePlant {
+    Builtin(BuiltinPlant),
+    Callback(CallbackPlant),
+}
+
+macro_rules! native {
+    ($self:expr, $p:ident => $e:expr) => {
+        match $self {
+            NativePlant::Builtin($p) => $e,
+            NativePlant::Callback($p) => $e,
+        }
+    };
+}
+
+impl Plant for NativePlant {
+    fn state_dim(&self) -> usize {
+        native!(self, p => p.state_dim())
+    }
+    fn input_dim(&self) -> usize {
+        native!(self, p => p.input_dim())
+    }
+    fn output_dim(&self) -> usize {
+        native!(self, p => p.output_dim())
+    }
+    fn step(&self, k: usize, x: &[f64], u: &[f64], x_next: &mut [f64]) {
+        native!(self, p => p.step(k, x, u, x_next))
+    }
+    fn output(&self, k: usize, x: &[f64], y: &mut [f64]) {
+        native!(self, p => p.output(k, x, y))
+    }
+    fn input_matrix(&self, k: usize, x: &[f64], out: &mut DMatrix<f64>) {
+        native!(self, p => p.input_matrix(k, x, out))
+    }
+    fn output_matrix(&self, k: usize, out: &mut DMatrix<f64>) {
+        native!(self, p => p.output_matrix(k, out))
+    }
+    fn input_matrix_depends_on_state(&self) -> bool {
+        native!(self, p => p.input_matrix_depends_on_state())
+    }
+    fn max_horizon(&self) -> Option<usize> {
+        native!(self, p => p.max_horizon())
+    }
+    fn state_jacobian(&self, k: usize, x: &[f64], u: &[f64], out: &mut DMatrix<f64>) {
+        native!(self, p => p.state_jacobian(k, x, u, out))
+    }
+    fn learning_run(
+        &self,
+        setup: &LearningSetup,
+        options: &RunOptions,
+        cancel: &AtomicBool,
+    ) -> Result<LearningResult, ilc_core::Stopped> {
+        native!(self, p => p.learning_run(setup, options, cancel))
+    }
+}
+
+/// A plant of the core. Build it through the `ilc` package's plant classes.
 #[pyclass(frozen, module = "ilc._core", name = "Plant")]
 struct PyPlant {
-    plant: BuiltinPlant,
+    plant: NativePlant,
+}
+
+impl PyPlant {
+    fn builtin(plant: BuiltinPlant) -> Self {
+        PyPlant { plant: NativePlant::Builtin(plant) }
+    }
+
+    /// The exception a Python callback raised during the last call, if any: it replaces
+    /// the divergence its NaN caused.
+    fn callback_error(&self) -> Option<PyErr> {
+        match &self.plant {
+            NativePlant::Callback(c) => c.take_error(),
+            NativePlant::Builtin(_) => None,
+        }
+    }
+
+    /// `core(py, r)`, unless a Python callback raised meanwhile: then its exception.
+    fn checked<T>(&self, py: Python<'_>, r: Result<T, IlcError>) -> PyResult<T> {
+        match self.callback_error() {
+            Some(err) => Err(err),
+            None => core(py, r),
+        }
+    }
+
+    /// The core plant, for the calls that need one (batches, the single link's reference).
+    fn core_plant(&self, py: Python<'_>, what: &'static str) -> PyResult<&BuiltinPlant> {
+        match &self.plant {
+            NativePlant::Builtin(p) => Ok(p),
+            NativePlant::Callback(_) => Err(to_py_err(py, IlcError::InvalidParameter {
+                what,
+                message: "a plant defined by Python functions runs single runs and the theory toolkit; batches need a \
+                          built-in or expression plant"
+                    .into(),
+            })),
+        }
+    }
 }
 
 #[pymethods]
@@ -220,7 +321,7 @@ impl PyPlant {
         py: Python<'_>, n: f64, jm: f64, jl: f64, bm: f64, bl: f64, mass: f64, gravity: f64, length: f64, dt: f64,
     ) -> PyResult<Self> {
         let p = SingleLinkParams { n, jm, jl, bm, bl, mass, gravity, length, dt };
-        Ok(PyPlant { plant: BuiltinPlant::SingleLink(core(py, SingleLink::new(p))?) })
+        Ok(PyPlant::builtin(BuiltinPlant::SingleLink(core(py, SingleLink::new(p))?)))
     }
 
     #[staticmethod]
@@ -231,7 +332,7 @@ impl PyPlant {
         c: PyReadonlyArrayDyn<'_, f64>,
     ) -> PyResult<Self> {
         let plant = LinearTimeVarying::new(sequence(&a, "A")?, sequence(&b, "B")?, sequence(&c, "C")?);
-        Ok(PyPlant { plant: BuiltinPlant::LinearTimeVarying(core(py, plant)?) })
+        Ok(PyPlant::builtin(BuiltinPlant::LinearTimeVarying(core(py, plant)?)))
     }
 
     #[staticmethod]
@@ -241,7 +342,38 @@ impl PyPlant {
         damping1: f64, damping2: f64, gravity: f64, dt: f64,
     ) -> PyResult<Self> {
         let p = TwoLinkArmParams { m1, m2, l1, lc1, lc2, inertia1, inertia2, damping1, damping2, gravity, dt };
-        Ok(PyPlant { plant: BuiltinPlant::TwoLinkArm(core(py, TwoLinkArm::new(p))?) })
+        Ok(PyPlant::builtin(BuiltinPlant::TwoLinkArm(core(py, TwoLinkArm::new(p))?)))
+    }
+
+    /// A plant of expressions (see `ilc_core::expr`): f (p strings), b (p x r), a (m x p)
+    /// over the named states, parameters, k and t.
+    #[staticmethod]
+    #[allow(clippy::too_many_arguments)]
+    fn expression(
+        py: Python<'_>,
+        states: Vec<String>,
+        inputs: Vec<String>,
+        parameters: Vec<(String, f64)>,
+        dt: f64,
+        f: Vec<String>,
+        b: Vec<Vec<String>>,
+        a: Vec<Vec<String>>,
+    ) -> PyResult<Self> {
+        let spec = ilc_core::expr::ExpressionPlantSpec { states, inputs, parameters, dt, f, b, a };
+        Ok(PyPlant::builtin(BuiltinPlant::Expression(Box::new(core(py, ilc_core::expr::ExpressionPlant::new(&spec))?))))
+    }
+
+    /// A plant of Python functions: `f(x, k)` (p,), `b(x, k)` (p, r), `a(k)` (m, p).
+    #[staticmethod]
+    fn callable(f: Py<PyAny>, b: Py<PyAny>, a: Py<PyAny>, dims: (usize, usize, usize)) -> Self {
+        PyPlant { plant: NativePlant::Callback(CallbackPlant::new(dims, Form::Affine { f, b, a })) }
+    }
+
+    /// A plant of python-control's functions `update(t, x, u, params)` and
+    /// `output(t, x, u, params)`, sampled every `dt`.
+    #[staticmethod]
+    fn control_update(update: Py<PyAny>, output: Py<PyAny>, params: Py<PyAny>, dt: f64, dims: (usize, usize, usize)) -> Self {
+        PyPlant { plant: NativePlant::Callback(CallbackPlant::new(dims, Form::Update { update, output, params, dt })) }
     }
 
     /// (p, r, m): state, input and output dimensions.
@@ -297,7 +429,7 @@ fn rollout<'py>(
     let res = py.detach(|| {
         ilc_core::rollout(&plant.plant, &x0, &u, w.as_deref(), v.as_deref(), &mut x, &mut y)
     });
-    core(py, res)?;
+    plant.checked(py, res)?;
     Ok((array(py, x, &[n + 1, p])?, array(py, y, &[n + 1, m])?))
 }
 
@@ -349,8 +481,12 @@ fn learn<'py>(
     let estimate = work_estimate(plant, 1, trials, setup.u0.len() / r.max(1));
     match interruptible(py, estimate, |cancel| ilc_core::learn_until_stopped(&plant.plant, &setup, &options, cancel))? {
         Outcome::Done(Ok(result)) => learning_dict(py, result, dims),
-        Outcome::Done(Err(stopped)) => Err(with_partial(py, to_py_err(py, stopped.error), stopped.completed, dims)),
-        Outcome::Signalled(signal, Ok(result)) => Err(with_partial(py, signal, Some(result), dims)),
+        Outcome::Done(Err(stopped)) => {
+            // A callback's own exception explains the divergence its NaN caused.
+            let err = plant.callback_error().unwrap_or_else(|| to_py_err(py, stopped.error));
+            Err(with_partial(py, err, stopped.completed, dims))
+        }
+        Outcome::Signalled(signal, Ok(result)) => Err(with_partial(py, signal, Some(Box::new(result)), dims)),
         Outcome::Signalled(signal, Err(stopped)) => Err(with_partial(py, signal, stopped.completed, dims)),
     }
 }
@@ -371,7 +507,7 @@ fn condition_rho<'py>(
     states: PyReadonlyArrayDyn<'_, f64>,
     horizon: usize,
 ) -> PyResult<Bound<'py, PyDict>> {
-    let report = core(py, ilc_core::condition_rho(&plant.plant, &gain(&learning_gain)?, &to_vec(&states), horizon))?;
+    let report = plant.checked(py, ilc_core::condition_rho(&plant.plant, &gain(&learning_gain)?, &to_vec(&states), horizon))?;
     let out = PyDict::new(py);
     out.set_item("rho", report.rho)?;
     out.set_item("worst_step", report.worst_step)?;
@@ -389,7 +525,7 @@ fn single_link_reference<'py>(
     horizon: usize,
     final_angle: f64,
 ) -> PyResult<(Bound<'py, PyArrayDyn<f64>>, Bound<'py, PyArrayDyn<f64>>)> {
-    let BuiltinPlant::SingleLink(link) = &plant.plant else {
+    let NativePlant::Builtin(BuiltinPlant::SingleLink(link)) = &plant.plant else {
         return Err(PyTypeError::new_err("plant: expected a SingleLink plant"));
     };
     let (y, x0) = core(py, ilc_core::single_link_reference(link, horizon, final_angle))?;
@@ -422,7 +558,19 @@ fn plant_constants<'py>(
     let (_, r, m) = plant.dims();
     core(py, gain.validate(r, m, horizon))?;
     let boxed = region(lo, hi, samples, seed);
-    let c = py.detach(|| ilc_core::plant_constants(&plant.plant, horizon, boxed.as_ref()));
+    let c = py.detach(|| match &plant.plant {
+        NativePlant::Builtin(p) => ilc_core::plant_constants(p, horizon, boxed.as_ref()),
+        NativePlant::Callback(p) => match boxed.as_ref() {
+            Some(region) => ilc_core::estimate_constants(p, horizon, region),
+            None => Err(IlcError::InvalidParameter {
+                what: "region",
+                message: "a plant of Python functions has constants only as estimates over a region of states".into(),
+            }),
+        },
+    });
+    if let Some(err) = plant.callback_error() {
+        return Err(err);
+    }
     let c = core(py, c)?;
     let out = PyDict::new(py);
     out.set_item("b_L", ilc_core::gain_bound(&gain, horizon))?;
@@ -451,7 +599,7 @@ fn condition_over_region<'py>(
     let gain = gain(&learning_gain)?;
     let boxed = StateBox { lo: to_vec(&lo), hi: to_vec(&hi), samples, seed };
     let rep = py.detach(|| ilc_core::condition_over_region(&plant.plant, &gain, horizon, &boxed));
-    let rep = core(py, rep)?;
+    let rep = plant.checked(py, rep)?;
     let out = PyDict::new(py);
     let p = rep.worst_state.len();
     out.set_item("rho", rep.rho)?;
@@ -492,7 +640,7 @@ fn invert_reference<'py>(
             py.detach(|| ilc_core::law_fixed_point(&plant.plant, &reference, &x0, &g))
         }
     };
-    inversion_dict(py, core(py, inv)?, plant.dims())
+    inversion_dict(py, plant.checked(py, inv)?, plant.dims())
 }
 
 fn proof_constants_from(c: &Bound<'_, PyDict>) -> PyResult<ProofConstants> {
@@ -589,7 +737,7 @@ fn lifted_analysis<'py>(
         };
         Ok((report, predicted))
     });
-    let (report, predicted) = core(py, res)?;
+    let (report, predicted) = plant.checked(py, res)?;
     let out = PyDict::new(py);
     out.set_item("sigma_max", report.sigma_max)?;
     out.set_item("spectral_radius", report.spectral_radius)?;
@@ -617,7 +765,7 @@ fn lifted_apply<'py>(
     v: PyReadonlyArrayDyn<'_, f64>,
 ) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
     let gain = gain(&learning_gain)?;
-    let sys = core(py, ilc_core::LiftedSystem::new(&plant.plant, &to_vec(&states), &to_vec(&inputs), &gain))?;
+    let sys = plant.checked(py, ilc_core::LiftedSystem::new(&plant.plant, &to_vec(&states), &to_vec(&inputs), &gain))?;
     let (_, r, m) = plant.dims();
     let n = sys.dim() / r;
     let v = to_vec(&v);
@@ -651,7 +799,7 @@ fn inverse_gain<'py>(
     gamma: f64,
 ) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
     let (_, r, m) = plant.dims();
-    let g = core(py, ilc_core::inverse_gain(&plant.plant, &to_vec(&states), horizon, gamma))?;
+    let g = plant.checked(py, ilc_core::inverse_gain(&plant.plant, &to_vec(&states), horizon, gamma))?;
     let mut flat = Vec::with_capacity(horizon * r * m);
     for k in 0..horizon {
         let l = g.at(k);
@@ -691,7 +839,7 @@ fn learn_batch<'py>(
     }
     let (_, r, m) = plants[0].dims();
     let setup = BatchSetup {
-        plants: plants.iter().map(|p| p.plant.clone()).collect(),
+        plants: plants.iter().map(|p| p.core_plant(py, "plants").cloned()).collect::<PyResult<_>>()?,
         realizations,
         first_realization,
         reference: to_vec(&reference),

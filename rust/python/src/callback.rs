@@ -1,0 +1,233 @@
+//! Plants whose step is a Python function, for models no built-in or expression plant
+//! can hold. Each step calls into Python (taking the GIL), so it costs microseconds;
+//! docs/performance.md has the figure.
+//!
+//! The core's `Plant` methods cannot fail, so a callback that raises, or returns the
+//! wrong shape or a non-finite value, makes the step return NaN (the run then stops as
+//! diverged) and the exception is kept: the binding raises it instead of the divergence.
+
+use std::sync::Mutex;
+
+use ilc_core::nalgebra::DMatrix;
+use ilc_core::Plant;
+use numpy::{PyArray1, PyReadonlyArrayDyn, PyUntypedArrayMethods};
+use pyo3::exceptions::PyValueError;
+use pyo3::prelude::*;
+
+/// How the Python functions define the plant.
+pub enum Form {
+    /// The paper's form: `f(x, k)` (p,), `B(x, k)` (p, r) and `A(k)` (m, p);
+    /// x(k+1) = f + B u, y = A x.
+    Affine { f: Py<PyAny>, b: Py<PyAny>, a: Py<PyAny> },
+    /// python-control's: `update(t, x, u, params)` (p,) and `output(t, x, u, params)`
+    /// (m,), with t = k dt. B(x, k) is then dF/du, by central differences (it is only
+    /// used by the theory toolkit).
+    Update { update: Py<PyAny>, output: Py<PyAny>, params: Py<PyAny>, dt: f64 },
+}
+
+pub struct CallbackPlant {
+    pub dims: (usize, usize, usize),
+    pub form: Form,
+    /// The first exception a callback raised (or a bad value it returned).
+    pub error: Mutex<Option<PyErr>>,
+}
+
+impl CallbackPlant {
+    pub fn new(dims: (usize, usize, usize), form: Form) -> Self {
+        CallbackPlant { dims, form, error: Mutex::new(None) }
+    }
+
+    /// Takes the kept exception, if any.
+    pub fn take_error(&self) -> Option<PyErr> {
+        self.error.lock().ok().and_then(|mut e| e.take())
+    }
+
+    fn keep(&self, err: PyErr) {
+        if let Ok(mut slot) = self.error.lock() {
+            slot.get_or_insert(err);
+        }
+    }
+
+    /// Calls `f(args)` and reads `out.len()` floats from the result; on failure keeps
+    /// the error (with `what` and the step in it) and fills `out` with NaN.
+    fn call<'py>(&self, py: Python<'py>, what: &str, k: usize, f: &Py<PyAny>, args: impl pyo3::call::PyCallArgs<'py>, out: &mut [f64]) -> bool {
+        let value = match f.bind(py).call1(args) {
+            Ok(value) => value,
+            Err(err) => {
+                // The function's own exception, with a note of where it came from.
+                let _ = err.value(py).call_method1("add_note", (format!("raised by the plant's {what} at step k = {k}"),));
+                self.keep(err);
+                out.fill(f64::NAN);
+                return false;
+            }
+        };
+        let read = (|| -> Result<(), String> {
+            // A float64 array is read in place; anything else goes through numpy.asarray.
+            let array: PyReadonlyArrayDyn<'_, f64> = match value.extract() {
+                Ok(a) => a,
+                Err(_) => py
+                    .import("numpy")
+                    .and_then(|np| np.call_method1("asarray", (&value, "float64")))
+                    .and_then(|a| a.extract())
+                    .map_err(|e| format!("cannot be read as float64 values ({})", e.value(py)))?,
+            };
+            if array.len() != out.len() {
+                return Err(format!("expected {} values, got shape {:?}", out.len(), array.shape()));
+            }
+            for (o, v) in out.iter_mut().zip(array.as_array().iter()) {
+                *o = *v;
+            }
+            if !out.iter().all(|v| v.is_finite()) {
+                return Err("returned a value that is not finite".into());
+            }
+            Ok(())
+        })();
+        match read {
+            Ok(()) => true,
+            Err(message) => {
+                self.keep(PyValueError::new_err(format!("plant {what} at step k = {k}: {message}")));
+                out.fill(f64::NAN);
+                false
+            }
+        }
+    }
+}
+
+impl CallbackPlant {
+    #[allow(clippy::too_many_arguments)]
+    fn step_with(&self, py: Python<'_>, k: usize, x: &[f64], u: &[f64], x_next: &mut [f64], p: usize, r: usize) {
+        match &self.form {
+            Form::Affine { f, b, .. } => {
+                let mut bm = vec![0.0; p * r];
+                let xa = vector(py, x);
+                if self.call(py, "f(x, k)", k, f, (&xa, k), x_next) && self.call(py, "B(x, k)", k, b, (&xa, k), &mut bm) {
+                    // B is row-major (p, r); in the order of a product B u
+                    for (i, xi) in x_next.iter_mut().enumerate() {
+                        for j in 0..r {
+                            *xi += bm[i * r + j] * u[j];
+                        }
+                    }
+                }
+            }
+            Form::Update { update, params, dt, .. } => {
+                let t = k as f64 * dt;
+                self.call(py, "update(t, x, u, params)", k, update, (t, vector(py, x), vector(py, u), params.clone_ref(py)), x_next);
+            }
+        }
+    }
+}
+
+fn vector<'py>(py: Python<'py>, v: &[f64]) -> Bound<'py, PyArray1<f64>> {
+    PyArray1::from_slice(py, v)
+}
+
+impl Plant for CallbackPlant {
+    fn state_dim(&self) -> usize {
+        self.dims.0
+    }
+    fn input_dim(&self) -> usize {
+        self.dims.1
+    }
+    fn output_dim(&self) -> usize {
+        self.dims.2
+    }
+
+    fn step(&self, k: usize, x: &[f64], u: &[f64], x_next: &mut [f64]) {
+        let (p, r, _) = self.dims;
+        Python::attach(|py| {
+            // Ctrl-C: kept as the error, and the NaN stops the run (with its trials).
+            if let Err(signal) = py.check_signals() {
+                self.keep(signal);
+                x_next.fill(f64::NAN);
+                return;
+            }
+            self.step_with(py, k, x, u, x_next, p, r)
+        })
+    }
+
+
+    fn output(&self, k: usize, x: &[f64], y: &mut [f64]) {
+        let (_, r, m) = self.dims;
+        Python::attach(|py| match &self.form {
+            Form::Affine { a, .. } => {
+                let (p, _, _) = self.dims;
+                let mut am = vec![0.0; m * p];
+                if self.call(py, "A(k)", k, a, (k,), &mut am) {
+                    for (i, yi) in y.iter_mut().enumerate() {
+                        *yi = (0..p).fold(0.0, |acc, j| acc + am[i * p + j] * x[j]);
+                    }
+                } else {
+                    y.fill(f64::NAN);
+                }
+            }
+            Form::Update { output, params, dt, .. } => {
+                let t = k as f64 * dt;
+                let zero = vec![0.0; r];
+                self.call(py, "output(t, x, u, params)", k, output, (t, vector(py, x), vector(py, &zero), params.clone_ref(py)), y);
+            }
+        })
+    }
+
+    fn input_matrix(&self, k: usize, x: &[f64], out: &mut DMatrix<f64>) {
+        let (p, r, _) = self.dims;
+        match &self.form {
+            Form::Affine { b, .. } => Python::attach(|py| {
+                let mut bm = vec![0.0; p * r];
+                self.call(py, "B(x, k)", k, b, (vector(py, x), k), &mut bm);
+                for i in 0..p {
+                    for j in 0..r {
+                        out[(i, j)] = bm[i * r + j];
+                    }
+                }
+            }),
+            Form::Update { .. } => {
+                // dF/du at u = 0 by central differences (exact for an input-affine F up
+                // to rounding).
+                let (mut plus, mut minus) = (vec![0.0; p], vec![0.0; p]);
+                let mut u = vec![0.0; r];
+                for j in 0..r {
+                    let h = 1e-6;
+                    u[j] = h;
+                    self.step(k, x, &u, &mut plus);
+                    u[j] = -h;
+                    self.step(k, x, &u, &mut minus);
+                    u[j] = 0.0;
+                    for i in 0..p {
+                        out[(i, j)] = (plus[i] - minus[i]) / (2.0 * h);
+                    }
+                }
+            }
+        }
+    }
+
+    fn output_matrix(&self, k: usize, out: &mut DMatrix<f64>) {
+        let (p, _, m) = self.dims;
+        match &self.form {
+            Form::Affine { a, .. } => Python::attach(|py| {
+                let mut am = vec![0.0; m * p];
+                self.call(py, "A(k)", k, a, (k,), &mut am);
+                for i in 0..m {
+                    for j in 0..p {
+                        out[(i, j)] = am[i * p + j];
+                    }
+                }
+            }),
+            Form::Update { .. } => {
+                // dy/dx at x = 0 by central differences.
+                let (mut plus, mut minus) = (vec![0.0; m], vec![0.0; m]);
+                let mut x = vec![0.0; p];
+                for j in 0..p {
+                    let h = 1e-6;
+                    x[j] = h;
+                    self.output(k, &x, &mut plus);
+                    x[j] = -h;
+                    self.output(k, &x, &mut minus);
+                    x[j] = 0.0;
+                    for i in 0..m {
+                        out[(i, j)] = (plus[i] - minus[i]) / (2.0 * h);
+                    }
+                }
+            }
+        }
+    }
+}

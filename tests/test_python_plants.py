@@ -1,0 +1,144 @@
+"""Plants of Python functions (ilc.CallablePlant) and python-control systems
+(ilc.from_control): they learn what the built-in plant learns, a rollout agrees with
+control.input_output_response, and a failing function stops the run with its error."""
+
+from __future__ import annotations
+
+import math
+import signal
+import threading
+import time
+
+import numpy as np
+import pytest
+
+import ilc
+
+control = pytest.importorskip("control")
+
+LINK = ilc.SingleLink()
+N, J = LINK.n, LINK.Jm + LINK.Jl / LINK.n**2
+INV_N, DT, DTJ = 1.0 / N, LINK.dt, LINK.dt / J
+DAMP, GT = LINK.Bm + LINK.Bl / N**2, LINK.M * LINK.g * LINK.l / N
+
+
+def f(x, k):  # eq. (23), in the order of the built-in plant's arithmetic
+    return np.array([x[0] + DT * x[1], x[1] + DTJ * (-DAMP * x[1] - GT * math.sin(x[0] * INV_N))])
+
+
+def B(x, k):  # eq. (24)
+    return np.array([[0.0], [DTJ]])
+
+
+def A(k):  # eq. (26)
+    return np.eye(2) * INV_N
+
+
+def update(t, x, u, params):
+    return f(x, 0) + B(x, 0)[:, 0] * u[0]
+
+
+def output(t, x, u, params):
+    return x * INV_N
+
+
+REF, X0 = LINK.reference(horizon=60)
+LAW = ilc.LearningLaw([[2.0, 2.0]])
+NOISE = ilc.Disturbance(b_w=1e-3, b_v=1e-4, b_x0=1e-3, seed=2)
+
+
+def learned(plant, trials=25, disturbance=NOISE):
+    return ilc.LearningRun(plant, LAW, REF, X0, trials=trials, disturbance=disturbance).run()
+
+
+def close(a, b, rtol=1e-12):
+    # relative to the size of the signal (errors are differences of near-equal numbers)
+    return np.max(np.abs(a - b)) <= rtol * max(np.max(np.abs(a)), 1.0)
+
+
+@pytest.mark.parametrize("make", [lambda: ilc.CallablePlant(f, B, A, 2, 1, 2),
+                                  lambda: ilc.from_control(control.nlsys(update, output, dt=DT, states=2, inputs=1,
+                                                                         outputs=2))])
+def test_a_python_plant_learns_what_the_builtin_plant_learns(make):
+    plant = make()
+    ours, builtin = learned(plant), learned(LINK)
+    for name in ("x", "y", "u", "e"):
+        assert close(getattr(ours, name), getattr(builtin, name)), name
+    assert close(ours.max_abs_error, builtin.max_abs_error)
+
+
+def test_an_nlsys_rollout_agrees_with_input_output_response():
+    sys = control.nlsys(update, output, dt=DT, states=2, inputs=1, outputs=2)
+    plant = ilc.from_control(sys)
+    u = 0.3 * np.sin(0.2 * np.arange(60))[None, :]
+    x0 = np.array([0.2, -0.1])
+    x, y = plant.rollout(x0, u)
+    resp = control.input_output_response(sys, np.arange(61) * DT, np.concatenate([u, [[0.0]]], axis=1), X0=x0)
+    assert close(x, resp.states) and close(y, resp.outputs)
+
+
+def test_a_discrete_state_space_becomes_the_native_linear_plant():
+    a = np.array([[1.0, 0.1], [-0.2, 0.9]])
+    b = np.array([[0.0], [0.1]])
+    c = np.array([[1.0, 0.0]])
+    sys = control.ss(a, b, c, 0, dt=0.1)
+    plant = ilc.from_control(sys)
+    assert isinstance(plant, ilc.LinearTimeVarying)
+    u = np.cos(0.3 * np.arange(40))[None, :]
+    x0 = np.array([0.5, 0.0])
+    x, y = plant.rollout(x0, u)
+    resp = control.input_output_response(sys, np.arange(41) * 0.1, np.concatenate([u, [[0.0]]], axis=1), X0=x0)
+    assert close(x, resp.states) and close(y, resp.outputs)
+    with pytest.raises(ilc.ParameterError, match="D must be 0"):
+        ilc.from_control(control.ss(a, b, c, 1.0, dt=0.1))
+    with pytest.raises(ilc.ParameterError, match="discrete-time"):
+        ilc.from_control(control.ss(a, b, c, 0))
+
+
+def test_a_function_that_raises_stops_the_run_with_its_own_error():
+    def broken(x, k):
+        if k == 7:
+            raise RuntimeError("sensor model failed")
+        return f(x, k)
+
+    with pytest.raises(RuntimeError, match="sensor model failed") as info:
+        learned(ilc.CallablePlant(broken, B, A, 2, 1, 2), disturbance=ilc.Disturbance())
+    assert any("f(x, k) at step k = 7" in note for note in info.value.__notes__)
+
+
+@pytest.mark.parametrize("bad, message", [
+    (lambda x, k: np.zeros(3), r"f\(x, k\) at step k = 0: expected 2 values, got shape \[3\]"),
+    (lambda x, k: np.array([np.nan, 0.0]), "not finite"),
+    (lambda x, k: "two", "cannot be read as float64"),
+])
+def test_a_function_that_returns_a_bad_value_is_named(bad, message):
+    with pytest.raises(ValueError, match=message):
+        learned(ilc.CallablePlant(bad, B, A, 2, 1, 2), disturbance=ilc.Disturbance())
+
+
+def test_bad_definitions_are_refused_before_any_run():
+    with pytest.raises(ilc.ArgumentTypeError, match="f: expected a function"):
+        ilc.CallablePlant(3.0, B, A, 2, 1, 2)
+    with pytest.raises(ilc.ParameterError, match="state_dim"):
+        ilc.CallablePlant(f, B, A, 0, 1, 2)
+    with pytest.raises(ilc.ArgumentTypeError):
+        ilc.from_control("not a system")
+    plant = ilc.CallablePlant(f, B, A, 2, 1, 2)
+    with pytest.raises(ilc.ParameterError, match="batches need a built-in or expression plant"):
+        ilc.BatchRun(plant, LAW, REF, X0, realizations=4, trials=2).run()
+
+
+def test_ctrl_c_stops_a_python_plant_run_and_keeps_its_trials():
+    plant = ilc.CallablePlant(f, B, A, 2, 1, 2)
+    timer = threading.Timer(0.3, lambda: signal.raise_signal(signal.SIGINT))
+    timer.start()
+    start = time.perf_counter()
+    try:
+        with pytest.raises(KeyboardInterrupt) as info:
+            learned(plant, trials=100_000, disturbance=ilc.Disturbance())
+    finally:
+        timer.cancel()
+    assert time.perf_counter() - start < 0.3 + 0.5
+    done = info.value.result
+    assert 0 < done.trials < 100_000
+    assert close(done.max_abs_error, learned(LINK, trials=done.trials, disturbance=ilc.Disturbance()).max_abs_error)
