@@ -157,3 +157,17 @@ def test_reproduce_with_the_three_definitions_gives_the_same_numbers(tmp_path):
     assert out["python"]["max_abs_error"] == out["builtin"]["max_abs_error"]
     assert out["expression"]["plant"]["definition"] == "expression"
     assert out["expression"]["theory"]["rho"] == out["builtin"]["theory"]["rho"]
+
+
+def test_a_batch_of_expression_plants_with_their_own_parameters_equals_their_single_runs():
+    # 20 plants (a lane group of 16 and part of another), each its own damping; without
+    # disturbances every realization is the single run of its plant, bit for bit.
+    base = single_link_as(LINK, "expression")
+    plants = [ilc.ExpressionPlant(base.states, base.inputs, base.f, base.B, base.A,
+                                  base.parameters | {"damping": base.parameters["damping"] * (1 + 0.05 * i)}, base.dt)
+              for i in range(20)]
+    batch = ilc.BatchRun(plants, LAW, REF, X0, trials=12).run()
+    for i in (0, 7, 15, 16, 19):
+        single = ilc.LearningRun(plants[i], LAW, REF, X0, trials=12, keep_history=False).run()
+        assert np.array_equal(batch.max_abs_error[i], single.max_abs_error), i
+        assert np.array_equal(batch.next_input[i], single.next_input), i

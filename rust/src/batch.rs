@@ -161,7 +161,8 @@ pub fn learn_batch(setup: &BatchSetup, options: &BatchOptions, cancel: &AtomicBo
     let (_, r, m, n) = setup.validate(options)?;
     let (big_b, t) = (setup.realizations, options.trials);
     let vectorized = single_link_kernel_applies(setup);
-    let group = if vectorized { LANES } else { 1 };
+    let expression_lanes = !vectorized && expression_kernel_applies(setup);
+    let group = if vectorized || expression_lanes { LANES } else { 1 };
     let groups = big_b.div_ceil(group);
     let per_realization = options.per_realization;
     let mut batch_max = vec![0.0_f64; t * m];
@@ -177,6 +178,8 @@ pub fn learn_batch(setup: &BatchSetup, options: &BatchOptions, cancel: &AtomicBo
                 let count = group.min(big_b - start);
                 if vectorized {
                     single_link_group(setup, start, count, t, n, per_realization, cancel)
+                } else if expression_lanes {
+                    expression_group(setup, start, count, t, n, per_realization, cancel)
                 } else {
                     let plant = setup.plant(start);
                     let run = LearningSetup {
@@ -235,6 +238,158 @@ fn single_link_kernel_applies(setup: &BatchSetup) -> bool {
         LearningGain::TimeVarying(ls) => ls.iter().all(|l| l.shape() == (1, 2)),
     };
     gain_ok && setup.plants.iter().all(|p| matches!(p, BuiltinPlant::SingleLink(_)))
+}
+
+/// Whether every plant is an expression plant with the same expressions (parameter
+/// values may differ): then [`expression_group`] evaluates each operation for
+/// [`LANES`] realizations at once.
+fn expression_kernel_applies(setup: &BatchSetup) -> bool {
+    let BuiltinPlant::Expression(first) = &setup.plants[0] else { return false };
+    let a = first.spec();
+    setup.plants.iter().all(|p| match p {
+        BuiltinPlant::Expression(e) => {
+            let b = e.spec();
+            (&a.states, &a.inputs, &a.f, &a.b, &a.a) == (&b.states, &b.inputs, &b.f, &b.b, &b.a)
+                && a.dt == b.dt
+                && a.parameters.iter().map(|p| &p.0).eq(b.parameters.iter().map(|p| &p.0))
+        }
+        _ => false,
+    })
+}
+
+/// [`LANES`] realizations of an expression plant side by side: the same operations, in
+/// the same order, as the general learning loop of one realization (the programs'
+/// lanes give the scalar bits), so the numbers are those of single runs.
+fn expression_group(
+    setup: &BatchSetup,
+    start: usize,
+    count: usize,
+    t: usize,
+    n: usize,
+    per_realization: bool,
+    cancel: &AtomicBool,
+) -> Result<GroupOutput, IlcError> {
+    let plant_of = |b: usize| -> &crate::expr::ExpressionPlant {
+        match setup.plant(b) {
+            BuiltinPlant::Expression(e) => e,
+            _ => unreachable!("checked by expression_kernel_applies"),
+        }
+    };
+    let lane_b = |l: usize| start + if l < count { l } else { 0 };
+    let first = plant_of(start);
+    let (p, r, m) = (first.state_dim(), first.input_dim(), first.output_dim());
+    let values: Vec<[f64; LANES]> = (0..first.spec().parameters.len())
+        .map(|i| std::array::from_fn(|l| plant_of(lane_b(l)).spec().parameters[i].1))
+        .collect();
+    let lanes = first.lanes(&values)?;
+    let d = &setup.disturbance;
+    let seeds: Vec<u64> = (0..LANES).map(|l| setup.realization_disturbance(lane_b(l)).seed).collect();
+    // u(k), time-major, r rows of lanes per step
+    let mut u: Vec<[f64; LANES]> = (0..n * r).map(|i| std::array::from_fn(|l| setup.u0_of(lane_b(l), n * r)[i])).collect();
+    let (mut x, mut next, mut y) = (vec![[0.0; LANES]; p], vec![[0.0; LANES]; p], vec![[0.0; LANES]; m]);
+    let (mut w, mut v, mut e0) = (vec![0.0; n * p], vec![0.0; (n + 1) * m], vec![0.0; p]);
+    let mut wl = vec![[0.0; LANES]; n * p];
+    let mut vl = vec![[0.0; LANES]; (n + 1) * m];
+    let (mut has_w, mut has_v) = (false, false);
+    let mut group_max = vec![0.0_f64; t * m];
+    let mut per = vec![0.0; if per_realization { count * t * m } else { 0 }];
+    for i in 0..t {
+        if cancel.load(Ordering::Relaxed) {
+            return Err(IlcError::Interrupted { completed: i });
+        }
+        for (j, xj) in x.iter_mut().enumerate() {
+            *xj = [setup.x0[j]; LANES];
+        }
+        for l in 0..LANES {
+            if let Some(err) = d.fill(Signal::InitialState, seeds[l], i, p, &mut e0) {
+                for (xj, ej) in x.iter_mut().zip(err) {
+                    xj[l] += ej;
+                }
+            }
+            has_w = d.fill(Signal::State, seeds[l], i, p, &mut w).is_some();
+            has_v = d.fill(Signal::Output, seeds[l], i, m, &mut v).is_some();
+            if has_w {
+                for (slot, value) in wl.iter_mut().zip(&w) {
+                    slot[l] = *value;
+                }
+            }
+            if has_v {
+                for (slot, value) in vl.iter_mut().zip(&v) {
+                    slot[l] = *value;
+                }
+            }
+        }
+        let mut max_abs = vec![[0.0_f64; LANES]; m];
+        let mut bad = [false; LANES];
+        for k in 0..=n {
+            if k > 0 {
+                lanes.step_lanes(k - 1, &x, &u[(k - 1) * r..k * r], &mut next);
+                if has_w {
+                    for (xj, wj) in next.iter_mut().zip(&wl[(k - 1) * p..k * p]) {
+                        for l in 0..LANES {
+                            xj[l] += wj[l];
+                        }
+                    }
+                }
+                std::mem::swap(&mut x, &mut next);
+            }
+            lanes.output_lanes(k, &x, &mut y);
+            if has_v {
+                for (yj, vj) in y.iter_mut().zip(&vl[k * m..(k + 1) * m]) {
+                    for l in 0..LANES {
+                        yj[l] += vj[l];
+                    }
+                }
+            }
+            // e(k) = y_d(k) - y(k) into y, its max per output; then law (3) for u(k-1)
+            for (j, yj) in y.iter_mut().enumerate() {
+                for l in 0..LANES {
+                    let e = setup.reference[k * m + j] - yj[l];
+                    yj[l] = e;
+                    bad[l] |= !e.is_finite();
+                    max_abs[j][l] = max_abs[j][l].max(e.abs());
+                }
+            }
+            if k > 0 {
+                let gain = setup.gain.at(k - 1).as_slice();
+                let uk = &mut u[(k - 1) * r..k * r];
+                for (j, ej) in y.iter().enumerate() {
+                    for (ii, ui) in uk.iter_mut().enumerate() {
+                        for l in 0..LANES {
+                            ui[l] += gain[ii + j * r] * ej[l];
+                        }
+                    }
+                }
+                for ui in uk.iter() {
+                    for l in 0..LANES {
+                        bad[l] |= !ui[l].is_finite();
+                    }
+                }
+            }
+        }
+        if let Some(l) = (0..count).find(|&l| bad[l]) {
+            return Err(IlcError::InvalidParameter {
+                what: "realization",
+                message: format!(
+                    "realization {}: trial {i} diverged: the state, output or next input is not finite ({i} trials completed)",
+                    setup.first_realization + (start + l) as u64
+                ),
+            });
+        }
+        for (j, lanes_of_output) in max_abs.iter().enumerate() {
+            group_max[i * m + j] = lanes_of_output[..count].iter().fold(0.0, |a, &b| a.max(b));
+            if per_realization {
+                for (l, &value) in lanes_of_output[..count].iter().enumerate() {
+                    per[(l * t + i) * m + j] = value;
+                }
+            }
+        }
+    }
+    let mut inputs = Vec::with_capacity(count * n * r);
+    for l in 0..count {
+        inputs.extend(u.iter().map(|ui| ui[l]));
+    }
+    Ok(GroupOutput { max: group_max, per, inputs })
 }
 
 // ------------------------------------------------------------------ the lane kernel
