@@ -167,10 +167,11 @@ class LearningRun:
         return self._result(out)
 
     def _result(self, out: dict) -> LearningResult:
-        hist = {}
-        if self.keep_history:
-            hist = {k: out[k].transpose(0, 2, 1) for k in ("u", "x", "y", "e")}
-        return LearningResult(
+        hist = {k: (out[k].transpose(0, 2, 1) if k in out else None) for k in ("u", "x", "y", "e")}
+        # Filled directly: the frozen dataclass's __init__ (one object.__setattr__ per
+        # field) costs more than a short run's arithmetic, and these values need no check.
+        result = object.__new__(LearningResult)
+        result.__dict__.update(
             plant=self.plant,
             reference=self.reference,
             alpha=self.alpha,
@@ -180,3 +181,4 @@ class LearningRun:
             next_input=out["next_input"].T,
             **hist,
         )
+        return result

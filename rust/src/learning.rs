@@ -5,7 +5,6 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use crate::error::{check_finite, check_len, IlcError};
 use crate::law::{update_unchecked, LearningGain};
 use crate::noise::{Disturbance, Noise, Signal};
-use crate::norms::euclidean;
 use crate::plant::Plant;
 use crate::plants::SingleLink;
 use crate::rollout::{check_dims, check_horizon, rollout_unchecked};
@@ -166,6 +165,7 @@ pub(crate) fn learn_general<P: Plant + ?Sized>(
     let mut x0_err = vec![0.0; p];
 
     let alpha_weights = crate::norms::alpha_weights(options.alpha, n);
+    let unit_alpha = options.alpha == 1.0;
     let mut max_abs_error = vec![0.0_f64; t * m];
     let mut sup_norm_error = vec![0.0; t];
     let mut alpha_norm_error = vec![0.0; t];
@@ -225,12 +225,16 @@ pub(crate) fn learn_general<P: Plant + ?Sized>(
                 }
                 maxes[j] = maxes[j].max(ek[j].abs());
             }
-            let norm = euclidean(ek);
-            sup = sup.max(norm);
-            alpha_sup = alpha_sup.max(norm * alpha_weights[k]);
+            // sup_k sqrt(s_k) = sqrt(sup_k s_k) exactly (sqrt is monotone and correctly
+            // rounded): one sqrt per trial, unless alpha > 1 needs one per step.
+            let square: f64 = ek.iter().map(|v| v * v).sum();
+            sup = sup.max(square);
+            if !unit_alpha {
+                alpha_sup = alpha_sup.max(square.sqrt() * alpha_weights[k]);
+            }
         }
-        sup_norm_error[i] = sup;
-        alpha_norm_error[i] = alpha_sup;
+        sup_norm_error[i] = sup.sqrt();
+        alpha_norm_error[i] = if unit_alpha { sup_norm_error[i] } else { alpha_sup };
         if let Some(h) = history.as_mut() {
             h.u.extend_from_slice(&u);
             h.x.extend_from_slice(&x);
