@@ -111,3 +111,34 @@ def test_error_hierarchy():
     for cls in (ilc.DimensionError, ilc.ParameterError, ilc.ConfigError, ilc.DivergenceError):
         assert issubclass(cls, ilc.IlcError) and issubclass(cls, ValueError)
     assert issubclass(ilc.ArgumentTypeError, TypeError) and issubclass(ilc.ArgumentTypeError, ilc.IlcError)
+
+
+def test_a_law_that_fails_condition_4_is_warned_before_the_run_and_its_divergence_is_an_error(link):
+    reference, x0 = link.reference()
+    with pytest.warns(ilc.theory.ConditionWarning, match=r"rho = 116\.6"):
+        run = ilc.LearningRun(link, ilc.LearningLaw([[2.0, 400.0]]), reference, x0, trials=200)
+    with pytest.raises(ilc.DivergenceError) as info:
+        run.run()
+    err = info.value
+    assert err.trial == err.completed > 0 and 0 <= err.step <= 60
+    assert err.result.trials == err.completed      # the completed trials come with it
+    # The same through the general loop (a plant without a fused kernel), and at states
+    # x0 for a plant whose B depends on the state.
+    lin = ilc.LinearTimeVarying(A=[[1.0, 0.1], [0.0, 0.9]], B=[[0.0], [0.1]], C=[[0.0, 1.0]])
+    with pytest.warns(ilc.theory.ConditionWarning):
+        ilc.LearningRun(lin, ilc.LearningLaw([[30.0]]), np.zeros((1, 11)), [0.0, 0.0], trials=3)
+
+
+def test_an_exploding_plant_is_a_divergence_error_naming_trial_and_step():
+    # x(k+1) = 10 x(k): finite arguments, a state that overflows after ~300 steps
+    boom = ilc.LinearTimeVarying(A=[[10.0]], B=[[1.0]], C=[[1.0]])
+    with pytest.raises(ilc.DivergenceError, match=r"trial 0 diverged at step k = \d+: the state is not finite") as info:
+        ilc.LearningRun(boom, ilc.LearningLaw([[0.5]]), np.zeros((1, 400)), [1.0], trials=2).run()
+    assert info.value.trial == 0 and info.value.completed == 0 and info.value.step > 300
+
+
+def test_a_nan_in_the_reference_is_refused_before_any_trial(link):
+    reference, x0 = link.reference()
+    reference[0, 5] = np.nan
+    with pytest.raises(ilc.ParameterError, match=r"reference: must be finite, found nan at index \(0, 5\)"):
+        ilc.LearningRun(link, ilc.LearningLaw([[2.0, 2.0]]), reference, x0)

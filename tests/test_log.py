@@ -168,7 +168,9 @@ def test_ctrl_c_in_a_long_single_run_keeps_the_completed_trials():
     ref, x0 = plant.reference(horizon=600)
 
     def run_of(trials):
-        return ilc.LearningRun(plant, ilc.LearningLaw([[0.0, 0.0]]), ref, x0, trials=trials, keep_history=False)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", ilc.theory.ConditionWarning)  # L = 0: rho = 1, no learning
+            return ilc.LearningRun(plant, ilc.LearningLaw([[0.0, 0.0]]), ref, x0, trials=trials, keep_history=False)
 
     run = run_of(300_000)
     timer = threading.Timer(0.3, lambda: signal.raise_signal(signal.SIGINT))

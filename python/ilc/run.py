@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass, field, fields
 from typing import Any
 
@@ -112,6 +113,7 @@ class LearningRun:
         object.__setattr__(self, "alpha", _validate.real("alpha", self.alpha, minimum=1.0))
         if not isinstance(self.keep_history, bool):
             raise _validate.ArgumentTypeError(f"keep_history: expected a bool, got {type(self.keep_history).__name__}")
+        _warn_if_condition_fails(self.plant, self.law, gain, self.x0, n)
         object.__setattr__(self, "first_trial", _validate.integer("first_trial", self.first_trial))
         if self.first_trial >= 2**64:
             raise _validate.ParameterError(f"first_trial: must be < 2**64, got {self.first_trial}")
@@ -182,3 +184,25 @@ class LearningRun:
             **hist,
         )
         return result
+
+
+def _warn_if_condition_fails(plant: Plant, law: LearningLaw, gain: np.ndarray, x0: np.ndarray, n: int) -> None:
+    """Warns (ilc.theory.ConditionWarning) before a run whose law fails condition (4):
+    exactly when B does not depend on x (the single link in closed form), else at the
+    states x0 (where a failure means the sup fails too)."""
+    from .plants import SingleLink
+
+    if isinstance(plant, SingleLink) and gain.ndim == 2:
+        # ||1 - L A B|| with A = I/n, B = (0, dt/J): the rate gain alone counts.
+        rho = abs(1.0 - gain[0, 1] * plant.dt / (plant.n * plant.inertia))
+    else:
+        try:
+            states = np.ascontiguousarray(np.repeat(x0[None, :], n + 1, axis=0))
+            rho = _core.condition_rho(plant._native(), gain, states, n)["rho"]
+        except IlcError:
+            return  # the run itself reports what is wrong
+    if not rho < 1.0:
+        from .theory import ConditionWarning
+
+        warnings.warn(f"condition (4) fails for this plant and law: rho = {rho:.6g} >= 1; the learning may diverge",
+                      ConditionWarning, stacklevel=4)
