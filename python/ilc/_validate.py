@@ -3,6 +3,7 @@ argument's name, before it reaches the Rust core."""
 
 from __future__ import annotations
 
+import math
 import numbers
 from typing import Any
 
@@ -21,15 +22,17 @@ def array(name: str, value: Any, shape: tuple[int | None, ...] | None = None, la
         raise ArgumentTypeError(f"{name}: cannot be read as an array ({exc})") from None
     if a.dtype.kind not in "biuf":
         raise ArgumentTypeError(f"{name}: expected real numbers, got dtype {a.dtype}")
-    a = np.ascontiguousarray(a, dtype=np.float64)
-    if shape is not None:
+    if shape is not None:  # before the conversion: a wrong shape is refused without copying
         ok = a.ndim == len(shape) and all(s is None or s == g for s, g in zip(shape, a.shape))
         if not ok:
             want = "(" + ", ".join("any" if s is None else str(s) for s in shape) + ("," if len(shape) == 1 else "") + ")"
             raise DimensionError(f"{name}: expected shape {want}{' ' + labels if labels else ''}, got {a.shape}")
-    bad = ~np.isfinite(a)
-    if bad.any():
-        idx = tuple(int(i) for i in np.argwhere(bad)[0])
+    try:
+        a = np.ascontiguousarray(a, dtype=np.float64)
+    except MemoryError:  # e.g. a broadcast view of 10**12 elements
+        raise ParameterError(f"{name}: too large: shape {a.shape} does not fit in memory as float64") from None
+    if not np.isfinite(a).all():
+        idx = tuple(int(i) for i in np.argwhere(~np.isfinite(a))[0])
         raise ParameterError(f"{name}: must be finite, found {a[idx]} at index {idx}")
     return a
 
@@ -38,8 +41,11 @@ def real(name: str, value: Any, *, minimum: float | None = None, positive: bool 
     """A finite real number, optionally >= minimum or > 0."""
     if isinstance(value, bool) or not isinstance(value, numbers.Real):
         raise ArgumentTypeError(f"{name}: expected a real number, got {type(value).__name__} {value!r}")
-    v = float(value)
-    if not np.isfinite(v):
+    try:
+        v = float(value)
+    except OverflowError:  # an int beyond the float range
+        raise ParameterError(f"{name}: must be finite, got an integer of {int(value).bit_length()} bits") from None
+    if not math.isfinite(v):
         raise ParameterError(f"{name}: must be finite, got {v}")
     if positive and not v > 0:
         raise ParameterError(f"{name}: must be > 0, got {v}")
@@ -48,13 +54,19 @@ def real(name: str, value: Any, *, minimum: float | None = None, positive: bool 
     return v
 
 
-def integer(name: str, value: Any, *, minimum: int = 0) -> int:
-    """An integer >= minimum (bool is refused)."""
+#: The largest integer the core takes (its counts, indices and seeds are 64-bit unsigned).
+MAX_INTEGER = 2**64 - 1
+
+
+def integer(name: str, value: Any, *, minimum: int = 0, maximum: int = MAX_INTEGER) -> int:
+    """An integer in minimum..maximum (bool is refused)."""
     if isinstance(value, bool) or not isinstance(value, numbers.Integral):
         raise ArgumentTypeError(f"{name}: expected an integer, got {type(value).__name__} {value!r}")
     v = int(value)
     if v < minimum:
-        raise ParameterError(f"{name}: must be >= {minimum}, got {v}")
+        raise ParameterError(f"{name}: must be >= {minimum}, got {v if v.bit_length() <= 64 else '-2**%d or less' % (v.bit_length() - 1)}")
+    if v > maximum:
+        raise ParameterError(f"{name}: must be <= {maximum}, got {v if v.bit_length() <= 64 else '2**%d or more' % (v.bit_length() - 1)}")
     return v
 
 
@@ -64,3 +76,10 @@ def gain(value: Any, r: int, m: int, n: int) -> np.ndarray:
     if a.ndim == 2:
         return array("learning_gain", a, (r, m), "(r, m)")
     return array("learning_gain", a, (n, r, m), "(n, r, m) for a time-varying L(k)")
+
+
+def instance(name: str, value: Any, cls: type, what: str) -> Any:
+    """``value`` when it is a ``cls``; ``what`` names the expected type in the message."""
+    if not isinstance(value, cls):
+        raise ArgumentTypeError(f"{name}: expected {what}, got {type(value).__name__}")
+    return value

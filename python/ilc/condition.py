@@ -39,6 +39,8 @@ class ConditionReport:
 def condition_rho(plant: Plant, law: LearningLaw, states: Any) -> ConditionReport:
     """Condition (4) along a state trajectory of shape (p, n+1): x(k) for k = 0..n-1 is
     used with A(k+1), for a horizon of n steps."""
+    _validate.instance("plant", plant, Plant, "an ilc plant")
+    _validate.instance("law", law, LearningLaw, "an ilc.LearningLaw")
     p, r, m = plant.dims
     x = _validate.array("states", states, (p, None), "(p, n+1)")
     n = x.shape[1] - 1

@@ -3,7 +3,7 @@
 A TOML file has up to six tables; every key is optional and defaults to the paper's
 experiment as this project reproduces it (see :func:`ilc.experiment.paper_experiment`)::
 
-    [plant]                # model = "single_link" (default) | "two_link_arm" | "linear_time_varying"
+    [plant]                # model = "single_link" (default) | "two_link_arm" | "linear_time_varying" | "expression"
     model = "single_link"
     n = 10.0               # any field of the plant class, e.g. Jm, Jl, Bm, Bl, M, g, l, dt
     [reference]
@@ -33,6 +33,7 @@ unknown tables or keys are refused, so a misspelt key cannot pass silently.
 from __future__ import annotations
 
 import math
+import os
 import tomllib
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
@@ -41,7 +42,8 @@ from typing import Any
 import numpy as np
 
 from .disturbance import Disturbance
-from .errors import ConfigError, IlcError
+from . import _validate
+from .errors import ArgumentTypeError, ConfigError, IlcError
 from .law import LearningLaw
 from .plants import PLANTS, Plant, SingleLink
 from .run import LearningRun
@@ -63,6 +65,10 @@ class ReferenceConfig:
     values: Any = None
     x0: Any = None
 
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "horizon", _validate.integer("horizon", self.horizon, minimum=1))
+        object.__setattr__(self, "final_angle_deg", _validate.real("final_angle_deg", self.final_angle_deg))
+
 
 @dataclass(frozen=True)
 class RunConfig:
@@ -72,6 +78,11 @@ class RunConfig:
     trials: int = 50
     alpha: float = 1.0
     keep_history: bool = True
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "trials", _validate.integer("trials", self.trials, minimum=1))
+        object.__setattr__(self, "alpha", _validate.real("alpha", self.alpha, minimum=1.0))
+        _validate.instance("keep_history", self.keep_history, bool, "true or false")
 
 
 @dataclass(frozen=True, eq=False)
@@ -86,6 +97,11 @@ class TheoryConfig:
     region_lower: Any = None
     region_upper: Any = None
     lifted_power: int = 30
+
+    def __post_init__(self) -> None:
+        if self.alpha is not None:
+            object.__setattr__(self, "alpha", _validate.real("alpha", self.alpha, minimum=1.0))
+        object.__setattr__(self, "lifted_power", _validate.integer("lifted_power", self.lifted_power))
 
     @property
     def region(self) -> tuple[Any, Any] | None:
@@ -106,18 +122,23 @@ class ExperimentConfig:
     run: RunConfig = field(default_factory=RunConfig)
     theory: TheoryConfig = field(default_factory=TheoryConfig)
 
+    def __post_init__(self) -> None:
+        for name, cls in (("plant", Plant), ("reference", ReferenceConfig), ("law", LearningLaw),
+                          ("disturbance", Disturbance), ("run", RunConfig), ("theory", TheoryConfig)):
+            _validate.instance(name, getattr(self, name), cls, f"an ilc.{cls.__name__}" if cls is not Plant else "an ilc plant")
+
     def reference_and_x0(self) -> tuple[np.ndarray, np.ndarray]:
         """y_d (m, n+1) and x_d(0) (p,)."""
         ref = self.reference
         if ref.values is not None:
             if ref.x0 is None:
                 raise ConfigError("reference.x0: a given reference needs its start state x0")
-            return np.asarray(ref.values, dtype=float), np.asarray(ref.x0, dtype=float)
+            return _validate.array("reference.values", ref.values), _validate.array("reference.x0", ref.x0)
         if not isinstance(self.plant, SingleLink):
             raise ConfigError(
                 f"reference.values: the built-in reference (28) is for single_link; give values and x0 for {self.plant.model}"
             )
-        return self.plant.reference(ref.horizon, math.radians(ref.final_angle_deg))
+        return self.plant.reference(ref.horizon, math.radians(_validate.real("reference.final_angle_deg", ref.final_angle_deg)))
 
     def learning_run(self) -> LearningRun:
         reference, x0 = self.reference_and_x0()
@@ -136,25 +157,34 @@ class ExperimentConfig:
 def _take(table: dict[str, Any], cls: type, where: str, defaults: Any = None) -> Any:
     """``cls`` from a TOML table; keys it does not give come from ``defaults`` (an
     instance) or, without one, from the class."""
+    if not isinstance(table, dict):
+        raise ConfigError(f"[{where}]: expected a table of keys, got {type(table).__name__}")
     known = {f.name for f in fields(cls)}
-    unknown = sorted(set(table) - known)
+    unknown = sorted(map(str, set(table) - known))
     if unknown:
         raise ConfigError(f"[{where}]: unknown key(s) {', '.join(unknown)}; known: {', '.join(sorted(known))}")
-    return cls(**table) if defaults is None else replace(defaults, **table)
+    try:
+        return cls(**table) if defaults is None else replace(defaults, **table)
+    except (IlcError, TypeError) as exc:  # a value of the wrong type or out of range: name its table
+        raise ConfigError(f"[{where}] {exc}") from None
 
 
 def config_from_dict(data: dict[str, Any]) -> ExperimentConfig:
     """An :class:`ExperimentConfig` from a parsed TOML document."""
     tables = ("plant", "reference", "law", "disturbance", "run", "theory")
-    unknown = sorted(set(data) - set(tables))
+    if not isinstance(data, dict):
+        raise ConfigError(f"config: expected a dict of tables, got {type(data).__name__}")
+    unknown = sorted(map(str, set(data) - set(tables)))
     if unknown:
         raise ConfigError(f"unknown table(s) {', '.join(unknown)}; known: {', '.join(tables)}")
     try:
         kwargs: dict[str, Any] = {}
         if "plant" in data:
+            if not isinstance(data["plant"], dict):
+                raise ConfigError(f"[plant]: expected a table of keys, got {type(data['plant']).__name__}")
             plant = dict(data["plant"])
             model = plant.pop("model", "single_link")
-            if model not in PLANTS:
+            if not isinstance(model, str) or model not in PLANTS:
                 raise ConfigError(f"[plant] model: unknown model {model!r}; known: {', '.join(PLANTS)}")
             kwargs["plant"] = _take(plant, PLANTS[model], "plant")
         if "reference" in data:
@@ -178,13 +208,19 @@ def config_from_dict(data: dict[str, Any]) -> ExperimentConfig:
 
 def load_config(path: str | Path) -> ExperimentConfig:
     """Reads a TOML experiment file (see the module docstring for its keys)."""
+    if not isinstance(path, (str, os.PathLike)):
+        raise ArgumentTypeError(f"path: expected a file path, got {type(path).__name__}")
     p = Path(path)
     try:
         text = p.read_text(encoding="utf-8")
     except OSError as exc:
         raise ConfigError(f"config: cannot read {str(p)!r}: {exc.strerror or exc}") from None
+    except ValueError as exc:  # a NUL in the path, or bytes that are not UTF-8
+        raise ConfigError(f"config: cannot read {str(p)!r}: {exc}") from None
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"config: {str(p)!r} is not valid TOML: {exc}") from None
+    except RecursionError:
+        raise ConfigError(f"config: {str(p)!r} is not valid TOML: arrays or tables nested too deeply") from None
     return config_from_dict(data)

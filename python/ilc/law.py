@@ -9,6 +9,7 @@ from typing import Any
 import numpy as np
 
 from . import _core, _validate
+from .errors import DivergenceError
 
 
 @dataclass(frozen=True, eq=False)
@@ -38,12 +39,15 @@ class LearningLaw:
 
     def gain_at(self, k: int) -> np.ndarray:
         """L(k)."""
+        k = _validate.integer("k", k)
+        if self.time_varying and k >= self.learning_gain.shape[0]:
+            raise _validate.ParameterError(f"k: the gain is given for k = 0..{self.learning_gain.shape[0] - 1}, got k = {k}")
         return self.learning_gain[k] if self.time_varying else self.learning_gain
 
     def checked_gain(self, n: int) -> np.ndarray:
         """The gain, checked for a horizon of n steps."""
         r, m = self.shape
-        return _validate.gain(self.learning_gain, r, m, n)
+        return _validate.gain(self.learning_gain, r, m, _validate.integer("n", n, minimum=1))
 
     def update(self, u: Any, e: Any) -> np.ndarray:
         """u_{i+1} from u_i of shape (r, n) and e_i of shape (m, n+1)."""
@@ -52,4 +56,7 @@ class LearningLaw:
         n = u.shape[1]
         e = _validate.array("e", e, (m, n + 1), "(m, n+1)")
         out = _core.update(self.checked_gain(n), np.ascontiguousarray(u.T), np.ascontiguousarray(e.T))
+        if not np.isfinite(out).all():  # finite u, L and e whose u + L e overflows
+            k = int(np.argwhere(~np.isfinite(out))[0][0])
+            raise DivergenceError(f"update: the next input is not finite at k = {k} (u + L(k) e(k+1) overflows)", step=k)
         return out.T

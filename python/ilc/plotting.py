@@ -6,7 +6,8 @@ from typing import Any
 
 import numpy as np
 
-from .errors import ParameterError
+from ._validate import MAX_INTEGER, integer
+from .errors import ArgumentTypeError, ParameterError
 
 
 def _pyplot():
@@ -25,7 +26,9 @@ def plot_result(result: Any, trials: Any = None, path: Any = None):
     has_history = result.y is not None
     if trials is None:
         trials = sorted({0, T // 2, T - 1}) if T > 1 else [0]
-    trials = [int(t) for t in np.atleast_1d(trials)]
+    if isinstance(trials, (str, bytes)) or np.asarray(trials, dtype=object).ndim > 1:
+        raise ArgumentTypeError(f"trials: expected a trial index or a list of them, got {type(trials).__name__}")
+    trials = [integer("trials", t, minimum=-MAX_INTEGER) for t in np.atleast_1d(np.asarray(trials, dtype=object))]
     for t in trials:
         if not -T <= t < T:
             raise ParameterError(f"trials: trial {t} is outside 0..{T - 1}")

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 import warnings
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field, fields
 from typing import Any
 
 import numpy as np
@@ -22,6 +22,7 @@ from .errors import ParameterError
 from .law import LearningLaw
 from .norms import alpha_norm
 from .plants import Plant
+from .run import LearningResult
 
 
 class ConditionWarning(UserWarning):
@@ -46,14 +47,22 @@ class Inversion:
     def reachable(self, tol: float = 1e-9) -> bool:
         """Whether the reference is produced by ``u`` from x_d(0) (A1), up to round-off:
         max_residual <= tol (in the units of the outputs)."""
-        return self.max_residual <= tol
+        return self.max_residual <= _validate.real("tol", tol, minimum=0.0)
 
     @classmethod
     def _from(cls, d: dict) -> "Inversion":
         return cls(u=d["u"].T, x=d["x"].T, residual=d["residual"].T, max_residual=d["max_residual"], worst_step=d["worst_step"])
 
 
+def _plant_law(plant: Any, *law: Any) -> None:
+    """Type checks of a plant and, when given, a law."""
+    _validate.instance("plant", plant, Plant, "an ilc plant")
+    for one in law:
+        _validate.instance("law", one, LearningLaw, "an ilc.LearningLaw")
+
+
 def _checked(plant: Plant, reference: Any, x0: Any) -> tuple[np.ndarray, np.ndarray]:
+    _plant_law(plant)
     p, r, m = plant.dims
     ref = _validate.array("reference", reference, (m, None), "(m, n+1)")
     if ref.shape[1] < 2:
@@ -74,6 +83,7 @@ def law_rest_point(plant: Plant, law: LearningLaw, reference: Any, x0: Any) -> I
     """Where law (3) comes to rest: the input with L(k) e(k+1) = 0 for every k. Its
     ``residual`` is the error floor to expect when the reference is not reachable (zero
     when it is). If the run converges, it converges to this point."""
+    _plant_law(plant, law)
     ref, x0 = _checked(plant, reference, x0)
     n = ref.shape[1] - 1
     out = _core.invert_reference(plant._native(), np.ascontiguousarray(ref.T), x0, law.checked_gain(n))
@@ -87,6 +97,7 @@ def inverse_gain(plant: Plant, states: Any, gamma: float) -> LearningLaw:
     """The time-varying gain L(k) = gamma (A(k+1) B(x(k), k))^+ along states (p, n+1).
     Where B does not depend on x it gives rho = |1 - gamma| in condition (4) for all x;
     otherwise along the given states."""
+    _plant_law(plant)
     p, _, _ = plant.dims
     x = _validate.array("states", states, (p, None), "(p, n+1)")
     n = x.shape[1] - 1
@@ -114,6 +125,7 @@ class RegionCondition:
 def condition_over_region(plant: Plant, law: LearningLaw, horizon: int, lower: Any, upper: Any,
                           samples: int = 256, seed: int = 0) -> RegionCondition:
     """Condition (4) over the box lower <= x <= upper (its corners, then uniform samples)."""
+    _plant_law(plant, law)
     p, r, m = plant.dims
     n = _validate.integer("horizon", horizon, minimum=1)
     lo = _validate.array("lower", lower, (p,), "(p,)")
@@ -149,7 +161,8 @@ class ProofConstants:
         """The bounds at ``alpha``; by default at the alpha that minimises the sup-norm
         form of bound (20). Raises ``ParameterError`` when rho_hat(alpha) >= 1 or
         alpha <= max(1, h1)."""
-        d = {k: v for k, v in asdict(self).items() if k != "exact"}
+        d = {f.name: (_validate.integer("n", self.n, minimum=1) if f.name == "n" else _validate.real(f.name, getattr(self, f.name)))
+             for f in fields(self) if f.name != "exact"}
         if alpha is not None:
             alpha = _validate.real("alpha", alpha)
         out = _core.theory_bounds(d, alpha)
@@ -188,6 +201,12 @@ class Bounds:
 def disturbance_bounds(disturbance: Disturbance) -> tuple[float, float, float]:
     """(b_w, b_v, b_x0): the radii of generated noise, or the largest norms of given
     arrays (per time step, over all trials)."""
+    _validate.instance("disturbance", disturbance, Disturbance, "an ilc.Disturbance")
+    for name, ndims in (("w", (2, 3)), ("v", (2, 3)), ("x0_error", (1, 2))):
+        a = getattr(disturbance, name)
+        if a is not None and (a.ndim not in ndims or a.size == 0):
+            raise _validate.DimensionError(f"disturbance.{name}: expected a non-empty {' or '.join(f'{d}-D' for d in ndims)} array, got shape {a.shape}")
+
     def given(a: np.ndarray | None, bound: float, axis: int) -> float:
         return bound if a is None else float(np.linalg.norm(a, axis=axis).max())
 
@@ -196,6 +215,15 @@ def disturbance_bounds(disturbance: Disturbance) -> tuple[float, float, float]:
     x_axis = 0 if disturbance.x0_error is None or disturbance.x0_error.ndim == 1 else 1
     return (given(disturbance.w, disturbance.b_w, w_axis), given(disturbance.v, disturbance.b_v, v_axis),
             given(disturbance.x0_error, disturbance.b_x0, x_axis))
+
+
+def _check_given_disturbance(d: Any, p: int, r: int, m: int, n: int) -> None:
+    """Given disturbance arrays must fit the plant and the horizon, as in a run."""
+    _validate.instance("disturbance", d, Disturbance, "an ilc.Disturbance")
+    for name, shape in (("w", (p, n)), ("v", (m, n + 1)), ("x0_error", (p,))):
+        a = getattr(d, name)
+        if a is not None and not (a.shape == shape or (a.ndim == len(shape) + 1 and a.shape[0] >= 1 and a.shape[1:] == shape)):
+            raise _validate.DimensionError(f"disturbance.{name}: expected shape {shape} or (trials, {', '.join(map(str, shape))}), got {a.shape}")
 
 
 def proof_constants(plant: Plant, law: LearningLaw, reference: Any, x0: Any,
@@ -209,9 +237,16 @@ def proof_constants(plant: Plant, law: LearningLaw, reference: Any, x0: Any,
     = (lower, upper) corners of a box of states (default: the box around x_d, widened
     by 10% of its size plus 0.1 in every coordinate), and ``exact`` is False.
     """
+    _plant_law(plant, law)
     ref, x0 = _checked(plant, reference, x0)
     n = ref.shape[1] - 1
     gain = law.checked_gain(n)
+    samples = _validate.integer("samples", samples, minimum=1)
+    seed = _validate.integer("seed", seed)
+    disturbance = Disturbance() if disturbance is None else disturbance
+    _check_given_disturbance(disturbance, *plant.dims, n)
+    if region is not None and (not isinstance(region, (tuple, list)) or len(region) != 2):
+        raise _validate.ArgumentTypeError("region: expected a pair (lower, upper) of corners")
     inv = invert_reference(plant, ref, x0)
     native = plant._native()
     state_dependent = native.input_matrix_depends_on_state
@@ -232,7 +267,7 @@ def proof_constants(plant: Plant, law: LearningLaw, reference: Any, x0: Any,
         over = condition_over_region(plant, law, n, lo, hi, samples, seed)
         if over.rho > rho:
             cond, rho = over, over.rho
-    b_w, b_v, b_x0 = disturbance_bounds(disturbance or Disturbance())
+    b_w, b_v, b_x0 = disturbance_bounds(disturbance)
     b_ud = float(np.linalg.norm(inv.u, axis=0).max())
     constants = ProofConstants(
         rho=rho, b_L=pc["b_L"], b_A=pc["b_A"], b_B=pc["b_B"], c_f=pc["c_f"], c_B=pc["c_B"], b_ud=b_ud,
@@ -253,9 +288,14 @@ def measured_alpha_norms(result: Any, inversion: Inversion, alpha: float) -> dic
     (k = 0..n): the quantities bounded by (15), (18) and (20) (keys ``du_alpha``,
     ``dx_alpha``, ``dy_alpha``), and the same in the sup-norm (``du_sup``, ...).
     Needs the history."""
+    _validate.instance("result", result, LearningResult, "an ilc.LearningResult")
+    _validate.instance("inversion", inversion, Inversion, "an Inversion")
     if result.u is None:
         raise ParameterError("keep_history: the measured alpha-norms need the run's history (keep_history=True)")
     alpha = _validate.real("alpha", alpha, minimum=1.0)
+    if inversion.u.shape != result.u.shape[1:] or inversion.x.shape != result.x.shape[1:]:
+        raise _validate.DimensionError(f"inversion: u {inversion.u.shape} and x {inversion.x.shape} do not match the run's "
+                                       f"u {result.u.shape[1:]} and x {result.x.shape[1:]}")
     out = {}
     for name, a in (("alpha", alpha), ("sup", 1.0)):
         out["du_" + name] = np.array([alpha_norm(inversion.u - u, a) for u in result.u])
@@ -296,6 +336,7 @@ def lifted_analysis(plant: Plant, law: LearningLaw, states: Any, inputs: Any, ma
     """The lifted view of law (3) along states (p, n+1) and inputs (r, n), without forming
     P: products with P and P^T are forward and adjoint sweeps of the linearised plant, so
     memory and time per product grow linearly with the horizon."""
+    _plant_law(plant, law)
     p, r, m = plant.dims
     u = _validate.array("inputs", inputs, (r, None), "(r, n)")
     n = u.shape[1]
@@ -373,6 +414,7 @@ def analyze(plant: Plant, law: LearningLaw, reference: Any, x0: Any, disturbance
             region: tuple[Any, Any] | None = None, alpha: float | None = None, lifted_power: int = 30) -> TheoryReport:
     """Condition (4), the constants, the bounds at ``alpha`` (default: the best alpha),
     reachability of the reference and the lifted view, all before running anything."""
+    lifted_power = _validate.integer("lifted_power", lifted_power)
     constants, inv, cond = proof_constants(plant, law, reference, x0, disturbance, region)
     rest = None
     try:
