@@ -136,3 +136,18 @@ fn two_link_condition_depends_on_the_state_and_is_not_exact() {
         report.min_singular_value
     );
 }
+
+/// The Euclidean norm does not overflow or underflow where the norm itself is a
+/// normal number (the plain sum of squares would give inf or 0).
+#[test]
+fn euclidean_norm_of_huge_and_tiny_vectors() {
+    let close = |a: f64, b: f64| (a - b).abs() <= 4.0 * f64::EPSILON * b;
+    assert!(close(ilc_core::euclidean(&[3e200, 4e200]), 5e200));
+    assert!(close(ilc_core::euclidean(&[3e-200, 4e-200]), 5e-200));
+    assert_eq!(ilc_core::euclidean(&[1e200]), 1e200);
+    assert_eq!(ilc_core::euclidean(&[0.0, 0.0]), 0.0);
+    assert!(ilc_core::euclidean(&[f64::NAN, 1.0]).is_nan());
+    assert_eq!(ilc_core::euclidean(&[f64::INFINITY, 1.0]), f64::INFINITY);
+    // the usual range is the plain formula, bit for bit
+    assert_eq!(ilc_core::euclidean(&[0.3, 0.4]), (0.3f64 * 0.3 + 0.4 * 0.4).sqrt());
+}

@@ -159,8 +159,7 @@ def test_good_command_lines_still_work(tmp_path):
         assert proc.returncode == 0 and proc.stderr == "", (args, proc.stderr)
 
 
-@pytest.mark.xfail(strict=True, reason="Rust core: a trial count whose metrics do not fit in memory aborts the "
-                                       "process (memory allocation of N bytes failed) instead of raising an IlcError")
 def test_too_many_trials_is_one_line_not_an_abort(tmp_path):
+    # The core asks for the memory first (it used to abort: memory allocation failed).
     proc = ilc("reproduce", "--trials", "100000000", "--no-plot", "--quiet", cwd=tmp_path, limit_memory=True)
     assert_one_error_line(proc, "trials")

@@ -937,12 +937,9 @@ def test_regressions_plot():
         res.plot(trials=[1.5])
 
 
-# --------------------------------------------------------------------------- known bugs outside python/ilc
-# batch.py (not edited here): these still raise plain Python errors. strict xfail: when
-# they are fixed, these tests fail and should become regressions.
-
-_BATCH_BUG = ("batch.py: BatchResult.quantiles(q), BatchRun.chunk(start, count), run(executor=, chunk_size=) and a ragged u0 "
-              "are not validated before use")
+# --------------------------------------------------------------------------- batch arguments
+# BatchResult.quantiles(q), BatchRun.chunk(start, count), run(executor=, chunk_size=) and a
+# ragged u0 used to raise plain Python errors (or, for chunk_size=0, use the default).
 
 
 def _batch():
@@ -951,7 +948,6 @@ def _batch():
     return ilc.BatchRun(plant, ilc.LearningLaw([[2.0, 2.0]]), reference, x0, realizations=2, trials=2)
 
 
-@pytest.mark.xfail(strict=True, reason=_BATCH_BUG)
 @pytest.mark.parametrize("call", [
     lambda b: b.run().quantiles(2.0),        # ValueError: Quantiles must be in the range [0, 1]
     lambda b: b.run().quantiles("a"),        # ValueError: could not convert string to float
@@ -963,22 +959,20 @@ def _batch():
     lambda b: ilc.BatchRun([b.plant] * 2, b.law, b.reference, b.x0, realizations=2).chunk(5, 1),  # IndexError
     lambda b: ilc.BatchRun(b.plant, b.law, b.reference, b.x0, u0=[[0.0], [0.0, 1.0]]),  # ValueError from np.ndim
 ])
-def test_known_batch_bugs(call):
-    check(call, _batch())
+def test_bad_batch_arguments_are_ilc_errors(call):
+    with pytest.raises(ilc.IlcError):
+        call(_batch())
 
 
 def _refused(result):
     raise AssertionError(f"accepted, gave {type(result).__name__}")
 
 
-# --------------------------------------------------------------------------- known bugs in the Rust core
-# Valid-looking but huge counts panic or abort in the core instead of raising an
-# IlcError: a capacity overflow (PanicException, or RuntimeError "the computation
-# panicked" from a worker thread), or an allocation the core does not check (the
-# process aborts with "memory allocation of N bytes failed"). Each runs in a subprocess
-# with its address space capped at 2 GB, so an abort or a real allocation cannot hurt
-# the test run. strict xfail: when the core refuses these counts with an IlcError, the
-# test fails and should become a regression test.
+# --------------------------------------------------------------------------- huge counts in the Rust core
+# Valid-looking but huge counts used to panic (a capacity overflow) or abort the process
+# (an allocation that failed); the core now asks for the memory first and refuses with
+# an IlcError. Each runs in a subprocess with its address space capped at 2 GB, so an
+# abort or a real allocation cannot hurt the test run.
 
 _CORE_CASES = {
     "reference(2**62)": "link.reference(2**62)",                                   # PanicException
@@ -989,6 +983,8 @@ _CORE_CASES = {
     "BatchRun(realizations=2**62)": "ilc.BatchRun(link, law, y, x0, realizations=2**62, trials=2).run()",  # abort
     "BatchRun(trials=2**62)": "ilc.BatchRun(link, law, y, x0, realizations=2, trials=2**62).run()",
     "condition_over_region(samples=2**62)": "theory.condition_over_region(link, law, 4, [0, 0], [1, 1], samples=2**62)",
+    "LearningRun(trials=10**8) with history": "ilc.LearningRun(link, law, y, x0, trials=10**8).run()",
+    "BatchRun(per_realization, trials=2**40)": "ilc.BatchRun(link, law, y, x0, realizations=16, trials=2**40).run()",
 }
 
 
@@ -1012,8 +1008,7 @@ def _in_small_subprocess(code: str) -> str:
     return f"exit {proc.returncode}: {proc.stdout.strip()} {proc.stderr.strip()[-300:]}"
 
 
-@pytest.mark.xfail(strict=True, reason="Rust core: huge counts panic or abort instead of an IlcError")
 @pytest.mark.parametrize("code", list(_CORE_CASES.values()), ids=list(_CORE_CASES))
-def test_known_core_bugs_huge_counts(code):
+def test_huge_counts_are_refused_with_an_ilc_error(code):
     outcome = _in_small_subprocess(code)
-    assert outcome.startswith("exit 0: ILC_ERROR"), outcome
+    assert outcome.startswith("exit 0: ILC_ERROR") and "too large" in outcome, outcome

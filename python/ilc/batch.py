@@ -46,7 +46,10 @@ class BatchResult:
         per-realization metrics."""
         if self.max_abs_error is None:
             raise _validate.ParameterError("per_realization: the batch kept only its maximum; run it with per_realization=True")
-        return np.quantile(self.max_abs_error, np.atleast_1d(np.asarray(q, dtype=float)), axis=0)
+        q = np.atleast_1d(_validate.array("q", q))
+        if q.ndim != 1 or not ((q >= 0) & (q <= 1)).all():
+            raise _validate.ParameterError(f"q: expected quantiles in [0, 1] (a number or a 1-D sequence), got {q}")
+        return np.quantile(self.max_abs_error, q, axis=0)
 
     @staticmethod
     def concatenate(parts: Sequence["BatchResult"]) -> "BatchResult":
@@ -118,7 +121,7 @@ class BatchRun:
         object.__setattr__(self, "x0", _validate.array("x0", self.x0, (p,), "(p,)"))
         if self.u0 is None:
             u0 = np.zeros((r, n))
-        elif np.ndim(self.u0) == 3:
+        elif np.ndim(_validate.array("u0", self.u0)) == 3:
             u0 = _validate.array("u0", self.u0, (b, r, n), "(B, r, n), one input per realization")
         else:
             u0 = _validate.array("u0", self.u0, (r, n), "(r, n), or (B, r, n) one per realization")
@@ -141,6 +144,11 @@ class BatchRun:
 
     def chunk(self, start: int, count: int) -> "BatchRun":
         """Realizations start .. start+count-1 of this batch, as a batch of their own."""
+        start = _validate.integer("start", start)
+        count = _validate.integer("count", count, minimum=1)
+        if start + count > self.realizations:
+            raise _validate.ParameterError(f"start, count: realizations {start}..{start + count - 1} are not all in a batch "
+                                           f"of {self.realizations}")
         plants = self.plants
         part = plants if len(plants) == 1 else plants[start:start + count]
         u0 = self.u0[start:start + count] if self.u0.ndim == 3 else self.u0
@@ -160,7 +168,9 @@ class BatchRun:
             return run_logged(self, log, resume, executor=executor, chunk_size=chunk_size)
         if executor is None:
             return self._run_here()
-        size = chunk_size or max(1, -(-self.realizations // 8))
+        if not isinstance(executor, Executor) and not callable(getattr(executor, "submit", None)):
+            raise _validate.ArgumentTypeError(f"executor: expected a concurrent.futures.Executor, got {type(executor).__name__}")
+        size = max(1, -(-self.realizations // 8)) if chunk_size is None else chunk_size
         size = _validate.integer("chunk_size", size, minimum=1)
         futures = [executor.submit(_run_chunk, self.chunk(s, min(size, self.realizations - s)))
                    for s in range(0, self.realizations, size)]

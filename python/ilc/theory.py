@@ -392,7 +392,10 @@ class TheoryReport:
                 f"{'limsup bound':<18}{'alpha-norm':>13}{'sup-norm (x alpha^n)':>22}"
                 + (f"{'measured, last trial':>22}{'measured sup':>14}" if measured else ""),
             ]
-            scale = b.alpha ** c.n
+            try:
+                scale = b.alpha ** c.n
+            except OverflowError:  # a huge alpha (the bound in the sup-norm is then useless)
+                scale = math.inf
             for name, eq, bound in (("du", 15, b.bound_du_alpha), ("dx", 18, b.bound_dx_alpha), ("dy", 20, b.bound_dy_alpha)):
                 row = f"{'||' + name + '|| (' + str(eq) + ')':<18}{bound:>13.4g}{bound * scale:>22.4g}"
                 if measured:

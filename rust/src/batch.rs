@@ -15,7 +15,7 @@
 
 use std::sync::atomic::{AtomicBool, Ordering};
 
-use crate::error::{check_finite, check_len, IlcError};
+use crate::error::{check_finite, check_len, product, IlcError};
 use crate::law::LearningGain;
 use crate::learning::{learn_cancellable, LearningSetup, RunOptions};
 use crate::noise::{Disturbance, Noise, Signal, SplitMix64};
@@ -135,6 +135,14 @@ impl BatchSetup {
         for plant in &self.plants {
             crate::rollout::check_horizon(plant, n)?;
         }
+        // Every realization's u_T (and metrics, when kept); the metrics of the groups in
+        // flight.
+        let per = if options.per_realization { options.trials.checked_mul(m) } else { Some(0) };
+        let values = product(&[self.realizations, n, r])
+            .zip(per.and_then(|v| v.checked_mul(self.realizations)))
+            .zip(product(&[options.trials, m, GROUPS_PER_WAVE + 1]))
+            .and_then(|((a, b), c)| a.checked_add(b)?.checked_add(c));
+        crate::error::check_memory(if options.per_realization { "trials" } else { "realizations" }, values)?;
         Ok((p, r, m, n))
     }
 

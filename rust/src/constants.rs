@@ -53,7 +53,7 @@ impl StateBox {
         if self.samples == 0 {
             return Err(IlcError::InvalidParameter { what: "samples", message: "must be >= 1".into() });
         }
-        Ok(())
+        crate::error::check_memory("samples", crate::error::product(&[self.samples, p.max(1)]))
     }
 
     /// The sample points, (samples) x p.

@@ -72,3 +72,21 @@ pub(crate) fn check_nonnegative(what: &'static str, value: f64) -> Result<(), Il
         })
     }
 }
+
+/// Refuses work whose buffers would hold `values` f64 (`None`: more than a `usize`)
+/// before anything is allocated: an allocation that fails aborts the process, so the
+/// memory is asked for (and given back) first.
+pub(crate) fn check_memory(what: &'static str, values: Option<usize>) -> Result<(), IlcError> {
+    let refuse = |needed: String| IlcError::InvalidParameter {
+        what,
+        message: format!("too large: the run would need {needed} numbers of memory, more than can be allocated"),
+    };
+    let values = values.ok_or_else(|| refuse("more than 2^64".into()))?;
+    let mut probe: Vec<f64> = Vec::new();
+    probe.try_reserve_exact(values).map_err(|_| refuse(values.to_string()))
+}
+
+/// `a * b * ...`, or `None` when it overflows.
+pub(crate) fn product(factors: &[usize]) -> Option<usize> {
+    factors.iter().try_fold(1usize, |acc, &f| acc.checked_mul(f))
+}

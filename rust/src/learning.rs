@@ -2,7 +2,7 @@
 
 use std::sync::atomic::{AtomicBool, Ordering};
 
-use crate::error::{check_finite, check_len, IlcError};
+use crate::error::{check_finite, check_len, product, IlcError};
 use crate::law::{update_unchecked, LearningGain};
 use crate::noise::{Disturbance, Noise, Signal};
 use crate::plant::Plant;
@@ -286,6 +286,9 @@ fn check_run<P: Plant + ?Sized>(plant: &P, setup: &LearningSetup, options: &RunO
     d.w.validate("w", n * p, t)?;
     d.v.validate("v", (n + 1) * m, t)?;
     d.x0.validate("x0_error", p, t)?;
+    // The metrics of every trial, and the history when kept.
+    let per_trial = if options.keep_history { n * r + (n + 1) * (p + 2 * m) + m + 2 } else { m + 2 };
+    crate::error::check_memory("trials", product(&[t, per_trial]))?;
     Ok(n)
 }
 

@@ -18,7 +18,17 @@ fn check_alpha(alpha: f64) -> Result<(), IlcError> {
 /// Euclidean norm of a vector.
 #[inline]
 pub fn euclidean(z: &[f64]) -> f64 {
-    z.iter().map(|v| v * v).sum::<f64>().sqrt()
+    let plain = z.iter().map(|v| v * v).sum::<f64>().sqrt();
+    if plain >= 1e-150 && plain.is_finite() {
+        return plain;
+    }
+    // The squares overflowed or underflowed: scale by the largest entry (a NaN or an
+    // infinite entry gives the plain result, NaN or inf).
+    let scale = z.iter().fold(0.0_f64, |m, v| m.max(v.abs()));
+    if scale == 0.0 || !scale.is_finite() || z.iter().any(|v| v.is_nan()) {
+        return plain;
+    }
+    scale * z.iter().map(|v| (v / scale) * (v / scale)).sum::<f64>().sqrt()
 }
 
 /// `sup_k ||z(k)|| alpha^-k` for a time-major sequence of vectors of dimension `dim`.

@@ -13,6 +13,7 @@ pub fn link_angle_reference(dt: f64, horizon: usize, final_angle: f64) -> Result
     if horizon == 0 {
         return Err(IlcError::InvalidParameter { what: "horizon", message: "must be >= 1 step".into() });
     }
+    crate::error::check_memory("horizon", horizon.checked_add(1).and_then(|v| v.checked_mul(3)))?;
     if !final_angle.is_finite() {
         return Err(IlcError::InvalidParameter { what: "final_angle", message: format!("must be finite, got {final_angle}") });
     }

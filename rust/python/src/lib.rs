@@ -85,7 +85,11 @@ enum Outcome<T> {
 fn interruptible<T: Send>(py: Python<'_>, estimate: f64, work: impl FnOnce(&AtomicBool) -> T + Send) -> PyResult<Outcome<T>> {
     let cancel = AtomicBool::new(false);
     if estimate < INLINE_WORK {
-        return Ok(Outcome::Done(py.detach(|| work(&cancel))));
+        // A panic (a bug) must not reach Python as a PanicException (a BaseException).
+        return match py.detach(|| std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| work(&cancel)))) {
+            Ok(result) => Ok(Outcome::Done(result)),
+            Err(_) => Err(pyo3::exceptions::PyRuntimeError::new_err("the computation panicked (a bug in ilc)")),
+        };
     }
     std::thread::scope(|scope| {
         let (sender, receiver) = mpsc::channel();
