@@ -182,5 +182,5 @@ fn cancellation_and_bad_setups_are_errors() {
     bad.gain = LearningGain::Constant(DMatrix::from_row_slice(1, 2, &[2.0, 400.0]));
     let err = learn_batch(&bad, &BatchOptions { trials: 400, per_realization: false }, &AtomicBool::new(false))
         .expect_err("an exploding run is an error");
-    assert!(matches!(err, IlcError::InvalidParameter { what: "realization", .. }), "{err:?}");
+    assert!(matches!(err, IlcError::RealizationDivergence { trial, completed, .. } if trial == completed && trial > 0), "{err:?}");
 }

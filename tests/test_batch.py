@@ -99,8 +99,15 @@ def test_summary_mode_and_bad_batches(paper):
         ilc.BatchRun([link, link], law, y_d, x0, realizations=3)
     with pytest.raises(ilc.ParameterError, match="disturbance.w"):
         ilc.BatchRun(link, law, y_d, x0, disturbance=ilc.Disturbance(w=np.zeros((2, 60))))
-    with pytest.raises(ilc.ParameterError, match="realization"):
+    with pytest.warns(ilc.theory.ConditionWarning):  # rho = 117 in condition (4)
+        diverging = ilc.LearningRun(link, ilc.LearningLaw([[2.0, 400.0]]), y_d, x0, trials=400, keep_history=False)
+    with pytest.raises(ilc.DivergenceError, match=r"realization 0: trial \d+ diverged at step k = \d+") as info:
         ilc.BatchRun(link, ilc.LearningLaw([[2.0, 400.0]]), y_d, x0, realizations=3, trials=400).run()
+    err = info.value
+    assert err.realization == 0 and err.trial == err.completed > 0
+    with pytest.raises(ilc.DivergenceError) as single:
+        diverging.run()
+    assert (single.value.trial, single.value.step) == (err.trial, err.step)   # as the single run says
 
 
 def test_cli_batch_json(tmp_path):

@@ -33,12 +33,13 @@ class DivergenceError(IlcError, ValueError):
     """A trial produced a non-finite state, output or input.
 
     Attributes: ``trial`` and ``step`` where it happened, ``completed`` the number of
-    trials that finished before it, and (from a learning run) ``result``, those trials
-    as a :class:`~ilc.LearningResult`.
+    trials that finished before it, ``realization`` (in a batch) the realization, and
+    (from a learning run) ``result``, those trials as a :class:`~ilc.LearningResult`.
     """
 
-    def __init__(self, message: str, trial: int = -1, step: int = -1, completed: int = 0):
+    def __init__(self, message: str, trial: int = -1, step: int = -1, completed: int = 0, realization: int | None = None):
         super().__init__(message)
         self.trial = trial
         self.step = step
         self.completed = completed
+        self.realization = realization

@@ -232,10 +232,9 @@ struct GroupOutput {
 
 fn tag_realization(err: IlcError, b: u64) -> IlcError {
     match err {
-        IlcError::Divergence { trial, step, what, completed } => IlcError::InvalidParameter {
-            what: "realization",
-            message: format!("realization {b}: trial {trial} diverged at step k = {step}: {what} is not finite ({completed} trials completed)"),
-        },
+        IlcError::Divergence { trial, step, what, completed } => {
+            IlcError::RealizationDivergence { realization: b, trial, step, what, completed }
+        }
         other => other,
     }
 }
@@ -328,7 +327,8 @@ fn expression_group(
             }
         }
         let mut max_abs = vec![[0.0_f64; LANES]; m];
-        let mut bad = [false; LANES];
+        // The first step of each lane with a non-finite error or next input.
+        let mut bad: [Option<usize>; LANES] = [None; LANES];
         for k in 0..=n {
             if k > 0 {
                 lanes.step_lanes(k - 1, &x, &u[(k - 1) * r..k * r], &mut next);
@@ -354,7 +354,9 @@ fn expression_group(
                 for l in 0..LANES {
                     let e = setup.reference[k * m + j] - yj[l];
                     yj[l] = e;
-                    bad[l] |= !e.is_finite();
+                    if !e.is_finite() && bad[l].is_none() {
+                        bad[l] = Some(k);
+                    }
                     max_abs[j][l] = max_abs[j][l].max(e.abs());
                 }
             }
@@ -370,18 +372,20 @@ fn expression_group(
                 }
                 for ui in uk.iter() {
                     for l in 0..LANES {
-                        bad[l] |= !ui[l].is_finite();
+                        if !ui[l].is_finite() && bad[l].is_none() {
+                            bad[l] = Some(k - 1);
+                        }
                     }
                 }
             }
         }
-        if let Some(l) = (0..count).find(|&l| bad[l]) {
-            return Err(IlcError::InvalidParameter {
-                what: "realization",
-                message: format!(
-                    "realization {}: trial {i} diverged: the state, output or next input is not finite ({i} trials completed)",
-                    setup.first_realization + (start + l) as u64
-                ),
+        if let Some(l) = (0..count).find(|&l| bad[l].is_some()) {
+            return Err(IlcError::RealizationDivergence {
+                realization: setup.first_realization + (start + l) as u64,
+                trial: i,
+                step: bad[l].unwrap_or(0),
+                what: "the output or the next input",
+                completed: i,
             });
         }
         for (j, lanes_of_output) in max_abs.iter().enumerate() {
@@ -539,12 +543,12 @@ fn single_link_group(
         }
         if let Some((l, k)) = dispatch_trial(&lanes, &setup.reference, &gains, &mut u, &mut x1, &mut x2, noisy, &wl, &vl, &mut metrics) {
             if l < count {
-                return Err(IlcError::InvalidParameter {
-                    what: "realization",
-                    message: format!(
-                        "realization {}: trial {i} diverged at step k = {k}: the output is not finite ({i} trials completed)",
-                        setup.first_realization + (start + l) as u64
-                    ),
+                return Err(IlcError::RealizationDivergence {
+                    realization: setup.first_realization + (start + l) as u64,
+                    trial: i,
+                    step: k,
+                    what: "the output",
+                    completed: i,
                 });
             }
         }

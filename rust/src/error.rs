@@ -24,6 +24,16 @@ pub enum IlcError {
         what: &'static str,
         completed: usize,
     },
+    /// A trial of one realization of a batch produced a non-finite state, output or
+    /// input.
+    #[error("realization {realization}: trial {trial} diverged at step k = {step}: {what} is not finite ({completed} trials completed)")]
+    RealizationDivergence {
+        realization: u64,
+        trial: usize,
+        step: usize,
+        what: &'static str,
+        completed: usize,
+    },
     /// The run was cancelled (Ctrl-C) before it finished.
     #[error("interrupted after {completed} completed trials")]
     Interrupted { completed: usize },

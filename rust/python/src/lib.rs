@@ -37,6 +37,15 @@ fn to_py_err(py: Python<'_>, err: IlcError) -> PyErr {
                 completed.into_pyobject(py).map(|v| v.into_any().unbind()).unwrap_or_else(|_| py.None()),
             ],
         ),
+        IlcError::RealizationDivergence { realization, trial, step, completed, .. } => (
+            "DivergenceError",
+            vec![
+                trial.into_pyobject(py).map(|v| v.into_any().unbind()).unwrap_or_else(|_| py.None()),
+                step.into_pyobject(py).map(|v| v.into_any().unbind()).unwrap_or_else(|_| py.None()),
+                completed.into_pyobject(py).map(|v| v.into_any().unbind()).unwrap_or_else(|_| py.None()),
+                realization.into_pyobject(py).map(|v| v.into_any().unbind()).unwrap_or_else(|_| py.None()),
+            ],
+        ),
         IlcError::Interrupted { .. } => ("IlcError", vec![]),
         _ => ("ParameterError", vec![]),
     };
