@@ -270,3 +270,33 @@ def test_cli_sigint_exits_within_a_second_with_the_trials_in_the_log(tmp_path):
     done = int(err.split(";")[1].split()[0])
     size = ilc_log._RECORD.size + 8 * 2 + ilc_log._CRC.size
     assert done > 0 and (log / "trials.log").stat().st_size == done * size
+
+
+@pytest.mark.parametrize("batch", [False, True])
+def test_cli_sigint_without_a_log_writes_the_completed_trials(tmp_path, batch):
+    # A long single run (stopped inside the core) and a long batch (run in groups of
+    # trials in memory): the JSON holds the completed trials, marked interrupted.
+    out = tmp_path / "out.json"
+    if batch:
+        args = ["reproduce", "--trials", "100000", "--batch", "4000", "--no-disturbance"]
+    else:
+        # L = 0 keeps the numbers tame at a long horizon; ~20 s of trials, no history.
+        (tmp_path / "long.toml").write_text("[reference]\nhorizon = 600\n[law]\nlearning_gain = [[0.0, 0.0]]\n"
+                                            "[disturbance]\nb_w = 0.0\nb_v = 0.0\nb_x0 = 0.0\n"
+                                            "[run]\ntrials = 3000000\nkeep_history = false\n")
+        args = ["run", str(tmp_path / "long.toml")]
+    proc = subprocess.Popen(cli(*args, "--no-plot", "--quiet", "--json", str(out)), stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, cwd=tmp_path)
+    time.sleep(1.5)
+    sent = time.perf_counter()
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=20)
+    took = time.perf_counter() - sent
+    assert proc.returncode == 130, err
+    last = err.strip().splitlines()[-1]   # after the warning that L = 0 fails condition (4)
+    assert last.startswith("ilc: interrupted; ") and "trials complete, written to" in last, err
+    report = json.loads(out.read_text())
+    assert report["interrupted"] is True
+    done = report["trials"]
+    assert 0 < done == len(report["max_abs_error"]) < (100000 if batch else 3000000)
+    assert took < 2.0, took

@@ -161,11 +161,22 @@ class BatchRun:
         ``chunk_size`` realizations (default: the batch split in 8) submitted to it. The
         results are the same. With ``log`` (a directory), the batch runs a few trials
         at a time and records each completed trial there; ``resume=True`` continues a
-        logged batch from its last complete trial (see :mod:`ilc.log`)."""
-        if log is not None:
+        logged batch from its last complete trial (see :mod:`ilc.log`). A long batch
+        (over 2e8 plant-steps) runs a few trials at a time even without a log, so that
+        the ``KeyboardInterrupt`` of a Ctrl-C carries the completed trials as its
+        ``result`` (a :class:`BatchResult`)."""
+        if resume and log is None:
+            raise _validate.ParameterError("resume: needs log, the directory of the run to continue")
+        if log is not None or self._long():
+            # In groups of trials, each recorded (on disk, or in memory for a long batch
+            # so that Ctrl-C keeps the completed trials as the exception's `result`).
             from .log import run_logged
 
             return run_logged(self, log, resume, executor=executor, chunk_size=chunk_size)
+        return self._run_once(executor, chunk_size)
+
+    def _run_once(self, executor: Executor | None, chunk_size: int | None) -> BatchResult:
+        """All trials in one call (on the executor, as chunks of realizations)."""
         if executor is None:
             return self._run_here()
         if not isinstance(executor, Executor) and not callable(getattr(executor, "submit", None)):
@@ -175,6 +186,11 @@ class BatchRun:
         futures = [executor.submit(_run_chunk, self.chunk(s, min(size, self.realizations - s)))
                    for s in range(0, self.realizations, size)]
         return BatchResult.concatenate([f.result() for f in futures])
+
+    def _long(self) -> bool:
+        # More plant-steps than about half a second of the fastest kernel: a single call
+        # would lose all its trials on Ctrl-C.
+        return self.realizations * self.trials * (self.reference.shape[1] - 1) > _GROUPED_STEPS
 
     def _run_here(self) -> BatchResult:
         d = self.disturbance
@@ -191,6 +207,10 @@ class BatchRun:
             vectorized=out["vectorized"],
             first_realization=self.first_realization,
         )
+
+
+#: Batches of more plant-steps than this run in groups of trials (see BatchRun.run).
+_GROUPED_STEPS = 2 * 10**8
 
 
 def _run_chunk(run: BatchRun) -> BatchResult:

@@ -169,7 +169,7 @@ def _experiment(config: ExperimentConfig, args: argparse.Namespace, out=sys.stdo
     _print_header(config, out)
     theory, _ = _theory(theory_config or config, out)
     start = time.perf_counter()
-    result = run.run(log=args.log, resume=args.resume) if args.log else run.run()
+    result, interrupted = _run(run, args)
     seconds = time.perf_counter() - start
     described = (theory_config or config).plant
     if described is not plant:
@@ -234,7 +234,7 @@ def _experiment(config: ExperimentConfig, args: argparse.Namespace, out=sys.stdo
     }
     if theory is not None:
         report["theory"] = _theory_json(theory, measured)
-    return report
+    return _finished(report, interrupted)
 
 
 def _batch_experiment(config: ExperimentConfig, args: argparse.Namespace, batch: int, out=sys.stdout) -> dict[str, Any]:
@@ -248,7 +248,7 @@ def _batch_experiment(config: ExperimentConfig, args: argparse.Namespace, batch:
     cond = condition_rho(plant, law, plant.n * single.reference) if isinstance(plant, SingleLink) else None
     if cond is not None:
         _print_condition(config, cond, "the reference states x_d", out)
-    result = run.run(log=args.log, resume=args.resume) if args.log else run.run()
+    result, interrupted = _run(run, args)
     say = (lambda *a: None) if args.quiet else (lambda *a: print(*a, file=out))
     angle = isinstance(plant, SingleLink)
     scale = 180.0 / math.pi if angle else 1.0
@@ -279,7 +279,7 @@ def _batch_experiment(config: ExperimentConfig, args: argparse.Namespace, batch:
         except ImportError as exc:
             print(f"ilc: no figure ({exc})", file=sys.stderr)
     dist = config.disturbance
-    return {
+    report = {
         "plant": _plant_dict(plant),
         "learning_gain": law.learning_gain.tolist(),
         "x0": single.x0.tolist(),
@@ -294,6 +294,34 @@ def _batch_experiment(config: ExperimentConfig, args: argparse.Namespace, batch:
         "max_abs_error": result.batch_max_abs_error.tolist(),
         "max_abs_error_is": "for each trial, the largest over the batch of max_k |e(k)| per output",
     }
+    return _finished(report, interrupted)
+
+
+class _Interrupted(Exception):
+    """Ctrl-C after some trials: the report of the completed ones."""
+
+    def __init__(self, report: dict[str, Any], cause: KeyboardInterrupt):
+        super().__init__("interrupted")
+        self.report, self.cause = report, cause
+
+
+def _run(run: Any, args: argparse.Namespace) -> tuple[Any, KeyboardInterrupt | None]:
+    """The run's result; on Ctrl-C, that of the trials completed (if any) and the
+    interrupt, so that the report of what was done can still be written."""
+    try:
+        return (run.run(log=args.log, resume=args.resume) if args.log else run.run()), None
+    except KeyboardInterrupt as exc:
+        done = getattr(exc, "result", None)
+        if done is None or done.trials == 0:
+            raise
+        return done, exc
+
+
+def _finished(report: dict[str, Any], interrupted: KeyboardInterrupt | None) -> dict[str, Any]:
+    if interrupted is None:
+        return report
+    report["interrupted"] = True
+    raise _Interrupted(report, interrupted)
 
 
 def _analysis(config: ExperimentConfig, out=sys.stdout) -> dict[str, Any]:
@@ -337,22 +365,37 @@ def main(argv: Sequence[str] | None = None) -> int:
                 report["plant"] = _plant_dict(theory_config.plant) | {"definition": args.plant}
         else:
             report = _experiment(config, args, theory_config=theory_config)
-        if args.json:
-            Path(args.json).write_text(json.dumps(report, indent=1), encoding="utf-8")
-            if not args.quiet:
-                print(f"json: {args.json}")
+        _write_json(args, report)
     except IlcError as exc:
         print(f"ilc: error: {exc}", file=sys.stderr)
         return 2
     except OSError as exc:
         print(f"ilc: error: {exc}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt as exc:
-        done = getattr(exc, "log_completed", None)
-        where = f"; {done} trials are complete in the log {args.log} (continue with --resume)" if done is not None else ""
+    except (KeyboardInterrupt, _Interrupted) as exc:
+        cause = exc.cause if isinstance(exc, _Interrupted) else exc
+        done = getattr(cause, "log_completed", None)
+        where = ""
+        if done is not None and getattr(args, "log", None):
+            where = f"; {done} trials are complete in the log {args.log} (continue with --resume)"
+        if isinstance(exc, _Interrupted):
+            trials = exc.report["trials"]
+            where = where or f"; {trials} trials complete"
+            try:
+                _write_json(args, exc.report)
+                where += f", written to {args.json}" if args.json else ""
+            except OSError as err:
+                where += f" (not written: {err})"
         print(f"ilc: interrupted{where}", file=sys.stderr)
         return 130
     return 0
+
+
+def _write_json(args: argparse.Namespace, report: dict[str, Any]) -> None:
+    if args.json:
+        Path(args.json).write_text(json.dumps(report, indent=1), encoding="utf-8")
+        if not args.quiet:
+            print(f"json: {args.json}")
 
 
 if __name__ == "__main__":

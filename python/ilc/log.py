@@ -222,17 +222,41 @@ class LogNote(UserWarning):
     """Something a resumed log dropped (a record written after the last checkpoint)."""
 
 
-def _groups(log: TrialLog, total: int, run_group: Callable[[int, int, np.ndarray | None], tuple[np.ndarray, np.ndarray]]):
+def _groups(log: Any, total: int, run_group: Callable[[int, int, np.ndarray | None], tuple[np.ndarray, np.ndarray]],
+            assemble: Callable[[int], Any]):
     """Runs trials log.completed .. total-1 in groups of about _GROUP_SECONDS, each
     appended to the log as it completes. On Ctrl-C, the KeyboardInterrupt carries the
-    number of complete trials as ``log_completed``."""
+    number of complete trials as ``log_completed`` and those trials as ``result``
+    (``assemble(trials)``; None when there are none)."""
     for note in log.notes:
         warnings.warn(f"{log.directory}: {note}", LogNote, stacklevel=4)
     try:
         _run_groups(log, total, run_group)
     except KeyboardInterrupt as exc:
         exc.log_completed = log.completed
+        exc.result = assemble(log.completed) if log.completed else None
         raise
+    return assemble(total)
+
+
+class _MemoryLog:
+    """A trial log in memory: the groups of a long batch without a log directory, so
+    that Ctrl-C keeps the completed trials."""
+
+    directory = None
+
+    def __init__(self, width: int):
+        self.width, self.notes, self.completed, self.inputs = width, [], 0, None
+        self._rows: list[np.ndarray] = []
+
+    @property
+    def metrics(self) -> np.ndarray:
+        return np.concatenate(self._rows) if self._rows else np.zeros((0, self.width))
+
+    def append(self, rows: np.ndarray, inputs: np.ndarray) -> None:
+        self._rows.append(np.asarray(rows, dtype=float).reshape(-1, self.width))
+        self.completed += len(self._rows[-1])
+        self.inputs = np.asarray(inputs, dtype=float).ravel()
 
 
 def _run_groups(log: TrialLog, total: int, run_group) -> None:
@@ -258,13 +282,14 @@ def _sliced(disturbance: Any, start: int, count: int) -> Any:
 
 def run_logged(run: Any, directory: Any, resume: bool, executor: Any = None, chunk_size: Any = None) -> Any:
     """``run.run()`` of a :class:`~ilc.LearningRun` or :class:`~ilc.BatchRun`, with
-    every completed trial recorded in the log in ``directory``."""
+    every completed trial recorded in the log in ``directory`` (a batch only: None, in
+    memory, so that Ctrl-C keeps the trials completed)."""
     from .batch import BatchResult, BatchRun
     from .run import LearningRun
 
     if not isinstance(resume, bool):
         raise _validate.ArgumentTypeError(f"resume: expected a bool, got {type(resume).__name__}")
-    if not isinstance(directory, (str, os.PathLike)):
+    if directory is not None and not isinstance(directory, (str, os.PathLike)):
         raise _validate.ArgumentTypeError(f"log: expected a directory path, got {type(directory).__name__}")
     p, r, m = (run.plants[0] if isinstance(run, BatchRun) else run.plant).dims
     n = run.reference.shape[1] - 1
@@ -285,27 +310,30 @@ def run_logged(run: Any, directory: Any, resume: bool, executor: Any = None, chu
                 raise
             return _single_rows(res), res.next_input
 
-        _groups(log, run.trials, group)
-        return _single_result(run, log.metrics, log.inputs.reshape(r, n), (p, r, m, n))
+        return _groups(log, run.trials, group,
+                       lambda t: _single_result(run, log.metrics[:t], log.inputs.reshape(r, n), (p, r, m, n)))
     if isinstance(run, BatchRun):
         b = run.realizations
-        log = TrialLog(directory, _describe(run), m + (b * m if run.per_realization else 0), resume)
+        width = m + (b * m if run.per_realization else 0)
+        log = _MemoryLog(width) if directory is None else TrialLog(directory, _describe(run), width, resume)
 
         def group(first: int, count: int, inputs: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
             u0 = run.u0 if inputs is None else inputs.reshape(b, r, n)
-            res = dataclasses.replace(run, u0=u0, trials=count, first_trial=run.first_trial + first).run(
-                executor=executor, chunk_size=chunk_size)
+            res = dataclasses.replace(run, u0=u0, trials=count, first_trial=run.first_trial + first)._run_once(
+                executor, chunk_size)
             rows = res.batch_max_abs_error
             if run.per_realization:
                 rows = np.concatenate([rows, res.max_abs_error.transpose(1, 0, 2).reshape(count, b * m)], axis=1)
             return rows, res.next_input
 
-        _groups(log, run.trials, group)
-        rows = log.metrics
-        per = rows[:, m:].reshape(run.trials, b, m).transpose(1, 0, 2) if run.per_realization else None
-        return BatchResult(batch_max_abs_error=rows[:, :m].copy(), max_abs_error=per,
-                           next_input=log.inputs.reshape(b, r, n), vectorized=_vectorized(run),
-                           first_realization=run.first_realization)
+        def assemble(trials: int) -> BatchResult:
+            rows = log.metrics[:trials]
+            per = rows[:, m:].reshape(trials, b, m).transpose(1, 0, 2) if run.per_realization else None
+            return BatchResult(batch_max_abs_error=rows[:, :m].copy(), max_abs_error=per,
+                               next_input=log.inputs.reshape(b, r, n), vectorized=_vectorized(run),
+                               first_realization=run.first_realization)
+
+        return _groups(log, run.trials, group, assemble)
     raise _validate.ArgumentTypeError(f"run: expected an ilc.LearningRun or ilc.BatchRun, got {type(run).__name__}")
 
 

@@ -154,6 +154,8 @@ class LearningRun:
         is recorded there as it finishes and ``resume=True`` continues a logged run
         from its last complete trial (see :mod:`ilc.log`); the result is the same.
         """
+        if resume and log is None:
+            raise _validate.ParameterError("resume: needs log, the directory of the run to continue")
         if log is not None:
             from .log import run_logged
 
