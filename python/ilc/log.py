@@ -22,8 +22,8 @@ resume a record that is truncated or whose crc fails is named: after the checkpo
 was being written when the run stopped and is dropped (see ``TrialLog.notes``); before
 it, the log is damaged and :class:`~ilc.errors.LogError` says where.
 
-The size per trial is the payload: 16 bytes of metrics for a 2-output batch of any size
-(plus the checkpoint, B x n x r values, rewritten after each group of trials).
+A trial takes its payload and 20 bytes: 36 bytes for a 2-output batch of any size (and
+the checkpoint, B x n x r values, is rewritten after each group of trials).
 """
 
 from __future__ import annotations

@@ -6,6 +6,9 @@
 //! checks shapes first, so that its messages speak of the user's arguments; the core
 //! checks lengths again.
 
+mod callback;
+
+use callback::{CallbackPlant, Form};
 use ilc_core::nalgebra::DMatrix;
 use ilc_core::plants::{
     BuiltinPlant, LinearTimeVarying, MatrixSequence, SingleLink, SingleLinkParams, TwoLinkArm,
@@ -13,8 +16,7 @@ use ilc_core::plants::{
 };
 use ilc_core::{
     BatchOptions, BatchSetup, Disturbance, IlcError, LearningGain, LearningResult, LearningSetup, Noise, Plant, ProofConstants,
-    RunOptions,
-    StateBox,
+    RunOptions, StateBox,
 };
 use numpy::{IntoPyArray, PyArrayDyn, PyArrayMethods, PyReadonlyArrayDyn, PyUntypedArrayMethods};
 use pyo3::exceptions::PyTypeError;
@@ -223,10 +225,6 @@ fn noise(value: Option<&Bound<'_, PyAny>>, per_trial_ndim: usize) -> PyResult<No
 fn array<'py>(py: Python<'py>, v: Vec<f64>, shape: &[usize]) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
     v.into_pyarray(py).reshape(shape.to_vec())
 }
-
-mod callback;
-
-use callback::{CallbackPlant, Form};
 
 /// A plant of the core, or one whose step calls Python.
 enum NativePlant {
