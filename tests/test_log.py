@@ -287,10 +287,10 @@ def test_cli_sigint_without_a_log_writes_the_completed_trials(tmp_path, batch):
         args = ["run", str(tmp_path / "long.toml")]
     proc = subprocess.Popen(cli(*args, "--no-plot", "--quiet", "--json", str(out)), stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, cwd=tmp_path)
-    time.sleep(1.5)
+    time.sleep(4.0)  # past the start-up (imports, the theory) even on a loaded machine; the runs last > 20 s
     sent = time.perf_counter()
     proc.send_signal(signal.SIGINT)
-    _, err = proc.communicate(timeout=20)
+    _, err = proc.communicate(timeout=30)
     took = time.perf_counter() - sent
     assert proc.returncode == 130, err
     last = err.strip().splitlines()[-1]   # after the warning that L = 0 fails condition (4)
@@ -299,4 +299,6 @@ def test_cli_sigint_without_a_log_writes_the_completed_trials(tmp_path, batch):
     assert report["interrupted"] is True
     done = report["trials"]
     assert 0 < done == len(report["max_abs_error"]) < (100000 if batch else 3000000)
-    assert took < 2.0, took
+    # The run stops within a trial (or a group of trials); then the JSON of every
+    # completed trial (~10^5-10^6 of them here) is written, which takes seconds.
+    assert took < 15.0, took

@@ -3,11 +3,11 @@
 use std::sync::atomic::{AtomicBool, Ordering};
 
 use crate::error::{check_finite, check_len, product, IlcError};
-use crate::law::{update_unchecked, LearningGain};
+use crate::law::LearningGain;
 use crate::noise::{Disturbance, Noise, Signal};
 use crate::plant::Plant;
 use crate::plants::SingleLink;
-use crate::rollout::{check_dims, check_horizon, rollout_unchecked};
+use crate::rollout::{check_dims, check_horizon};
 
 /// What a learning run is given.
 #[derive(Debug, Clone, PartialEq)]
@@ -142,8 +142,10 @@ impl LearningResult {
     }
 }
 
-/// The general learning loop over the [`Plant`] methods: per trial a rollout, the
-/// error and its metrics, then law (3).
+/// The general learning loop over the [`Plant`] methods. Per trial one pass over k:
+/// x(k+1) from the plant (plus w), y(k) and e(k) (plus v), the metrics, and law (3)
+/// for u(k-1) as soon as e(k) is known. It stops at the first non-finite error (naming
+/// the state or the output) and, after the trial, at a non-finite next input.
 pub(crate) fn learn_general<P: Plant + ?Sized>(
     plant: &P,
     setup: &LearningSetup,
@@ -156,12 +158,10 @@ pub(crate) fn learn_general<P: Plant + ?Sized>(
     let d = &setup.disturbance;
 
     let mut u = setup.u0.clone();
-    let mut x = vec![0.0; (n + 1) * p];
-    let mut y = vec![0.0; (n + 1) * m];
-    let mut e = vec![0.0; (n + 1) * m];
+    let (mut xk, mut x_next) = (vec![0.0; p], vec![0.0; p]);
+    let (mut yk, mut ek) = (vec![0.0; m], vec![0.0; m]);
     let mut w_buf = vec![0.0; n * p];
     let mut v_buf = vec![0.0; (n + 1) * m];
-    let mut x0 = vec![0.0; p];
     let mut x0_err = vec![0.0; p];
 
     let alpha_weights = crate::norms::alpha_weights(options.alpha, n);
@@ -176,6 +176,7 @@ pub(crate) fn learn_general<P: Plant + ?Sized>(
         e: Vec::with_capacity(t * (n + 1) * m),
     });
 
+    // u_i: u is updated in place during trial i, and a stop returns the trial's input.
     let mut u_before = vec![0.0; n * r];
     let result = |max_abs_error, sup_norm_error, alpha_norm_error, next_input, history| LearningResult {
         trials: t,
@@ -189,39 +190,55 @@ pub(crate) fn learn_general<P: Plant + ?Sized>(
     for i in 0..t {
         // Stops with the i trials completed and u_i.
         macro_rules! stop {
-            ($error:expr, $u:expr) => {
+            ($error:expr) => {
                 return Err(Stopped {
                     error: $error,
-                    completed: Some(Box::new(result(max_abs_error, sup_norm_error, alpha_norm_error, Vec::new(), history).truncated(i, $u, (p, r, m)))),
+                    completed: Some(Box::new(
+                        result(max_abs_error, sup_norm_error, alpha_norm_error, Vec::new(), history).truncated(i, u_before, (p, r, m)),
+                    )),
                 })
             };
         }
+        u_before.copy_from_slice(&u);
         if cancel.load(Ordering::Relaxed) {
-            stop!(IlcError::Interrupted { completed: i }, u);
+            stop!(IlcError::Interrupted { completed: i });
         }
-        x0.copy_from_slice(&setup.x0);
+        xk.copy_from_slice(&setup.x0);
         if let Some(err) = d.fill(Signal::InitialState, d.seed, i, p, &mut x0_err) {
-            for (a, b) in x0.iter_mut().zip(err) {
+            for (a, b) in xk.iter_mut().zip(err) {
                 *a += b;
             }
         }
         let w = d.fill(Signal::State, d.seed, i, p, &mut w_buf);
         let v = d.fill(Signal::Output, d.seed, i, m, &mut v_buf);
-        rollout_unchecked(plant, &x0, &u, w, v, &mut x, &mut y);
-
+        if let Some(h) = history.as_mut() {
+            h.u.extend_from_slice(&u);
+        }
         let maxes = &mut max_abs_error[i * m..(i + 1) * m];
         let (mut sup, mut alpha_sup) = (0.0_f64, 0.0_f64);
+        let mut bad_input: Option<usize> = None;
         for k in 0..=n {
-            let ek = &mut e[k * m..(k + 1) * m];
+            if k > 0 {
+                // x(k) = f(x(k-1), k-1) + B u(k-1) + w(k-1)
+                plant.step(k - 1, &xk, &u_before[(k - 1) * r..k * r], &mut x_next);
+                if let Some(w) = w {
+                    for (a, b) in x_next.iter_mut().zip(&w[(k - 1) * p..k * p]) {
+                        *a += b;
+                    }
+                }
+                std::mem::swap(&mut xk, &mut x_next);
+            }
+            plant.output(k, &xk, &mut yk);
+            if let Some(v) = v {
+                for (a, b) in yk.iter_mut().zip(&v[k * m..(k + 1) * m]) {
+                    *a += b;
+                }
+            }
             for j in 0..m {
-                ek[j] = setup.reference[k * m + j] - y[k * m + j];
+                ek[j] = setup.reference[k * m + j] - yk[j];
                 if !ek[j].is_finite() {
-                    let what = if x[k * p..(k + 1) * p].iter().all(|v| v.is_finite()) {
-                        "the output"
-                    } else {
-                        "the state"
-                    };
-                    stop!(IlcError::Divergence { trial: i, step: k, what, completed: i }, u);
+                    let what = if xk.iter().all(|v| v.is_finite()) { "the output" } else { "the state" };
+                    stop!(IlcError::Divergence { trial: i, step: k, what, completed: i });
                 }
                 maxes[j] = maxes[j].max(ek[j].abs());
             }
@@ -232,20 +249,30 @@ pub(crate) fn learn_general<P: Plant + ?Sized>(
             if !unit_alpha {
                 alpha_sup = alpha_sup.max(square.sqrt() * alpha_weights[k]);
             }
+            if let Some(h) = history.as_mut() {
+                h.x.extend_from_slice(&xk);
+                h.y.extend_from_slice(&yk);
+                h.e.extend_from_slice(&ek);
+            }
+            if k > 0 {
+                // Law (3) for u(k-1), in the order of update_unchecked.
+                let l = setup.gain.at(k - 1).as_slice();
+                let uk = &mut u[(k - 1) * r..k * r];
+                for (j, &ej) in ek.iter().enumerate() {
+                    for (ii, ui) in uk.iter_mut().enumerate() {
+                        *ui += l[ii + j * r] * ej;
+                    }
+                }
+                if bad_input.is_none() && !uk.iter().all(|v| v.is_finite()) {
+                    bad_input = Some(k - 1);
+                }
+            }
+        }
+        if let Some(step) = bad_input {
+            stop!(IlcError::Divergence { trial: i, step, what: "the next input", completed: i });
         }
         sup_norm_error[i] = sup.sqrt();
         alpha_norm_error[i] = if unit_alpha { sup_norm_error[i] } else { alpha_sup };
-        if let Some(h) = history.as_mut() {
-            h.u.extend_from_slice(&u);
-            h.x.extend_from_slice(&x);
-            h.y.extend_from_slice(&y);
-            h.e.extend_from_slice(&e);
-        }
-        u_before.copy_from_slice(&u);
-        update_unchecked(&setup.gain, &mut u, &e);
-        if let Some(k) = u.iter().position(|v| !v.is_finite()) {
-            stop!(IlcError::Divergence { trial: i, step: k / r, what: "the next input", completed: i }, u_before);
-        }
     }
     Ok(result(max_abs_error, sup_norm_error, alpha_norm_error, u, history))
 }
