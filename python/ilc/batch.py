@@ -15,7 +15,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from . import _core, _validate
-from .disturbance import Disturbance
+from .disturbance import NO_DISTURBANCE, Disturbance
 from .law import LearningLaw
 from .plants import Plant
 
@@ -87,7 +87,7 @@ class BatchRun:
     realizations: int | None = None
     trials: int = 50
     u0: Any = field(default=None, repr=False)
-    disturbance: Disturbance = field(default_factory=Disturbance)
+    disturbance: Disturbance = field(default=NO_DISTURBANCE)
     per_realization: bool = True
     first_realization: int = 0
     first_trial: int = 0

@@ -68,3 +68,7 @@ class Disturbance:
         else:
             out["x0_error"] = _validate.array("x0_error", self.x0_error, (trials, p), "(trials, p)")
         return out
+
+
+#: No disturbance: the default of runs (immutable, so one instance serves all).
+NO_DISTURBANCE = Disturbance()

@@ -19,7 +19,7 @@ from .errors import DivergenceError
 
 
 class Plant:
-    """What every built-in plant offers. Subclasses define ``model`` and ``_native()``."""
+    """What every built-in plant offers. Subclasses define ``model`` and ``_build()``."""
 
     model: ClassVar[str]
     #: Labels of the outputs and inputs, for tables and plots.
@@ -34,8 +34,20 @@ class Plant:
         j = _validate.integer("j", j)
         return self.input_names[j] if j < len(self.input_names) else f"u{j + 1}"
 
-    def _native(self) -> _core.Plant:  # pragma: no cover - abstract
+    def _build(self) -> _core.Plant:  # pragma: no cover - abstract
         raise NotImplementedError
+
+    def _native(self) -> _core.Plant:
+        """The Rust plant, built once per (immutable) plant object."""
+        cached = self.__dict__.get("_compiled")
+        if cached is None:
+            cached = self._build()
+            object.__setattr__(self, "_compiled", cached)
+        return cached
+
+    def __getstate__(self) -> dict:
+        # The Rust plant is rebuilt after unpickling.
+        return {k: v for k, v in self.__dict__.items() if k != "_compiled"}
 
     @property
     def dims(self) -> tuple[int, int, int]:
@@ -110,7 +122,7 @@ class SingleLink(Plant):
             _validate.real(f.name, getattr(self, f.name))
         self._native()  # the core checks the ranges
 
-    def _native(self) -> _core.Plant:
+    def _build(self) -> _core.Plant:
         return _core.Plant.single_link(self.n, self.Jm, self.Jl, self.Bm, self.Bl, self.M, self.g, self.l, self.dt)
 
     @property
@@ -161,7 +173,7 @@ class LinearTimeVarying(Plant):
             object.__setattr__(self, name, _matrix_sequence(name, getattr(self, name)))
         self._native()
 
-    def _native(self) -> _core.Plant:
+    def _build(self) -> _core.Plant:
         return _core.Plant.linear_time_varying(self.A, self.B, self.C)
 
     @property
@@ -212,7 +224,7 @@ class TwoLinkArm(Plant):
             _validate.real(f.name, getattr(self, f.name))
         self._native()
 
-    def _native(self) -> _core.Plant:
+    def _build(self) -> _core.Plant:
         return _core.Plant.two_link_arm(
             self.m1, self.m2, self.l1, self.lc1, self.lc2, self.inertia1, self.inertia2,
             self.damping1, self.damping2, self.g, self.dt,
@@ -369,17 +381,9 @@ class ExpressionPlant(Plant):
     def __hash__(self) -> int:
         return hash((self.states, self.inputs, self.f, self.B, self.A, tuple(self.parameters.items()), self.dt))
 
-    def _native(self) -> _core.Plant:
-        cached = self.__dict__.get("_compiled")
-        if cached is None:
-            cached = _core.Plant.expression(list(self.states), list(self.inputs), list(self.parameters.items()), self.dt,
-                                            list(self.f), [list(r) for r in self.B], [list(r) for r in self.A])
-            object.__setattr__(self, "_compiled", cached)
-        return cached
-
-    def __getstate__(self) -> dict:
-        # The compiled program is rebuilt after unpickling.
-        return {k: v for k, v in self.__dict__.items() if k != "_compiled"}
+    def _build(self) -> _core.Plant:
+        return _core.Plant.expression(list(self.states), list(self.inputs), list(self.parameters.items()), self.dt,
+                                      list(self.f), [list(r) for r in self.B], [list(r) for r in self.A])
 
 
 #: The plants a TOML configuration can name in ``[plant] model``.

@@ -10,7 +10,7 @@ import numpy as np
 
 from . import _core, _validate
 from .errors import IlcError
-from .disturbance import Disturbance
+from .disturbance import NO_DISTURBANCE, Disturbance
 from .law import LearningLaw
 from .norms import alpha_norm
 from .plants import Plant
@@ -83,7 +83,7 @@ class LearningRun:
     x0: Any = field(repr=False)
     trials: int = 50
     u0: Any = field(default=None, repr=False)
-    disturbance: Disturbance = field(default_factory=Disturbance)
+    disturbance: Disturbance = field(default=NO_DISTURBANCE)
     keep_history: bool = True
     alpha: float = 1.0
     first_trial: int = 0
