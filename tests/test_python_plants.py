@@ -106,6 +106,25 @@ def test_a_function_that_raises_stops_the_run_with_its_own_error():
     assert any("f(x, k) at step k = 7" in note for note in info.value.__notes__)
 
 
+@pytest.mark.parametrize("failure", ["raise", "shape"])
+def test_a_failing_B_stops_the_run_instead_of_a_silently_wrong_step(failure):
+    calls = {7: 0}
+
+    def bad_B(x, k):
+        if k == 7:
+            calls[7] += 1
+        if k == 7 and calls[7] > 1:  # the first, from the condition check before the run, is fine
+            if failure == "raise":
+                raise RuntimeError("actuator model failed")
+            return np.zeros((3, 3))
+        return B(x, k)
+
+    plant = ilc.CallablePlant(f, bad_B, A, 2, 1, 2)
+    run = ilc.LearningRun(plant, LAW, REF, X0, trials=3, disturbance=ilc.Disturbance())
+    with pytest.raises(RuntimeError if failure == "raise" else ValueError, match="actuator|B\\(x, k\\) at step k = 7"):
+        run.run()
+
+
 @pytest.mark.parametrize("bad, message", [
     (lambda x, k: np.zeros(3), r"f\(x, k\) at step k = 0: expected 2 values, got shape \[3\]"),
     (lambda x, k: np.array([np.nan, 0.0]), "not finite"),
@@ -145,14 +164,11 @@ def interrupted_python_plant_run():
 
 
 def test_ctrl_c_stops_a_python_plant_run_and_keeps_its_trials():
-    # KNOWN ISSUE: about one run in ten under pytest, the signal does not stop the run
-    # (it finishes; cause not found, see the closing note); two more tries keep CI stable
-    # while a failure of all three still fails the test.
-    for _ in range(3):
+    # The signal's KeyboardInterrupt is raised in whichever callback runs (f, B or A);
+    # one raised in B used to be lost, the step keeping f's value, and the run finished.
+    for _ in range(5):
         outcome = interrupted_python_plant_run()
-        if outcome is not None:
-            break
-    assert outcome is not None, "SIGINT did not stop a Python-plant run in three tries"
+        assert outcome is not None, "SIGINT did not stop the run"
     exc, took = outcome
     assert took < 0.3 + 0.5
     done = exc.result

@@ -107,6 +107,9 @@ impl CallbackPlant {
                             *xi += bm[i * r + j] * u[j];
                         }
                     }
+                } else {
+                    // f or B failed: the step has no value (B's failure left f's in x_next).
+                    x_next.fill(f64::NAN);
                 }
             }
             Form::Update { update, params, dt, .. } => {

@@ -491,7 +491,11 @@ fn learn<'py>(
     let dims = (p, r, m);
     let estimate = work_estimate(plant, 1, trials, setup.u0.len() / r.max(1));
     match interruptible(py, estimate, |cancel| ilc_core::learn_until_stopped(&plant.plant, &setup, &options, cancel))? {
-        Outcome::Done(Ok(result)) => learning_dict(py, result, dims),
+        // A kept callback error always wins: a run must not succeed past a failed call.
+        Outcome::Done(Ok(result)) => match plant.callback_error() {
+            Some(err) => Err(err),
+            None => learning_dict(py, result, dims),
+        },
         Outcome::Done(Err(stopped)) => {
             // A callback's own exception explains the divergence its NaN caused.
             let err = plant.callback_error().unwrap_or_else(|| to_py_err(py, stopped.error));
