@@ -112,14 +112,7 @@ impl BatchSetup {
             noise.validate(what, 0, 0)?;
         }
         let (p, r, m) = dims;
-        if self.reference.len() % m != 0 || self.reference.len() < 2 * m {
-            return Err(IlcError::DimensionMismatch {
-                what: "reference",
-                expected: format!("(n+1) x m values with m = {m} and n >= 1"),
-                got: format!("{} values", self.reference.len()),
-            });
-        }
-        let n = self.reference.len() / m - 1;
+        let n = crate::learning::reference_horizon(&self.reference, m)?;
         check_finite("reference", &self.reference)?;
         check_len("x0", self.x0.len(), p)?;
         check_finite("x0", &self.x0)?;
@@ -230,6 +223,40 @@ struct GroupOutput {
     inputs: Vec<f64>,
 }
 
+/// The metrics of a lane group as its trials complete.
+struct GroupMetrics {
+    count: usize,
+    trials: usize,
+    outputs: usize,
+    max: Vec<f64>,
+    per: Option<Vec<f64>>,
+}
+
+impl GroupMetrics {
+    fn new(count: usize, trials: usize, outputs: usize, per_realization: bool) -> Self {
+        let per = per_realization.then(|| vec![0.0; count * trials * outputs]);
+        GroupMetrics { count, trials, outputs, max: vec![0.0; trials * outputs], per }
+    }
+
+    /// Trial i's max |e| of output j in each lane (the padding lanes after `count` are
+    /// dropped).
+    fn record(&mut self, i: usize, j: usize, lanes: &[f64]) {
+        let lanes = &lanes[..self.count];
+        self.max[i * self.outputs + j] = lanes.iter().fold(0.0, |a, &b| a.max(b));
+        if let Some(per) = self.per.as_mut() {
+            for (l, &value) in lanes.iter().enumerate() {
+                per[(l * self.trials + i) * self.outputs + j] = value;
+            }
+        }
+    }
+
+    /// The group's output, with each realization's u_T read lane by lane from `u`.
+    fn finish(self, u: &[[f64; LANES]]) -> GroupOutput {
+        let inputs = (0..self.count).flat_map(|l| u.iter().map(move |row| row[l])).collect();
+        GroupOutput { max: self.max, per: self.per.unwrap_or_default(), inputs }
+    }
+}
+
 fn tag_realization(err: IlcError, b: u64) -> IlcError {
     match err {
         IlcError::Divergence { trial, step, what, completed } => {
@@ -298,8 +325,7 @@ fn expression_group(
     let mut wl = vec![[0.0; LANES]; n * p];
     let mut vl = vec![[0.0; LANES]; (n + 1) * m];
     let (mut has_w, mut has_v) = (false, false);
-    let mut group_max = vec![0.0_f64; t * m];
-    let mut per = vec![0.0; if per_realization { count * t * m } else { 0 }];
+    let mut metrics = GroupMetrics::new(count, t, m, per_realization);
     for i in 0..t {
         if cancel.load(Ordering::Relaxed) {
             return Err(IlcError::Interrupted { completed: i });
@@ -389,19 +415,10 @@ fn expression_group(
             });
         }
         for (j, lanes_of_output) in max_abs.iter().enumerate() {
-            group_max[i * m + j] = lanes_of_output[..count].iter().fold(0.0, |a, &b| a.max(b));
-            if per_realization {
-                for (l, &value) in lanes_of_output[..count].iter().enumerate() {
-                    per[(l * t + i) * m + j] = value;
-                }
-            }
+            metrics.record(i, j, lanes_of_output);
         }
     }
-    let mut inputs = Vec::with_capacity(count * n * r);
-    for l in 0..count {
-        inputs.extend(u.iter().map(|ui| ui[l]));
-    }
-    Ok(GroupOutput { max: group_max, per, inputs })
+    Ok(metrics.finish(&u))
 }
 
 // ------------------------------------------------------------------ the lane kernel
@@ -505,11 +522,9 @@ fn single_link_group(
     let seeds: Vec<u64> = (0..LANES).map(|l| setup.realization_disturbance(lane_b(l)).seed).collect();
 
     let mut u: Vec<[f64; LANES]> = (0..n).map(|k| std::array::from_fn(|l| setup.u0_of(lane_b(l), n)[k])).collect();
-    // One trial's max |e| per output and lane; then folded over the lanes, and kept per
-    // realization only when asked (count x T x 2).
+    // One trial's max |e| per output and lane, then recorded in `group`.
     let mut metrics = vec![0.0; 2 * LANES];
-    let mut group_max = vec![0.0_f64; t * 2];
-    let mut per = vec![0.0; if per_realization { count * t * 2 } else { 0 }];
+    let mut group = GroupMetrics::new(count, t, 2, per_realization);
     // Noise of one trial, per lane: drawn by the same streams as a single run.
     let (mut w, mut v, mut e0) = (vec![0.0; n * 2], vec![0.0; (n + 1) * 2], [0.0; 2]);
     let steps = |count: usize| if noisy { count } else { 0 };
@@ -554,22 +569,10 @@ fn single_link_group(
         }
         // metrics are output-major, then lane
         for j in 0..2 {
-            let lanes_of_output = &metrics[j * LANES..j * LANES + count];
-            group_max[i * 2 + j] = lanes_of_output.iter().fold(0.0, |a, &b| a.max(b));
-            if per_realization {
-                for (l, &v) in lanes_of_output.iter().enumerate() {
-                    per[(l * t + i) * 2 + j] = v;
-                }
-            }
+            group.record(i, j, &metrics[j * LANES..(j + 1) * LANES]);
         }
     }
-    let mut inputs = Vec::with_capacity(count * n);
-    for l in 0..count {
-        for uk in u.iter() {
-            inputs.push(uk[l]);
-        }
-    }
-    Ok(GroupOutput { max: group_max, per, inputs })
+    Ok(group.finish(&u))
 }
 
 /// One trial of the lane kernel on the best instruction set available.

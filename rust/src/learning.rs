@@ -277,18 +277,23 @@ pub(crate) fn learn_general<P: Plant + ?Sized>(
     Ok(result(max_abs_error, sup_norm_error, alpha_norm_error, u, history))
 }
 
+/// The horizon n of a time-major reference of (n+1) x m values, n >= 1.
+pub(crate) fn reference_horizon(reference: &[f64], m: usize) -> Result<usize, IlcError> {
+    if reference.len() % m != 0 || reference.len() < 2 * m {
+        return Err(IlcError::DimensionMismatch {
+            what: "reference",
+            expected: format!("(n+1) x m values with m = {m} and n >= 1"),
+            got: format!("{} values", reference.len()),
+        });
+    }
+    Ok(reference.len() / m - 1)
+}
+
 /// Checks a run's arguments against the plant; returns the horizon n.
 fn check_run<P: Plant + ?Sized>(plant: &P, setup: &LearningSetup, options: &RunOptions) -> Result<usize, IlcError> {
     check_dims(plant)?;
     let (p, r, m) = (plant.state_dim(), plant.input_dim(), plant.output_dim());
-    if setup.reference.len() % m != 0 || setup.reference.len() < 2 * m {
-        return Err(IlcError::DimensionMismatch {
-            what: "reference",
-            expected: format!("(n+1) x m values with m = {m} and n >= 1"),
-            got: format!("{} values", setup.reference.len()),
-        });
-    }
-    let n = setup.reference.len() / m - 1;
+    let n = reference_horizon(&setup.reference, m)?;
     check_horizon(plant, n)?;
     check_finite("reference", &setup.reference)?;
     check_len("x0", setup.x0.len(), p)?;
