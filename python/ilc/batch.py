@@ -132,9 +132,6 @@ class BatchRun:
         object.__setattr__(self, "trials", _validate.integer("trials", self.trials, minimum=1))
         object.__setattr__(self, "first_realization", _validate.integer("first_realization", self.first_realization))
         object.__setattr__(self, "first_trial", _validate.integer("first_trial", self.first_trial))
-        for name in ("first_realization", "first_trial"):
-            if getattr(self, name) >= 2**64:
-                raise _validate.ParameterError(f"{name}: must be < 2**64, got {getattr(self, name)}")
         if not isinstance(self.per_realization, bool):
             raise _validate.ArgumentTypeError("per_realization: expected a bool")
 

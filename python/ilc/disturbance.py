@@ -35,8 +35,6 @@ class Disturbance:
         for name in ("b_w", "b_v", "b_x0"):
             object.__setattr__(self, name, _validate.real(name, getattr(self, name), minimum=0.0))
         object.__setattr__(self, "seed", _validate.integer("seed", self.seed))
-        if self.seed >= 2**64:
-            raise _validate.ParameterError(f"seed: must be < 2**64, got {self.seed}")
         for arr, bound in (("w", "b_w"), ("v", "b_v"), ("x0_error", "b_x0")):
             value = getattr(self, arr)
             if value is not None:

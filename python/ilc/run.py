@@ -115,8 +115,6 @@ class LearningRun:
             raise _validate.ArgumentTypeError(f"keep_history: expected a bool, got {type(self.keep_history).__name__}")
         _warn_if_condition_fails(self.plant, self.law, gain, self.x0, n)
         object.__setattr__(self, "first_trial", _validate.integer("first_trial", self.first_trial))
-        if self.first_trial >= 2**64:
-            raise _validate.ParameterError(f"first_trial: must be < 2**64, got {self.first_trial}")
         # The arguments of the native call, converted once: run() only calls it.
         object.__setattr__(
             self,
