@@ -77,7 +77,35 @@ def digest(a: Any) -> str:
     return hashlib.sha256(repr(a.shape).encode() + a.tobytes()).hexdigest()[:32]
 
 
-class TrialLog:
+class _Trials:
+    """The rows of the completed trials, kept as the blocks they were appended in and
+    joined when read (joining at every append would copy the whole history each time:
+    quadratic for a long trial-by-trial session)."""
+
+    width: int
+    completed: int
+    inputs: np.ndarray | None
+
+    def _start(self, rows: np.ndarray | None, inputs: np.ndarray | None) -> None:
+        self._blocks = [] if rows is None else [rows]
+        self.completed, self.inputs = (0 if rows is None else len(rows)), inputs
+
+    def _keep(self, rows: np.ndarray, inputs: np.ndarray) -> None:
+        self._blocks.append(rows)
+        self.completed += len(rows)
+        self.inputs = inputs
+
+    @property
+    def metrics(self) -> np.ndarray:
+        """(completed, width): one row per completed trial."""
+        if not self._blocks:
+            return np.zeros((0, self.width))
+        if len(self._blocks) > 1:
+            self._blocks = [np.concatenate(self._blocks)]
+        return self._blocks[0]
+
+
+class TrialLog(_Trials):
     """The log in ``directory`` of the run described by ``description`` (a JSON-able
     dict), whose records are ``width`` floats. ``resume=False`` refuses a directory that
     already holds a log; ``resume=True`` opens it (or starts one), checks the records
@@ -99,14 +127,13 @@ class TrialLog:
                                    "another directory")
                 self._check_meta(json.loads(meta_path.read_text(encoding="utf-8")))
                 self.completed, self.inputs = self._read_checkpoint()
-                self.metrics = self._read_records()
+                self._start(self._read_records(), self.inputs)
             else:
                 if any(self.directory.iterdir()):
                     raise LogError(f"log: {self.directory} is not empty and holds no trial log")
                 _write_atomically(meta_path, json.dumps(self._meta, indent=1).encode())
                 self._records.touch()
-                self.completed, self.inputs = 0, None
-                self.metrics = np.zeros((0, width))
+                self._start(None, None)
         except (OSError, ValueError) as exc:
             if isinstance(exc, IlcError):
                 raise
@@ -194,9 +221,7 @@ class TrialLog:
             _write_atomically(self._checkpoint, body + _CRC.pack(zlib.crc32(body)))
         except OSError as exc:
             raise LogError(f"log: cannot write to {self.directory}: {exc}") from None
-        self.completed = completed
-        self.inputs = values.copy()
-        self.metrics = np.concatenate([self.metrics, rows])
+        self._keep(rows.copy(), values.copy())
 
 
 def _describe(run: Any) -> dict:
@@ -239,24 +264,18 @@ def _groups(log: Any, total: int, run_group: Callable[[int, int, np.ndarray | No
     return assemble(total)
 
 
-class _MemoryLog:
+class _MemoryLog(_Trials):
     """A trial log in memory: the groups of a long batch without a log directory, so
     that Ctrl-C keeps the completed trials."""
 
     directory = None
 
     def __init__(self, width: int):
-        self.width, self.notes, self.completed, self.inputs = width, [], 0, None
-        self._rows: list[np.ndarray] = []
-
-    @property
-    def metrics(self) -> np.ndarray:
-        return np.concatenate(self._rows) if self._rows else np.zeros((0, self.width))
+        self.width, self.notes = width, []
+        self._start(None, None)
 
     def append(self, rows: np.ndarray, inputs: np.ndarray) -> None:
-        self._rows.append(np.asarray(rows, dtype=float).reshape(-1, self.width))
-        self.completed += len(self._rows[-1])
-        self.inputs = np.asarray(inputs, dtype=float).ravel()
+        self._keep(np.asarray(rows, dtype=float).reshape(-1, self.width), np.asarray(inputs, dtype=float).ravel())
 
 
 def _run_groups(log: TrialLog, total: int, run_group) -> None:
