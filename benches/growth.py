@@ -27,9 +27,14 @@ import subprocess
 import sys
 import time
 
+import warnings
+
 import numpy as np
 
 import ilc
+
+# L = 0 (see moving_input) fails condition (4) on purpose: no warning for it.
+warnings.filterwarnings("ignore", category=ilc.theory.ConditionWarning)
 
 GAIN = [[2.0, 2.0]]
 
