@@ -141,6 +141,17 @@ struct Fixture {
     e: Vec<f64>,
 }
 
+/// The core's `sin` (`ilc_core::trig`) is within 1 ulp of the standard one that the
+/// hand loops call, so the two agree to 1e-12 of each quantity's largest value, not bit
+/// for bit (an error learned down to 1e-15 differs in its leading digit).
+fn assert_close(what: &str, ours: &[f64], hand: &[f64]) {
+    assert_eq!(ours.len(), hand.len(), "{what}: lengths");
+    let scale = hand.iter().fold(0.0_f64, |m, v| m.max(v.abs()));
+    for (i, (a, b)) in ours.iter().zip(hand).enumerate() {
+        assert!((a - b).abs() <= 1e-12 * scale, "{what}[{i}]: {a} vs {b}, hand loop differs");
+    }
+}
+
 fn fixture() -> Fixture {
     let plant = SingleLink::new(SingleLinkParams::REPRODUCTION).unwrap();
     let hand = HandLink::new(&SingleLinkParams::REPRODUCTION);
@@ -155,8 +166,8 @@ fn fixture() -> Fixture {
     let (mut xh, mut yh) = (x.clone(), y.clone());
     rollout(&plant, &x0, &u, None, None, &mut x, &mut y).unwrap();
     hand.rollout(x0, &u, &mut xh, &mut yh);
-    assert_eq!(x, xh, "hand rollout differs from ilc_core::rollout");
-    assert_eq!(y, yh, "hand rollout differs from ilc_core::rollout");
+    assert_close("rollout x", &x, &xh);
+    assert_close("rollout y", &y, &yh);
     Fixture {
         plant,
         hand,
@@ -256,16 +267,10 @@ fn bench_learn(c: &mut Criterion, f: &Fixture) {
     };
     let ours = learn(&f.plant, &setup, &options).unwrap();
     let hand = hand_learn(&f.hand, &f.reference, f.x0, [2.0, 2.0], TRIALS, 1.5);
-    assert_eq!(
-        (&ours.max_abs_error, &ours.sup_norm_error),
-        (&hand.0, &hand.1),
-        "hand learning run differs"
-    );
-    assert_eq!(
-        (&ours.alpha_norm_error, &ours.next_input),
-        (&hand.2, &hand.3),
-        "hand learning run differs"
-    );
+    assert_close("learn max_abs_error", &ours.max_abs_error, &hand.0);
+    assert_close("learn sup_norm_error", &ours.sup_norm_error, &hand.1);
+    assert_close("learn alpha_norm_error", &ours.alpha_norm_error, &hand.2);
+    assert_close("learn next_input", &ours.next_input, &hand.3);
     group.bench_function("ilc_core/learn", |b| {
         b.iter(|| black_box(learn(&f.plant, black_box(&setup), &options).unwrap()))
     });
@@ -337,14 +342,9 @@ fn bench_batch(c: &mut Criterion, f: &Fixture) {
     };
     let options = BatchOptions { trials: TRIALS, per_realization: false };
     let cancel = AtomicBool::new(false);
-    // The lane kernel's sin is within 1 ulp of the standard one, so the outputs agree
-    // to 1e-12 relative to their size (that of the reference), and so do the errors.
     let ours = learn_batch(&setup, &options, &cancel).unwrap();
     let hand = hand_batch(&f.hand, &f.reference, f.x0, [2.0, 2.0], BATCH, TRIALS);
-    let scale = f.reference.iter().fold(0.0_f64, |m, v| m.max(v.abs()));
-    for (i, (a, b)) in ours.batch_max_abs_error.iter().zip(&hand).enumerate() {
-        assert!((a - b).abs() <= 1e-12 * scale, "trial {}, output {}: {a} vs {b}", i / 2, i % 2);
-    }
+    assert_close("batch max_abs_error", &ours.batch_max_abs_error, &hand);
     group.bench_function("ilc_core/learn_batch", |b| {
         b.iter(|| black_box(learn_batch(black_box(&setup), &options, &cancel).unwrap()))
     });

@@ -4,9 +4,10 @@
 use std::sync::atomic::AtomicBool;
 
 use ilc_core::nalgebra::DMatrix;
+use ilc_core::trig::{sin, sin_lanes};
 use ilc_core::plants::{BuiltinPlant, SingleLink, SingleLinkParams, TwoLinkArm, TwoLinkArmParams};
 use ilc_core::{
-    learn, learn_batch, sin_lanes, single_link_reference, BatchOptions, BatchSetup, Disturbance, IlcError, LearningGain,
+    learn, learn_batch, single_link_reference, BatchOptions, BatchSetup, Disturbance, IlcError, LearningGain,
     LearningSetup, RunOptions, SplitMix64, LANES,
 };
 
@@ -38,7 +39,7 @@ fn link_batch(realizations: usize, first: u64, disturbance: Disturbance, varied:
 }
 
 #[test]
-fn sin_lanes_is_within_an_ulp_of_std_sin() {
+fn our_sin_is_within_an_ulp_of_std_sin() {
     let mut rng = SplitMix64::new(9);
     let mut worst: f64 = 0.0;
     for round in 0..20_000 {
@@ -50,6 +51,7 @@ fn sin_lanes_is_within_an_ulp_of_std_sin() {
             let exact = x[l].sin();
             let ulp = f64::EPSILON * exact.abs().max(f64::MIN_POSITIVE);
             worst = worst.max((out[l] - exact).abs() / ulp.max(1e-300));
+            assert_eq!(sin(x[l]).to_bits(), out[l].to_bits(), "x = {}", x[l]);
             assert!((out[l] - exact).abs() <= 2.2e-16_f64.max(2.0 * ulp) + 1e-16 * (x[l].abs() / 1e4), "x = {}", x[l]);
         }
     }

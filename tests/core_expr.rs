@@ -209,11 +209,12 @@ fn builtin_names_k_t_dt_pi_e() {
 }
 
 #[test]
-fn every_function_matches_std_bit_for_bit() {
+fn every_function_matches_its_definition_bit_for_bit() {
     type F1 = fn(f64) -> f64;
+    // sin and cos are the built-in plants' (ilc_core::trig), the others std's.
     let unary: &[(&str, F1)] = &[
-        ("sin", f64::sin),
-        ("cos", f64::cos),
+        ("sin", ilc_core::trig::sin),
+        ("cos", ilc_core::trig::cos),
         ("tan", f64::tan),
         ("exp", f64::exp),
         ("log", f64::ln),

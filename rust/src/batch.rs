@@ -9,9 +9,9 @@
 //! When every plant is a [`SingleLink`] and L(k) is 1 x 2, a lane kernel runs
 //! [`LANES`] realizations side by side (structure of arrays, realizations innermost) so
 //! that the compiler vectorises across them; it is compiled twice, for the baseline
-//! x86-64 target and for AVX2, and the faster one is chosen at run time. Its only
-//! difference from the single-run arithmetic is `sin`, evaluated by
-//! [`sin_lanes`] (fdlibm's kernels, within 1 ulp of the standard `sin`).
+//! x86-64 target and for AVX2, and the faster one is chosen at run time. Its `sin` is
+//! [`crate::trig`]'s, as in single runs, so realization b is the single run of its
+//! plant and draws, bit for bit.
 
 use std::sync::atomic::{AtomicBool, Ordering};
 
@@ -21,6 +21,7 @@ use crate::learning::{learn_cancellable, LearningSetup, RunOptions};
 use crate::noise::{Disturbance, Noise, Signal, SplitMix64};
 use crate::plant::Plant;
 use crate::plants::{BuiltinPlant, SingleLink};
+use crate::trig::{in_kernel_range, sin_lanes, SIN_LIMIT, SIN_TINY};
 
 /// Realizations per lane group of the vectorised kernel.
 pub const LANES: usize = 16;
@@ -291,6 +292,18 @@ fn expression_kernel_applies(setup: &BatchSetup) -> bool {
     })
 }
 
+/// Step `k` as the first non-finite one of every lane that has a non-finite value in
+/// `rows` and none before.
+fn mark_non_finite(bad: &mut [Option<usize>; LANES], rows: &[[f64; LANES]], k: usize) {
+    for row in rows {
+        for (b, v) in bad.iter_mut().zip(row) {
+            if !v.is_finite() && b.is_none() {
+                *b = Some(k);
+            }
+        }
+    }
+}
+
 /// [`LANES`] realizations of an expression plant side by side: the same operations, in
 /// the same order, as the general learning loop of one realization (the programs'
 /// lanes give the scalar bits), so the numbers are those of single runs.
@@ -375,33 +388,37 @@ fn expression_group(
                     }
                 }
             }
-            // e(k) = y_d(k) - y(k) into y, its max per output; then law (3) for u(k-1)
+            // e(k) = y_d(k) - y(k) into y, its max per output; then law (3) for u(k-1).
+            // Lanes are checked together, one by one only when one failed.
+            let mut finite = true;
             for (j, yj) in y.iter_mut().enumerate() {
+                let target = setup.reference[k * m + j];
                 for l in 0..LANES {
-                    let e = setup.reference[k * m + j] - yj[l];
+                    let e = target - yj[l];
                     yj[l] = e;
-                    if !e.is_finite() && bad[l].is_none() {
-                        bad[l] = Some(k);
-                    }
-                    max_abs[j][l] = max_abs[j][l].max(e.abs());
+                    finite &= e.is_finite();
+                    // `a > m`: f64::max's value for everything but NaN, which fails the check
+                    let a = e.abs();
+                    max_abs[j][l] = if a > max_abs[j][l] { a } else { max_abs[j][l] };
                 }
+            }
+            if !finite {
+                mark_non_finite(&mut bad, &y, k);
             }
             if k > 0 {
                 let gain = setup.gain.at(k - 1).as_slice();
                 let uk = &mut u[(k - 1) * r..k * r];
+                let mut finite = true;
                 for (j, ej) in y.iter().enumerate() {
                     for (ii, ui) in uk.iter_mut().enumerate() {
                         for l in 0..LANES {
                             ui[l] += gain[ii + j * r] * ej[l];
+                            finite &= ui[l].is_finite();
                         }
                     }
                 }
-                for ui in uk.iter() {
-                    for l in 0..LANES {
-                        if !ui[l].is_finite() && bad[l].is_none() {
-                            bad[l] = Some(k - 1);
-                        }
-                    }
+                if !finite {
+                    mark_non_finite(&mut bad, uk, k - 1);
                 }
             }
         }
@@ -422,58 +439,6 @@ fn expression_group(
 }
 
 // ------------------------------------------------------------------ the lane kernel
-
-const SIN_LIMIT: f64 = 1e5;
-
-/// sin of each lane: Cody-Waite reduction by pi/2 in three parts (exact products for
-/// |x| < 2^20 pi/2) and fdlibm's minimax kernels for sin and cos on [-pi/4, pi/4];
-/// within 1 ulp of the standard `sin` for |x| < 1e5, which is used beyond that (and
-/// for NaN/inf). Branch-free so that the loop vectorises.
-#[inline(always)]
-// fdlibm's constants, as printed there (FRAC_2_PI is std's, written out with the others).
-#[allow(clippy::approx_constant, clippy::excessive_precision)]
-pub fn sin_lanes(x: &[f64; LANES], out: &mut [f64; LANES]) {
-    const FRAC_2_PI: f64 = 6.36619772367581382433e-01;
-    const SHIFT: f64 = 6755399441055744.0; // 1.5 * 2^52: adding it rounds to an integer
-    const P1: f64 = 1.57079632673412561417e+00; // first 33 bits of pi/2
-    const P2: f64 = 6.07710050630396597660e-11; // next 33 bits
-    const P3: f64 = 2.02226624871116645580e-21; // the rest
-    const S1: f64 = -1.66666666666666324348e-01;
-    const S2: f64 = 8.33333333332248946124e-03;
-    const S3: f64 = -1.98412698298579493134e-04;
-    const S4: f64 = 2.75573137070700676789e-06;
-    const S5: f64 = -2.50507602534068634195e-08;
-    const S6: f64 = 1.58969099521155010221e-10;
-    const C1: f64 = 4.16666666666666019037e-02;
-    const C2: f64 = -1.38888888888741095749e-03;
-    const C3: f64 = 2.48015872894767294178e-05;
-    const C4: f64 = -2.75573143513906633035e-07;
-    const C5: f64 = 2.08757232129817482790e-09;
-    const C6: f64 = -1.13596475577881948265e-11;
-    let mut large = false;
-    for l in 0..LANES {
-        let xl = x[l];
-        let shifted = xl * FRAC_2_PI + SHIFT;
-        let quadrant = shifted.to_bits();
-        let k = shifted - SHIFT;
-        let r = ((xl - k * P1) - k * P2) - k * P3;
-        let z = r * r;
-        let sin_r = r + (z * r) * (S1 + z * (S2 + z * (S3 + z * (S4 + z * (S5 + z * S6)))));
-        let hz = 0.5 * z;
-        let w = 1.0 - hz;
-        let cos_r = w + (((1.0 - w) - hz) + z * (z * (C1 + z * (C2 + z * (C3 + z * (C4 + z * (C5 + z * C6)))))));
-        let v = if quadrant & 1 == 0 { sin_r } else { cos_r };
-        out[l] = if quadrant & 2 == 0 { v } else { -v };
-        large |= !(xl.abs() < SIN_LIMIT);
-    }
-    if large {
-        for l in 0..LANES {
-            if !(x[l].abs() < SIN_LIMIT) {
-                out[l] = x[l].sin();
-            }
-        }
-    }
-}
 
 /// Per-lane constants of the single link, in the order its step uses them.
 struct LinkLanes {
@@ -619,11 +584,11 @@ unsafe fn trial_avx2(
 }
 
 #[cfg(target_arch = "x86_64")]
-#[allow(clippy::approx_constant, clippy::excessive_precision)]
 mod avx2 {
     //! The lane kernel for 4 lanes in AVX2 registers: the same operations, in the same
     //! order, as `trial_lanes` and `sin_lanes` (no FMA), so the results are identical.
     use super::*;
+    use crate::trig::consts::*;
     use std::arch::x86_64::*;
 
     #[inline(always)]
@@ -634,26 +599,21 @@ mod avx2 {
     #[target_feature(enable = "avx2")]
     unsafe fn sin4(x: __m256d) -> __m256d {
         let c = |v: f64| _mm256_set1_pd(v);
-        let shifted = _mm256_add_pd(_mm256_mul_pd(x, c(6.36619772367581382433e-01)), c(6755399441055744.0));
+        let shifted = _mm256_add_pd(_mm256_mul_pd(x, c(FRAC_2_PI)), c(SHIFT));
         let q = _mm256_castpd_si256(shifted);
-        let k = _mm256_sub_pd(shifted, c(6755399441055744.0));
-        let r = _mm256_sub_pd(
-            _mm256_sub_pd(_mm256_sub_pd(x, _mm256_mul_pd(k, c(1.57079632673412561417e+00))), _mm256_mul_pd(k, c(6.07710050630396597660e-11))),
-            _mm256_mul_pd(k, c(2.02226624871116645580e-21)),
-        );
+        let k = _mm256_sub_pd(shifted, c(SHIFT));
+        let r = _mm256_sub_pd(_mm256_sub_pd(_mm256_sub_pd(x, _mm256_mul_pd(k, c(P1))), _mm256_mul_pd(k, c(P2))), _mm256_mul_pd(k, c(P3)));
         let z = _mm256_mul_pd(r, r);
-        let horner = |coef: &[f64]| {
-            let mut acc = c(coef[coef.len() - 1]);
-            for &a in coef[..coef.len() - 1].iter().rev() {
-                acc = _mm256_add_pd(c(a), _mm256_mul_pd(z, acc));
-            }
-            acc
+        // trig::poly: (c0 + z c1) + z^2 ((c2 + z c3) + z^2 (c4 + z c5))
+        let z2 = _mm256_mul_pd(z, z);
+        let poly = |k: &[f64; 6]| {
+            let pair = |a: f64, b: f64| _mm256_add_pd(c(a), _mm256_mul_pd(z, c(b)));
+            let tail = _mm256_add_pd(pair(k[2], k[3]), _mm256_mul_pd(z2, pair(k[4], k[5])));
+            _mm256_add_pd(pair(k[0], k[1]), _mm256_mul_pd(z2, tail))
         };
-        let sp = horner(&[-1.66666666666666324348e-01, 8.33333333332248946124e-03, -1.98412698298579493134e-04,
-            2.75573137070700676789e-06, -2.50507602534068634195e-08, 1.58969099521155010221e-10]);
+        let sp = poly(&S);
         let sin_r = _mm256_add_pd(r, _mm256_mul_pd(_mm256_mul_pd(z, r), sp));
-        let cp = horner(&[4.16666666666666019037e-02, -1.38888888888741095749e-03, 2.48015872894767294178e-05,
-            -2.75573143513906633035e-07, 2.08757232129817482790e-09, -1.13596475577881948265e-11]);
+        let cp = poly(&C);
         let hz = _mm256_mul_pd(c(0.5), z);
         let w = _mm256_sub_pd(c(1.0), hz);
         let tail = _mm256_add_pd(_mm256_sub_pd(_mm256_sub_pd(c(1.0), w), hz), _mm256_mul_pd(z, _mm256_mul_pd(z, cp)));
@@ -687,7 +647,7 @@ mod avx2 {
             let n = u.len();
             let abs_mask = _mm256_castsi256_pd(_mm256_set1_epi64x(i64::MAX));
             let zero = _mm256_setzero_pd();
-            let limit = _mm256_set1_pd(SIN_LIMIT);
+            let (limit, tiny) = (_mm256_set1_pd(SIN_LIMIT), _mm256_set1_pd(SIN_TINY));
             let neg_zero = _mm256_set1_pd(-0.0);
             let mut x1: [__m256d; Q] = std::array::from_fn(|q| ld(x1s, 4 * q));
             let mut x2: [__m256d; Q] = std::array::from_fn(|q| ld(x2s, 4 * q));
@@ -735,7 +695,8 @@ mod avx2 {
                 let mut s = [zero; Q];
                 for q in 0..Q {
                     s[q] = sin4(arg[q]);
-                    let in_range = _mm256_cmp_pd::<_CMP_LT_OQ>(_mm256_and_pd(arg[q], abs_mask), limit);
+                    let a = _mm256_and_pd(arg[q], abs_mask);
+                    let in_range = _mm256_and_pd(_mm256_cmp_pd::<_CMP_LT_OQ>(a, limit), _mm256_cmp_pd::<_CMP_GE_OQ>(a, tiny));
                     all_in_range &= _mm256_movemask_pd(in_range) == 0b1111;
                 }
                 if !all_in_range {
@@ -745,7 +706,7 @@ mod avx2 {
                         _mm256_storeu_pd(a.as_mut_ptr(), arg[q]);
                         _mm256_storeu_pd(sv.as_mut_ptr(), s[q]);
                         for l in 0..4 {
-                            if !(a[l].abs() < SIN_LIMIT) {
+                            if !in_kernel_range(a[l]) {
                                 sv[l] = a[l].sin();
                             }
                         }

@@ -355,6 +355,145 @@ pub(crate) fn learn_single_link(
          true, false, true; true, false, false; true, true, true; true, true, false)
 }
 
+/// The running values of one trial of the fused single-link kernel, passed by value so
+/// that they stay in registers.
+#[derive(Clone, Copy)]
+struct LinkState {
+    x: [f64; 2],
+    max: [f64; 2],
+    /// sup_k |e(k)|^2 (its sqrt is the sup norm) and the alpha-weighted sup.
+    sup: f64,
+    alpha_sup: f64,
+    finite: bool,
+}
+
+/// One trial's disturbances.
+struct LinkNoise {
+    w: Vec<f64>,
+    v: Vec<f64>,
+    has_w: bool,
+    has_v: bool,
+}
+
+/// One trial's rows of the history (empty unless it is kept).
+#[derive(Default)]
+struct TrialHistory<'a> {
+    u: &'a mut [f64],
+    x: &'a mut [f64],
+    y: &'a mut [f64],
+    e: &'a mut [f64],
+}
+
+/// What every trial of the fused kernel reads.
+struct LinkRun<'a> {
+    consts: (f64, f64, f64, f64, f64),
+    reference: &'a [f64],
+    gains: Vec<[f64; 2]>,
+    alpha_weights: Vec<f64>,
+    n: usize,
+}
+
+impl LinkNoise {
+    fn new(n: usize) -> Self {
+        LinkNoise { w: vec![0.0; 2 * n], v: vec![0.0; 2 * (n + 1)], has_w: false, has_v: false }
+    }
+
+    /// Trial i starts: x(0) = x_d(0) + its initial-state error, its w and v drawn.
+    #[inline(always)]
+    fn start<const NOISY: bool>(&mut self, setup: &LearningSetup, i: usize) -> LinkState {
+        let mut x = [setup.x0[0], setup.x0[1]];
+        (self.has_w, self.has_v) = (false, false);
+        if NOISY {
+            let d = &setup.disturbance;
+            let mut x0_err = [0.0; 2];
+            if let Some(err) = d.fill(Signal::InitialState, d.seed, i, 2, &mut x0_err) {
+                x[0] += err[0];
+                x[1] += err[1];
+            }
+            self.has_w = d.fill(Signal::State, d.seed, i, 2, &mut self.w).is_some();
+            self.has_v = d.fill(Signal::Output, d.seed, i, 2, &mut self.v).is_some();
+        }
+        LinkState { x, max: [0.0; 2], sup: 0.0, alpha_sup: 0.0, finite: true }
+    }
+
+    /// Time k of the trial: y(k) and e(k), law (3) for u(k-1), the metrics, and the step
+    /// to x(k+1) with u(k). `u` holds this trial's input at k and beyond, and receives
+    /// the next trial's at k-1; `h` the history when kept.
+    #[inline(always)]
+    fn visit<const KEEP: bool, const UNIT_ALPHA: bool>(&self, mut s: LinkState, k: usize, run: &LinkRun, u: &mut [f64], h: &mut TrialHistory) -> LinkState {
+        let (inv_n, dt, dt_over_j, damping, gravity_torque) = run.consts;
+        let x = s.x;
+        // y = A x + v, e = y_d - y, as Plant::output and the general loop.
+        let mut y = [x[0] * inv_n, x[1] * inv_n];
+        if self.has_v {
+            y[0] += self.v[2 * k];
+            y[1] += self.v[2 * k + 1];
+        }
+        let e0 = run.reference[2 * k] - y[0];
+        let e1 = run.reference[2 * k + 1] - y[1];
+        if k == 0 {
+            // e(0) enters no input; the others do, so the inputs' check covers them.
+            s.finite = e0.is_finite() & e1.is_finite();
+        } else {
+            // Law (3) for u(k-1), used already: in the order of update_unchecked.
+            let uk = &mut u[k - 1];
+            *uk += run.gains[k - 1][0] * e0;
+            *uk += run.gains[k - 1][1] * e1;
+            s.finite &= uk.is_finite();
+        }
+        // `a > m` picks what f64::max picks for the values here (no NaN reaches a
+        // result: a NaN or inf in e(k+1) makes u(k) non-finite, checked after the
+        // trial), in one instruction instead of four.
+        let (a0, a1) = (e0.abs(), e1.abs());
+        s.max[0] = if a0 > s.max[0] { a0 } else { s.max[0] };
+        s.max[1] = if a1 > s.max[1] { a1 } else { s.max[1] };
+        // sup_k sqrt(s_k) = sqrt(sup_k s_k) exactly (sqrt is monotone and correctly
+        // rounded): one sqrt per trial, unless alpha > 1 needs one per step.
+        let square = e0 * e0 + e1 * e1;
+        s.sup = if square > s.sup { square } else { s.sup };
+        if !UNIT_ALPHA {
+            s.alpha_sup = s.alpha_sup.max(square.sqrt() * run.alpha_weights[k]);
+        }
+        if KEEP {
+            h.x[2 * k..2 * k + 2].copy_from_slice(&x);
+            h.y[2 * k..2 * k + 2].copy_from_slice(&y);
+            h.e[2 * k..2 * k + 2].copy_from_slice(&[e0, e1]);
+        }
+        if k < run.n {
+            if KEEP {
+                h.u[k] = u[k];
+            }
+            // Plant::step of SingleLink, then w.
+            let [x1, x2] = x;
+            s.x = [x1 + dt * x2, x2 + dt_over_j * (-damping * x2 - gravity_torque * crate::trig::sin(x1 * inv_n)) + dt_over_j * u[k]];
+            if self.has_w {
+                s.x[0] += self.w[2 * k];
+                s.x[1] += self.w[2 * k + 1];
+            }
+        }
+        s
+    }
+}
+
+impl LinkState {
+    const IDLE: LinkState = LinkState { x: [0.0; 2], max: [0.0; 2], sup: 0.0, alpha_sup: 0.0, finite: true };
+
+    /// Trial i's metrics into the result's arrays.
+    fn finish<const UNIT_ALPHA: bool>(&self, i: usize, max_abs_error: &mut [f64], sup_norm_error: &mut [f64], alpha_norm_error: &mut [f64]) {
+        max_abs_error[2 * i] = self.max[0];
+        max_abs_error[2 * i + 1] = self.max[1];
+        sup_norm_error[i] = self.sup.sqrt();
+        alpha_norm_error[i] = if UNIT_ALPHA { sup_norm_error[i] } else { self.alpha_sup };
+    }
+}
+
+/// Trials run in pairs, the second one step behind the first: its u(k) is final once
+/// the first has seen e(k+1), so the two chains through `sin` (one plant's step is a
+/// dependency chain) overlap in the pipeline. Each trial's operations are those of a
+/// trial run alone, in the same order, so the numbers do not change.
+/// Trials in flight at once in the fused single-link kernel.
+const WAVE: usize = 2;
+
 #[inline(always)]
 fn single_link_kernel<const NOISY: bool, const KEEP: bool, const UNIT_ALPHA: bool>(
     link: &SingleLink,
@@ -364,106 +503,64 @@ fn single_link_kernel<const NOISY: bool, const KEEP: bool, const UNIT_ALPHA: boo
     n: usize,
 ) -> Result<LearningResult, Stopped> {
     let t = options.trials;
-    let gains: Vec<[f64; 2]> = (0..n).map(|k| [setup.gain.at(k)[(0, 0)], setup.gain.at(k)[(0, 1)]]).collect();
-    let (inv_n, dt, dt_over_j, damping, gravity_torque) = link.step_constants();
-    let alpha_weights = crate::norms::alpha_weights(options.alpha, n);
-    let reference = &setup.reference[..2 * (n + 1)];
-    let d = &setup.disturbance;
-
+    let run = LinkRun {
+        consts: link.step_constants(),
+        reference: &setup.reference[..2 * (n + 1)],
+        gains: (0..n).map(|k| [setup.gain.at(k)[(0, 0)], setup.gain.at(k)[(0, 1)]]).collect(),
+        alpha_weights: crate::norms::alpha_weights(options.alpha, n),
+        n,
+    };
     let mut max_abs_error = vec![0.0_f64; t * 2];
     let mut sup_norm_error = vec![0.0; t];
     let mut alpha_norm_error = vec![0.0; t];
-    // Appended to, never zeroed first: zeroing would cost as much as the writes.
+    // Written by index: measured faster than appending, zeroing included.
     let keep_len = |len: usize| if KEEP { t * len } else { 0 };
-    let mut h = History {
-        u: Vec::with_capacity(keep_len(n)),
-        x: Vec::with_capacity(keep_len(2 * (n + 1))),
-        y: Vec::with_capacity(keep_len(2 * (n + 1))),
-        e: Vec::with_capacity(keep_len(2 * (n + 1))),
-    };
+    let mut h = History { u: vec![0.0; keep_len(n)], x: vec![0.0; keep_len(2 * (n + 1))], y: vec![0.0; keep_len(2 * (n + 1))], e: vec![0.0; keep_len(2 * (n + 1))] };
     let mut u = setup.u0.clone();
-    let (mut w, mut v) = (vec![0.0; 2 * n], vec![0.0; 2 * (n + 1)]);
-    let mut x0_err = [0.0; 2];
+    let mut noise: [LinkNoise; WAVE] = std::array::from_fn(|_| LinkNoise::new(n));
 
-    for i in 0..t {
+    let mut i = 0;
+    while i < t {
         if cancel.load(Ordering::Relaxed) {
             let result = LearningResult { trials: t, horizon: n, max_abs_error, sup_norm_error, alpha_norm_error, next_input: Vec::new(), history: KEEP.then_some(h) };
             return Err(Stopped { error: IlcError::Interrupted { completed: i }, completed: Some(Box::new(result.truncated(i, u, (2, 1, 2)))) });
         }
-        let mut x = [setup.x0[0], setup.x0[1]];
-        let (mut has_w, mut has_v) = (false, false);
-        if NOISY {
-            if let Some(err) = d.fill(Signal::InitialState, d.seed, i, 2, &mut x0_err) {
-                x[0] += err[0];
-                x[1] += err[1];
-            }
-            has_w = d.fill(Signal::State, d.seed, i, 2, &mut w).is_some();
-            has_v = d.fill(Signal::Output, d.seed, i, 2, &mut v).is_some();
-        }
-        let (mut max0, mut max1, mut sup, mut alpha_sup) = (0.0_f64, 0.0_f64, 0.0_f64, 0.0_f64);
-        let mut finite = true;
+        let group = WAVE.min(t - i);
+        let mut state: [LinkState; WAVE] = std::array::from_fn(|w| if w < group { noise[w].start::<NOISY>(setup, i + w) } else { LinkState::IDLE });
+        let mut rows: [TrialHistory; WAVE] = Default::default();
         if KEEP {
-            h.u.extend_from_slice(&u);
+            let (lu, lx) = (n, 2 * (n + 1));
+            let trials = h.u[i * lu..].chunks_mut(lu).zip(h.x[i * lx..].chunks_mut(lx)).zip(h.y[i * lx..].chunks_mut(lx).zip(h.e[i * lx..].chunks_mut(lx)));
+            for (row, ((u, x), (y, e))) in rows.iter_mut().zip(trials) {
+                *row = TrialHistory { u, x, y, e };
+            }
         }
-        for k in 0..=n {
-            // y = A x + v, e = y_d - y, as Plant::output and the general loop.
-            let mut y = [x[0] * inv_n, x[1] * inv_n];
-            if has_v {
-                y[0] += v[2 * k];
-                y[1] += v[2 * k + 1];
+        if group == WAVE {
+            // Trial i + w is w steps behind trial i.
+            for j in 0..=n + WAVE - 1 {
+                for w in 0..WAVE {
+                    let k = j.wrapping_sub(w);
+                    if k <= n {
+                        state[w] = noise[w].visit::<KEEP, UNIT_ALPHA>(state[w], k, &run, &mut u, &mut rows[w]);
+                    }
+                }
             }
-            let e0 = reference[2 * k] - y[0];
-            let e1 = reference[2 * k + 1] - y[1];
-            if k == 0 {
-                // e(0) enters no input; the others do, so the inputs' check covers them.
-                finite = e0.is_finite() & e1.is_finite();
-            } else {
-                // Law (3) for u(k-1), used already: in the order of update_unchecked.
-                let uk = &mut u[k - 1];
-                *uk += gains[k - 1][0] * e0;
-                *uk += gains[k - 1][1] * e1;
-                finite &= uk.is_finite();
-            }
-            // `a > m` picks what f64::max picks for the values here (no NaN reaches a
-            // result: a NaN or inf in e(k+1) makes u(k) non-finite, checked below), in
-            // one instruction instead of four.
-            let (a0, a1) = (e0.abs(), e1.abs());
-            max0 = if a0 > max0 { a0 } else { max0 };
-            max1 = if a1 > max1 { a1 } else { max1 };
-            // sup_k sqrt(s_k) = sqrt(sup_k s_k) exactly (sqrt is monotone and correctly
-            // rounded): one sqrt per trial, unless alpha > 1 needs one per step.
-            let square = e0 * e0 + e1 * e1;
-            sup = if square > sup { square } else { sup };
-            if !UNIT_ALPHA {
-                alpha_sup = alpha_sup.max(square.sqrt() * alpha_weights[k]);
-            }
-            if KEEP {
-                h.x.extend_from_slice(&x);
-                h.y.extend_from_slice(&y);
-                h.e.extend_from_slice(&[e0, e1]);
-            }
-            if k < n {
-                // Plant::step of SingleLink, then w.
-                let [x1, x2] = x;
-                x = [
-                    x1 + dt * x2,
-                    x2 + dt_over_j * (-damping * x2 - gravity_torque * (x1 * inv_n).sin()) + dt_over_j * u[k],
-                ];
-                if has_w {
-                    x[0] += w[2 * k];
-                    x[1] += w[2 * k + 1];
+        } else {
+            for w in 0..group {
+                for k in 0..=n {
+                    state[w] = noise[w].visit::<KEEP, UNIT_ALPHA>(state[w], k, &run, &mut u, &mut rows[w]);
                 }
             }
         }
-        if !finite {
-            // The general loop stops at the first non-finite value and says where (the
-            // numbers are the same up to there).
-            return learn_general(link, setup, options, cancel);
+        for (w, trial) in state.iter().take(group).enumerate() {
+            if !trial.finite {
+                // The general loop stops at the first non-finite value and says where
+                // (the numbers are the same up to there).
+                return learn_general(link, setup, options, cancel);
+            }
+            trial.finish::<UNIT_ALPHA>(i + w, &mut max_abs_error, &mut sup_norm_error, &mut alpha_norm_error);
         }
-        max_abs_error[2 * i] = max0;
-        max_abs_error[2 * i + 1] = max1;
-        sup_norm_error[i] = sup.sqrt();
-        alpha_norm_error[i] = if UNIT_ALPHA { sup_norm_error[i] } else { alpha_sup };
+        i += group;
     }
     let history = KEEP.then_some(h);
     Ok(LearningResult { trials: t, horizon: n, max_abs_error, sup_norm_error, alpha_norm_error, next_input: u, history })

@@ -170,7 +170,8 @@ impl Noise {
         out: &'a mut [f64],
     ) -> Option<&'a [f64]> {
         match self {
-            Noise::Zero => None,
+            // A ball of radius 0 is zero noise: nothing to draw or add.
+            Noise::Zero | Noise::UniformBall { bound: 0.0 } => None,
             Noise::Given { values, per_trial } => {
                 let b = out.len();
                 let start = if *per_trial { trial * b } else { 0 };

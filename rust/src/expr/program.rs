@@ -610,8 +610,22 @@ impl Program {
         // which would have to be zeroed (128 bytes per register) on every call.
         let mut emit = emit;
         with_scratch(&LANE_SCRATCH, self.nregs, [0.0; LANES], |regs| {
+            #[cfg(target_arch = "x86_64")]
+            if std::is_x86_feature_detected!("avx2") {
+                // SAFETY: the CPU has AVX2 (checked just above).
+                return unsafe { self.eval_lanes_avx2(regs, consts, k, t, x, u, &mut emit) };
+            }
             self.eval_lanes_in(regs, consts, k, t, x, u, &mut emit)
         })
+    }
+
+    /// [`Program::eval_lanes`] compiled for AVX2 (4 lanes per instruction instead of
+    /// 2); the same operations without FMA, so the same bits.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    #[allow(clippy::too_many_arguments)]
+    fn eval_lanes_avx2(&self, regs: &mut [Lane], consts: Option<&[Lane]>, k: usize, t: f64, x: &[Lane], u: &[Lane], emit: &mut dyn FnMut(usize, &Lane)) {
+        self.eval_lanes_in(regs, consts, k, t, x, u, emit)
     }
 
     #[allow(clippy::too_many_arguments)]
@@ -837,8 +851,17 @@ fn exec_lanes<R: LaneRegs + ?Sized>(code: &[Ins], r: &mut R) {
             Ins::Min(d, a, c) => b!(min, d, a, c),
             Ins::Max(d, a, c) => b!(max, d, a, c),
             Ins::Neg(d, a) => u!(Un::Neg, d, a),
-            Ins::Sin(d, a) => u!(Un::Sin, d, a),
-            Ins::Cos(d, a) => u!(Un::Cos, d, a),
+            // Branch-free, so that these vectorise (the same bits as Un::apply).
+            Ins::Sin(d, a) => {
+                let mut o = [0.0; LANES];
+                crate::trig::sin_lanes(&r.get(a as usize), &mut o);
+                r.set(d as usize, o)
+            }
+            Ins::Cos(d, a) => {
+                let mut o = [0.0; LANES];
+                crate::trig::cos_lanes(&r.get(a as usize), &mut o);
+                r.set(d as usize, o)
+            }
             Ins::Tan(d, a) => u!(Un::Tan, d, a),
             Ins::Exp(d, a) => u!(Un::Exp, d, a),
             Ins::Log(d, a) => u!(Un::Log, d, a),

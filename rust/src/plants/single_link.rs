@@ -157,7 +157,7 @@ impl Plant for SingleLink {
         let (x1, x2) = (x[0], x[1]);
         x_next[0] = x1 + self.dt * x2;
         x_next[1] = x2
-            + self.dt_over_j * (-self.damping * x2 - self.gravity_torque * (x1 * self.inv_n).sin())
+            + self.dt_over_j * (-self.damping * x2 - self.gravity_torque * crate::trig::sin(x1 * self.inv_n))
             + self.dt_over_j * u[0];
     }
 
@@ -195,7 +195,7 @@ impl Plant for SingleLink {
     fn state_jacobian(&self, _k: usize, x: &[f64], _u: &[f64], out: &mut DMatrix<f64>) {
         out[(0, 0)] = 1.0;
         out[(0, 1)] = self.dt;
-        out[(1, 0)] = -self.dt_over_j * self.gravity_torque * self.inv_n * (x[0] * self.inv_n).cos();
+        out[(1, 0)] = -self.dt_over_j * self.gravity_torque * self.inv_n * crate::trig::cos(x[0] * self.inv_n);
         out[(1, 1)] = 1.0 - self.dt_over_j * self.damping;
     }
 }

@@ -1,0 +1,205 @@
+//! The `sin` and `cos` of the plants' steps: Cody-Waite reduction by pi/2 in three parts
+//! (exact products for |x| < 2^20 pi/2) and fdlibm's minimax kernels for sin and cos on
+//! [-pi/4, pi/4], within 1 ulp of the C library's `sin`, which is used outside
+//! [`in_kernel_range`]: |x| >= 1e5, NaN and inf, and |x| < 2^-26, where sin x = x (the
+//! kernel would lose the sign of -0).
+//!
+//! One definition for every evaluator: the scalar [`sin`] (single runs), [`sin_lanes`]
+//! (the portable lane kernel, branch-free so that it vectorises) and the AVX2 kernel
+//! (`batch::avx2`, from [`KERNEL`]) perform the same operations in the same order, so a
+//! single run and any realization of a batch agree bit for bit. Inlined, the scalar
+//! form costs about a third of the instructions of a call into the C library, which is
+//! most of a single-link step.
+
+/// Arguments at or beyond this magnitude go to the C library's `sin`.
+pub const SIN_LIMIT: f64 = 1e5;
+/// Arguments below this magnitude (2^-26) go to the C library's `sin`, which returns x.
+pub const SIN_TINY: f64 = 1.0 / 67_108_864.0;
+
+/// Whether the kernels here evaluate `x` (else the C library does).
+#[inline(always)]
+pub fn in_kernel_range(x: f64) -> bool {
+    let a = x.abs();
+    (SIN_TINY..SIN_LIMIT).contains(&a)
+}
+
+/// fdlibm's constants, as printed there.
+#[allow(clippy::approx_constant, clippy::excessive_precision)]
+pub(crate) mod consts {
+    pub const FRAC_2_PI: f64 = 6.36619772367581382433e-01;
+    /// 1.5 * 2^52: adding it rounds to an integer, whose low bits are the quadrant.
+    pub const SHIFT: f64 = 6755399441055744.0;
+    /// pi/2 = P1 + P2 + P3: the first 33 bits, the next 33, the rest.
+    pub const P1: f64 = 1.57079632673412561417e+00;
+    pub const P2: f64 = 6.07710050630396597660e-11;
+    pub const P3: f64 = 2.02226624871116645580e-21;
+    /// sin r = r + r^3 (S1 + z (S2 + ... )), z = r^2.
+    pub const S: [f64; 6] = [
+        -1.66666666666666324348e-01,
+        8.33333333332248946124e-03,
+        -1.98412698298579493134e-04,
+        2.75573137070700676789e-06,
+        -2.50507602534068634195e-08,
+        1.58969099521155010221e-10,
+    ];
+    /// cos r = 1 - z/2 + z^2 (C1 + z (C2 + ...)).
+    pub const C: [f64; 6] = [
+        4.16666666666666019037e-02,
+        -1.38888888888741095749e-03,
+        2.48015872894767294178e-05,
+        -2.75573143513906633035e-07,
+        2.08757232129817482790e-09,
+        -1.13596475577881948265e-11,
+    ];
+}
+use consts::*;
+
+/// The reduced argument r = x - k pi/2 and the quadrant k mod 4.
+#[inline(always)]
+fn reduce(x: f64) -> (f64, u64) {
+    let shifted = x * FRAC_2_PI + SHIFT;
+    let k = shifted - SHIFT;
+    (((x - k * P1) - k * P2) - k * P3, shifted.to_bits())
+}
+
+/// c[0] + z c[1] + ... + z^5 c[5] in Estrin's form: half the latency of Horner's (one
+/// plant's step is a chain through sin), the same accuracy for these small terms.
+#[inline(always)]
+fn poly(z: f64, c: &[f64; 6]) -> f64 {
+    let z2 = z * z;
+    (c[0] + z * c[1]) + z2 * ((c[2] + z * c[3]) + z2 * (c[4] + z * c[5]))
+}
+
+#[inline(always)]
+fn sin_kernel(r: f64, z: f64) -> f64 {
+    r + (z * r) * poly(z, &S)
+}
+
+#[inline(always)]
+fn cos_kernel(z: f64) -> f64 {
+    let hz = 0.5 * z;
+    let w = 1.0 - hz;
+    w + (((1.0 - w) - hz) + z * (z * poly(z, &C)))
+}
+
+/// The value in quadrant `q` of the reduced argument r (z = r^2).
+#[inline(always)]
+fn quadrant_value(r: f64, z: f64, q: u64) -> f64 {
+    let v = if q & 1 == 0 { sin_kernel(r, z) } else { cos_kernel(z) };
+    if q & 2 == 0 {
+        v
+    } else {
+        -v
+    }
+}
+
+/// sin x, within 1 ulp of the C library's.
+#[inline(always)]
+pub fn sin(x: f64) -> f64 {
+    if !in_kernel_range(x) {
+        return x.sin();
+    }
+    // Two shortcuts, for the latency of one plant's step (a chain through sin): where
+    // the quadrant k is sure to be 0 or +-1 (|x| 2/pi at least 0.003 from a half), the
+    // general reduction's steps with that k give these exact values.
+    let a = x.abs();
+    if a < 0.78 {
+        return sin_kernel(x, x * x);
+    }
+    if a > 0.79 && a < 2.35 {
+        let r = ((a - P1) - P2) - P3;
+        let v = cos_kernel(r * r);
+        return if x < 0.0 { -v } else { v };
+    }
+    let (r, q) = reduce(x);
+    quadrant_value(r, r * r, q)
+}
+
+/// cos x = sin(x + pi/2): the quadrant after x's, within 1 ulp of the C library's.
+#[inline(always)]
+pub fn cos(x: f64) -> f64 {
+    if !in_kernel_range(x) {
+        return x.cos();
+    }
+    let (r, q) = reduce(x);
+    quadrant_value(r, r * r, q.wrapping_add(1))
+}
+
+/// [`sin`] of each of N lanes, branch-free (both kernels, then a select) so that the
+/// loop vectorises; the same bits as [`sin`] lane by lane.
+#[inline(always)]
+pub fn sin_lanes<const N: usize>(x: &[f64; N], out: &mut [f64; N]) {
+    lanes(x, out, 0)
+}
+
+/// [`cos`] of each of N lanes, as [`sin_lanes`].
+#[inline(always)]
+pub fn cos_lanes<const N: usize>(x: &[f64; N], out: &mut [f64; N]) {
+    lanes(x, out, 1)
+}
+
+#[inline(always)]
+fn lanes<const N: usize>(x: &[f64; N], out: &mut [f64; N], shift: u64) {
+    let mut outside = false;
+    for l in 0..N {
+        let (r, q) = reduce(x[l]);
+        let q = q.wrapping_add(shift);
+        let z = r * r;
+        let (s, c) = (sin_kernel(r, z), cos_kernel(z));
+        let v = if q & 1 == 0 { s } else { c };
+        out[l] = if q & 2 == 0 { v } else { -v };
+        outside |= !in_kernel_range(x[l]);
+    }
+    if outside {
+        for l in 0..N {
+            if !in_kernel_range(x[l]) {
+                out[l] = if shift == 0 { x[l].sin() } else { x[l].cos() };
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The scalar and lane forms agree bit for bit, and cos is as close to the C
+    /// library's as sin (whose accuracy tests/core_batch.rs measures): quadrant
+    /// boundaries, signed zeros, large and non-finite arguments included.
+    #[test]
+    fn scalar_and_lanes_agree_and_cos_is_close_to_libm() {
+        let mut xs: Vec<f64> = vec![0.0, -0.0, 1e-300, -1e-300, f64::MIN_POSITIVE, 0.5, 1.0, 3.0, -7.5, 99_999.9, 1e5, 1e6, -3e7, f64::INFINITY, f64::NEG_INFINITY, f64::NAN];
+        for j in -40..=40 {
+            let b = j as f64 * std::f64::consts::FRAC_PI_4;
+            xs.extend([b, f64::from_bits(b.to_bits() + 1), f64::from_bits(b.to_bits().wrapping_sub(1))]);
+        }
+        let mut s = 0x9E37_79B9_7F4A_7C15_u64;
+        for i in 0..40_000 {
+            s ^= s << 13;
+            s ^= s >> 7;
+            s ^= s << 17;
+            // half within the shortcuts' range of sin
+            xs.push(((s >> 11) as f64 / (1u64 << 53) as f64 - 0.5) * if i % 2 == 0 { 8.0 } else { 2e4 });
+        }
+        for chunk in xs.chunks(16) {
+            let mut x = [0.0; 16];
+            x[..chunk.len()].copy_from_slice(chunk);
+            let (mut ls, mut lc) = ([0.0; 16], [0.0; 16]);
+            sin_lanes(&x, &mut ls);
+            cos_lanes(&x, &mut lc);
+            for l in 0..16 {
+                let (sv, cv) = (sin(x[l]), cos(x[l]));
+                assert_eq!(ls[l].to_bits(), sv.to_bits(), "sin lanes vs scalar at {}", x[l]);
+                assert_eq!(lc[l].to_bits(), cv.to_bits(), "cos lanes vs scalar at {}", x[l]);
+                let libm = x[l].cos();
+                if libm.is_nan() {
+                    assert!(cv.is_nan(), "x = {}", x[l]);
+                } else {
+                    let ulp = f64::EPSILON * libm.abs();
+                    assert!((cv - libm).abs() <= 2.2e-16_f64.max(2.0 * ulp) + 1e-16 * (x[l].abs() / 1e4), "x = {}: {cv} vs {libm}", x[l]);
+                }
+            }
+            assert_eq!(sin(-0.0).to_bits(), (-0.0_f64).to_bits());
+        }
+    }
+}
