@@ -9,11 +9,19 @@ from typing import Any
 
 import numpy as np
 
+from . import _core
 from .errors import ArgumentTypeError, DimensionError, ParameterError
 
 
 def array(name: str, value: Any, shape: tuple[int | None, ...] | None = None, labels: str = "") -> np.ndarray:
     """``value`` as a finite float64 array; with ``shape``, of that shape (None: any size)."""
+    if type(value) is np.ndarray and value.dtype == _FLOAT64 and value.flags.c_contiguous:
+        # Already what the core takes (the common case, and in a short run the checks'
+        # conversions cost as much as the arithmetic): only its shape and values to check.
+        a = value
+        if shape is not None:
+            check_shape(name, a, shape, labels)
+        return _finite(name, a)
     if isinstance(value, (str, bytes)) or value is None:
         raise ArgumentTypeError(f"{name}: expected an array of numbers, got {type(value).__name__}")
     try:
@@ -23,15 +31,27 @@ def array(name: str, value: Any, shape: tuple[int | None, ...] | None = None, la
     if a.dtype.kind not in "biuf":
         raise ArgumentTypeError(f"{name}: expected real numbers, got dtype {a.dtype}")
     if shape is not None:  # before the conversion: a wrong shape is refused without copying
-        ok = a.ndim == len(shape) and all(s is None or s == g for s, g in zip(shape, a.shape))
-        if not ok:
-            want = "(" + ", ".join("any" if s is None else str(s) for s in shape) + ("," if len(shape) == 1 else "") + ")"
-            raise DimensionError(f"{name}: expected shape {want}{' ' + labels if labels else ''}, got {a.shape}")
+        check_shape(name, a, shape, labels)
     try:
         a = np.ascontiguousarray(a, dtype=np.float64)
     except MemoryError:  # e.g. a broadcast view of 10**12 elements
         raise ParameterError(f"{name}: too large: shape {a.shape} does not fit in memory as float64") from None
-    if not np.isfinite(a).all():
+    return _finite(name, a)
+
+
+_FLOAT64 = np.dtype(np.float64)
+
+
+def check_shape(name: str, a: np.ndarray, shape: tuple[int | None, ...], labels: str = "") -> None:
+    """That ``a`` has ``shape`` (None: any size)."""
+    ok = a.shape == shape or (a.ndim == len(shape) and all(s is None or s == g for s, g in zip(shape, a.shape)))
+    if not ok:
+        want = "(" + ", ".join("any" if s is None else str(s) for s in shape) + ("," if len(shape) == 1 else "") + ")"
+        raise DimensionError(f"{name}: expected shape {want}{' ' + labels if labels else ''}, got {a.shape}")
+
+
+def _finite(name: str, a: np.ndarray) -> np.ndarray:
+    if not _core.all_finite(a):
         idx = tuple(int(i) for i in np.argwhere(~np.isfinite(a))[0])
         raise ParameterError(f"{name}: must be finite, found {a[idx]} at index {idx}")
     return a
@@ -39,6 +59,8 @@ def array(name: str, value: Any, shape: tuple[int | None, ...] | None = None, la
 
 def real(name: str, value: Any, *, minimum: float | None = None, positive: bool = False) -> float:
     """A finite real number, optionally >= minimum or > 0."""
+    if type(value) is float and math.isfinite(value) and (minimum is None or value >= minimum) and (value > 0 or not positive):
+        return value  # the common case, without the abstract-class checks below
     if isinstance(value, bool) or not isinstance(value, numbers.Real):
         raise ArgumentTypeError(f"{name}: expected a real number, got {type(value).__name__} {value!r}")
     try:
@@ -60,6 +82,8 @@ MAX_INTEGER = 2**64 - 1
 
 def integer(name: str, value: Any, *, minimum: int = 0, maximum: int = MAX_INTEGER) -> int:
     """An integer in minimum..maximum (bool is refused)."""
+    if type(value) is int and minimum <= value <= maximum:
+        return value  # the common case, without the abstract-class check below
     if isinstance(value, bool) or not isinstance(value, numbers.Integral):
         raise ArgumentTypeError(f"{name}: expected an integer, got {type(value).__name__} {value!r}")
     v = int(value)
@@ -68,14 +92,6 @@ def integer(name: str, value: Any, *, minimum: int = 0, maximum: int = MAX_INTEG
     if v > maximum:
         raise ParameterError(f"{name}: must be <= {maximum}, got {v if v.bit_length() <= 64 else '2**%d or more' % (v.bit_length() - 1)}")
     return v
-
-
-def gain(value: Any, r: int, m: int, n: int) -> np.ndarray:
-    """A learning gain L (r x m), or L(k) for k = 0..n-1 as an (n, r, m) array."""
-    a = array("learning_gain", value)
-    if a.ndim == 2:
-        return array("learning_gain", a, (r, m), "(r, m)")
-    return array("learning_gain", a, (n, r, m), "(n, r, m) for a time-varying L(k)")
 
 
 def instance(name: str, value: Any, cls: type, what: str) -> Any:

@@ -25,6 +25,10 @@ class LearningLaw:
             raise _validate.DimensionError(
                 f"learning_gain: expected an (r, m) or (n, r, m) array, got shape {a.shape}"
             )
+        if a is self.learning_gain:  # the caller's own array: keep a copy
+            a = a.copy()
+        # Read-only, so that it stays as checked: runs then only check its shape.
+        a.flags.writeable = False
         object.__setattr__(self, "learning_gain", a)
 
     @property
@@ -47,7 +51,11 @@ class LearningLaw:
     def checked_gain(self, n: int) -> np.ndarray:
         """The gain, checked for a horizon of n steps."""
         r, m = self.shape
-        return _validate.gain(self.learning_gain, r, m, _validate.integer("n", n, minimum=1))
+        n = _validate.integer("n", n, minimum=1)
+        g = self.learning_gain  # finite since __post_init__, and read-only
+        if g.ndim == 3:
+            _validate.check_shape("learning_gain", g, (n, r, m), "(n, r, m) for a time-varying L(k)")
+        return g
 
     def update(self, u: Any, e: Any) -> np.ndarray:
         """u_{i+1} from u_i of shape (r, n) and e_i of shape (m, n+1)."""

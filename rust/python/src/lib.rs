@@ -222,6 +222,16 @@ fn noise(value: Option<&Bound<'_, PyAny>>, per_trial_ndim: usize) -> PyResult<No
     Ok(Noise::Given { per_trial: a.ndim() == per_trial_ndim, values: to_vec(&a) })
 }
 
+/// Whether every value of a float64 array is finite: the boundary's check of each
+/// argument, in a fraction of the time of numpy's isfinite + all on small arrays.
+#[pyfunction]
+fn all_finite(a: PyReadonlyArrayDyn<'_, f64>) -> bool {
+    match a.as_slice() {
+        Ok(values) => values.iter().all(|v| v.is_finite()),
+        Err(_) => a.as_array().iter().all(|v| v.is_finite()),
+    }
+}
+
 fn array<'py>(py: Python<'py>, v: Vec<f64>, shape: &[usize]) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
     v.into_pyarray(py).reshape(shape.to_vec())
 }
@@ -885,6 +895,7 @@ fn learn_batch<'py>(
 fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     m.add_class::<PyPlant>()?;
+    m.add_function(wrap_pyfunction!(all_finite, m)?)?;
     m.add_function(wrap_pyfunction!(rollout, m)?)?;
     m.add_function(wrap_pyfunction!(update, m)?)?;
     m.add_function(wrap_pyfunction!(learn, m)?)?;
