@@ -7,8 +7,8 @@ use ilc_core::nalgebra::DMatrix;
 use ilc_core::trig::{sin, sin_lanes};
 use ilc_core::plants::{BuiltinPlant, SingleLink, SingleLinkParams, TwoLinkArm, TwoLinkArmParams};
 use ilc_core::{
-    learn, learn_batch, single_link_reference, BatchOptions, BatchSetup, Disturbance, IlcError, LearningGain,
-    LearningSetup, RunOptions, SplitMix64, LANES,
+    learn, learn_batch, learn_batch_stepwise, single_link_reference, BatchPlant, BatchOptions, BatchSetup, Disturbance, IlcError, LearningGain,
+    LearningSetup, Plant, RunOptions, SplitMix64, LANES,
 };
 
 fn link(scale: f64) -> SingleLink {
@@ -185,4 +185,65 @@ fn cancellation_and_bad_setups_are_errors() {
     let err = learn_batch(&bad, &BatchOptions { trials: 400, per_realization: false }, &AtomicBool::new(false))
         .expect_err("an exploding run is an error");
     assert!(matches!(err, IlcError::RealizationDivergence { trial, completed, .. } if trial == completed && trial > 0), "{err:?}");
+}
+
+/// A [`BatchPlant`] that steps each realization with a built-in plant, as a vectorised
+/// plant evaluated elsewhere would; `fail_at` makes its step fail at that k.
+struct Stepped {
+    plant: TwoLinkArm,
+    fail_at: Option<usize>,
+}
+
+impl BatchPlant for Stepped {
+    fn dims(&self) -> (usize, usize, usize) {
+        (4, 2, 4)
+    }
+    fn step(&mut self, k: usize, x: &[f64], u: &[f64], x_next: &mut [f64]) -> Result<(), IlcError> {
+        if self.fail_at == Some(k) {
+            return Err(IlcError::InvalidParameter { what: "f", message: "failed on purpose".into() });
+        }
+        for ((xb, ub), nb) in x.chunks(4).zip(u.chunks(2)).zip(x_next.chunks_mut(4)) {
+            self.plant.step(k, xb, ub, nb);
+        }
+        Ok(())
+    }
+    fn output(&mut self, k: usize, x: &[f64], y: &mut [f64]) -> Result<(), IlcError> {
+        for (xb, yb) in x.chunks(4).zip(y.chunks_mut(4)) {
+            self.plant.output(k, xb, yb);
+        }
+        Ok(())
+    }
+}
+
+#[test]
+fn stepwise_batch_equals_the_batch_bit_for_bit_and_stops_on_errors() {
+    let arm = TwoLinkArm::new(TwoLinkArmParams { dt: 0.02, ..TwoLinkArmParams::DEFAULT }).expect("arm");
+    let n = 20;
+    let mut setup = BatchSetup {
+        plants: vec![BuiltinPlant::TwoLinkArm(arm.clone())],
+        realizations: 6,
+        first_realization: 3,
+        reference: (0..(n + 1) * 4).map(|i| 0.01 * (i as f64 * 0.3).sin()).collect(),
+        x0: vec![0.0; 4],
+        u0: (0..6 * n * 2).map(|i| 0.001 * i as f64).collect(),
+        gain: LearningGain::Constant(DMatrix::from_row_slice(2, 4, &[0.0, 0.0, 0.05, 0.0, 0.0, 0.0, 0.0, 0.05])),
+        disturbance: Disturbance::uniform(1e-3, 1e-3, 1e-3, 77),
+    };
+    let cancel = AtomicBool::new(false);
+    for per_realization in [true, false] {
+        let opts = BatchOptions { trials: 7, per_realization };
+        let whole = learn_batch(&setup, &opts, &cancel).expect("batch");
+        let stepped = learn_batch_stepwise(&mut Stepped { plant: arm.clone(), fail_at: None }, &setup, &opts, &cancel).expect("stepwise");
+        assert_eq!(stepped, whole);
+    }
+    let opts = BatchOptions { trials: 3, per_realization: true };
+    let err = learn_batch_stepwise(&mut Stepped { plant: arm.clone(), fail_at: Some(5) }, &setup, &opts, &cancel).unwrap_err();
+    assert!(matches!(err, IlcError::InvalidParameter { what: "f", .. }), "{err:?}");
+    // a divergent realization is named, with its trial and step
+    setup.u0[2 * n * 2 + 6] = 1e300;
+    let err = learn_batch_stepwise(&mut Stepped { plant: arm.clone(), fail_at: None }, &setup, &opts, &cancel).unwrap_err();
+    assert!(matches!(err, IlcError::RealizationDivergence { realization: 5, trial: 0, .. }), "{err:?}");
+    // the setup's checks apply (here u0's length)
+    setup.u0.pop();
+    assert!(learn_batch_stepwise(&mut Stepped { plant: arm, fail_at: None }, &setup, &opts, &cancel).is_err());
 }

@@ -174,3 +174,88 @@ def test_ctrl_c_stops_a_python_plant_run_and_keeps_its_trials():
     done = exc.result
     assert 0 < done.trials < 30_000
     assert close(done.max_abs_error, learned(LINK, trials=done.trials, disturbance=ilc.Disturbance()).max_abs_error)
+
+
+# Vectorised Python plants (ilc.VectorizedPlant): one call per step for the whole batch.
+
+def f_columns(X, k):  # eq. (23) for every column of X (p, B), as f for one
+    return np.array([X[0] + DT * X[1], X[1] + DTJ * (-DAMP * X[1] - GT * np.sin(X[0] * INV_N))])
+
+
+def B_columns(X, k):  # eq. (24), one (p, r) matrix per column
+    return np.repeat(B(None, k)[:, :, None], X.shape[1], axis=2)
+
+
+VECTORIZED = ilc.VectorizedPlant(f_columns, B_columns, A, 2, 1, 2)
+
+
+@pytest.mark.parametrize("b_form", ["per column", "shared"])
+def test_a_vectorized_batch_is_its_single_runs_and_the_native_batch(b_form):
+    plant = VECTORIZED if b_form == "per column" else ilc.VectorizedPlant(f_columns, B, A, 2, 1, 2)
+    res = ilc.BatchRun(plant, LAW, REF, X0, realizations=9, trials=20, disturbance=NOISE).run()
+    native = ilc.BatchRun(LINK, LAW, REF, X0, realizations=9, trials=20, disturbance=NOISE).run()
+    assert res.max_abs_error.shape == (9, 20, 2) and not res.vectorized
+    # np.sin against the core's sin (both within an ulp): equal to rounding
+    assert close(res.max_abs_error, native.max_abs_error) and close(res.next_input, native.next_input)
+    np.testing.assert_array_equal(res.batch_max_abs_error, res.max_abs_error.max(axis=0))
+    # realization 0 is the single run with the same seed, bit for bit (the same arithmetic)
+    one = ilc.LearningRun(plant, LAW, REF, X0, trials=20, disturbance=NOISE, keep_history=False).run()
+    np.testing.assert_array_equal(res.max_abs_error[0], one.max_abs_error)
+    np.testing.assert_array_equal(res.next_input[0], one.next_input)
+    # realizations differ (their own draws); chunks give the same numbers
+    assert not np.array_equal(res.max_abs_error[1], res.max_abs_error[2])
+    run = ilc.BatchRun(plant, LAW, REF, X0, realizations=9, trials=20, disturbance=NOISE)
+    tail = run.chunk(4, 5).run()
+    np.testing.assert_array_equal(tail.max_abs_error, res.max_abs_error[4:])
+
+
+def test_a_vectorized_plant_calls_f_once_per_step_for_the_whole_batch():
+    shapes = []
+
+    def counting_f(X, k):
+        shapes.append(X.shape)
+        return f_columns(X, k)
+
+    plant = ilc.VectorizedPlant(counting_f, B, A, 2, 1, 2)
+    ilc.BatchRun(plant, LAW, REF, X0, realizations=50, trials=3).run()
+    assert shapes == [(2, 50)] * (3 * 60)
+
+
+@pytest.mark.parametrize("bad, message", [
+    (lambda X, k: f_columns(X, k)[:, :1], r"plant f\(x, k\) at step k = 0: expected shape \[2, 7\], got \[2, 1\]"),
+    (lambda X, k: f_columns(X, k) * (np.nan if k == 3 else 1.0), r"plant f\(x, k\) at step k = 3: .*not finite"),
+    (lambda X, k: "x", r"plant f\(x, k\) at step k = 0: cannot be read as float64"),
+])
+def test_a_vectorized_function_that_returns_a_bad_value_is_named(bad, message):
+    with pytest.raises(ValueError, match=message):
+        ilc.BatchRun(ilc.VectorizedPlant(bad, B, A, 2, 1, 2), LAW, REF, X0, realizations=7, trials=2).run()
+
+
+def test_a_vectorized_function_that_raises_stops_the_batch_with_its_own_error():
+    def failing_B(X, k):
+        if k == 4:
+            raise ZeroDivisionError("on purpose")
+        return B(None, k)
+
+    with pytest.raises(ZeroDivisionError, match="on purpose") as info:
+        ilc.BatchRun(ilc.VectorizedPlant(f_columns, failing_B, A, 2, 1, 2), LAW, REF, X0, realizations=3, trials=2).run()
+    assert "raised by the plant's B(x, k) at step k = 4" in info.value.__notes__[0]
+    with pytest.raises(ilc.ArgumentTypeError, match="a VectorizedPlant steps the whole batch"):
+        ilc.BatchRun([VECTORIZED, VECTORIZED], LAW, REF, X0)
+    with pytest.raises(ilc.ArgumentTypeError, match="f: expected a function"):
+        ilc.VectorizedPlant(1.0, B, A, 2, 1, 2)
+
+
+def test_ctrl_c_stops_a_vectorized_batch():
+    import signal
+
+    def interrupting_f(X, k):
+        if k == 10:
+            signal.raise_signal(signal.SIGINT)
+        return f_columns(X, k)
+
+    plant = ilc.VectorizedPlant(interrupting_f, B, A, 2, 1, 2)
+    start = time.perf_counter()
+    with pytest.raises(KeyboardInterrupt):
+        ilc.BatchRun(plant, LAW, REF, X0, realizations=100, trials=1000).run()
+    assert time.perf_counter() - start < 0.5

@@ -21,6 +21,7 @@ from .log import TrialLog
 from .norms import alpha_norm, sup_norm
 from .plants import (
     CallablePlant,
+    VectorizedPlant,
     ControlPlant,
     ExpressionPlant,
     LinearTimeVarying,
@@ -37,6 +38,7 @@ __all__ = [
     "BatchResult",
     "BatchRun",
     "CallablePlant",
+    "VectorizedPlant",
     "ConditionReport",
     "ConfigError",
     "ControlPlant",

@@ -17,7 +17,7 @@ import numpy as np
 from . import _core, _validate
 from .disturbance import NO_DISTURBANCE, Disturbance
 from .law import LearningLaw
-from .plants import Plant
+from .plants import Plant, VectorizedPlant
 
 
 @dataclass(frozen=True, eq=False)
@@ -96,6 +96,8 @@ class BatchRun:
         plants = list(self.plant) if isinstance(self.plant, (list, tuple)) else [self.plant]
         if not plants or not all(isinstance(p, Plant) for p in plants):
             raise _validate.ArgumentTypeError("plant: expected an ilc plant or a non-empty sequence of ilc plants")
+        if len(plants) > 1 and any(isinstance(p, VectorizedPlant) for p in plants):
+            raise _validate.ArgumentTypeError("plant: a VectorizedPlant steps the whole batch; give one, not a sequence")
         object.__setattr__(self, "plant", plants[0] if len(plants) == 1 and not isinstance(self.plant, (list, tuple)) else tuple(plants))
         b = self.realizations
         if b is None:
@@ -191,12 +193,17 @@ class BatchRun:
 
     def _run_here(self) -> BatchResult:
         d = self.disturbance
-        out = _core.learn_batch(
-            [p._native() for p in self.plants], self.realizations, self.first_realization,
+        args = (
+            self.realizations, self.first_realization,
             np.ascontiguousarray(self.reference.T), self.x0, np.ascontiguousarray(np.swapaxes(self.u0, -1, -2)),
             self.law.checked_gain(self.reference.shape[1] - 1), self.trials, self.per_realization,
             d.b_w, d.b_v, d.b_x0, d.seed, self.first_trial,
         )
+        plant = self.plants[0]
+        if isinstance(plant, VectorizedPlant):
+            out = _core.learn_batch_vectorized(plant.f, plant.B, plant.A, plant.dims, *args)
+        else:
+            out = _core.learn_batch([p._native() for p in self.plants], *args)
         return BatchResult(
             batch_max_abs_error=out["batch_max_abs_error"],
             max_abs_error=out["max_abs_error"],

@@ -245,7 +245,8 @@ class CallablePlant(Plant):
     step calls into Python, so a step costs microseconds, not nanoseconds
     (docs/performance.md); an expression plant runs the same model at native speed. A
     function that raises, or returns the wrong shape or a non-finite value, stops the
-    run with its error (a ValueError names the function). Batches need native plants.
+    run with its error (a ValueError names the function). For batches, see
+    :class:`VectorizedPlant`.
     """
 
     model: ClassVar[str] = "python"
@@ -263,6 +264,48 @@ class CallablePlant(Plant):
                 raise _validate.ArgumentTypeError(f"{name}: expected a function, got {type(getattr(self, name)).__name__}")
         dims = tuple(_dimension(n, getattr(self, n)) for n in ("state_dim", "input_dim", "output_dim"))
         object.__setattr__(self, "_plant", _core.Plant.callable(self.f, self.B, self.A, dims))
+
+    def _native(self) -> _core.Plant:
+        return self._plant
+
+
+@dataclass(frozen=True, eq=False)
+class VectorizedPlant(Plant):
+    """A plant of vectorised Python functions, for batches of a model no expression can
+    hold: ``f(X, k)`` returns a (p, B) array, ``B(X, k)`` a (p, r, B) array or one
+    (p, r) matrix for all, and ``A(k)`` an (m, p) array, where X (p, B) holds the
+    states of the B realizations as columns. A :class:`~ilc.BatchRun` calls each once
+    per step for the whole batch, so a step costs one call however large B is
+    (docs/performance.md has the figures); a single run calls them with B = 1.
+    Errors are those of :class:`CallablePlant`; Ctrl-C stops a batch between steps.
+    Realization b gets the numbers of its single run when f and B compute each column
+    as they compute one.
+    """
+
+    model: ClassVar[str] = "python_vectorized"
+
+    f: Any
+    B: Any
+    A: Any
+    state_dim: int
+    input_dim: int
+    output_dim: int
+
+    def __post_init__(self) -> None:
+        for name in ("f", "B", "A"):
+            if not callable(getattr(self, name)):
+                raise _validate.ArgumentTypeError(f"{name}: expected a function, got {type(getattr(self, name)).__name__}")
+        dims = tuple(_dimension(n, getattr(self, n)) for n in ("state_dim", "input_dim", "output_dim"))
+        f, b = self.f, self.B
+
+        def column_f(x: np.ndarray, k: int) -> np.ndarray:
+            return np.asarray(f(x[:, None], k), dtype=float)[:, 0]
+
+        def column_b(x: np.ndarray, k: int) -> np.ndarray:
+            value = np.asarray(b(x[:, None], k), dtype=float)
+            return value[..., 0] if value.ndim == 3 else value
+
+        object.__setattr__(self, "_plant", _core.Plant.callable(column_f, column_b, self.A, dims))
 
     def _native(self) -> _core.Plant:
         return self._plant

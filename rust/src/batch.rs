@@ -23,6 +23,9 @@ use crate::plant::Plant;
 use crate::plants::{BuiltinPlant, SingleLink};
 use crate::trig::{in_kernel_range, sin_lanes, SIN_LIMIT, SIN_TINY};
 
+mod stepwise;
+pub use stepwise::{learn_batch_stepwise, BatchPlant};
+
 /// Realizations per lane group of the vectorised kernel.
 pub const LANES: usize = 16;
 
@@ -81,15 +84,12 @@ impl BatchSetup {
         if self.realizations == 0 {
             return Err(IlcError::InvalidParameter { what: "realizations", message: "must be >= 1".into() });
         }
-        if self.plants.len() != 1 && self.plants.len() != self.realizations {
+        if self.plants.is_empty() || self.plants.len() != 1 && self.plants.len() != self.realizations {
             return Err(IlcError::DimensionMismatch {
                 what: "plants",
                 expected: format!("1 or {} (one per realization)", self.realizations),
                 got: format!("{}", self.plants.len()),
             });
-        }
-        if options.trials == 0 {
-            return Err(IlcError::InvalidParameter { what: "trials", message: "must be >= 1".into() });
         }
         let first = &self.plants[0];
         let dims = (first.state_dim(), first.input_dim(), first.output_dim());
@@ -102,6 +102,22 @@ impl BatchSetup {
                     got: format!("{d:?} for plant {b}"),
                 });
             }
+        }
+        let n = self.validate_common(options, dims)?;
+        for plant in &self.plants {
+            crate::rollout::check_horizon(plant, n)?;
+        }
+        Ok((dims.0, dims.1, dims.2, n))
+    }
+
+    /// The checks of everything but the plants, for a plant of dimensions `dims`;
+    /// returns the horizon n.
+    fn validate_common(&self, options: &BatchOptions, dims: (usize, usize, usize)) -> Result<usize, IlcError> {
+        if self.realizations == 0 {
+            return Err(IlcError::InvalidParameter { what: "realizations", message: "must be >= 1".into() });
+        }
+        if options.trials == 0 {
+            return Err(IlcError::InvalidParameter { what: "trials", message: "must be >= 1".into() });
         }
         for (what, noise) in [("w", &self.disturbance.w), ("v", &self.disturbance.v), ("x0_error", &self.disturbance.x0)] {
             if let Noise::Given { .. } = noise {
@@ -126,9 +142,6 @@ impl BatchSetup {
         }
         check_finite("u0", &self.u0)?;
         self.gain.validate(r, m, n)?;
-        for plant in &self.plants {
-            crate::rollout::check_horizon(plant, n)?;
-        }
         // Every realization's u_T (and metrics, when kept); the metrics of the groups in
         // flight.
         let per = if options.per_realization { options.trials.checked_mul(m) } else { Some(0) };
@@ -137,7 +150,7 @@ impl BatchSetup {
             .zip(product(&[options.trials, m, GROUPS_PER_WAVE + 1]))
             .and_then(|((a, b), c)| a.checked_add(b)?.checked_add(c));
         crate::error::check_memory(if options.per_realization { "trials" } else { "realizations" }, values)?;
-        Ok((p, r, m, n))
+        Ok(n)
     }
 
     /// Realization b's u_0 (n x r values).

@@ -56,7 +56,7 @@ mod rollout;
 mod theory;
 pub mod trig;
 
-pub use batch::{learn_batch, BatchOptions, BatchResult, BatchSetup, LANES};
+pub use batch::{learn_batch, learn_batch_stepwise, BatchPlant, BatchOptions, BatchResult, BatchSetup, LANES};
 pub use condition::{condition_rho, ConditionReport};
 pub use constants::{
     condition_over_region, estimate_constants, gain_bound, plant_constants, ExactConstants, PlantConstants, RegionCondition,

@@ -158,6 +158,11 @@ impl Noise {
         }
     }
 
+    /// Zero noise (a ball of radius 0 too: nothing to draw or add).
+    pub(crate) fn is_zero(&self) -> bool {
+        matches!(self, Noise::Zero | Noise::UniformBall { bound: 0.0 })
+    }
+
     /// Writes the block of trial `trial` of this run into `out` (a draw from the stream
     /// of trial `stream_trial` of the experiment); `None` when the noise is zero.
     fn fill<'a>(
@@ -169,9 +174,11 @@ impl Noise {
         dim: usize,
         out: &'a mut [f64],
     ) -> Option<&'a [f64]> {
+        if self.is_zero() {
+            return None;
+        }
         match self {
-            // A ball of radius 0 is zero noise: nothing to draw or add.
-            Noise::Zero | Noise::UniformBall { bound: 0.0 } => None,
+            Noise::Zero => None,
             Noise::Given { values, per_trial } => {
                 let b = out.len();
                 let start = if *per_trial { trial * b } else { 0 };

@@ -7,6 +7,7 @@
 //! checks lengths again.
 
 mod callback;
+mod vectorized;
 
 use callback::{CallbackPlant, Form};
 use ilc_core::nalgebra::DMatrix;
@@ -15,7 +16,7 @@ use ilc_core::plants::{
     TwoLinkArmParams,
 };
 use ilc_core::{
-    BatchOptions, BatchSetup, Disturbance, IlcError, LearningGain, LearningResult, LearningSetup, Noise, Plant, ProofConstants,
+    BatchOptions, BatchResult, BatchSetup, Disturbance, IlcError, LearningGain, LearningResult, LearningSetup, Noise, Plant, ProofConstants,
     RunOptions, StateBox,
 };
 use numpy::{IntoPyArray, PyArrayDyn, PyArrayMethods, PyReadonlyArrayDyn, PyUntypedArrayMethods};
@@ -327,7 +328,7 @@ impl PyPlant {
             NativePlant::Callback(_) => Err(to_py_err(py, IlcError::InvalidParameter {
                 what,
                 message: "a plant defined by Python functions runs single runs and the theory toolkit; batches need a \
-                          built-in or expression plant"
+                          built-in or expression plant, or Python functions of the whole batch (ilc.VectorizedPlant)"
                     .into(),
             })),
         }
@@ -880,6 +881,57 @@ fn learn_batch<'py>(
         // A batch completes its trials for all realizations at the end only.
         Outcome::Signalled(signal, _) => return Err(signal),
     };
+    batch_dict(py, res, (realizations, trials, n, r, m))
+}
+
+/// The batch of `learn_batch` with a plant of vectorised Python functions (see
+/// vectorized.rs), on this thread with the GIL held; Ctrl-C stops it between steps.
+#[pyfunction]
+#[pyo3(signature = (f, b, a, dims, realizations, first_realization, reference, x0, u0, learning_gain, trials, per_realization, b_w, b_v, b_x0, seed, first_trial=0))]
+#[allow(clippy::too_many_arguments)]
+fn learn_batch_vectorized<'py>(
+    py: Python<'py>,
+    f: Bound<'py, PyAny>,
+    b: Bound<'py, PyAny>,
+    a: Bound<'py, PyAny>,
+    dims: (usize, usize, usize),
+    realizations: usize,
+    first_realization: u64,
+    reference: PyReadonlyArrayDyn<'_, f64>,
+    x0: PyReadonlyArrayDyn<'_, f64>,
+    u0: PyReadonlyArrayDyn<'_, f64>,
+    learning_gain: PyReadonlyArrayDyn<'_, f64>,
+    trials: usize,
+    per_realization: bool,
+    b_w: f64,
+    b_v: f64,
+    b_x0: f64,
+    seed: u64,
+    first_trial: u64,
+) -> PyResult<Bound<'py, PyDict>> {
+    let (_, r, m) = dims;
+    let setup = BatchSetup {
+        plants: Vec::new(),
+        realizations,
+        first_realization,
+        reference: to_vec(&reference),
+        x0: to_vec(&x0),
+        u0: to_vec(&u0),
+        gain: gain(&learning_gain)?,
+        disturbance: Disturbance { first_trial, ..Disturbance::uniform(b_w, b_v, b_x0, seed) },
+    };
+    let n = (setup.reference.len() / m.max(1)).saturating_sub(1);
+    let options = BatchOptions { trials, per_realization };
+    let mut plant = vectorized::VectorizedCallback { py, f, b, a, dims, realizations, error: None };
+    let result = ilc_core::learn_batch_stepwise(&mut plant, &setup, &options, &AtomicBool::new(false));
+    if let Some(err) = plant.error.take() {
+        return Err(err);
+    }
+    batch_dict(py, core(py, result)?, (realizations, trials, n, r, m))
+}
+
+/// A batch's result as the dict `ilc.BatchRun` reads.
+fn batch_dict<'py>(py: Python<'py>, res: BatchResult, (realizations, trials, n, r, m): (usize, usize, usize, usize, usize)) -> PyResult<Bound<'py, PyDict>> {
     let out = PyDict::new(py);
     out.set_item("batch_max_abs_error", array(py, res.batch_max_abs_error, &[trials, m])?)?;
     match res.max_abs_error {
@@ -910,5 +962,6 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(lifted_apply, m)?)?;
     m.add_function(wrap_pyfunction!(inverse_gain, m)?)?;
     m.add_function(wrap_pyfunction!(learn_batch, m)?)?;
+    m.add_function(wrap_pyfunction!(learn_batch_vectorized, m)?)?;
     Ok(())
 }
