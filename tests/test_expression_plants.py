@@ -154,7 +154,9 @@ def test_reproduce_with_the_three_definitions_gives_the_same_numbers(tmp_path):
         assert definition == "builtin" or f"plant defined as {definition}" in res.stdout
         out[definition] = json.loads(path.read_text())
     assert out["expression"]["max_abs_error"] == out["builtin"]["max_abs_error"]
-    assert out["python"]["max_abs_error"] == out["builtin"]["max_abs_error"]
+    # math.sin against the core's sin (within an ulp): equal to rounding
+    builtin = np.array(out["builtin"]["max_abs_error"])
+    assert np.abs(np.array(out["python"]["max_abs_error"]) - builtin).max() <= 1e-12 * builtin.max()
     assert out["expression"]["plant"]["definition"] == "expression"
     assert out["expression"]["theory"]["rho"] == out["builtin"]["theory"]["rho"]
 
@@ -171,3 +173,18 @@ def test_a_batch_of_expression_plants_with_their_own_parameters_equals_their_sin
         single = ilc.LearningRun(plants[i], LAW, REF, X0, trials=12, keep_history=False).run()
         assert np.array_equal(batch.max_abs_error[i], single.max_abs_error), i
         assert np.array_equal(batch.next_input[i], single.next_input), i
+
+
+def test_reproduce_a_batch_of_the_python_definition_vectorises_it(tmp_path):
+    # --plant python with --batch runs the functions once per step for the whole batch
+    out = {}
+    for definition in ("builtin", "python"):
+        path = tmp_path / f"{definition}.json"
+        res = subprocess.run([sys.executable, "-m", "ilc", "reproduce", "--trials", "15", "--batch", "40", "--plant",
+                              definition, "--no-plot", "--quiet", "--json", str(path)], capture_output=True, text=True)
+        assert res.returncode == 0, res.stderr
+        out[definition] = json.loads(path.read_text())
+    builtin = np.array(out["builtin"]["max_abs_error"])
+    assert builtin.shape == (15, 2)
+    assert np.abs(np.array(out["python"]["max_abs_error"]) - builtin).max() <= 1e-12 * builtin.max()
+    assert out["python"]["plant"]["definition"] == "python"

@@ -353,7 +353,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                 # defined the chosen way.
                 theory_config = config
                 values, x0 = config.reference_and_x0()
-                config = replace(config, plant=single_link_as(config.plant, args.plant),
+                # A batch of Python functions needs them vectorised over the batch.
+                definition = "vectorized" if args.plant == "python" and args.batch else args.plant
+                config = replace(config, plant=single_link_as(config.plant, definition),
                                  reference=replace(config.reference, values=values, x0=x0))
         else:
             config = load_config(args.config)

@@ -434,10 +434,13 @@ PLANTS: dict[str, type[Plant]] = {cls.model: cls for cls in (SingleLink, LinearT
 
 
 def single_link_as(link: SingleLink, definition: str) -> Plant:
-    """The single link ``link`` defined another way, with the same numbers:
+    """The single link ``link`` defined another way:
     ``"builtin"`` (itself), ``"expression"`` (an :class:`ExpressionPlant` of eqs. 23-26
     over the constants the built-in step uses, so the same arithmetic bit for bit) or
-    ``"python"`` (a :class:`CallablePlant` of f, B, A written with ``math.sin``)."""
+    ``"python"`` (a :class:`CallablePlant` of f, B, A written with ``math.sin``) or
+    ``"vectorized"`` (a :class:`VectorizedPlant` of the same with ``numpy.sin``, for
+    batches). The Python forms' sin is the C library's, the others' the core's
+    (within an ulp of it), so their numbers agree to rounding."""
     if definition == "builtin":
         return link
     n = link.n
@@ -458,4 +461,11 @@ def single_link_as(link: SingleLink, definition: str) -> Plant:
             return np.array([x[0] + dt * x[1], x[1] + dt_over_j * (-damping * x[1] - gravity_torque * math.sin(x[0] * inv_n))])
 
         return CallablePlant(f, lambda x, k: b, lambda k: a, 2, 1, 2)
-    raise _validate.ParameterError(f"definition: expected 'builtin', 'expression' or 'python', got {definition!r}")
+    if definition == "vectorized":
+        b, a = np.array([[0.0], [dt_over_j]]), np.eye(2) * inv_n
+
+        def f_columns(x, k):
+            return np.array([x[0] + dt * x[1], x[1] + dt_over_j * (-damping * x[1] - gravity_torque * np.sin(x[0] * inv_n))])
+
+        return VectorizedPlant(f_columns, lambda x, k: b, lambda k: a, 2, 1, 2)
+    raise _validate.ParameterError(f"definition: expected 'builtin', 'expression', 'python' or 'vectorized', got {definition!r}")
