@@ -14,12 +14,16 @@ Implementations, each computing the same numbers:
   u + L @ e, as the equations read), ``numba njit``,
   ``python-control`` (only if ``control`` is importable), ``ilc single run``
   (``LearningRun(..., keep_history=False).run()``, construction and checks included)
-  ``ilc run() only`` (the same ``LearningRun`` built once, only ``run()`` timed), and
+  ``ilc single run, history`` (the same with the defaults, which keep every trial's u,
+  x, y and e), ``ilc run() only`` (the ``LearningRun`` built once, only ``run()``
+  timed), and
   the same plant defined as expressions (``ilc expression plant``) and as Python
   functions (``ilc python plant``, ``ilc.plants.single_link_as``);
 - B plants: ``numpy vectorised`` (loops over trials and k, vector operations over the
   plants), ``numba prange`` (``@njit(parallel=True)``, ``prange`` over the plants) and
-  ``ilc batch`` (``BatchRun(..., realizations=B).run()``) and ``ilc expression batch``.
+  ``ilc batch`` (``BatchRun(..., realizations=B).run()``), ``ilc expression batch`` and
+  ``ilc vectorized python`` (``ilc.VectorizedPlant``: numpy functions of the whole
+  batch, called once per step).
 
 Each is called once to warm up (numba compiles on a tiny problem before that, so JIT
 time is excluded), then timed ``--repeats`` times with ``time.perf_counter``; a repeat
@@ -263,6 +267,12 @@ def ilc_single(pb: Problem, trials: int) -> tuple[np.ndarray, np.ndarray]:
     return res.max_abs_error[None], res.next_input.reshape(1, -1)
 
 
+def ilc_single_history(pb: Problem, trials: int) -> tuple[np.ndarray, np.ndarray]:
+    # the defaults: the whole history (u, x, y, e of every trial) is kept
+    res = ilc.LearningRun(pb.plant, ilc.LearningLaw([list(GAIN)]), pb.y_d, pb.x0, trials=trials).run()
+    return res.max_abs_error[None], res.next_input.reshape(1, -1)
+
+
 def ilc_single_built(pb: Problem, trials: int) -> Callable[[], tuple[np.ndarray, np.ndarray]]:
     # the LearningRun built (and checked) once, as for repeated runs: only run() is timed
     run = ilc.LearningRun(pb.plant, ilc.LearningLaw([list(GAIN)]), pb.y_d, pb.x0, trials=trials, keep_history=False)
@@ -289,6 +299,12 @@ def ilc_defined(pb: Problem, trials: int, definition: str) -> Callable[[], tuple
 
 def ilc_batch_expression(pb: Problem, trials: int, big_b: int) -> tuple[np.ndarray, np.ndarray]:
     plant = ilc.plants.single_link_as(pb.plant, "expression")
+    res = ilc.BatchRun(plant, ilc.LearningLaw([list(GAIN)]), pb.y_d, pb.x0, realizations=big_b, trials=trials).run()
+    return res.max_abs_error, res.next_input[:, 0, :]
+
+
+def ilc_batch_vectorized(pb: Problem, trials: int, big_b: int) -> tuple[np.ndarray, np.ndarray]:
+    plant = ilc.plants.single_link_as(pb.plant, "vectorized")
     res = ilc.BatchRun(plant, ilc.LearningLaw([list(GAIN)]), pb.y_d, pb.x0, realizations=big_b, trials=trials).run()
     return res.max_abs_error, res.next_input[:, 0, :]
 
@@ -422,6 +438,8 @@ def main(argv: list[str] | None = None) -> int:
     else:
         skipped.append({"implementation": "python-control", "reason": "control is not importable"})
     entries.append(Entry("ilc single run", "single", 1, trials, lambda: ilc_single(pb, trials)))
+    entries.append(Entry("ilc single run, history", "single", 1, trials, lambda: ilc_single_history(pb, trials),
+                         "the defaults: u, x, y, e of every trial kept"))
     entries.append(Entry("ilc run() only", "single", 1, trials, ilc_single_built(pb, trials), "LearningRun built once"))
     entries.append(Entry("ilc expression plant", "single", 1, trials, ilc_defined(pb, trials, "expression"),
                          "run() only; the plant as expressions"))
@@ -434,6 +452,8 @@ def main(argv: list[str] | None = None) -> int:
         entries.append(Entry("numba prange", "batch", big_b, trials, lambda: numba_prange(pb, trials, big_b)))
     entries.append(Entry("ilc batch", "batch", big_b, trials, lambda: ilc_batch(pb, trials, big_b)))
     entries.append(Entry("ilc expression batch", "batch", big_b, trials, lambda: ilc_batch_expression(pb, trials, big_b)))
+    entries.append(Entry("ilc vectorized python", "batch", big_b, trials, lambda: ilc_batch_vectorized(pb, trials, big_b),
+                         "f, B, A as numpy functions of the whole batch, one call per step"))
 
     info = machine_info()
     print(f"single link, horizon n = {n}, {trials} trials, B = {big_b}, median of {a.repeats} repeats; "
@@ -467,12 +487,12 @@ def main(argv: list[str] | None = None) -> int:
 
     print()
     # spread: (slowest - fastest repeat) / median, to judge the noise of a shared machine
-    print(f"{'implementation':<18} {'B':>6} {'trials':>6} {'us/call':>11} {'ns/plant-step':>14} {'spread':>7} "
+    print(f"{'implementation':<23} {'B':>6} {'trials':>6} {'us/call':>11} {'ns/plant-step':>14} {'spread':>7} "
           f"{'vs ilc, same B':>15}  note")
     for r in results:
         t = r["repeat_seconds"]
         spread = (max(t) - min(t)) / r["median_seconds"]
-        print(f"{r['implementation']:<18} {r['B']:>6} {r['trials']:>6} {r['median_seconds'] * 1e6:>11.1f} "
+        print(f"{r['implementation']:<23} {r['B']:>6} {r['trials']:>6} {r['median_seconds'] * 1e6:>11.1f} "
               f"{r['ns_per_plant_step']:>14.1f} {spread:>7.0%} {r['ratio_vs_ilc']:>14.2f}x  {r['note']}")
     print()
     for r in results:
@@ -486,7 +506,7 @@ def main(argv: list[str] | None = None) -> int:
     passed = all(c["passed"] for c in checks)
     print(f"\nagreement with ilc single run (per-trial max |e| and u_T, tolerance {TOLERANCE:g}):")
     for c in checks:
-        print(f"  {c['implementation']:<18} max |e| dev {c['max_abs_error_deviation']:.2e}, "
+        print(f"  {c['implementation']:<23} max |e| dev {c['max_abs_error_deviation']:.2e}, "
               f"u_T dev {c['next_input_deviation']:.2e}  {'ok' if c['passed'] else 'DISAGREES'}")
     print("agreement: " + ("passed" if passed else "FAILED"))
 

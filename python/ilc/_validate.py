@@ -15,9 +15,11 @@ from .errors import ArgumentTypeError, DimensionError, ParameterError
 
 def array(name: str, value: Any, shape: tuple[int | None, ...] | None = None, labels: str = "") -> np.ndarray:
     """``value`` as a finite float64 array; with ``shape``, of that shape (None: any size)."""
-    if type(value) is np.ndarray and value.dtype == _FLOAT64 and value.flags.c_contiguous:
-        # Already what the core takes (the common case, and in a short run the checks'
-        # conversions cost as much as the arithmetic): only its shape and values to check.
+    if type(value) is np.ndarray and value.dtype == _FLOAT64 and (value.flags.c_contiguous or value.flags.f_contiguous):
+        # Already what the core takes, in C or Fortran order (the common case, and in a
+        # short run the checks' conversions cost as much as the arithmetic): only its
+        # shape and values to check. Other strides (a broadcast view of 10**12 values,
+        # say) are converted below, which refuses what does not fit in memory.
         a = value
         if shape is not None:
             check_shape(name, a, shape, labels)
@@ -44,7 +46,13 @@ _FLOAT64 = np.dtype(np.float64)
 
 def check_shape(name: str, a: np.ndarray, shape: tuple[int | None, ...], labels: str = "") -> None:
     """That ``a`` has ``shape`` (None: any size)."""
-    ok = a.shape == shape or (a.ndim == len(shape) and all(s is None or s == g for s, g in zip(shape, a.shape)))
+    got = a.shape
+    ok = got == shape
+    if not ok and len(got) == len(shape):
+        ok = True
+        for want, size in zip(shape, got):
+            if want is not None and want != size:
+                ok = False
     if not ok:
         want = "(" + ", ".join("any" if s is None else str(s) for s in shape) + ("," if len(shape) == 1 else "") + ")"
         raise DimensionError(f"{name}: expected shape {want}{' ' + labels if labels else ''}, got {a.shape}")

@@ -48,6 +48,8 @@ class Disturbance:
 
     def _core_args(self, p: int, m: int, n: int, trials: int) -> dict[str, Any]:
         """The disturbance arguments of ``_core.learn``, time-major and shape-checked."""
+        if self.w is None and self.v is None and self.x0_error is None:  # bounds only: nothing to check
+            return {"seed": self.seed, "w": self.b_w or None, "v": self.b_v or None, "x0_error": self.b_x0 or None}
         out: dict[str, Any] = {"seed": self.seed}
         specs = (("w", "b_w", p, n), ("v", "b_v", m, n + 1))
         for name, bound, dim, steps in specs:

@@ -13,7 +13,7 @@ from .errors import IlcError
 from .disturbance import NO_DISTURBANCE, Disturbance
 from .law import LearningLaw
 from .norms import alpha_norm
-from .plants import Plant
+from .plants import Plant, SingleLink
 
 
 @dataclass(frozen=True, eq=False)
@@ -190,8 +190,6 @@ def _warn_if_condition_fails(plant: Plant, law: LearningLaw, gain: np.ndarray, x
     """Warns (ilc.theory.ConditionWarning) before a run whose law fails condition (4):
     exactly when B does not depend on x (the single link in closed form), else at the
     states x0 (where a failure means the sup fails too)."""
-    from .plants import SingleLink
-
     if isinstance(plant, SingleLink) and gain.ndim == 2:
         # ||1 - L A B|| with A = I/n, B = (0, dt/J): the rate gain alone counts.
         rho = abs(1.0 - gain[0, 1] * plant.dt / (plant.n * plant.inertia))

@@ -19,7 +19,7 @@ use ilc_core::{
     BatchOptions, BatchResult, BatchSetup, Disturbance, IlcError, LearningGain, LearningResult, LearningSetup, Noise, Plant, ProofConstants,
     RunOptions, StateBox,
 };
-use numpy::{IntoPyArray, PyArrayDyn, PyArrayMethods, PyReadonlyArrayDyn, PyUntypedArrayMethods};
+use numpy::{IntoPyArray, PyArrayDyn, PyReadonlyArrayDyn, PyUntypedArrayMethods};
 use pyo3::exceptions::PyTypeError;
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyFloat, PyInt};
@@ -234,7 +234,10 @@ fn all_finite(a: PyReadonlyArrayDyn<'_, f64>) -> bool {
 }
 
 fn array<'py>(py: Python<'py>, v: Vec<f64>, shape: &[usize]) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
-    v.into_pyarray(py).reshape(shape.to_vec())
+    // Built in its shape (one array object, the Vec's memory, no copy).
+    numpy::ndarray::ArrayD::from_shape_vec(shape, v)
+        .map(|a| a.into_pyarray(py))
+        .map_err(|e| pyo3::exceptions::PyRuntimeError::new_err(format!("result of shape {shape:?}: {e} (a bug in ilc)")))
 }
 
 /// A plant of the core, or one whose step calls Python.
