@@ -77,10 +77,6 @@ fn single(setup: &BatchSetup, b: usize, trials: usize) -> ilc_core::LearningResu
     learn(plant, &run, &RunOptions { trials, keep_history: false, alpha: 1.0 }).expect("single run")
 }
 
-fn close(a: f64, b: f64, scale: f64) -> bool {
-    (a - b).abs() <= 1e-12 * a.abs().max(b.abs()) + 1e-13 * scale
-}
-
 #[test]
 fn lane_kernel_matches_single_runs() {
     for noisy in [false, true] {
@@ -92,12 +88,9 @@ fn lane_kernel_matches_single_runs() {
         let per = res.max_abs_error.as_ref().expect("per realization");
         for b in 0..19 {
             let one = single(&setup, b, t);
-            for (i, (x, y)) in per[b * t * 2..(b + 1) * t * 2].iter().zip(&one.max_abs_error).enumerate() {
-                assert!(close(*x, *y, 1.6), "realization {b}, entry {i}: {x} vs {y}");
-            }
-            for (x, y) in res.next_input[b * 60..(b + 1) * 60].iter().zip(&one.next_input) {
-                assert!(close(*x, *y, 2.0), "{x} vs {y}");
-            }
+            // one sin (ilc_core::trig) for lanes and single runs: the same bits
+            assert_eq!(&per[b * t * 2..(b + 1) * t * 2], &one.max_abs_error[..], "realization {b}");
+            assert_eq!(&res.next_input[b * 60..(b + 1) * 60], &one.next_input[..], "realization {b}");
         }
         // the batch maximum is the maximum of the realizations
         for i in 0..t * 2 {

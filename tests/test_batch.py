@@ -28,11 +28,10 @@ def test_batch_realizations_are_single_runs(paper):
     link, law, y_d, x0 = paper
     res = ilc.BatchRun(link, law, y_d, x0, realizations=21, trials=30, disturbance=NOISE).run()
     assert res.vectorized and res.max_abs_error.shape == (21, 30, 2) and res.next_input.shape == (21, 1, 60)
-    # realization 0 is the single run with the same seed (the lane kernel's sin differs
-    # from the standard one by at most an ulp)
+    # realization 0 is the single run with the same seed, bit for bit (one sin for both)
     one = ilc.LearningRun(link, law, y_d, x0, trials=30, disturbance=NOISE, keep_history=False).run()
-    np.testing.assert_allclose(res.max_abs_error[0], one.max_abs_error, rtol=1e-12, atol=1e-14)
-    np.testing.assert_allclose(res.next_input[0], one.next_input, rtol=1e-12, atol=1e-13)
+    np.testing.assert_array_equal(res.max_abs_error[0], one.max_abs_error)
+    np.testing.assert_array_equal(res.next_input[0], one.next_input)
     # realizations differ (their own draws) and the batch maximum is their maximum
     assert not np.array_equal(res.max_abs_error[1], res.max_abs_error[2])
     np.testing.assert_array_equal(res.batch_max_abs_error, res.max_abs_error.max(axis=0))
@@ -47,7 +46,7 @@ def test_batch_with_different_plants_and_the_generic_kernel(paper):
     assert res.realizations == 5
     for b, p in enumerate(plants):
         one = ilc.LearningRun(p, law, y_d, x0, trials=60, keep_history=False).run()
-        np.testing.assert_allclose(res.max_abs_error[b], one.max_abs_error, rtol=1e-12, atol=1e-14)
+        np.testing.assert_array_equal(res.max_abs_error[b], one.max_abs_error)
     lin = ilc.LinearTimeVarying([[1.0, 0.1], [0.0, 0.9]], [[0.0], [0.1]], [[1.0, 1.0]])
     ref = np.array([np.linspace(0, 1, 11)])
     gen = ilc.BatchRun(lin, ilc.LearningLaw([[5.0]]), ref, np.zeros(2), realizations=4, trials=40,

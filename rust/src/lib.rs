@@ -9,6 +9,8 @@
 //!   [`plants::LinearTimeVarying`] and [`plants::TwoLinkArm`].
 //! * [`rollout()`]: one trial. [`update()`]: the learning law (3).
 //!   [`learn()`]: T trials in one call.
+//! * [`learn_batch()`]: many realizations on all cores; [`learn_batch_stepwise()`]: a
+//!   batch whose plant ([`BatchPlant`]) is evaluated elsewhere, one call per step.
 //! * [`condition_rho()`]: condition (4). [`alpha_norm()`]: the paper's alpha-norm.
 //!
 //! Sequences are flat, time-major slices (`s[k*d..(k+1)*d]` is time k).

@@ -1,15 +1,15 @@
 //! The `sin` and `cos` of the plants' steps: Cody-Waite reduction by pi/2 in three parts
 //! (exact products for |x| < 2^20 pi/2) and fdlibm's minimax kernels for sin and cos on
-//! [-pi/4, pi/4], within 1 ulp of the C library's `sin`, which is used outside
+//! [-pi/4, pi/4], within about an ulp of the C library's `sin` (the worst of 320,000
+//! draws in tests/core_batch.rs: 1.04 ulp), which is used outside
 //! [`in_kernel_range`]: |x| >= 1e5, NaN and inf, and |x| < 2^-26, where sin x = x (the
 //! kernel would lose the sign of -0).
 //!
 //! One definition for every evaluator: the scalar [`sin`] (single runs), [`sin_lanes`]
 //! (the portable lane kernel, branch-free so that it vectorises) and the AVX2 kernel
-//! (`batch::avx2`, from [`KERNEL`]) perform the same operations in the same order, so a
-//! single run and any realization of a batch agree bit for bit. Inlined, the scalar
-//! form costs about a third of the instructions of a call into the C library, which is
-//! most of a single-link step.
+//! (`batch::avx2`, from `consts`) perform the same operations in the same order, so a
+//! single run and any realization of a batch agree bit for bit. The scalar form is
+//! inlined: no call into the C library in a single-link step.
 
 /// Arguments at or beyond this magnitude go to the C library's `sin`.
 pub const SIN_LIMIT: f64 = 1e5;
@@ -93,7 +93,7 @@ fn quadrant_value(r: f64, z: f64, q: u64) -> f64 {
     }
 }
 
-/// sin x, within 1 ulp of the C library's.
+/// sin x, within about an ulp of the C library's.
 #[inline(always)]
 pub fn sin(x: f64) -> f64 {
     if !in_kernel_range(x) {
@@ -115,7 +115,7 @@ pub fn sin(x: f64) -> f64 {
     quadrant_value(r, r * r, q)
 }
 
-/// cos x = sin(x + pi/2): the quadrant after x's, within 1 ulp of the C library's.
+/// cos x = sin(x + pi/2): the quadrant after x's, as close to the C library's.
 #[inline(always)]
 pub fn cos(x: f64) -> f64 {
     if !in_kernel_range(x) {

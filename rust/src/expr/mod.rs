@@ -75,8 +75,10 @@
 //! # Evaluation
 //!
 //! All numbers are f64 (where Python's integers are exact, `2**60 + 1 - 2**60` is 0
-//! here). Every operation is the Rust `f64` method (`f64::sin`, `f64::powf`, ..., which
-//! call the platform's libm, as CPython's `math` module does), evaluated in the order
+//! here). `sin` and `cos` are the core's ([`crate::trig`], as in the built-in single
+//! link, within about an ulp of libm's), every other operation the Rust `f64` method
+//! (`f64::powf`, `f64::exp`, ..., which call the platform's libm, as CPython's `math`
+//! module does), evaluated in the order
 //! written, with no fused multiply-add. Compilation only does what cannot change a bit:
 //! it folds literal-only subexpressions with those same functions, computes everything
 //! that depends only on literals and parameters once (not per step; again after
