@@ -259,18 +259,24 @@ class CallablePlant(Plant):
     output_dim: int
 
     def __post_init__(self) -> None:
+        object.__setattr__(self, "_plant", _core.Plant.callable(*self._functions(), self._dims()))
+
+    def _functions(self) -> tuple[Any, Any, Any]:
+        """f, B and A (for one plant)."""
         for name in ("f", "B", "A"):
             if not callable(getattr(self, name)):
                 raise _validate.ArgumentTypeError(f"{name}: expected a function, got {type(getattr(self, name)).__name__}")
-        dims = tuple(_dimension(n, getattr(self, n)) for n in ("state_dim", "input_dim", "output_dim"))
-        object.__setattr__(self, "_plant", _core.Plant.callable(self.f, self.B, self.A, dims))
+        return self.f, self.B, self.A
+
+    def _dims(self) -> tuple[int, int, int]:
+        return tuple(_dimension(n, getattr(self, n)) for n in ("state_dim", "input_dim", "output_dim"))
 
     def _native(self) -> _core.Plant:
         return self._plant
 
 
 @dataclass(frozen=True, eq=False)
-class VectorizedPlant(Plant):
+class VectorizedPlant(CallablePlant):
     """A plant of vectorised Python functions, for batches of a model no expression can
     hold: ``f(X, k)`` returns a (p, B) array, ``B(X, k)`` a (p, r, B) array or one
     (p, r) matrix for all, and ``A(k)`` an (m, p) array, where X (p, B) holds the
@@ -284,19 +290,9 @@ class VectorizedPlant(Plant):
 
     model: ClassVar[str] = "python_vectorized"
 
-    f: Any
-    B: Any
-    A: Any
-    state_dim: int
-    input_dim: int
-    output_dim: int
-
-    def __post_init__(self) -> None:
-        for name in ("f", "B", "A"):
-            if not callable(getattr(self, name)):
-                raise _validate.ArgumentTypeError(f"{name}: expected a function, got {type(getattr(self, name)).__name__}")
-        dims = tuple(_dimension(n, getattr(self, n)) for n in ("state_dim", "input_dim", "output_dim"))
-        f, b = self.f, self.B
+    def _functions(self) -> tuple[Any, Any, Any]:
+        """f and B of one plant, as a single run calls them: the batch functions on one column."""
+        f, b, a = super()._functions()
 
         def column_f(x: np.ndarray, k: int) -> np.ndarray:
             return np.asarray(f(x[:, None], k), dtype=float)[:, 0]
@@ -305,10 +301,7 @@ class VectorizedPlant(Plant):
             value = np.asarray(b(x[:, None], k), dtype=float)
             return value[..., 0] if value.ndim == 3 else value
 
-        object.__setattr__(self, "_plant", _core.Plant.callable(column_f, column_b, self.A, dims))
-
-    def _native(self) -> _core.Plant:
-        return self._plant
+        return column_f, column_b, a
 
 
 @dataclass(frozen=True, eq=False)

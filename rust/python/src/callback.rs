@@ -62,15 +62,7 @@ impl CallbackPlant {
             }
         };
         let read = (|| -> Result<(), String> {
-            // A float64 array is read in place; anything else goes through numpy.asarray.
-            let array: PyReadonlyArrayDyn<'_, f64> = match value.extract() {
-                Ok(a) => a,
-                Err(_) => py
-                    .import("numpy")
-                    .and_then(|np| np.call_method1("asarray", (&value, "float64")))
-                    .and_then(|a| a.extract())
-                    .map_err(|e| format!("cannot be read as float64 values ({})", e.value(py)))?,
-            };
+            let array = float_array(py, &value)?;
             if array.len() != out.len() {
                 return Err(format!("expected {} values, got shape {:?}", out.len(), array.shape()));
             }
@@ -90,6 +82,19 @@ impl CallbackPlant {
                 false
             }
         }
+    }
+}
+
+/// A callback's value as float64 values: a float64 array is read in place, anything
+/// else goes through numpy.asarray.
+pub fn float_array<'py>(py: Python<'py>, value: &Bound<'py, PyAny>) -> Result<PyReadonlyArrayDyn<'py, f64>, String> {
+    match value.extract() {
+        Ok(a) => Ok(a),
+        Err(_) => py
+            .import("numpy")
+            .and_then(|np| np.call_method1("asarray", (value, "float64")))
+            .and_then(|a| a.extract())
+            .map_err(|e| format!("cannot be read as float64 values ({})", e.value(py))),
     }
 }
 

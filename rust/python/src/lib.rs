@@ -867,16 +867,8 @@ fn learn_batch<'py>(
         return Err(to_py_err(py, IlcError::InvalidParameter { what: "plants", message: "at least one plant is needed".into() }));
     }
     let (_, r, m) = plants[0].dims();
-    let setup = BatchSetup {
-        plants: plants.iter().map(|p| p.core_plant(py, "plants").cloned()).collect::<PyResult<_>>()?,
-        realizations,
-        first_realization,
-        reference: to_vec(&reference),
-        x0: to_vec(&x0),
-        u0: to_vec(&u0),
-        gain: gain(&learning_gain)?,
-        disturbance: Disturbance { first_trial, ..Disturbance::uniform(b_w, b_v, b_x0, seed) },
-    };
+    let builtin = plants.iter().map(|p| p.core_plant(py, "plants").cloned()).collect::<PyResult<_>>()?;
+    let setup = batch_setup(builtin, (realizations, first_realization), (&reference, &x0, &u0, &learning_gain), (b_w, b_v, b_x0, seed, first_trial))?;
     let n = (setup.reference.len() / m.max(1)).saturating_sub(1);
     let options = BatchOptions { trials, per_realization };
     let res = match interruptible(py, work_estimate(&plants[0], realizations, trials, n), |cancel| ilc_core::learn_batch(&setup, &options, cancel))? {
@@ -913,16 +905,7 @@ fn learn_batch_vectorized<'py>(
     first_trial: u64,
 ) -> PyResult<Bound<'py, PyDict>> {
     let (_, r, m) = dims;
-    let setup = BatchSetup {
-        plants: Vec::new(),
-        realizations,
-        first_realization,
-        reference: to_vec(&reference),
-        x0: to_vec(&x0),
-        u0: to_vec(&u0),
-        gain: gain(&learning_gain)?,
-        disturbance: Disturbance { first_trial, ..Disturbance::uniform(b_w, b_v, b_x0, seed) },
-    };
+    let setup = batch_setup(Vec::new(), (realizations, first_realization), (&reference, &x0, &u0, &learning_gain), (b_w, b_v, b_x0, seed, first_trial))?;
     let n = (setup.reference.len() / m.max(1)).saturating_sub(1);
     let options = BatchOptions { trials, per_realization };
     let mut plant = vectorized::VectorizedCallback { py, f, b, a, dims, realizations, error: None };
@@ -931,6 +914,23 @@ fn learn_batch_vectorized<'py>(
         return Err(err);
     }
     batch_dict(py, core(py, result)?, (realizations, trials, n, r, m))
+}
+
+type Arrays<'a, 'py> = (&'a PyReadonlyArrayDyn<'py, f64>, &'a PyReadonlyArrayDyn<'py, f64>, &'a PyReadonlyArrayDyn<'py, f64>, &'a PyReadonlyArrayDyn<'py, f64>);
+
+/// A batch's setup from the arguments both batch entries take: (B, first realization),
+/// (reference, x0, u0, gain) and (b_w, b_v, b_x0, seed, first trial).
+fn batch_setup(plants: Vec<BuiltinPlant>, (realizations, first_realization): (usize, u64), (reference, x0, u0, learning_gain): Arrays<'_, '_>, (b_w, b_v, b_x0, seed, first_trial): (f64, f64, f64, u64, u64)) -> PyResult<BatchSetup> {
+    Ok(BatchSetup {
+        plants,
+        realizations,
+        first_realization,
+        reference: to_vec(reference),
+        x0: to_vec(x0),
+        u0: to_vec(u0),
+        gain: gain(learning_gain)?,
+        disturbance: Disturbance { first_trial, ..Disturbance::uniform(b_w, b_v, b_x0, seed) },
+    })
 }
 
 /// A batch's result as the dict `ilc.BatchRun` reads.

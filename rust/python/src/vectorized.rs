@@ -4,7 +4,7 @@
 //! the rest, on the calling thread (the functions are where the time goes).
 
 use ilc_core::{BatchPlant, IlcError};
-use numpy::{IntoPyArray, PyArrayMethods, PyReadonlyArrayDyn, PyUntypedArrayMethods};
+use numpy::{IntoPyArray, PyArrayMethods, PyUntypedArrayMethods};
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 
@@ -38,14 +38,7 @@ impl<'py> VectorizedCallback<'py> {
             }
         };
         let read = (|| -> Result<(Vec<f64>, usize), String> {
-            let array: PyReadonlyArrayDyn<'_, f64> = match value.extract() {
-                Ok(a) => a,
-                Err(_) => py
-                    .import("numpy")
-                    .and_then(|np| np.call_method1("asarray", (&value, "float64")))
-                    .and_then(|a| a.extract())
-                    .map_err(|e| format!("cannot be read as float64 values ({})", e.value(py)))?,
-            };
+            let array = crate::callback::float_array(py, &value)?;
             let which = shapes.iter().position(|s| *s == array.shape()).ok_or_else(|| {
                 let want: Vec<String> = shapes.iter().map(|s| format!("{s:?}")).collect();
                 format!("expected shape {}, got {:?}", want.join(" or "), array.shape())
