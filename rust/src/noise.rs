@@ -105,6 +105,30 @@ impl SplitMix64 {
     }
 }
 
+impl SplitMix64 {
+    /// Consecutive points of [`SplitMix64::fill_ball`] in R^D (D <= 3, `bound` > 0) into
+    /// `out`, the same values from the same draws: each candidate is written where the
+    /// next point goes and kept by advancing past it when it falls in the ball, so the
+    /// loop has no branch on the (random) outcome and no call per point.
+    #[inline]
+    fn fill_small_balls<const D: usize>(&mut self, bound: f64, out: &mut [f64]) {
+        let points = out.len() / D;
+        let mut j = 0;
+        while j < points {
+            let mut candidate = [0.0; D];
+            let mut square = 0.0;
+            for c in candidate.iter_mut() {
+                *c = 2.0 * self.next_f64() - 1.0;
+                square += *c * *c;
+            }
+            for (o, c) in out[j * D..(j + 1) * D].iter_mut().zip(candidate) {
+                *o = c * bound;
+            }
+            j += usize::from(square <= 1.0);
+        }
+    }
+}
+
 /// Which disturbance a stream is for.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Signal {
@@ -187,8 +211,15 @@ impl Noise {
             }
             Noise::UniformBall { bound } => {
                 let mut rng = SplitMix64::for_trial(seed, stream_trial, signal);
-                for chunk in out.chunks_exact_mut(dim) {
-                    rng.fill_ball(*bound, chunk);
+                match dim {
+                    1 => rng.fill_small_balls::<1>(*bound, out),
+                    2 => rng.fill_small_balls::<2>(*bound, out),
+                    3 => rng.fill_small_balls::<3>(*bound, out),
+                    _ => {
+                        for chunk in out.chunks_exact_mut(dim) {
+                            rng.fill_ball(*bound, chunk);
+                        }
+                    }
                 }
                 Some(out)
             }
@@ -248,5 +279,29 @@ impl Disturbance {
             Signal::InitialState => &self.x0,
         };
         noise.fill(seed, self.first_trial.wrapping_add(trial as u64), trial, signal, dim, out)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The block fill of small balls draws what one fill_ball per point draws.
+    #[test]
+    fn small_ball_blocks_equal_points_drawn_one_by_one() {
+        for dim in 1..=3 {
+            for (seed, bound) in [(0_u64, 1e-3), (7, 2.5), (u64::MAX, 1e300), (42, 5e-324)] {
+                let points = 97;
+                let mut block = vec![0.0; points * dim];
+                let noise = Noise::UniformBall { bound };
+                noise.fill(seed, 3, 3, Signal::Output, dim, &mut block).expect("a draw");
+                let mut rng = SplitMix64::for_trial(seed, 3, Signal::Output);
+                let mut one_by_one = vec![0.0; points * dim];
+                for chunk in one_by_one.chunks_exact_mut(dim) {
+                    rng.fill_ball(bound, chunk);
+                }
+                assert_eq!(block.iter().map(|v| v.to_bits()).collect::<Vec<_>>(), one_by_one.iter().map(|v| v.to_bits()).collect::<Vec<_>>(), "dim {dim}, seed {seed}, bound {bound}");
+            }
+        }
     }
 }
