@@ -225,10 +225,29 @@ def test_a_vectorized_plant_calls_f_once_per_step_for_the_whole_batch():
     (lambda X, k: f_columns(X, k)[:, :1], r"plant f\(x, k\) at step k = 0: expected shape \[2, 7\], got \[2, 1\]"),
     (lambda X, k: f_columns(X, k) * (np.nan if k == 3 else 1.0), r"plant f\(x, k\) at step k = 3: .*not finite"),
     (lambda X, k: "x", r"plant f\(x, k\) at step k = 0: cannot be read as float64"),
+    (lambda X, k: None, r"plant f\(x, k\) at step k = 0: expected shape \[2, 7\], got \[\]"),
+    (lambda X, k: f_columns(X, k)[None], r"plant f\(x, k\) at step k = 0: expected shape \[2, 7\], got \[1, 2, 7\]"),
+    (lambda X, k: f_columns(X, k) + (np.inf if k == 1 else 0.0), r"plant f\(x, k\) at step k = 1: .*not finite"),
+    (lambda X, k: [[1.0] * 7, [2.0] * 7], None),  # a list of the right shape is read
 ])
 def test_a_vectorized_function_that_returns_a_bad_value_is_named(bad, message):
+    run = ilc.BatchRun(ilc.VectorizedPlant(bad, B, A, 2, 1, 2), LAW, REF, X0, realizations=7, trials=2)
+    if message is None:
+        assert run.run().max_abs_error.shape == (7, 2, 2)
+        return
     with pytest.raises(ValueError, match=message):
-        ilc.BatchRun(ilc.VectorizedPlant(bad, B, A, 2, 1, 2), LAW, REF, X0, realizations=7, trials=2).run()
+        run.run()
+
+
+@pytest.mark.parametrize("bad_b, message", [
+    (lambda X, k: np.zeros((2, 1, 3)), r"plant B\(x, k\) at step k = 0: expected shape \[2, 1, 7\] or \[2, 1\], got \[2, 1, 3\]"),
+    (lambda X, k: np.zeros((2, 2)), r"expected shape \[2, 1, 7\] or \[2, 1\], got \[2, 2\]"),
+])
+def test_a_vectorized_B_of_the_wrong_shape_is_named(bad_b, message):
+    with pytest.raises(ValueError, match=message):
+        ilc.BatchRun(ilc.VectorizedPlant(f_columns, bad_b, A, 2, 1, 2), LAW, REF, X0, realizations=7, trials=2).run()
+    with pytest.raises(ValueError, match=r"plant A\(k\) at step k = 0: expected shape \[2, 2\]"):
+        ilc.BatchRun(ilc.VectorizedPlant(f_columns, B, lambda k: np.eye(3), 2, 1, 2), LAW, REF, X0, realizations=7, trials=2).run()
 
 
 def test_a_vectorized_function_that_raises_stops_the_batch_with_its_own_error():
