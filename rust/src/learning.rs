@@ -487,13 +487,13 @@ impl LinkState {
     }
 }
 
+/// Trials in flight at once in the fused single-link kernel (3 and 4 were slower).
+const WAVE: usize = 2;
+
 /// Trials run in pairs, the second one step behind the first: its u(k) is final once
 /// the first has seen e(k+1), so the two chains through `sin` (one plant's step is a
 /// dependency chain) overlap in the pipeline. Each trial's operations are those of a
 /// trial run alone, in the same order, so the numbers do not change.
-/// Trials in flight at once in the fused single-link kernel.
-const WAVE: usize = 2;
-
 #[inline(always)]
 fn single_link_kernel<const NOISY: bool, const KEEP: bool, const UNIT_ALPHA: bool>(
     link: &SingleLink,
