@@ -35,7 +35,8 @@ def array(name: str, value: Any, shape: tuple[int | None, ...] | None = None, la
     if shape is not None:  # before the conversion: a wrong shape is refused without copying
         check_shape(name, a, shape, labels)
     try:
-        a = np.ascontiguousarray(a, dtype=np.float64)
+        if a.dtype != _FLOAT64 or not a.flags.c_contiguous:
+            a = np.ascontiguousarray(a, dtype=np.float64)
     except MemoryError:  # e.g. a broadcast view of 10**12 elements
         raise ParameterError(f"{name}: too large: shape {a.shape} does not fit in memory as float64") from None
     return _finite(name, a)

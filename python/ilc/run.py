@@ -115,22 +115,26 @@ class LearningRun:
             raise _validate.ArgumentTypeError(f"keep_history: expected a bool, got {type(self.keep_history).__name__}")
         _warn_if_condition_fails(self.plant, self.law, gain, self.x0, n)
         object.__setattr__(self, "first_trial", _validate.integer("first_trial", self.first_trial))
-        # The arguments of the native call, converted once: run() only calls it.
+        # The arguments of the native call, converted once and positional (keywords
+        # cost a measurable part of a short call): run() only calls it.
+        noise = self.disturbance._core_args(p, m, n, self.trials)
         object.__setattr__(
             self,
             "_native_args",
             (
-                (
-                    self.plant._native(),
-                    np.ascontiguousarray(ref.T),
-                    self.x0,
-                    np.ascontiguousarray(u0.T),
-                    gain,
-                    self.trials,
-                    self.keep_history,
-                    self.alpha,
-                ),
-                {**self.disturbance._core_args(p, m, n, self.trials), "first_trial": self.first_trial},
+                self.plant._native(),
+                np.ascontiguousarray(ref.T),
+                self.x0,
+                np.ascontiguousarray(u0.T),
+                gain,
+                self.trials,
+                self.keep_history,
+                self.alpha,
+                noise["w"],
+                noise["v"],
+                noise["x0_error"],
+                noise["seed"],
+                self.first_trial,
             ),
         )
 
@@ -158,9 +162,8 @@ class LearningRun:
             from .log import run_logged
 
             return run_logged(self, log, resume)
-        args, disturbance = self._native_args
         try:
-            out = _core.learn(*args, **disturbance)
+            out = _core.learn(*self._native_args)
         except (IlcError, KeyboardInterrupt) as exc:
             partial = getattr(exc, "partial", None)
             if partial is not None:
@@ -169,20 +172,17 @@ class LearningRun:
         return self._result(out)
 
     def _result(self, out: dict) -> LearningResult:
-        hist = {k: (out[k].transpose(0, 2, 1) if k in out else None) for k in ("u", "x", "y", "e")}
         # Filled directly: the frozen dataclass's __init__ (one object.__setattr__ per
         # field) costs more than a short run's arithmetic, and these values need no check.
         result = object.__new__(LearningResult)
-        result.__dict__.update(
-            plant=self.plant,
-            reference=self.reference,
-            alpha=self.alpha,
-            max_abs_error=out["max_abs_error"],
-            sup_norm_error=out["sup_norm_error"],
-            alpha_norm_error=out["alpha_norm_error"],
-            next_input=out["next_input"].T,
-            **hist,
-        )
+        fields = result.__dict__
+        fields["plant"], fields["reference"], fields["alpha"] = self.plant, self.reference, self.alpha
+        for name in ("max_abs_error", "sup_norm_error", "alpha_norm_error"):
+            fields[name] = out[name]
+        fields["next_input"] = out["next_input"].T
+        for name in ("u", "x", "y", "e"):
+            value = out.get(name)
+            fields[name] = None if value is None else value.transpose(0, 2, 1)
         return result
 
 
@@ -192,7 +192,7 @@ def _warn_if_condition_fails(plant: Plant, law: LearningLaw, gain: np.ndarray, x
     states x0 (where a failure means the sup fails too)."""
     if isinstance(plant, SingleLink) and gain.ndim == 2:
         # ||1 - L A B|| with A = I/n, B = (0, dt/J): the rate gain alone counts.
-        rho = abs(1.0 - gain[0, 1] * plant.dt / (plant.n * plant.inertia))
+        rho = abs(1.0 - gain.item(0, 1) * plant.dt / (plant.n * plant.inertia))
     else:
         try:
             states = np.ascontiguousarray(np.repeat(x0[None, :], n + 1, axis=0))

@@ -394,8 +394,10 @@ struct LinkRun<'a> {
 }
 
 impl LinkNoise {
-    fn new(n: usize) -> Self {
-        LinkNoise { w: vec![0.0; 2 * n], v: vec![0.0; 2 * (n + 1)], has_w: false, has_v: false }
+    /// Buffers for a horizon of n, or none without noise.
+    fn new(noisy: bool, n: usize) -> Self {
+        let len = |l: usize| if noisy { l } else { 0 };
+        LinkNoise { w: vec![0.0; len(2 * n)], v: vec![0.0; len(2 * (n + 1))], has_w: false, has_v: false }
     }
 
     /// Trial i starts: x(0) = x_d(0) + its initial-state error, its w and v drawn.
@@ -517,7 +519,7 @@ fn single_link_kernel<const NOISY: bool, const KEEP: bool, const UNIT_ALPHA: boo
     let keep_len = |len: usize| if KEEP { t * len } else { 0 };
     let mut h = History { u: vec![0.0; keep_len(n)], x: vec![0.0; keep_len(2 * (n + 1))], y: vec![0.0; keep_len(2 * (n + 1))], e: vec![0.0; keep_len(2 * (n + 1))] };
     let mut u = setup.u0.clone();
-    let mut noise: [LinkNoise; WAVE] = std::array::from_fn(|_| LinkNoise::new(n));
+    let mut noise: [LinkNoise; WAVE] = std::array::from_fn(|_| LinkNoise::new(NOISY, n));
 
     let mut i = 0;
     while i < t {
