@@ -51,33 +51,21 @@ impl CallbackPlant {
     /// Calls `f(args)` and reads `out.len()` floats from the result; on failure keeps
     /// the error (with `what` and the step in it) and fills `out` with NaN.
     fn call<'py>(&self, py: Python<'py>, what: &str, k: usize, f: &Py<PyAny>, args: impl pyo3::call::PyCallArgs<'py>, out: &mut [f64]) -> bool {
-        let value = match f.bind(py).call1(args) {
-            Ok(value) => value,
-            Err(err) => {
-                // The function's own exception, with a note of where it came from.
-                let _ = err.value(py).call_method1("add_note", (format!("raised by the plant's {what} at step k = {k}"),));
-                self.keep(err);
-                out.fill(f64::NAN);
-                return false;
+        let len = out.len();
+        let sized = |shape: &[usize]| {
+            if shape.iter().product::<usize>() == len {
+                Ok(())
+            } else {
+                Err(format!("expected {len} values, got shape {shape:?}"))
             }
         };
-        let read = (|| -> Result<(), String> {
-            let array = float_array(py, &value)?;
-            if array.len() != out.len() {
-                return Err(format!("expected {} values, got shape {:?}", out.len(), array.shape()));
+        match call_plant_function(py, what, k, f.bind(py), args, sized) {
+            Ok((values, _)) => {
+                out.copy_from_slice(&values);
+                true
             }
-            for (o, v) in out.iter_mut().zip(array.as_array().iter()) {
-                *o = *v;
-            }
-            if !out.iter().all(|v| v.is_finite()) {
-                return Err("returned a value that is not finite".into());
-            }
-            Ok(())
-        })();
-        match read {
-            Ok(()) => true,
-            Err(message) => {
-                self.keep(PyValueError::new_err(format!("plant {what} at step k = {k}: {message}")));
+            Err(err) => {
+                self.keep(err);
                 out.fill(f64::NAN);
                 false
             }
@@ -85,9 +73,36 @@ impl CallbackPlant {
     }
 }
 
+/// Calls one of a plant's Python functions and returns its values (row-major) and their
+/// shape, once `check_shape` accepts the shape and every value is finite. The
+/// function's own exception comes back with a note of where it was raised; a bad value
+/// as a ValueError naming the function and the step.
+pub fn call_plant_function<'py>(
+    py: Python<'py>,
+    what: &str,
+    k: usize,
+    f: &Bound<'py, PyAny>,
+    args: impl pyo3::call::PyCallArgs<'py>,
+    check_shape: impl FnOnce(&[usize]) -> Result<(), String>,
+) -> PyResult<(Vec<f64>, Vec<usize>)> {
+    let value = f.call1(args).inspect_err(|err| {
+        let _ = err.value(py).call_method1("add_note", (format!("raised by the plant's {what} at step k = {k}"),));
+    })?;
+    let read = || -> Result<(Vec<f64>, Vec<usize>), String> {
+        let array = float_array(py, &value)?;
+        check_shape(array.shape())?;
+        let values: Vec<f64> = array.as_array().iter().copied().collect();
+        if !values.iter().all(|v| v.is_finite()) {
+            return Err("returned a value that is not finite".into());
+        }
+        Ok((values, array.shape().to_vec()))
+    };
+    read().map_err(|message| PyValueError::new_err(format!("plant {what} at step k = {k}: {message}")))
+}
+
 /// A callback's value as float64 values: a float64 array is read in place, anything
 /// else goes through numpy.asarray.
-pub fn float_array<'py>(py: Python<'py>, value: &Bound<'py, PyAny>) -> Result<PyReadonlyArrayDyn<'py, f64>, String> {
+fn float_array<'py>(py: Python<'py>, value: &Bound<'py, PyAny>) -> Result<PyReadonlyArrayDyn<'py, f64>, String> {
     match value.extract() {
         Ok(a) => Ok(a),
         Err(_) => py

@@ -4,8 +4,7 @@
 //! the rest, on the calling thread (the functions are where the time goes).
 
 use ilc_core::{BatchPlant, IlcError};
-use numpy::{IntoPyArray, PyArrayMethods, PyUntypedArrayMethods};
-use pyo3::exceptions::PyValueError;
+use numpy::{IntoPyArray, PyArrayMethods};
 use pyo3::prelude::*;
 
 pub struct VectorizedCallback<'py> {
@@ -25,34 +24,24 @@ fn failed(what: &'static str) -> IlcError {
 }
 
 impl<'py> VectorizedCallback<'py> {
-    /// Calls `func(args)` and returns its values (row-major) if its shape is one of
-    /// `shapes`; otherwise keeps the error.
+    /// Calls `func(args)` and returns its values (row-major) and which of `shapes` they
+    /// have; otherwise keeps the error.
     fn call(&mut self, what: &'static str, k: usize, func: &Bound<'py, PyAny>, args: impl pyo3::call::PyCallArgs<'py>, shapes: &[&[usize]]) -> Result<(Vec<f64>, usize), IlcError> {
-        let py = self.py;
-        let value = match func.call1(args) {
-            Ok(v) => v,
-            Err(err) => {
-                let _ = err.value(py).call_method1("add_note", (format!("raised by the plant's {what} at step k = {k}"),));
-                self.error = Some(err);
-                return Err(failed(what));
+        let one_of = |shape: &[usize]| {
+            if shapes.contains(&shape) {
+                Ok(())
+            } else {
+                let want: Vec<String> = shapes.iter().map(|s| format!("{s:?}")).collect();
+                Err(format!("expected shape {}, got {shape:?}", want.join(" or ")))
             }
         };
-        let read = (|| -> Result<(Vec<f64>, usize), String> {
-            let array = crate::callback::float_array(py, &value)?;
-            let which = shapes.iter().position(|s| *s == array.shape()).ok_or_else(|| {
-                let want: Vec<String> = shapes.iter().map(|s| format!("{s:?}")).collect();
-                format!("expected shape {}, got {:?}", want.join(" or "), array.shape())
-            })?;
-            let values: Vec<f64> = array.as_array().iter().copied().collect();
-            if !values.iter().all(|v| v.is_finite()) {
-                return Err("returned a value that is not finite".into());
+        match crate::callback::call_plant_function(self.py, what, k, func, args, one_of) {
+            Ok((values, shape)) => Ok((values, shapes.iter().position(|s| *s == shape.as_slice()).unwrap_or(0))),
+            Err(err) => {
+                self.error = Some(err);
+                Err(failed(what))
             }
-            Ok((values, which))
-        })();
-        read.map_err(|message| {
-            self.error = Some(PyValueError::new_err(format!("plant {what} at step k = {k}: {message}")));
-            failed(what)
-        })
+        }
     }
 
     /// The states as a (p, B) array.
