@@ -74,20 +74,11 @@ impl SplitMix64 {
             return;
         }
         let dim = out.len();
-        if dim <= 3 {
-            loop {
-                let mut square = 0.0;
-                for o in out.iter_mut() {
-                    *o = 2.0 * self.next_f64() - 1.0;
-                    square += *o * *o;
-                }
-                if square <= 1.0 {
-                    for o in out.iter_mut() {
-                        *o *= bound;
-                    }
-                    return;
-                }
-            }
+        match dim {
+            1 => return self.fill_small_balls::<1>(bound, out),
+            2 => return self.fill_small_balls::<2>(bound, out),
+            3 => return self.fill_small_balls::<3>(bound, out),
+            _ => {}
         }
         loop {
             for o in out.iter_mut() {
@@ -106,10 +97,10 @@ impl SplitMix64 {
 }
 
 impl SplitMix64 {
-    /// Consecutive points of [`SplitMix64::fill_ball`] in R^D (D <= 3, `bound` > 0) into
-    /// `out`, the same values from the same draws: each candidate is written where the
-    /// next point goes and kept by advancing past it when it falls in the ball, so the
-    /// loop has no branch on the (random) outcome and no call per point.
+    /// Consecutive points uniform in the ball of radius `bound` > 0 in R^D (D <= 3)
+    /// into `out`, by rejection from the cube: each candidate is written where the next
+    /// point goes and kept by advancing past it when it falls in the ball, so the loop
+    /// has no branch on the (random) outcome and no call per point.
     #[inline]
     fn fill_small_balls<const D: usize>(&mut self, bound: f64, out: &mut [f64]) {
         let points = out.len() / D;
@@ -286,21 +277,46 @@ impl Disturbance {
 mod tests {
     use super::*;
 
-    /// The block fill of small balls draws what one fill_ball per point draws.
+    /// Rejection from the cube written plainly, one point at a time, with a branch on
+    /// the outcome: what the branch-free fill must reproduce.
+    fn plain_point(rng: &mut SplitMix64, bound: f64, out: &mut [f64]) {
+        loop {
+            let mut square = 0.0;
+            for o in out.iter_mut() {
+                *o = 2.0 * rng.next_f64() - 1.0;
+                square += *o * *o;
+            }
+            if square <= 1.0 {
+                for o in out.iter_mut() {
+                    *o *= bound;
+                }
+                return;
+            }
+        }
+    }
+
+    /// A trial's block and fill_ball point by point draw what the plain rejection loop
+    /// draws, bit for bit.
     #[test]
-    fn small_ball_blocks_equal_points_drawn_one_by_one() {
+    fn small_balls_equal_the_plain_rejection_loop() {
+        let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
         for dim in 1..=3 {
             for (seed, bound) in [(0_u64, 1e-3), (7, 2.5), (u64::MAX, 1e300), (42, 5e-324)] {
                 let points = 97;
-                let mut block = vec![0.0; points * dim];
-                let noise = Noise::UniformBall { bound };
-                noise.fill(seed, 3, 3, Signal::Output, dim, &mut block).expect("a draw");
+                let mut plain = vec![0.0; points * dim];
                 let mut rng = SplitMix64::for_trial(seed, 3, Signal::Output);
+                for chunk in plain.chunks_exact_mut(dim) {
+                    plain_point(&mut rng, bound, chunk);
+                }
+                let mut block = vec![0.0; points * dim];
+                Noise::UniformBall { bound }.fill(seed, 3, 3, Signal::Output, dim, &mut block).expect("a draw");
                 let mut one_by_one = vec![0.0; points * dim];
+                let mut rng = SplitMix64::for_trial(seed, 3, Signal::Output);
                 for chunk in one_by_one.chunks_exact_mut(dim) {
                     rng.fill_ball(bound, chunk);
                 }
-                assert_eq!(block.iter().map(|v| v.to_bits()).collect::<Vec<_>>(), one_by_one.iter().map(|v| v.to_bits()).collect::<Vec<_>>(), "dim {dim}, seed {seed}, bound {bound}");
+                assert_eq!(bits(&block), bits(&plain), "block: dim {dim}, seed {seed}, bound {bound}");
+                assert_eq!(bits(&one_by_one), bits(&plain), "fill_ball: dim {dim}, seed {seed}, bound {bound}");
             }
         }
     }
