@@ -447,18 +447,14 @@ def single_link_as(link: SingleLink, definition: str) -> Plant:
             B=(("0",), ("dt_over_j",)), A=(("inv_n", "0"), ("0", "inv_n")),
             parameters={"inv_n": inv_n, "dt_over_j": dt_over_j, "damping": damping, "gravity_torque": gravity_torque},
             dt=dt)
-    if definition == "python":
+    if definition in ("python", "vectorized"):
         b, a = np.array([[0.0], [dt_over_j]]), np.eye(2) * inv_n
+        # math.sin for one plant's scalars, numpy's for the batch's columns
+        sin = math.sin if definition == "python" else np.sin
 
         def f(x, k):
-            return np.array([x[0] + dt * x[1], x[1] + dt_over_j * (-damping * x[1] - gravity_torque * math.sin(x[0] * inv_n))])
+            return np.array([x[0] + dt * x[1], x[1] + dt_over_j * (-damping * x[1] - gravity_torque * sin(x[0] * inv_n))])
 
-        return CallablePlant(f, lambda x, k: b, lambda k: a, 2, 1, 2)
-    if definition == "vectorized":
-        b, a = np.array([[0.0], [dt_over_j]]), np.eye(2) * inv_n
-
-        def f_columns(x, k):
-            return np.array([x[0] + dt * x[1], x[1] + dt_over_j * (-damping * x[1] - gravity_torque * np.sin(x[0] * inv_n))])
-
-        return VectorizedPlant(f_columns, lambda x, k: b, lambda k: a, 2, 1, 2)
+        kind = CallablePlant if definition == "python" else VectorizedPlant
+        return kind(f, lambda x, k: b, lambda k: a, 2, 1, 2)
     raise _validate.ParameterError(f"definition: expected 'builtin', 'expression', 'python' or 'vectorized', got {definition!r}")
