@@ -25,21 +25,6 @@ const N: usize = 60;
 const TRIALS: usize = 32_768;
 const RUNS: usize = 7;
 
-/// The single link with the derived constants the built-in step uses.
-fn derived_spec(p: &SingleLinkParams) -> ExpressionPlantSpec {
-    let j = p.jm + p.jl / (p.n * p.n);
-    ExpressionPlantSpec::new(p.dt)
-        .states(["x1", "x2"])
-        .inputs(["u"])
-        .parameter("inv_n", 1.0 / p.n)
-        .parameter("dt_over_j", p.dt / j)
-        .parameter("damping", p.bm + p.bl / (p.n * p.n))
-        .parameter("gravity_torque", p.mass * p.gravity * p.length / p.n)
-        .f(["x1 + dt*x2", "x2 + dt_over_j*(-damping*x2 - gravity_torque*sin(x1*inv_n))"])
-        .b([["0"], ["dt_over_j"]])
-        .a([["inv_n", "0"], ["0", "inv_n"]])
-}
-
 /// The single link written with the raw physical constants.
 fn raw_spec(p: &SingleLinkParams) -> ExpressionPlantSpec {
     ExpressionPlantSpec::new(p.dt)
@@ -167,7 +152,7 @@ fn time_rollout<P: Plant>(plant: &P) -> f64 {
 fn main() -> Result<(), ilc_core::IlcError> {
     let params = SingleLinkParams::REPRODUCTION;
     let builtin = SingleLink::new(params)?;
-    let derived = ExpressionPlant::new(&derived_spec(&params))?;
+    let derived = ExpressionPlant::new(&builtin.expression_spec())?;
     let raw = ExpressionPlant::new(&raw_spec(&params))?;
     println!("step program, derived constants: {:?}", derived.step_program_size());
     println!("step program, raw constants:     {:?}", raw.step_program_size());

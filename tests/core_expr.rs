@@ -80,21 +80,6 @@ fn f_error(src: &str) -> String {
     message(result)
 }
 
-/// The single link of eqs. (23)-(26) with the derived constants the built-in uses.
-fn single_link_derived(p: &SingleLinkParams) -> ExpressionPlantSpec {
-    let j = p.jm + p.jl / (p.n * p.n);
-    ExpressionPlantSpec::new(p.dt)
-        .states(["x1", "x2"])
-        .inputs(["u"])
-        .parameter("inv_n", 1.0 / p.n)
-        .parameter("dt_over_j", p.dt / j)
-        .parameter("damping", p.bm + p.bl / (p.n * p.n))
-        .parameter("gravity_torque", p.mass * p.gravity * p.length / p.n)
-        .f(["x1 + dt*x2", "x2 + dt_over_j*(-damping*x2 - gravity_torque*sin(x1*inv_n))"])
-        .b([["0"], ["dt_over_j"]])
-        .a([["inv_n", "0"], ["0", "inv_n"]])
-}
-
 /// The same model written with the raw physical constants.
 fn single_link_raw(p: &SingleLinkParams) -> ExpressionPlantSpec {
     ExpressionPlantSpec::new(p.dt)
@@ -727,7 +712,18 @@ fn learn_single_link<P: Plant>(plant: &P, builtin: &SingleLink) -> LearningResul
 fn single_link_with_derived_constants_is_bit_identical() {
     let params = SingleLinkParams::REPRODUCTION;
     let builtin = SingleLink::new(params).unwrap();
-    let plant = ExpressionPlant::new(&single_link_derived(&params)).unwrap();
+    let spec = builtin.expression_spec();
+    // Its constants are the physical ones derived as eqs. (21)-(26) say, bit for bit.
+    let p = &params;
+    let derived = [
+        ("inv_n", 1.0 / p.n),
+        ("dt_over_j", p.dt / (p.jm + p.jl / (p.n * p.n))),
+        ("damping", p.bm + p.bl / (p.n * p.n)),
+        ("gravity_torque", p.mass * p.gravity * p.length / p.n),
+    ];
+    let given: Vec<(&str, u64)> = spec.parameters.iter().map(|(name, v)| (name.as_str(), v.to_bits())).collect();
+    assert_eq!(given, derived.map(|(name, v)| (name, v.to_bits())));
+    let plant = ExpressionPlant::new(&spec).unwrap();
     assert_eq!((plant.state_dim(), plant.input_dim(), plant.output_dim()), (2, 1, 2));
     assert!(!plant.input_matrix_depends_on_state());
     // The step and output, bit for bit, on a grid of states.
@@ -810,7 +806,7 @@ fn plants_run_in_parallel() {
     use rayon::prelude::*;
     let params = SingleLinkParams::REPRODUCTION;
     let builtin = SingleLink::new(params).unwrap();
-    let plant = ExpressionPlant::new(&single_link_derived(&params)).unwrap();
+    let plant = ExpressionPlant::new(&builtin.expression_spec()).unwrap();
     let want = learn_single_link(&plant, &builtin);
     let all: Vec<LearningResult> = (0..4).into_par_iter().map(|_| learn_single_link(&plant, &builtin)).collect();
     assert!(all.iter().all(|r| *r == want));

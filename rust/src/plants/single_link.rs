@@ -135,6 +135,22 @@ impl SingleLink {
         (self.inv_n, self.dt, self.dt_over_j, self.damping, self.gravity_torque)
     }
 
+    /// This plant written as expressions (eqs. 23-26) over the constants its step
+    /// uses, so an [`crate::expr::ExpressionPlant`] of it computes the same arithmetic
+    /// bit for bit.
+    pub fn expression_spec(&self) -> crate::expr::ExpressionPlantSpec {
+        crate::expr::ExpressionPlantSpec::new(self.dt)
+            .states(["x1", "x2"])
+            .inputs(["u"])
+            .parameter("inv_n", self.inv_n)
+            .parameter("dt_over_j", self.dt_over_j)
+            .parameter("damping", self.damping)
+            .parameter("gravity_torque", self.gravity_torque)
+            .f(["x1 + dt*x2", "x2 + dt_over_j*(-damping*x2 - gravity_torque*sin(x1*inv_n))"])
+            .b([["0"], ["dt_over_j"]])
+            .a([["inv_n", "0"], ["0", "inv_n"]])
+    }
+
     /// The state x = n y that produces link output y (the inverse of eq. 26).
     pub fn state_from_output(&self, y: &[f64; 2]) -> [f64; 2] {
         [self.n * y[0], self.n * y[1]]
