@@ -114,6 +114,8 @@
 //! [`crate::plants::SingleLink`].
 
 mod graph;
+#[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
+mod native;
 mod parse;
 mod program;
 
@@ -498,8 +500,8 @@ impl ExpressionPlant {
             m,
             b_depends_on_state,
             constant_output,
-            step: compile(&next)?,
-            output: compile(&y)?,
+            step: compile(&next)?.hot(),
+            output: compile(&y)?.hot(),
             input_matrix: compile(&b_flat)?,
             output_matrix,
             jacobian: if symbolic { Some(compile(&jac)?) } else { None },
@@ -567,6 +569,13 @@ impl ExpressionPlant {
             .chain(self.input_jacobian.as_mut())
     }
 
+    /// Whether the step and output run as native code (compiled on their first
+    /// evaluation, here if not yet): true where Cranelift has a backend (x86-64,
+    /// aarch64), false where the interpreter runs them. Both give the same bits.
+    pub fn runs_native_code(&self) -> bool {
+        self.step.is_native() && self.output.is_native()
+    }
+
     /// Sizes of the step program (x_next from x, u, k).
     pub fn step_program_size(&self) -> ProgramSize {
         ProgramSize {
@@ -620,21 +629,13 @@ impl ExpressionPlant {
     /// as [`Plant::step`] lane by lane. `x`, `u`, `x_next` should have p, r, p rows;
     /// missing rows read as 0, extra rows are ignored.
     pub fn step_lanes(&self, k: usize, x: &[[f64; LANES]], u: &[[f64; LANES]], x_next: &mut [[f64; LANES]]) {
-        self.step.eval_lanes(None, k, self.time(k), x, u, |i, v| {
-            if let Some(o) = x_next.get_mut(i) {
-                *o = *v;
-            }
-        });
+        self.step.eval_lanes_into(None, k, self.time(k), x, u, x_next);
     }
 
     /// [`Plant::output`] for [`LANES`] plants at once (layout as in
     /// [`ExpressionPlant::step_lanes`]).
     pub fn output_lanes(&self, k: usize, x: &[[f64; LANES]], y: &mut [[f64; LANES]]) {
-        self.output.eval_lanes(None, k, self.time(k), x, &[], |i, v| {
-            if let Some(o) = y.get_mut(i) {
-                *o = *v;
-            }
-        });
+        self.output.eval_lanes_into(None, k, self.time(k), x, &[], y);
     }
 
     /// [`LANES`] copies of this plant with their own parameter values: `values[i][l]` is
@@ -687,20 +688,12 @@ impl LanePlants<'_> {
     /// `x_next = f(x, k) + B(x, k) u` per lane (layout as in
     /// [`ExpressionPlant::step_lanes`]).
     pub fn step_lanes(&self, k: usize, x: &[[f64; LANES]], u: &[[f64; LANES]], x_next: &mut [[f64; LANES]]) {
-        self.plant.step.eval_lanes(Some(&self.step), k, self.plant.time(k), x, u, |i, v| {
-            if let Some(o) = x_next.get_mut(i) {
-                *o = *v;
-            }
-        });
+        self.plant.step.eval_lanes_into(Some(&self.step), k, self.plant.time(k), x, u, x_next);
     }
 
     /// `y = A(k) x` per lane.
     pub fn output_lanes(&self, k: usize, x: &[[f64; LANES]], y: &mut [[f64; LANES]]) {
-        self.plant.output.eval_lanes(Some(&self.output), k, self.plant.time(k), x, &[], |i, v| {
-            if let Some(o) = y.get_mut(i) {
-                *o = *v;
-            }
-        });
+        self.plant.output.eval_lanes_into(Some(&self.output), k, self.plant.time(k), x, &[], y);
     }
 }
 
@@ -733,11 +726,7 @@ impl Plant for ExpressionPlant {
 
     #[inline]
     fn step(&self, k: usize, x: &[f64], u: &[f64], x_next: &mut [f64]) {
-        self.step.eval(k, self.time(k), x, u, |i, v| {
-            if let Some(o) = x_next.get_mut(i) {
-                *o = v;
-            }
-        });
+        self.step.eval_into(k, self.time(k), x, u, x_next);
     }
 
     #[inline]
@@ -753,11 +742,7 @@ impl Plant for ExpressionPlant {
             }
             return;
         }
-        self.output.eval(k, self.time(k), x, &[], |i, v| {
-            if let Some(o) = y.get_mut(i) {
-                *o = v;
-            }
-        });
+        self.output.eval_into(k, self.time(k), x, &[], y);
     }
 
     fn input_matrix(&self, k: usize, x: &[f64], out: &mut DMatrix<f64>) {
@@ -817,5 +802,108 @@ mod tests {
         let size = plant.step_program_size();
         let temporaries = size.registers - size.constants - (1 + 1 + 2);
         assert!(temporaries <= 4, "{size:?}");
+    }
+
+    /// A small generator of valid expressions over x1, x2, k, t and a parameter.
+    struct Gen(u64);
+
+    impl Gen {
+        fn next(&mut self) -> u64 {
+            self.0 ^= self.0 << 13;
+            self.0 ^= self.0 >> 7;
+            self.0 ^= self.0 << 17;
+            self.0
+        }
+        fn pick<'a>(&mut self, items: &[&'a str]) -> &'a str {
+            items[(self.next() % items.len() as u64) as usize]
+        }
+        fn expr(&mut self, depth: usize) -> String {
+            let leaves = ["x1", "x2", "w", "k", "t", "0.5", "-1.5", "0", "3"];
+            if depth == 0 || self.next() % 4 == 0 {
+                return self.pick(&leaves).to_string();
+            }
+            let a = self.expr(depth - 1);
+            let b = self.expr(depth - 1);
+            match self.next() % 6 {
+                0 => format!("-{a}"),
+                1 => format!("{}({a})", self.pick(&["sin", "cos", "tan", "exp", "log", "sqrt", "abs", "tanh"])),
+                2 => format!("{}({a}, {b})", self.pick(&["atan2", "min", "max", "pow"])),
+                _ => format!("{a} {} {b}", self.pick(&["+", "-", "*", "/", "**"])),
+            }
+        }
+    }
+
+    /// Native code and the interpreter give the same bits, for one plant and for lanes,
+    /// on random programs and on inputs with signed zeros, infinities, NaN and sin
+    /// arguments outside the lane kernel's range (which send a group back to the
+    /// interpreter). The Jacobians (never native in use) are compiled here too, for
+    /// their selects and sign functions.
+    #[test]
+    fn native_code_equals_the_interpreter_bit_for_bit() {
+        let specials = [0.0, -0.0, 1.0, -2.5, 0.7853981633974483, 1e-300, 1e5, -3e7, f64::INFINITY, f64::NEG_INFINITY, f64::NAN];
+        let same = |a: f64, b: f64| a.to_bits() == b.to_bits() || (a.is_nan() && b.is_nan());
+        let mut g = Gen(0x2545_F491_4F6C_DD1D);
+        let mut native = 0;
+        for case in 0..600 {
+            let (f1, f2, b) = (g.expr(4), g.expr(4), g.expr(2));
+            let spec = ExpressionPlantSpec::new(0.1)
+                .states(["x1", "x2"])
+                .inputs(["u"])
+                .parameter("w", 1.25)
+                .f([f1.as_str(), f2.as_str()])
+                .b([["1"], [b.as_str()]])
+                .a([["w", "0"], ["1", "sin(k)"]]);
+            let plant = match ExpressionPlant::new(&spec) {
+                Ok(p) => p,
+                Err(e) => panic!("{f1:?}, {f2:?}, {b:?}: {e}"),
+            };
+            if plant.runs_native_code() {
+                native += 1;
+            }
+            let value = |g: &mut Gen| {
+                let r = g.next();
+                if r % 5 == 0 {
+                    specials[(r / 5 % specials.len() as u64) as usize]
+                } else {
+                    ((r >> 11) as f64 / (1u64 << 53) as f64 - 0.5) * 8.0
+                }
+            };
+            for k in [0usize, 3, 17] {
+                let t = k as f64 * 0.1;
+                let mut xl = [[0.0; LANES]; 2];
+                let mut ul = [[0.0; LANES]; 1];
+                for row in xl.iter_mut().chain(ul.iter_mut()) {
+                    for v in row.iter_mut() {
+                        *v = value(&mut g);
+                    }
+                }
+                let jacobian = plant.jacobian.clone().map(Program::hot);
+                let programs = [Some(&plant.step), Some(&plant.output), jacobian.as_ref()];
+                for (program, inputs) in programs.into_iter().flatten().zip([1, 0, 1]) {
+                    let n_out = program.n_outputs();
+                    let mut lanes_native = vec![[0.0; LANES]; n_out];
+                    program.eval_lanes_into(None, k, t, &xl, &ul[..inputs], &mut lanes_native);
+                    let mut lanes_interp = vec![[0.0; LANES]; n_out];
+                    program.eval_lanes(None, k, t, &xl, &ul[..inputs], |i, v| lanes_interp[i] = *v);
+                    for l in 0..LANES {
+                        let (x, u) = ([xl[0][l], xl[1][l]], [ul[0][l]]);
+                        let mut one_native = vec![0.0; n_out];
+                        program.eval_into(k, t, &x, &u[..inputs], &mut one_native);
+                        let mut one_interp = vec![0.0; n_out];
+                        program.eval(k, t, &x, &u[..inputs], |i, v| one_interp[i] = v);
+                        for i in 0..n_out {
+                            let what = format!("case {case} ({f1:?}, {f2:?}, {b:?}) k {k} lane {l} output {i} at x {x:?} u {u:?}");
+                            assert!(same(one_native[i], one_interp[i]), "{what}: native {} vs {}", one_native[i], one_interp[i]);
+                            assert!(same(lanes_native[i][l], one_interp[i]), "{what}: native lanes {} vs {}", lanes_native[i][l], one_interp[i]);
+                            assert!(same(lanes_interp[i][l], one_interp[i]), "{what}: lanes {}", lanes_interp[i][l]);
+                        }
+                    }
+                }
+            }
+        }
+        // Not a comparison of the interpreter with itself: on these machines every
+        // program was native code.
+        #[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
+        assert_eq!(native, 600);
     }
 }

@@ -16,6 +16,7 @@
 //! register file is shared between threads: programs are `Send + Sync`.
 
 use std::cell::RefCell;
+use std::sync::{Arc, OnceLock};
 
 use super::graph::{max, min, select, Bin, Graph, Id, Node, Un, Var};
 use crate::batch::LANES;
@@ -426,7 +427,37 @@ pub(crate) struct Program {
     /// the stack file it is copied into (one fixed-size copy instead of zeroing the file
     /// and copying the constants in a loop).
     init: Vec<f64>,
+    /// The constants broadcast to lanes (for native lane code).
+    lane_consts: Vec<Lane>,
+    native: NativeCode,
 }
+
+/// A program's native code: compiled on the first evaluation of a program marked
+/// [`Program::hot`], shared by its clones. Not part of equality (it is a function of
+/// the instructions).
+#[derive(Clone, Default)]
+struct NativeCode {
+    hot: bool,
+    #[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
+    code: Arc<OnceLock<Option<super::native::Native>>>,
+}
+
+impl PartialEq for NativeCode {
+    fn eq(&self, _: &Self) -> bool {
+        true
+    }
+}
+
+impl std::fmt::Debug for NativeCode {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("NativeCode").field("hot", &self.hot).finish()
+    }
+}
+
+/// Largest program compiled to native code (compilation time grows with size; a
+/// program this long already spends its time in arithmetic, not dispatch).
+const NATIVE_MAX_INSTRUCTIONS: usize = 20_000;
+
 
 /// Length of the scalar register file for `nregs` registers: a power of two with the
 /// last slot unwritten (see [`ACC`]), or exactly `nregs` above [`STACK_REGS`].
@@ -474,6 +505,7 @@ impl Program {
         let setup = Setup { code: setup_code, literals, n_params: params.len() };
         let consts = setup.run(params);
         let init = init_file(&consts, step.nregs);
+        let lane_consts = consts.iter().map(|&c| [c; LANES]).collect();
         Ok(Program {
             code: step.code,
             scalar_code: step.scalar_code,
@@ -485,13 +517,56 @@ impl Program {
             setup,
             consts,
             init,
+            lane_consts,
+            native: NativeCode::default(),
         })
+    }
+
+    /// Marks the program as evaluated at every step: it is compiled to native code on
+    /// its first evaluation.
+    pub(crate) fn hot(mut self) -> Self {
+        self.native.hot = true;
+        self
+    }
+
+    /// The native code, compiled now if this is the first call.
+    #[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
+    #[inline]
+    fn native(&self) -> Option<&super::native::Native> {
+        if !self.native.hot {
+            return None;
+        }
+        self.native
+            .code
+            .get_or_init(|| {
+                if self.code.len() > NATIVE_MAX_INSTRUCTIONS {
+                    return None;
+                }
+                let layout = super::native::Layout {
+                    consts: self.consts.len(),
+                    p: self.p,
+                    r: self.r,
+                    reads_x: self.uses[USES_X],
+                    reads_u: self.uses[USES_U],
+                };
+                super::native::Native::compile(&self.code, &self.outputs, layout)
+            })
+            .as_ref()
+    }
+
+    /// Whether evaluations run native code (compiling it now if needed).
+    pub(crate) fn is_native(&self) -> bool {
+        #[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
+        return self.native().is_some();
+        #[cfg(not(any(target_arch = "x86_64", target_arch = "aarch64")))]
+        return false;
     }
 
     /// Recomputes the constants for new parameter values.
     pub(crate) fn set_params(&mut self, params: &[f64]) {
         self.consts = self.setup.run(params);
         self.init = init_file(&self.consts, self.nregs);
+        self.lane_consts = self.consts.iter().map(|&c| [c; LANES]).collect();
     }
 
     /// The constants for the given parameter values (one lane's worth).
@@ -515,7 +590,26 @@ impl Program {
         self.outputs.len()
     }
 
-    /// Evaluates at (k, t, x, u) and calls `emit(i, value)` for every output i.
+    /// Evaluates at (k, t, x, u) into `out` (output i into `out[i]`; outputs beyond
+    /// `out` are dropped): native code where there is some and `out` holds every
+    /// output, else the interpreter.
+    #[inline]
+    pub(crate) fn eval_into(&self, k: usize, t: f64, x: &[f64], u: &[f64], out: &mut [f64]) {
+        #[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
+        if let Some(native) = self.native() {
+            if native.eval(&self.consts, x, u, k as f64, t, out) {
+                return;
+            }
+        }
+        self.eval(k, t, x, u, |i, v| {
+            if let Some(o) = out.get_mut(i) {
+                *o = v;
+            }
+        })
+    }
+
+    /// Evaluates at (k, t, x, u) by the interpreter and calls `emit(i, value)` for
+    /// every output i.
     #[inline]
     pub(crate) fn eval(&self, k: usize, t: f64, x: &[f64], u: &[f64], emit: impl FnMut(usize, f64)) {
         // `<`, not `<=`: the last slot stays unwritten (see ACC).
@@ -596,6 +690,24 @@ impl Program {
 
     /// Evaluates [`LANES`] instances at once. `consts` are per-lane constants (from
     /// [`Program::consts_for`]) or `None` for this program's own, broadcast.
+    #[inline]
+    pub(crate) fn eval_lanes_into(&self, consts: Option<&[Lane]>, k: usize, t: f64, x: &[Lane], u: &[Lane], out: &mut [Lane]) {
+        #[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
+        if let Some(native) = self.native() {
+            // `false` also for a sin argument outside the lane kernel's range.
+            if native.eval_lanes(consts.unwrap_or(&self.lane_consts), x, u, k as f64, t, out) {
+                return;
+            }
+        }
+        self.eval_lanes(consts, k, t, x, u, |i, v| {
+            if let Some(o) = out.get_mut(i) {
+                *o = *v;
+            }
+        })
+    }
+
+    /// [`Program::eval_lanes_into`] by the interpreter, calling `emit(i, lanes)` for
+    /// every output i.
     #[inline]
     pub(crate) fn eval_lanes(
         &self,
