@@ -173,7 +173,7 @@ impl BatchSetup {
 /// [`IlcError::Interrupted`]) within one trial of one lane group.
 pub fn learn_batch(setup: &BatchSetup, options: &BatchOptions, cancel: &AtomicBool) -> Result<BatchResult, IlcError> {
     use rayon::prelude::*;
-    let (_, r, m, n) = setup.validate(options)?;
+    let (p, r, m, n) = setup.validate(options)?;
     let (big_b, t) = (setup.realizations, options.trials);
     let vectorized = single_link_kernel_applies(setup);
     let expression_lanes = !vectorized && expression_kernel_applies(setup);
@@ -194,7 +194,17 @@ pub fn learn_batch(setup: &BatchSetup, options: &BatchOptions, cancel: &AtomicBo
                 if vectorized {
                     single_link_group(setup, start, count, t, n, per_realization, cancel)
                 } else if expression_lanes {
-                    expression_group(setup, start, count, t, n, per_realization, cancel)
+                    // Small shapes with the dimensions known to the compiler, as in
+                    // the general learning loop.
+                    let run_group = match (p, r, m) {
+                        (1, 1, 1) => expression_group::<1, 1, 1>,
+                        (2, 1, 1) => expression_group::<2, 1, 1>,
+                        (2, 1, 2) => expression_group::<2, 1, 2>,
+                        (3, 1, 1) => expression_group::<3, 1, 1>,
+                        (4, 2, 2) => expression_group::<4, 2, 2>,
+                        _ => expression_group::<0, 0, 0>,
+                    };
+                    run_group(setup, start, count, t, n, per_realization, cancel)
                 } else {
                     let plant = setup.plant(start);
                     let run = LearningSetup {
@@ -320,7 +330,7 @@ fn mark_non_finite(bad: &mut [Option<usize>; LANES], rows: &[[f64; LANES]], k: u
 /// [`LANES`] realizations of an expression plant side by side: the same operations, in
 /// the same order, as the general learning loop of one realization (the programs'
 /// lanes give the scalar bits), so the numbers are those of single runs.
-fn expression_group(
+fn expression_group<const P_: usize, const R_: usize, const M_: usize>(
     setup: &BatchSetup,
     start: usize,
     count: usize,
@@ -337,7 +347,9 @@ fn expression_group(
     };
     let lane_b = |l: usize| start + if l < count { l } else { 0 };
     let first = plant_of(start);
-    let (p, r, m) = (first.state_dim(), first.input_dim(), first.output_dim());
+    // P_, R_, M_: the dimensions, or 0 for "read them from the plant".
+    let known = |fixed: usize, dim: usize| if fixed == 0 { dim } else { fixed };
+    let (p, r, m) = (known(P_, first.state_dim()), known(R_, first.input_dim()), known(M_, first.output_dim()));
     let values: Vec<[f64; LANES]> = (0..first.spec().parameters.len())
         .map(|i| std::array::from_fn(|l| plant_of(lane_b(l)).spec().parameters[i].1))
         .collect();

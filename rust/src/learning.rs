@@ -153,7 +153,29 @@ pub(crate) fn learn_general<P: Plant + ?Sized>(
     cancel: &AtomicBool,
 ) -> Result<LearningResult, Stopped> {
     let n = check_run(plant, setup, options)?;
-    let (p, r, m) = (plant.state_dim(), plant.input_dim(), plant.output_dim());
+    // The small shapes get their own copy of the loop, with the dimensions known to
+    // the compiler (unrolled inner loops, no bounds checks): the same operations.
+    match (plant.state_dim(), plant.input_dim(), plant.output_dim()) {
+        (1, 1, 1) => general_loop::<P, 1, 1, 1>(plant, n, setup, options, cancel),
+        (2, 1, 1) => general_loop::<P, 2, 1, 1>(plant, n, setup, options, cancel),
+        (2, 1, 2) => general_loop::<P, 2, 1, 2>(plant, n, setup, options, cancel),
+        (3, 1, 1) => general_loop::<P, 3, 1, 1>(plant, n, setup, options, cancel),
+        (4, 2, 2) => general_loop::<P, 4, 2, 2>(plant, n, setup, options, cancel),
+        _ => general_loop::<P, 0, 0, 0>(plant, n, setup, options, cancel),
+    }
+}
+
+/// [`learn_general`]'s loop for a checked run of horizon n; `P_`, `R_`, `M_` are the
+/// plant's dimensions, or 0 for "read them from the plant".
+fn general_loop<P: Plant + ?Sized, const P_: usize, const R_: usize, const M_: usize>(
+    plant: &P,
+    n: usize,
+    setup: &LearningSetup,
+    options: &RunOptions,
+    cancel: &AtomicBool,
+) -> Result<LearningResult, Stopped> {
+    let known = |fixed: usize, dim: usize| if fixed == 0 { dim } else { fixed };
+    let (p, r, m) = (known(P_, plant.state_dim()), known(R_, plant.input_dim()), known(M_, plant.output_dim()));
     let t = options.trials;
     let d = &setup.disturbance;
 
