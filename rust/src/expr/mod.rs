@@ -102,6 +102,13 @@
 //!
 //! # Speed
 //!
+//! The step and output programs run as machine code where Cranelift has a backend
+//! (x86-64, aarch64): compiled on their first evaluation, instruction for instruction,
+//! so with the interpreter's bits (see `native.rs`; [`ExpressionPlant::runs_native_code`]
+//! says which runs). The rest of this section is about the interpreter, which runs
+//! elsewhere, for the other programs (derivatives, B, A) and for lane groups with a
+//! `sin` argument of magnitude 1e5 or more.
+//!
 //! Scalar programs run from a register file on the stack (a thread-local buffer above
 //! 255 registers), lane programs from a thread-local buffer, so a step does not allocate
 //! (after a thread's first lane call) and a plant is `Send + Sync`. Products read once

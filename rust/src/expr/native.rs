@@ -10,8 +10,9 @@
 //! - [`LANES`] plants: a loop over pairs of lanes in 128-bit vectors; `sin` and `cos`
 //!   are [`crate::trig::sin_lanes`]'s branch-free kernel written in vector
 //!   instructions (the same operations, so the same bits), without calls; the function
-//!   says whether any argument was outside the kernel's range, and then the interpreter
-//!   evaluates the group again (as `sin_lanes` does: the C library for those lanes).
+//!   says whether any argument was outside the kernel's range (other than +-0, whose
+//!   values are fixed), and then the interpreter evaluates the group again (as
+//!   `sin_lanes` does: the C library for those lanes).
 //!   Other functions are called lane by lane.
 //!
 //! The code reads the constants from memory, so it does not depend on parameter values
@@ -529,17 +530,24 @@ impl Emitter<'_> {
         let positive = self.b.ins().bitcast(f64x2, little, positive);
         let neg = self.b.ins().fneg(v);
         let v = self.b.ins().bitselect(positive, v, neg);
-        // in_kernel_range: SIN_TINY <= |x| < SIN_LIMIT (false for NaN)
+        // Outside in_kernel_range (SIN_TINY <= |x| < SIN_LIMIT) the C library decides,
+        // except at +-0, where every C library gives sin = x and cos = 1 (C99 F.9.1):
+        // a state at rest does not send its group to the interpreter.
         let a = self.b.ins().fabs(x);
         let tiny = self.constant(SIN_TINY);
         let limit = self.constant(SIN_LIMIT);
+        let zero = self.constant(0.0);
+        let is_zero = self.b.ins().fcmp(FloatCC::Equal, x, zero);
         let below = self.b.ins().fcmp(FloatCC::LessThan, a, tiny);
+        let below = self.b.ins().band_not(below, is_zero);
         let above = self.b.ins().fcmp(FloatCC::UnorderedOrGreaterThanOrEqual, a, limit);
         let out = self.b.ins().bor(below, above);
         if let Some(prev) = self.outside {
             self.outside = Some(self.b.ins().bor(prev, out));
         }
-        v
+        let at_zero = if shift == 0 { x } else { one };
+        let is_zero = self.b.ins().bitcast(f64x2, little, is_zero);
+        self.b.ins().bitselect(is_zero, at_zero, v)
     }
 
     /// c0 + z c1 + ... + z^5 c5 in trig's Estrin form.
