@@ -427,7 +427,7 @@ pub(crate) struct Program {
     /// the stack file it is copied into (one fixed-size copy instead of zeroing the file
     /// and copying the constants in a loop).
     init: Vec<f64>,
-    /// The constants broadcast to lanes (for native lane code).
+    /// The constants broadcast to lanes (for lane evaluation without per-lane ones).
     lane_consts: Vec<Lane>,
     native: NativeCode,
 }
@@ -457,7 +457,6 @@ impl std::fmt::Debug for NativeCode {
 /// Largest program compiled to native code (compilation time grows with size; a
 /// program this long already spends its time in arithmetic, not dispatch).
 const NATIVE_MAX_INSTRUCTIONS: usize = 20_000;
-
 
 /// Length of the scalar register file for `nregs` registers: a power of two with the
 /// last slot unwritten (see [`ACC`]), or exactly `nregs` above [`STACK_REGS`].
@@ -503,10 +502,7 @@ impl Program {
         let setup_code = emit(graph, &step.leaves, &is_literal, &param, params.len())?;
         let literals = setup_code.leaves.iter().map(|&id| graph.as_const(id).unwrap_or(f64::NAN)).collect();
         let setup = Setup { code: setup_code, literals, n_params: params.len() };
-        let consts = setup.run(params);
-        let init = init_file(&consts, step.nregs);
-        let lane_consts = consts.iter().map(|&c| [c; LANES]).collect();
-        Ok(Program {
+        let mut program = Program {
             code: step.code,
             scalar_code: step.scalar_code,
             nregs: step.nregs,
@@ -515,11 +511,13 @@ impl Program {
             p,
             r,
             setup,
-            consts,
-            init,
-            lane_consts,
+            consts: Vec::new(),
+            init: Vec::new(),
+            lane_consts: Vec::new(),
             native: NativeCode::default(),
-        })
+        };
+        program.set_params(params);
+        Ok(program)
     }
 
     /// Marks the program as evaluated at every step: it is compiled to native code on
@@ -718,6 +716,7 @@ impl Program {
         u: &[Lane],
         emit: impl FnMut(usize, &Lane),
     ) {
+        let consts = consts.unwrap_or(&self.lane_consts);
         // A thread-local register file: measured faster than a stack array here,
         // which would have to be zeroed (128 bytes per register) on every call.
         let mut emit = emit;
@@ -736,7 +735,7 @@ impl Program {
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
     #[allow(clippy::too_many_arguments)]
-    fn eval_lanes_avx2(&self, regs: &mut [Lane], consts: Option<&[Lane]>, k: usize, t: f64, x: &[Lane], u: &[Lane], emit: &mut dyn FnMut(usize, &Lane)) {
+    fn eval_lanes_avx2(&self, regs: &mut [Lane], consts: &[Lane], k: usize, t: f64, x: &[Lane], u: &[Lane], emit: &mut dyn FnMut(usize, &Lane)) {
         self.eval_lanes_in(regs, consts, k, t, x, u, emit)
     }
 
@@ -745,7 +744,7 @@ impl Program {
     fn eval_lanes_in<R: LaneRegs + ?Sized>(
         &self,
         regs: &mut R,
-        consts: Option<&[Lane]>,
+        consts: &[Lane],
         k: usize,
         t: f64,
         x: &[Lane],
@@ -753,17 +752,8 @@ impl Program {
         mut emit: impl FnMut(usize, &Lane),
     ) {
         let nc = self.consts.len();
-        match consts {
-            Some(c) => {
-                for (i, v) in c.iter().take(nc).enumerate() {
-                    regs.set(i, *v);
-                }
-            }
-            None => {
-                for (i, &c) in self.consts.iter().enumerate() {
-                    regs.set(i, [c; LANES]);
-                }
-            }
+        for (i, v) in consts.iter().take(nc).enumerate() {
+            regs.set(i, *v);
         }
         if self.uses[USES_X] {
             for (i, v) in x.iter().take(self.p).enumerate() {
