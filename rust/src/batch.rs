@@ -17,7 +17,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 
 use crate::error::{check_finite, check_len, product, IlcError};
 use crate::law::LearningGain;
-use crate::learning::{learn_cancellable, LearningSetup, RunOptions};
+use crate::learning::{by_shape, known_dim, learn_cancellable, LearningSetup, RunOptions};
 use crate::noise::{Disturbance, Noise, Signal, SplitMix64};
 use crate::plant::Plant;
 use crate::plants::{BuiltinPlant, SingleLink};
@@ -194,17 +194,7 @@ pub fn learn_batch(setup: &BatchSetup, options: &BatchOptions, cancel: &AtomicBo
                 if vectorized {
                     single_link_group(setup, start, count, t, n, per_realization, cancel)
                 } else if expression_lanes {
-                    // Small shapes with the dimensions known to the compiler, as in
-                    // the general learning loop.
-                    let run_group = match (p, r, m) {
-                        (1, 1, 1) => expression_group::<1, 1, 1>,
-                        (2, 1, 1) => expression_group::<2, 1, 1>,
-                        (2, 1, 2) => expression_group::<2, 1, 2>,
-                        (3, 1, 1) => expression_group::<3, 1, 1>,
-                        (4, 2, 2) => expression_group::<4, 2, 2>,
-                        _ => expression_group::<0, 0, 0>,
-                    };
-                    run_group(setup, start, count, t, n, per_realization, cancel)
+                    by_shape!((p, r, m), expression_group::<>(setup, start, count, t, n, per_realization, cancel))
                 } else {
                     let plant = setup.plant(start);
                     let run = LearningSetup {
@@ -347,9 +337,8 @@ fn expression_group<const P_: usize, const R_: usize, const M_: usize>(
     };
     let lane_b = |l: usize| start + if l < count { l } else { 0 };
     let first = plant_of(start);
-    // P_, R_, M_: the dimensions, or 0 for "read them from the plant".
-    let known = |fixed: usize, dim: usize| if fixed == 0 { dim } else { fixed };
-    let (p, r, m) = (known(P_, first.state_dim()), known(R_, first.input_dim()), known(M_, first.output_dim()));
+    // P_, R_, M_: the dimensions of a `by_shape` copy.
+    let (p, r, m) = (known_dim(P_, first.state_dim()), known_dim(R_, first.input_dim()), known_dim(M_, first.output_dim()));
     let values: Vec<[f64; LANES]> = (0..first.spec().parameters.len())
         .map(|i| std::array::from_fn(|l| plant_of(lane_b(l)).spec().parameters[i].1))
         .collect();

@@ -153,15 +153,35 @@ pub(crate) fn learn_general<P: Plant + ?Sized>(
     cancel: &AtomicBool,
 ) -> Result<LearningResult, Stopped> {
     let n = check_run(plant, setup, options)?;
-    // The small shapes get their own copy of the loop, with the dimensions known to
-    // the compiler (unrolled inner loops, no bounds checks): the same operations.
-    match (plant.state_dim(), plant.input_dim(), plant.output_dim()) {
-        (1, 1, 1) => general_loop::<P, 1, 1, 1>(plant, n, setup, options, cancel),
-        (2, 1, 1) => general_loop::<P, 2, 1, 1>(plant, n, setup, options, cancel),
-        (2, 1, 2) => general_loop::<P, 2, 1, 2>(plant, n, setup, options, cancel),
-        (3, 1, 1) => general_loop::<P, 3, 1, 1>(plant, n, setup, options, cancel),
-        (4, 2, 2) => general_loop::<P, 4, 2, 2>(plant, n, setup, options, cancel),
-        _ => general_loop::<P, 0, 0, 0>(plant, n, setup, options, cancel),
+    let dims = (plant.state_dim(), plant.input_dim(), plant.output_dim());
+    by_shape!(dims, general_loop::<P>(plant, n, setup, options, cancel))
+}
+
+/// Calls `f::<.., P_, R_, M_>(args)` with the dimensions (p, r, m) as constants for the
+/// few small shapes, (0, 0, 0) ("read them at run time") for the others. The small
+/// shapes get their own copy of a loop: the same source, so the same operations, with
+/// the inner loops unrolled and without bounds checks. Pair with [`known_dim`].
+macro_rules! by_shape {
+    ($dims:expr, $f:ident::<$($g:ty),*>($($arg:expr),*)) => {
+        match $dims {
+            (1, 1, 1) => $f::<$($g,)* 1, 1, 1>($($arg),*),
+            (2, 1, 1) => $f::<$($g,)* 2, 1, 1>($($arg),*),
+            (2, 1, 2) => $f::<$($g,)* 2, 1, 2>($($arg),*),
+            (3, 1, 1) => $f::<$($g,)* 3, 1, 1>($($arg),*),
+            (4, 2, 2) => $f::<$($g,)* 4, 2, 2>($($arg),*),
+            _ => $f::<$($g,)* 0, 0, 0>($($arg),*),
+        }
+    };
+}
+pub(crate) use by_shape;
+
+/// A dimension of a [`by_shape`] copy: the constant, or `dim` where it is 0.
+#[inline(always)]
+pub(crate) const fn known_dim(fixed: usize, dim: usize) -> usize {
+    if fixed == 0 {
+        dim
+    } else {
+        fixed
     }
 }
 
@@ -174,8 +194,7 @@ fn general_loop<P: Plant + ?Sized, const P_: usize, const R_: usize, const M_: u
     options: &RunOptions,
     cancel: &AtomicBool,
 ) -> Result<LearningResult, Stopped> {
-    let known = |fixed: usize, dim: usize| if fixed == 0 { dim } else { fixed };
-    let (p, r, m) = (known(P_, plant.state_dim()), known(R_, plant.input_dim()), known(M_, plant.output_dim()));
+    let (p, r, m) = (known_dim(P_, plant.state_dim()), known_dim(R_, plant.input_dim()), known_dim(M_, plant.output_dim()));
     let t = options.trials;
     let d = &setup.disturbance;
 
