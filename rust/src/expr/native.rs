@@ -364,17 +364,14 @@ impl Emitter<'_> {
             let call = self.b.ins().call_indirect(sig, callee, args);
             return self.b.inst_results(call)[0];
         }
-        let mut result = None;
-        for lane in 0..2u8 {
-            let scalars: Vec<Value> = args.iter().map(|&a| self.b.ins().extractlane(a, lane)).collect();
-            let call = self.b.ins().call_indirect(sig, callee, &scalars);
-            let v = self.b.inst_results(call)[0];
-            result = Some(match result {
-                None => self.b.ins().splat(types::F64X2, v),
-                Some(acc) => self.b.ins().insertlane(acc, v, lane),
-            });
-        }
-        result.unwrap_or(args[0])
+        let lane = |e: &mut Self, i: u8| {
+            let scalars: Vec<Value> = args.iter().map(|&a| e.b.ins().extractlane(a, i)).collect();
+            let call = e.b.ins().call_indirect(sig, callee, &scalars);
+            e.b.inst_results(call)[0]
+        };
+        let (v0, v1) = (lane(self, 0), lane(self, 1));
+        let pair = self.b.ins().splat(types::F64X2, v0);
+        self.b.ins().insertlane(pair, v1, 1)
     }
 
     fn program(&mut self, code: &[Ins], outputs: &[u16]) -> Result<(), String> {
