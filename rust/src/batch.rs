@@ -194,7 +194,7 @@ pub fn learn_batch(setup: &BatchSetup, options: &BatchOptions, cancel: &AtomicBo
                 if vectorized {
                     single_link_group(setup, start, count, t, n, per_realization, cancel)
                 } else if expression_lanes {
-                    by_shape!((p, r, m), expression_group::<>(setup, start, count, t, n, per_realization, cancel))
+                    by_shape!((p, r, m), expression_group::<>(setup, start, count, t, n, per_realization, true, cancel))
                 } else {
                     let plant = setup.plant(start);
                     let run = LearningSetup {
@@ -319,7 +319,10 @@ fn mark_non_finite(bad: &mut [Option<usize>; LANES], rows: &[[f64; LANES]], k: u
 
 /// [`LANES`] realizations of an expression plant side by side: the same operations, in
 /// the same order, as the general learning loop of one realization (the programs'
-/// lanes give the scalar bits), so the numbers are those of single runs.
+/// lanes give the scalar bits), so the numbers are those of single runs. With `fused`,
+/// a trial runs as one AVX2 function where there is one
+/// ([`crate::expr::ExpressionPlant::trial_kernel`]), else step by step.
+#[allow(clippy::too_many_arguments)]
 fn expression_group<const P_: usize, const R_: usize, const M_: usize>(
     setup: &BatchSetup,
     start: usize,
@@ -327,6 +330,7 @@ fn expression_group<const P_: usize, const R_: usize, const M_: usize>(
     t: usize,
     n: usize,
     per_realization: bool,
+    fused: bool,
     cancel: &AtomicBool,
 ) -> Result<GroupOutput, IlcError> {
     let plant_of = |b: usize| -> &crate::expr::ExpressionPlant {
@@ -353,6 +357,10 @@ fn expression_group<const P_: usize, const R_: usize, const M_: usize>(
     let mut vl = vec![[0.0; LANES]; (n + 1) * m];
     let (mut has_w, mut has_v) = (false, false);
     let mut metrics = GroupMetrics::new(count, t, m, per_realization);
+    #[cfg(target_arch = "x86_64")]
+    let mut fused = fused.then(|| FusedTrial::new(setup, first.dt(), n, p, r, m));
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = fused;
     for i in 0..t {
         if cancel.load(Ordering::Relaxed) {
             return Err(IlcError::Interrupted { completed: i });
@@ -382,7 +390,14 @@ fn expression_group<const P_: usize, const R_: usize, const M_: usize>(
         let mut max_abs = vec![[0.0_f64; LANES]; m];
         // The first step of each lane with a non-finite error or next input.
         let mut bad: [Option<usize>; LANES] = [None; LANES];
-        for k in 0..=n {
+        #[cfg(target_arch = "x86_64")]
+        let done = match (fused.as_mut(), first.trial_kernel(has_w, has_v)) {
+            (Some(f), Some(kernel)) => f.run(kernel, &lanes, &x, &mut u, &wl, &vl, &setup.reference, &mut max_abs, &mut bad),
+            _ => false,
+        };
+        #[cfg(not(target_arch = "x86_64"))]
+        let done = false;
+        for k in (0..=n).filter(|_| !done) {
             if k > 0 {
                 lanes.step_lanes(k - 1, &x, &u[(k - 1) * r..k * r], &mut next);
                 if has_w {
@@ -450,6 +465,80 @@ fn expression_group<const P_: usize, const R_: usize, const M_: usize>(
         }
     }
     Ok(metrics.finish(&u))
+}
+
+/// The tables and buffers of a lane group's fused trials (see
+/// [`crate::expr::avx2`]).
+#[cfg(target_arch = "x86_64")]
+struct FusedTrial {
+    /// L(k), column-major, for k = 0..n.
+    gains: Vec<f64>,
+    /// (k, t) for k = 0..=n.
+    kt: Vec<f64>,
+    x: Vec<[f64; LANES]>,
+    x_next: Vec<[f64; LANES]>,
+    u_next: Vec<[f64; LANES]>,
+    marks: Vec<[f64; LANES]>,
+}
+
+#[cfg(target_arch = "x86_64")]
+impl FusedTrial {
+    fn new(setup: &BatchSetup, dt: f64, n: usize, p: usize, r: usize, m: usize) -> FusedTrial {
+        FusedTrial {
+            gains: (0..n).flat_map(|k| setup.gain.at(k).as_slice().to_vec()).collect(),
+            // t as ExpressionPlant::time computes it
+            kt: (0..=n).flat_map(|k| [k as f64, k as f64 * dt]).collect(),
+            x: vec![[0.0; LANES]; p],
+            x_next: vec![[0.0; LANES]; p],
+            u_next: vec![[0.0; LANES]; n * r],
+            marks: vec![[0.0; LANES]; m + 1],
+        }
+    }
+
+    /// One trial from x(0) = `x0`: `true` with `u` the next input and the metrics
+    /// written, or `false` with nothing changed (then the trial runs step by step).
+    #[allow(clippy::too_many_arguments)]
+    fn run(
+        &mut self,
+        kernel: &crate::expr::avx2::TrialKernel,
+        lanes: &crate::expr::LanePlants,
+        x0: &[[f64; LANES]],
+        u: &mut Vec<[f64; LANES]>,
+        w: &[[f64; LANES]],
+        v: &[[f64; LANES]],
+        reference: &[f64],
+        max_abs: &mut [[f64; LANES]],
+        bad: &mut [Option<usize>; LANES],
+    ) -> bool {
+        let m = max_abs.len();
+        self.x.copy_from_slice(x0);
+        self.marks[..m].fill([0.0; LANES]);
+        self.marks[m] = [f64::INFINITY; LANES];
+        let (step_consts, output_consts) = lanes.constants();
+        let data = crate::expr::avx2::TrialData {
+            x: &mut self.x,
+            x_next: &mut self.x_next,
+            step_consts,
+            output_consts,
+            u,
+            u_next: &mut self.u_next,
+            w,
+            v,
+            reference,
+            gains: &self.gains,
+            kt: &self.kt,
+            marks: &mut self.marks,
+        };
+        if !kernel.run(data) {
+            return false;
+        }
+        std::mem::swap(u, &mut self.u_next);
+        max_abs.copy_from_slice(&self.marks[..m]);
+        for (b, &k) in bad.iter_mut().zip(&self.marks[m]) {
+            *b = (k != f64::INFINITY).then_some(k as usize);
+        }
+        true
+    }
 }
 
 // ------------------------------------------------------------------ the lane kernel
@@ -870,5 +959,124 @@ mod tests {
                 }
             }
         }
+    }
+
+    /// Random expressions over `vars`, of every operation and function.
+    #[cfg(target_arch = "x86_64")]
+    fn expression(rng: &mut SplitMix64, vars: &[String], depth: usize) -> String {
+        let mut pick = |n: usize| (rng.next_u64() % n as u64) as usize;
+        if depth == 0 || pick(4) == 0 {
+            let literals = ["0.5", "-1.5", "0", "3", "a", "b", "k", "t"];
+            let i = pick(vars.len() + literals.len());
+            return if i < vars.len() { vars[i].clone() } else { literals[i - vars.len()].to_string() };
+        }
+        let kind = pick(7);
+        let f = ["sin", "cos", "sqrt", "abs", "sin", "cos", "exp", "log", "tan", "tanh"][pick(10)];
+        let g = ["min", "max", "atan2", "pow"][pick(4)];
+        let op = ["+", "-", "*", "/", "*", "**"][pick(6)];
+        let a = expression(rng, vars, depth - 1);
+        let b = expression(rng, vars, depth - 1);
+        match kind {
+            0 => format!("-{a}"),
+            1 | 2 => format!("{f}({a})"),
+            3 => format!("{g}({a}, {b})"),
+            _ => format!("({a} {op} {b})"),
+        }
+    }
+
+    /// The fused AVX2 trials give the step-by-step path's bits: next inputs, metrics
+    /// and the errors of diverging lanes, on random plants (1 to 3 states, 1 to 2 inputs
+    /// and outputs, per-lane parameters, every noise combination, constant and
+    /// time-varying gains), and on a plant whose sin arguments leave the kernel's range
+    /// (those trials run step by step).
+    #[cfg(target_arch = "x86_64")]
+    #[test]
+    fn fused_trials_equal_the_step_by_step_path_bit_for_bit() {
+        use crate::expr::{ExpressionPlant, ExpressionPlantSpec};
+        if !std::is_x86_feature_detected!("avx2") {
+            return;
+        }
+        let mut rng = SplitMix64::new(11);
+        let (mut fused, mut diverged, mut cases) = (0, 0, 0);
+        for case in 0..240 {
+            let mut pick = |n: usize| (rng.next_u64() % n as u64) as usize;
+            let (p, r, m) = (1 + pick(3), 1 + pick(2), 1 + pick(2));
+            let noise = pick(4);
+            let time_varying = pick(2) == 0;
+            let states: Vec<String> = (0..p).map(|j| format!("x{j}")).collect();
+            let inputs: Vec<String> = (0..r).map(|j| format!("u{j}")).collect();
+            let mut f: Vec<String> = (0..p).map(|j| format!("x{j} + 0.1*{}", expression(&mut rng, &states, 3))).collect();
+            let mut b: Vec<Vec<String>> = (0..p).map(|_| (0..r).map(|_| expression(&mut rng, &states, 1)).collect()).collect();
+            let a: Vec<Vec<String>> = (0..m).map(|_| (0..p).map(|_| expression(&mut rng, &[], 1)).collect()).collect();
+            if case == 0 {
+                // sin arguments of 1e5 and more: outside the lane kernel's range
+                f[0] = "x0 + 0.01*sin(1e6*x0 + 2e5)".into();
+                b[0][0] = "1".into();
+            }
+            let spec = ExpressionPlantSpec::new(0.05)
+                .states(states.clone())
+                .inputs(inputs)
+                .parameter("a", 0.7)
+                .parameter("b", -1.3)
+                .f(f.clone())
+                .b(b.clone())
+                .a(a.clone());
+            let plant = ExpressionPlant::new(&spec).unwrap_or_else(|e| panic!("case {case}: {e}"));
+            let plants: Vec<BuiltinPlant> = (0..19)
+                .map(|l| {
+                    let mut one = plant.clone();
+                    one.set_parameters(&[0.7 + 0.01 * l as f64, -1.3 - 0.02 * l as f64]).expect("finite");
+                    BuiltinPlant::Expression(Box::new(one))
+                })
+                .collect();
+            let n = 9;
+            let mut value = |scale: f64| (rng.next_f64() - 0.5) * scale;
+            // case 1: gains so large that a finite error makes the next input infinite
+            let scale = if case == 1 { 1e306 } else { 1.0 };
+            let gain = |value: &mut dyn FnMut(f64) -> f64| nalgebra::DMatrix::from_fn(r, m, |_, _| value(1.0) * scale);
+            let setup = BatchSetup {
+                plants,
+                realizations: 19,
+                first_realization: 4,
+                reference: (0..(n + 1) * m).map(|_| value(2.0)).collect(),
+                x0: (0..p).map(|_| value(1.0)).collect(),
+                u0: (0..19 * n * r).map(|_| value(0.5)).collect(),
+                gain: if time_varying { LearningGain::TimeVarying((0..n).map(|_| gain(&mut value)).collect()) } else { LearningGain::Constant(gain(&mut value)) },
+                disturbance: Disturbance::uniform(
+                    if noise & 1 == 1 { 1e-2 } else { 0.0 },
+                    if noise & 2 == 2 { 1e-2 } else { 0.0 },
+                    1e-2,
+                    case,
+                ),
+            };
+            assert!(expression_kernel_applies(&setup));
+            cases += 1;
+            if plant.trial_kernel(noise & 1 == 1, noise & 2 == 2).is_some() {
+                fused += 1;
+            }
+            let cancel = AtomicBool::new(false);
+            for start in [0, 16] {
+                let count = LANES.min(19 - start);
+                let by_steps = expression_group::<0, 0, 0>(&setup, start, count, 6, n, true, false, &cancel);
+                let at_once = expression_group::<0, 0, 0>(&setup, start, count, 6, n, true, true, &cancel);
+                let what = format!("case {case}: f {f:?}, B {b:?}, A {a:?}, noise {noise}, group at {start}");
+                match (by_steps, at_once) {
+                    (Ok(s), Ok(o)) => {
+                        let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+                        assert_eq!(bits(&s.inputs), bits(&o.inputs), "{what}: next inputs");
+                        assert_eq!(bits(&s.per), bits(&o.per), "{what}: max |e|");
+                        assert_eq!(bits(&s.max), bits(&o.max), "{what}: group max |e|");
+                    }
+                    (Err(s), Err(o)) => {
+                        assert_eq!(s, o, "{what}");
+                        diverged += 1;
+                    }
+                    (s, o) => panic!("{what}: step by step {:?}, fused {:?}", s.err(), o.err()),
+                }
+            }
+        }
+        eprintln!("{cases} plants, {fused} with a fused trial, {diverged} diverging groups");
+        // a comparison of two paths, not of one with itself; and diverging lanes seen
+        assert!(cases >= 200 && fused == cases && diverged >= 10, "{cases} {fused} {diverged}");
     }
 }

@@ -120,6 +120,8 @@
 //! `cargo run --release --example expr_speed` compares with the built-in
 //! [`crate::plants::SingleLink`].
 
+#[cfg(target_arch = "x86_64")]
+pub(crate) mod avx2;
 mod graph;
 #[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
 mod native;
@@ -246,6 +248,10 @@ pub struct ExpressionPlant {
     /// `None` above [`MAX_DERIVATIVE_ENTRIES`] (finite differences then).
     jacobian: Option<Program>,
     input_jacobian: Option<Program>,
+    /// Batch trials as AVX2 code, one per (w, v) noise combination: compiled on first
+    /// use, shared by clones (they do not depend on parameter values).
+    #[cfg(target_arch = "x86_64")]
+    trial_kernels: std::sync::Arc<[std::sync::OnceLock<Option<avx2::TrialKernel>>; 4]>,
 }
 
 /// Largest p^2 (1 + r) for which the derivatives are compiled symbolically: beyond it
@@ -514,6 +520,8 @@ impl ExpressionPlant {
             jacobian: if symbolic { Some(compile(&jac)?) } else { None },
             input_jacobian: if symbolic { Some(compile(&djb)?) } else { None },
             params,
+            #[cfg(target_arch = "x86_64")]
+            trial_kernels: Default::default(),
         })
     }
 
@@ -581,6 +589,16 @@ impl ExpressionPlant {
     /// aarch64), false where the interpreter runs them. Both give the same bits.
     pub fn runs_native_code(&self) -> bool {
         self.step.is_native() && self.output.is_native()
+    }
+
+    /// The AVX2 trial kernel for a lane group with or without state noise w and output
+    /// noise v (compiled now if this is the first call); `None` where there is none.
+    #[cfg(target_arch = "x86_64")]
+    pub(crate) fn trial_kernel(&self, has_w: bool, has_v: bool) -> Option<&avx2::TrialKernel> {
+        let shape = avx2::Shape { p: self.p, r: self.r, m: self.m, has_w, has_v };
+        self.trial_kernels[usize::from(has_w) * 2 + usize::from(has_v)]
+            .get_or_init(|| avx2::TrialKernel::compile(self.step.kernel_parts(), self.output.kernel_parts(), shape))
+            .as_ref()
     }
 
     /// Sizes of the step program (x_next from x, u, k).
@@ -701,6 +719,11 @@ impl LanePlants<'_> {
     /// `y = A(k) x` per lane.
     pub fn output_lanes(&self, k: usize, x: &[[f64; LANES]], y: &mut [[f64; LANES]]) {
         self.plant.output.eval_lanes_into(Some(&self.output), k, self.plant.time(k), x, &[], y);
+    }
+
+    /// The per-lane constants of the step and output programs.
+    pub(crate) fn constants(&self) -> (&[[f64; LANES]], &[[f64; LANES]]) {
+        (&self.step, &self.output)
     }
 }
 

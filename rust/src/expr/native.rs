@@ -160,14 +160,14 @@ extern "C" fn call_tanh(a: f64) -> f64 {
 extern "C" fn call_sign(a: f64) -> f64 {
     Un::Sign.apply(a)
 }
-extern "C" fn call_pow(a: f64, b: f64) -> f64 {
+pub(crate) extern "C" fn call_pow(a: f64, b: f64) -> f64 {
     Bin::Pow.apply(a, b)
 }
-extern "C" fn call_atan2(a: f64, b: f64) -> f64 {
+pub(crate) extern "C" fn call_atan2(a: f64, b: f64) -> f64 {
     Bin::Atan2.apply(a, b)
 }
 
-fn unary_fn(op: Un) -> Option<extern "C" fn(f64) -> f64> {
+pub(crate) fn unary_fn(op: Un) -> Option<extern "C" fn(f64) -> f64> {
     match op {
         Un::Sin => Some(call_sin),
         Un::Cos => Some(call_cos),

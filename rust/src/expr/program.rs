@@ -572,6 +572,12 @@ impl Program {
         self.setup.run(params)
     }
 
+    /// What the AVX2 trial kernel compiles.
+    #[cfg(target_arch = "x86_64")]
+    pub(crate) fn kernel_parts(&self) -> super::avx2::ProgramParts<'_> {
+        super::avx2::ProgramParts { code: &self.code, outputs: &self.outputs, consts: self.consts.len(), reads_u: self.uses[USES_U] }
+    }
+
     pub(crate) fn instructions(&self) -> usize {
         self.code.len()
     }
