@@ -686,7 +686,7 @@ impl Alloc<'_> {
 
     /// Writes `v` to a slot unless it is in memory already (or a broadcast, which is
     /// redone): `v` must be in a register otherwise.
-    fn to_memory(&mut self, v: V, pinned: &mut Vec<u8>) -> Result<Mem, String> {
+    fn in_memory(&mut self, v: V, pinned: &mut Vec<u8>) -> Result<Mem, String> {
         if let Some(m) = self.home(v) {
             return Ok(m);
         }
@@ -702,11 +702,11 @@ impl Alloc<'_> {
     /// and ymm15 and the base registers are kept in the frame.
     fn call(&mut self, f: usize, operands: &[V], result: V) -> Result<(), String> {
         let mut pinned = Vec::new();
-        let args: Vec<Mem> = operands.iter().map(|&a| self.to_memory(a, &mut pinned)).collect::<Result<_, _>>()?;
+        let args: Vec<Mem> = operands.iter().map(|&a| self.in_memory(a, &mut pinned)).collect::<Result<_, _>>()?;
         for r in 0..YMM {
             if let Some(v) = self.holder[r] {
                 if !self.dying(v) && !matches!(self.ops[v as usize], Op::Broadcast(_)) {
-                    self.to_memory(v, &mut pinned)?;
+                    self.in_memory(v, &mut pinned)?;
                 }
                 self.holder[r] = None;
                 self.reg_of[v as usize] = None;
