@@ -357,9 +357,9 @@ fn expression_group<const P_: usize, const R_: usize, const M_: usize>(
     let mut vl = vec![[0.0; LANES]; (n + 1) * m];
     let (mut has_w, mut has_v) = (false, false);
     let mut metrics = GroupMetrics::new(count, t, m, per_realization);
-    #[cfg(target_arch = "x86_64")]
+    #[cfg(all(target_arch = "x86_64", unix))]
     let mut fused = fused.then(|| FusedTrial::new(setup, first.dt(), n, p, r, m));
-    #[cfg(not(target_arch = "x86_64"))]
+    #[cfg(not(all(target_arch = "x86_64", unix)))]
     let _ = fused;
     for i in 0..t {
         if cancel.load(Ordering::Relaxed) {
@@ -390,12 +390,12 @@ fn expression_group<const P_: usize, const R_: usize, const M_: usize>(
         let mut max_abs = vec![[0.0_f64; LANES]; m];
         // The first step of each lane with a non-finite error or next input.
         let mut bad: [Option<usize>; LANES] = [None; LANES];
-        #[cfg(target_arch = "x86_64")]
+        #[cfg(all(target_arch = "x86_64", unix))]
         let done = match (fused.as_mut(), first.trial_kernel(has_w, has_v)) {
             (Some(f), Some(kernel)) => f.run(kernel, &lanes, &x, &mut u, &wl, &vl, &setup.reference, &mut max_abs, &mut bad),
             _ => false,
         };
-        #[cfg(not(target_arch = "x86_64"))]
+        #[cfg(not(all(target_arch = "x86_64", unix)))]
         let done = false;
         for k in (0..=n).filter(|_| !done) {
             if k > 0 {
@@ -469,7 +469,7 @@ fn expression_group<const P_: usize, const R_: usize, const M_: usize>(
 
 /// The tables and buffers of a lane group's fused trials (see
 /// [`crate::expr::avx2`]).
-#[cfg(target_arch = "x86_64")]
+#[cfg(all(target_arch = "x86_64", unix))]
 struct FusedTrial {
     /// L(k), column-major, for k = 0..n.
     gains: Vec<f64>,
@@ -481,7 +481,7 @@ struct FusedTrial {
     marks: Vec<[f64; LANES]>,
 }
 
-#[cfg(target_arch = "x86_64")]
+#[cfg(all(target_arch = "x86_64", unix))]
 impl FusedTrial {
     fn new(setup: &BatchSetup, dt: f64, n: usize, p: usize, r: usize, m: usize) -> FusedTrial {
         FusedTrial {
@@ -962,7 +962,7 @@ mod tests {
     }
 
     /// Random expressions over `vars`, of every operation and function.
-    #[cfg(target_arch = "x86_64")]
+    #[cfg(all(target_arch = "x86_64", unix))]
     fn expression(rng: &mut SplitMix64, vars: &[String], depth: usize) -> String {
         let mut pick = |n: usize| (rng.next_u64() % n as u64) as usize;
         if depth == 0 || pick(4) == 0 {
@@ -989,7 +989,7 @@ mod tests {
     /// and outputs, per-lane parameters, every noise combination, constant and
     /// time-varying gains), and on a plant whose sin arguments leave the kernel's range
     /// (those trials run step by step).
-    #[cfg(target_arch = "x86_64")]
+    #[cfg(all(target_arch = "x86_64", unix))]
     #[test]
     fn fused_trials_equal_the_step_by_step_path_bit_for_bit() {
         use crate::expr::{ExpressionPlant, ExpressionPlantSpec};

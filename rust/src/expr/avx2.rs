@@ -20,6 +20,8 @@
 //! The code is built by a small assembler of its own (Cranelift's x86-64 backend has
 //! 128-bit vectors only) with a local register allocator over each step's straight-line
 //! code: 15 `ymm` registers, the furthest next use evicted first, spills to the stack.
+//! It follows the System V calling convention, in which it also calls the functions:
+//! so the module is compiled on Unix only (Windows' x64 convention differs).
 
 use super::graph::Un;
 use super::program::{Ins, Lane, Reg};

@@ -105,7 +105,9 @@
 //! The step and output programs run as machine code where Cranelift has a backend
 //! (x86-64, aarch64): compiled on their first evaluation, instruction for instruction,
 //! so with the interpreter's bits (see `native.rs`; [`ExpressionPlant::runs_native_code`]
-//! says which runs). The rest of this section is about the interpreter, which runs
+//! says which runs). In a batch on x86-64 with AVX2, a lane group's whole trial (step,
+//! output, error, law (3)) runs as one function of 256-bit code (`avx2.rs`), with the
+//! same bits. The rest of this section is about the interpreter, which runs
 //! elsewhere, for the other programs (derivatives, B, A) and for lane groups with a
 //! `sin` argument of magnitude 1e5 or more.
 //!
@@ -120,7 +122,7 @@
 //! `cargo run --release --example expr_speed` compares with the built-in
 //! [`crate::plants::SingleLink`].
 
-#[cfg(target_arch = "x86_64")]
+#[cfg(all(target_arch = "x86_64", unix))]
 pub(crate) mod avx2;
 mod graph;
 #[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
@@ -250,7 +252,7 @@ pub struct ExpressionPlant {
     input_jacobian: Option<Program>,
     /// Batch trials as AVX2 code, one per (w, v) noise combination: compiled on first
     /// use, shared by clones (they do not depend on parameter values).
-    #[cfg(target_arch = "x86_64")]
+    #[cfg(all(target_arch = "x86_64", unix))]
     trial_kernels: std::sync::Arc<[std::sync::OnceLock<Option<avx2::TrialKernel>>; 4]>,
 }
 
@@ -520,7 +522,7 @@ impl ExpressionPlant {
             jacobian: if symbolic { Some(compile(&jac)?) } else { None },
             input_jacobian: if symbolic { Some(compile(&djb)?) } else { None },
             params,
-            #[cfg(target_arch = "x86_64")]
+            #[cfg(all(target_arch = "x86_64", unix))]
             trial_kernels: Default::default(),
         })
     }
@@ -593,7 +595,7 @@ impl ExpressionPlant {
 
     /// The AVX2 trial kernel for a lane group with or without state noise w and output
     /// noise v (compiled now if this is the first call); `None` where there is none.
-    #[cfg(target_arch = "x86_64")]
+    #[cfg(all(target_arch = "x86_64", unix))]
     pub(crate) fn trial_kernel(&self, has_w: bool, has_v: bool) -> Option<&avx2::TrialKernel> {
         let shape = avx2::Shape { p: self.p, r: self.r, m: self.m, has_w, has_v };
         self.trial_kernels[usize::from(has_w) * 2 + usize::from(has_v)]

@@ -573,7 +573,7 @@ impl Program {
     }
 
     /// What the AVX2 trial kernel compiles.
-    #[cfg(target_arch = "x86_64")]
+    #[cfg(all(target_arch = "x86_64", unix))]
     pub(crate) fn kernel_parts(&self) -> super::avx2::ProgramParts<'_> {
         super::avx2::ProgramParts { code: &self.code, outputs: &self.outputs, consts: self.consts.len(), reads_u: self.uses[USES_U] }
     }
