@@ -361,6 +361,9 @@ fn expression_group<const P_: usize, const R_: usize, const M_: usize>(
     let mut fused = fused.then(|| FusedTrial::new(setup, first.dt(), n, p, r, m));
     #[cfg(not(all(target_arch = "x86_64", unix)))]
     let _ = fused;
+    // Nothing to draw: the noise streams are not run (their fills would say "none").
+    let quiet = d.w.is_zero() && d.v.is_zero() && d.x0.is_zero();
+    let mut max_abs = vec![[0.0_f64; LANES]; m];
     for i in 0..t {
         if cancel.load(Ordering::Relaxed) {
             return Err(IlcError::Interrupted { completed: i });
@@ -368,7 +371,7 @@ fn expression_group<const P_: usize, const R_: usize, const M_: usize>(
         for (j, xj) in x.iter_mut().enumerate() {
             *xj = [setup.x0[j]; LANES];
         }
-        for l in 0..LANES {
+        for l in (0..LANES).filter(|_| !quiet) {
             if let Some(err) = d.fill(Signal::InitialState, seeds[l], i, p, &mut e0) {
                 for (xj, ej) in x.iter_mut().zip(err) {
                     xj[l] += ej;
@@ -387,12 +390,12 @@ fn expression_group<const P_: usize, const R_: usize, const M_: usize>(
                 }
             }
         }
-        let mut max_abs = vec![[0.0_f64; LANES]; m];
+        max_abs.fill([0.0; LANES]);
         // The first step of each lane with a non-finite error or next input.
         let mut bad: [Option<usize>; LANES] = [None; LANES];
         #[cfg(all(target_arch = "x86_64", unix))]
-        let done = match (fused.as_mut(), first.trial_kernel(has_w, has_v)) {
-            (Some(f), Some(kernel)) => f.run(kernel, &lanes, &x, &mut u, &wl, &vl, &setup.reference, &mut max_abs, &mut bad),
+        let done = match fused.as_mut().map(|f| (f, first.trial_kernel(has_w, has_v))) {
+            Some((f, Some(kernel))) => f.run(kernel, &lanes, &x, &mut u, &wl, &vl, &setup.reference, &mut max_abs, &mut bad),
             _ => false,
         };
         #[cfg(not(all(target_arch = "x86_64", unix)))]

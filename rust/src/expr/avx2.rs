@@ -1022,8 +1022,8 @@ impl TrialKernel {
 /// k = 1..n loop of full bodies, epilogue.
 fn assemble(step: &ProgramParts, output: &ProgramParts, shape: Shape, pool: &mut Pool) -> Result<Vec<u8>, String> {
     let Shape { p, r, m, has_w, has_v } = shape;
-    let body0 = body(step, output, shape, pool, false)?;
-    let body1 = body(step, output, shape, pool, true)?;
+    let body0 = interleave(body(step, output, shape, pool, false)?);
+    let body1 = interleave(body(step, output, shape, pool, true)?);
     let mut a = Asm::default();
     for g in [RBX, RBP, R12, R13, R14, R15] {
         a.push(g);
@@ -1040,7 +1040,7 @@ fn assemble(step: &ProgramParts, output: &ProgramParts, shape: Shape, pool: &mut
         a.zero_gpr(R12);
         let top = a.buf.len();
         let slots = emit_body(a, b)?;
-        a.alu_imm(0, R12, 32);
+        a.alu_imm(0, R12, 32 * INTERLEAVE as i32);
         a.alu_imm(7, R12, disp(LANES * 8)?);
         a.jcc_back(0x82, top)?;
         Ok(slots)
@@ -1082,6 +1082,32 @@ fn assemble(step: &ProgramParts, output: &ProgramParts, shape: Shape, pool: &mut
     }
     a.byte(0xC3);
     Ok(a.buf)
+}
+
+/// Quads a body covers, interleaved op by op.
+const INTERLEAVE: u32 = 2;
+
+/// [`INTERLEAVE`] copies of a quad's body, for this quad and the next ones, op by op:
+/// independent chains side by side for the CPU to overlap.
+fn interleave(b: Body) -> Body {
+    let id = |v: V, copy: u32| INTERLEAVE * v + copy;
+    let mut out = Body::default();
+    for op in &b.ops {
+        for copy in 0..INTERLEAVE {
+            let shift = |m: Mem| if m.index == Some(R12) { Mem { disp: m.disp + 32 * copy as i32, ..m } } else { m };
+            out.ops.push(match *op {
+                Op::Load(m) => Op::Load(shift(m)),
+                Op::Broadcast(m) => Op::Broadcast(m),
+                Op::Bin(o, a, c) => Op::Bin(o, id(a, copy), id(c, copy)),
+                Op::Sqrt(a) => Op::Sqrt(id(a, copy)),
+                Op::Blend { f, t, mask } => Op::Blend { f: id(f, copy), t: id(t, copy), mask: id(mask, copy) },
+                Op::Store(m, v) => Op::Store(shift(m), id(v, copy)),
+                Op::Outside(v) => Op::Outside(id(v, copy)),
+                Op::Call { f, args, a, b } => Op::Call { f, args, a: id(a, copy), b: id(b, copy) },
+            });
+        }
+    }
+    out
 }
 
 /// One quad-step: with `stepping`, x(k) = f(x(k-1)) + B u(k-1) (+ w) first, then the
