@@ -5,8 +5,9 @@
 //! (x(k+1) = f + B u (+ w), y = A x (+ v), e = y_d - y, max |e|, the first step with a
 //! non-finite error or next input, u_{i+1}(k) = u_i(k) + L(k) e(k+1)) is one function
 //! per plant structure, written in 256-bit instructions: four lanes per instruction,
-//! the group's four quads of lanes one after another at every step (independent, so
-//! they overlap in the pipeline), the state and the maxima in memory between steps.
+//! two of the group's four quads of lanes interleaved op by op (independent chains
+//! the CPU overlaps; four at once would spill), the state and the maxima in memory
+//! between steps.
 //!
 //! The instructions are the programs' own, in their order, each rounded once (no
 //! fused multiply-add), with `sin` and `cos` as [`crate::trig`]'s branch-free kernel,
