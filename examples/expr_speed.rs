@@ -9,16 +9,23 @@
 //! time-major trajectory and read back by the next step. One plant's trial is a chain
 //! (each step waits for the previous one), so it measures latency; `step_lanes` runs
 //! 16 independent chains, so it is also compared with 16 scalar plants stepped in turn
-//! (throughput against throughput). The last lines time `ilc_core::rollout` itself.
+//! (throughput against throughput). Then `ilc_core::rollout` itself, and last whole
+//! batches (`learn_batch`, 10,000 plants, 50 trials, the paper's gain) of the built-in
+//! single link against its expression plant, without noise and with the default
+//! bounds, timed in turn (median of 5 pairs, and the median of the pairs' ratios); the
+//! two give the same next inputs (checked).
 //!
 //! Run: `cargo run --release --example expr_speed`.
 
 use std::hint::black_box;
+use std::sync::atomic::AtomicBool;
 use std::time::Instant;
 
 use ilc_core::expr::{ExpressionPlant, ExpressionPlantSpec};
 use ilc_core::plants::{SingleLink, SingleLinkParams};
-use ilc_core::{rollout, Plant, LANES};
+use ilc_core::nalgebra::DMatrix;
+use ilc_core::plants::BuiltinPlant;
+use ilc_core::{learn_batch, rollout, single_link_reference, BatchOptions, BatchSetup, Disturbance, LearningGain, Plant, LANES};
 
 const N: usize = 60;
 /// Trials per run: 60 x 32768 ~ 2 million steps.
@@ -149,6 +156,40 @@ fn time_rollout<P: Plant>(plant: &P) -> f64 {
     )
 }
 
+/// ns per plant-step of whole batches, built-in then expression, in turn: (built-in,
+/// expression, ratio), medians of 5 pairs.
+fn time_batches(builtin: &SingleLink, expression: &ExpressionPlant, disturbance: Disturbance) -> Result<(f64, f64, f64), ilc_core::IlcError> {
+    let (b, trials) = (10_000, 50);
+    let (reference, x0) = single_link_reference(builtin, N, std::f64::consts::FRAC_PI_2)?;
+    let setup = |plant: BuiltinPlant| BatchSetup {
+        plants: vec![plant],
+        realizations: b,
+        first_realization: 0,
+        reference: reference.clone(),
+        x0: x0.to_vec(),
+        u0: vec![0.0; N],
+        gain: LearningGain::Constant(DMatrix::from_row_slice(1, 2, &[2.0, 2.0])),
+        disturbance: disturbance.clone(),
+    };
+    let (sb, se) = (setup(BuiltinPlant::SingleLink(builtin.clone())), setup(BuiltinPlant::Expression(Box::new(expression.clone()))));
+    let options = BatchOptions { trials, per_realization: false };
+    let steps = (b * trials * N) as f64;
+    let (mut tb, mut te, mut ratio) = (Vec::new(), Vec::new(), Vec::new());
+    for _ in 0..5 {
+        let start = Instant::now();
+        let rb = learn_batch(&sb, &options, &AtomicBool::new(false))?;
+        let b_ns = start.elapsed().as_nanos() as f64 / steps;
+        let start = Instant::now();
+        let re = learn_batch(&se, &options, &AtomicBool::new(false))?;
+        let e_ns = start.elapsed().as_nanos() as f64 / steps;
+        assert_eq!(rb.next_input, re.next_input, "the expression batch differs from the built-in one");
+        tb.push(b_ns);
+        te.push(e_ns);
+        ratio.push(e_ns / b_ns);
+    }
+    Ok((median(tb), median(te), median(ratio)))
+}
+
 fn main() -> Result<(), ilc_core::IlcError> {
     let params = SingleLinkParams::REPRODUCTION;
     let builtin = SingleLink::new(params)?;
@@ -179,5 +220,10 @@ fn main() -> Result<(), ilc_core::IlcError> {
     println!("ilc_core::rollout (step + output), per step:");
     println!("  built-in SingleLink                 {rb:7.2}");
     println!("  expression plant, derived constants {rd:7.2}  ({:.2}x built-in)", rd / rb);
+    println!("learn_batch, 10,000 plants, 50 trials, per plant-step (medians of 5 pairs):");
+    for (what, d) in [("no noise", Disturbance::default()), ("default noise bounds", Disturbance::uniform(1e-3, 1e-4, 1e-3, 5))] {
+        let (b, e, ratio) = time_batches(&builtin, &derived, d)?;
+        println!("  {what:21} built-in {b:6.2}  expression {e:6.2}  ({ratio:.2}x built-in)");
+    }
     Ok(())
 }
