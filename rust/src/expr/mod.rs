@@ -724,6 +724,7 @@ impl LanePlants<'_> {
     }
 
     /// The per-lane constants of the step and output programs.
+    #[cfg(all(target_arch = "x86_64", unix))]
     pub(crate) fn constants(&self) -> (&[[f64; LANES]], &[[f64; LANES]]) {
         (&self.step, &self.output)
     }
