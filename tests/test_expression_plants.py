@@ -175,6 +175,19 @@ def test_a_batch_of_expression_plants_with_their_own_parameters_equals_their_sin
         assert np.array_equal(batch.next_input[i], single.next_input), i
 
 
+def test_a_noisy_expression_batch_equals_the_builtin_batch():
+    # The same disturbance streams (w, v and the initial-state error) drive both, and
+    # the expression plant's fused trials add them as the built-in lane kernel does:
+    # the same numbers, bit for bit (40 plants: two lane groups and a padded third).
+    noise = ilc.Disturbance(b_w=1e-3, b_v=1e-4, b_x0=1e-3, seed=3)
+    runs = [ilc.BatchRun(plant, LAW, REF, X0, realizations=40, trials=10, disturbance=noise).run()
+            for plant in (LINK, single_link_as(LINK, "expression"))]
+    assert runs[0].vectorized and not runs[1].vectorized
+    assert np.array_equal(runs[0].max_abs_error, runs[1].max_abs_error)
+    assert np.array_equal(runs[0].next_input, runs[1].next_input)
+    assert runs[0].max_abs_error[:, 0].std() > 0  # the realizations differ: noise was drawn
+
+
 def test_reproduce_a_batch_of_the_python_definition_vectorises_it(tmp_path):
     # --plant python with --batch runs the functions once per step for the whole batch
     out = {}
