@@ -68,7 +68,7 @@ pub fn update(gain: &LearningGain, u: &mut [f64], e: &[f64]) -> Result<(), IlcEr
             }
         },
     };
-    if r == 0 || u.len() % r != 0 {
+    if r == 0 || !u.len().is_multiple_of(r) {
         return Err(IlcError::DimensionMismatch {
             what: "u",
             expected: format!("a non-empty multiple of r = {r} values"),

@@ -320,7 +320,7 @@ fn general_loop<P: Plant + ?Sized, const P_: usize, const R_: usize, const M_: u
 
 /// The horizon n of a time-major reference of (n+1) x m values, n >= 1.
 pub(crate) fn reference_horizon(reference: &[f64], m: usize) -> Result<usize, IlcError> {
-    if reference.len() % m != 0 || reference.len() < 2 * m {
+    if !reference.len().is_multiple_of(m) || reference.len() < 2 * m {
         return Err(IlcError::DimensionMismatch {
             what: "reference",
             expected: format!("(n+1) x m values with m = {m} and n >= 1"),

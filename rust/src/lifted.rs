@@ -52,7 +52,7 @@ impl LiftedSystem {
     /// Linearises `plant` along states `x_bar` ((n+1) x p) and inputs `u_bar` (n x r).
     pub fn new<P: Plant + ?Sized>(plant: &P, x_bar: &[f64], u_bar: &[f64], gain: &LearningGain) -> Result<Self, IlcError> {
         let (p, r, m) = (plant.state_dim(), plant.input_dim(), plant.output_dim());
-        if r == 0 || u_bar.len() % r != 0 || u_bar.is_empty() {
+        if r == 0 || !u_bar.len().is_multiple_of(r) || u_bar.is_empty() {
             return Err(IlcError::DimensionMismatch {
                 what: "inputs",
                 expected: format!("n x r values with r = {r} and n >= 1"),

@@ -35,7 +35,7 @@ pub fn euclidean(z: &[f64]) -> f64 {
 /// With `dim = 1` and non-negative values this is the alpha-norm of a scalar sequence.
 pub fn alpha_norm(z: &[f64], dim: usize, alpha: f64) -> Result<f64, IlcError> {
     check_alpha(alpha)?;
-    if dim == 0 || z.len() % dim != 0 {
+    if dim == 0 || !z.len().is_multiple_of(dim) {
         return Err(IlcError::DimensionMismatch {
             what: "sequence",
             expected: format!("a multiple of the dimension {dim}"),

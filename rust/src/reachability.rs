@@ -40,7 +40,7 @@ const RANK_TOL: f64 = 1e-12;
 
 fn sweep<P: Plant + ?Sized>(plant: &P, reference: &[f64], x0: &[f64], how: Solve<'_>) -> Result<Inversion, IlcError> {
     let (p, r, m) = (plant.state_dim(), plant.input_dim(), plant.output_dim());
-    if m == 0 || reference.len() % m != 0 || reference.len() < 2 * m {
+    if m == 0 || !reference.len().is_multiple_of(m) || reference.len() < 2 * m {
         return Err(IlcError::DimensionMismatch {
             what: "reference",
             expected: format!("(n+1) x m values with m = {m} and n >= 1"),

@@ -58,7 +58,7 @@ pub fn rollout<P: Plant + ?Sized>(
 ) -> Result<(), IlcError> {
     check_dims(plant)?;
     let (p, r, m) = (plant.state_dim(), plant.input_dim(), plant.output_dim());
-    if u.len() % r != 0 {
+    if !u.len().is_multiple_of(r) {
         return Err(IlcError::DimensionMismatch {
             what: "u",
             expected: format!("a multiple of r = {r} values"),

@@ -852,7 +852,7 @@ mod tests {
         }
         fn expr(&mut self, depth: usize) -> String {
             let leaves = ["x1", "x2", "w", "k", "t", "0.5", "-1.5", "0", "3"];
-            if depth == 0 || self.next() % 4 == 0 {
+            if depth == 0 || self.next().is_multiple_of(4) {
                 return self.pick(&leaves).to_string();
             }
             let a = self.expr(depth - 1);
@@ -873,7 +873,7 @@ mod tests {
     /// their selects and sign functions.
     #[test]
     fn native_code_equals_the_interpreter_bit_for_bit() {
-        let specials = [0.0, -0.0, 1.0, -2.5, 0.7853981633974483, 1e-300, 1e5, -3e7, f64::INFINITY, f64::NEG_INFINITY, f64::NAN];
+        let specials = [0.0, -0.0, 1.0, -2.5, std::f64::consts::FRAC_PI_4, 1e-300, 1e5, -3e7, f64::INFINITY, f64::NEG_INFINITY, f64::NAN];
         let same = |a: f64, b: f64| a.to_bits() == b.to_bits() || (a.is_nan() && b.is_nan());
         let mut g = Gen(0x2545_F491_4F6C_DD1D);
         let mut native = 0;
@@ -895,7 +895,7 @@ mod tests {
             }
             let value = |g: &mut Gen| {
                 let r = g.next();
-                if r % 5 == 0 {
+                if r.is_multiple_of(5) {
                     specials[(r / 5 % specials.len() as u64) as usize]
                 } else {
                     ((r >> 11) as f64 / (1u64 << 53) as f64 - 0.5) * 8.0
