@@ -989,7 +989,8 @@ mod tests {
 
     /// The fused AVX2 trials give the step-by-step path's bits: next inputs, metrics
     /// and the errors of diverging lanes, on random plants (1 to 3 states, 1 to 2 inputs
-    /// and outputs, per-lane parameters, every noise combination, constant and
+    /// and outputs, and 40 with 4 to 6 states and deeper expressions, which spill;
+    /// per-lane parameters, every noise combination, constant and
     /// time-varying gains), and on a plant whose sin arguments leave the kernel's range
     /// (those trials run step by step).
     #[cfg(all(target_arch = "x86_64", unix))]
@@ -1003,12 +1004,14 @@ mod tests {
         let (mut fused, mut diverged, mut cases) = (0, 0, 0);
         for case in 0..240 {
             let mut pick = |n: usize| (rng.next_u64() % n as u64) as usize;
-            let (p, r, m) = (1 + pick(3), 1 + pick(2), 1 + pick(2));
+            // the last 40: larger plants, whose bodies spill registers to the stack
+            let large = case >= 200;
+            let (p, r, m) = if large { (4 + pick(3), 1 + pick(3), 1 + pick(3)) } else { (1 + pick(3), 1 + pick(2), 1 + pick(2)) };
             let noise = pick(4);
             let time_varying = pick(2) == 0;
             let states: Vec<String> = (0..p).map(|j| format!("x{j}")).collect();
             let inputs: Vec<String> = (0..r).map(|j| format!("u{j}")).collect();
-            let mut f: Vec<String> = (0..p).map(|j| format!("x{j} + 0.1*{}", expression(&mut rng, &states, 3))).collect();
+            let mut f: Vec<String> = (0..p).map(|j| format!("x{j} + 0.1*{}", expression(&mut rng, &states, if large { 5 } else { 3 }))).collect();
             let mut b: Vec<Vec<String>> = (0..p).map(|_| (0..r).map(|_| expression(&mut rng, &states, 1)).collect()).collect();
             let a: Vec<Vec<String>> = (0..m).map(|_| (0..p).map(|_| expression(&mut rng, &[], 1)).collect()).collect();
             if case == 0 {
