@@ -687,8 +687,8 @@ impl Alloc<'_> {
         }
     }
 
-    /// Writes `v` to a slot unless it is in memory already (or a broadcast, which is
-    /// redone): `v` must be in a register otherwise.
+    /// Where `v` is in memory: its home, else a new slot written from its register (a
+    /// broadcast is loaded into one first).
     fn in_memory(&mut self, v: V, pinned: &mut Vec<u8>) -> Result<Mem, String> {
         if let Some(m) = self.home(v) {
             return Ok(m);
