@@ -1085,6 +1085,26 @@ fn assemble(step: &ProgramParts, output: &ProgramParts, shape: Shape, pool: &mut
     Ok(a.buf)
 }
 
+/// What a program's input register holds: `[constants | x | u | k | t]`.
+enum Register {
+    Const(usize),
+    X(usize),
+    U(usize),
+    K,
+    T,
+}
+
+fn register(i: usize, consts: usize, p: usize, r: usize) -> Result<Register, String> {
+    Ok(match i.checked_sub(consts) {
+        None => Register::Const(i),
+        Some(j) if j < p => Register::X(j),
+        Some(j) if j < p + r => Register::U(j - p),
+        Some(j) if j == p + r => Register::K,
+        Some(j) if j == p + r + 1 => Register::T,
+        Some(_) => return Err(format!("internal: register {i} read before it is written")),
+    })
+}
+
 /// Quads a body covers, interleaved op by op.
 const INTERLEAVE: u32 = 2;
 
@@ -1123,20 +1143,13 @@ fn body(step: &ProgramParts, output: &ProgramParts, shape: Shape, pool: &mut Poo
     let Shape { p, r, m, has_w, has_v } = shape;
     let mut b = Body::default();
     let x: Vec<V> = if stepping {
-        let nc = step.consts;
         let mut input = |b: &mut Body, i: usize| -> Result<V, String> {
-            Ok(if i < nc {
-                b.push(Op::Load(row(RBP, i)?))
-            } else if i < nc + p {
-                b.push(Op::Load(row(RBX, i - nc)?))
-            } else if i < nc + p + r {
-                b.push(Op::Load(row(R14, i - nc - p)?))
-            } else if i == nc + p + r {
-                b.push(Op::Broadcast(scalar(RAX, 0)?))
-            } else if i == nc + p + r + 1 {
-                b.push(Op::Broadcast(scalar(RAX, 1)?))
-            } else {
-                return Err(format!("internal: register {i} read before it is written"));
+            Ok(match register(i, step.consts, p, r)? {
+                Register::Const(c) => b.push(Op::Load(row(RBP, c)?)),
+                Register::X(j) => b.push(Op::Load(row(RBX, j)?)),
+                Register::U(j) => b.push(Op::Load(row(R14, j)?)),
+                Register::K => b.push(Op::Broadcast(scalar(RAX, 0)?)),
+                Register::T => b.push(Op::Broadcast(scalar(RAX, 1)?)),
             })
         };
         let mut next = b.program(pool, step.code, step.outputs, &mut input)?;
@@ -1152,18 +1165,13 @@ fn body(step: &ProgramParts, output: &ProgramParts, shape: Shape, pool: &mut Poo
     };
     // (k, t) of this step's output: the pair after k-1's, or pair 0 at k = 0
     let at = if stepping { 2 } else { 0 };
-    let nc = output.consts;
     let mut input = |b: &mut Body, i: usize| -> Result<V, String> {
-        Ok(if i < nc {
-            b.push(Op::Load(row(R13, i)?))
-        } else if i < nc + p {
-            x[i - nc]
-        } else if i == nc + p + r {
-            b.push(Op::Broadcast(scalar(RAX, at)?))
-        } else if i == nc + p + r + 1 {
-            b.push(Op::Broadcast(scalar(RAX, at + 1)?))
-        } else {
-            return Err(format!("internal: output register {i}"));
+        Ok(match register(i, output.consts, p, r)? {
+            Register::Const(c) => b.push(Op::Load(row(R13, c)?)),
+            Register::X(j) => x[j],
+            Register::U(_) => return Err("internal: the output reads u".into()),
+            Register::K => b.push(Op::Broadcast(scalar(RAX, at)?)),
+            Register::T => b.push(Op::Broadcast(scalar(RAX, at + 1)?)),
         })
     };
     let mut y = b.program(pool, output.code, output.outputs, &mut input)?;
