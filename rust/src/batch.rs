@@ -394,7 +394,10 @@ fn expression_group<const P_: usize, const R_: usize, const M_: usize>(
         // The first step of each lane with a non-finite error or next input.
         let mut bad: [Option<usize>; LANES] = [None; LANES];
         #[cfg(all(target_arch = "x86_64", unix))]
-        let done = match fused.as_mut().map(|f| (f, first.trial_kernel(has_w, has_v))) {
+        // The batch's first plant's kernel serves every group: the expressions, hence
+        // the programs, are the same (expression_kernel_applies), and a kernel is
+        // compiled once per plant object, so a batch of distinct objects compiles one.
+        let done = match fused.as_mut().map(|f| (f, plant_of(0).trial_kernel(has_w, has_v))) {
             Some((f, Some(kernel))) => f.run(kernel, &lanes, &x, &mut u, &wl, &vl, &setup.reference, &mut max_abs, &mut bad),
             _ => false,
         };
