@@ -362,7 +362,7 @@ fn expression_group<const P_: usize, const R_: usize, const M_: usize>(
     #[cfg(not(all(target_arch = "x86_64", unix)))]
     let _ = fused;
     // Nothing to draw: the noise streams are not run (their fills would say "none").
-    let quiet = d.w.is_zero() && d.v.is_zero() && d.x0.is_zero();
+    let quiet = d.is_zero();
     let mut max_abs = vec![[0.0_f64; LANES]; m];
     for i in 0..t {
         if cancel.load(Ordering::Relaxed) {
@@ -591,8 +591,7 @@ fn single_link_group(
         })
         .collect();
     let d = &setup.disturbance;
-    let silent = |s: &Noise| matches!(s, Noise::Zero) || matches!(s, Noise::UniformBall { bound } if *bound == 0.0);
-    let noisy = !(silent(&d.w) && silent(&d.v) && silent(&d.x0));
+    let noisy = !d.is_zero();
     let seeds: Vec<u64> = (0..LANES).map(|l| setup.realization_disturbance(lane_b(l)).seed).collect();
 
     let mut u: Vec<[f64; LANES]> = (0..n).map(|k| std::array::from_fn(|l| setup.u0_of(lane_b(l), n)[k])).collect();
