@@ -965,9 +965,7 @@ impl TrialKernel {
         }
         let mut pool = Pool::default();
         let code = assemble(&step, &output, shape, &mut pool).ok()?;
-        let mut map = memmap2::MmapMut::map_anon(code.len()).ok()?;
-        map.copy_from_slice(&code);
-        let map = map.make_exec().ok()?;
+        let map = super::native::executable(&code)?;
         // SAFETY: the mapping holds a complete function with the System V signature of
         // `TrialFn` (rdi in, eax out, callee-saved registers restored), position
         // independent; it lives as long as the pointer (both in `TrialKernel`).

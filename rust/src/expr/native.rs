@@ -87,10 +87,10 @@ impl Native {
         let lanes = function(&*isa, code, outputs, layout, true).ok()?;
         // Both functions in one mapping, the second at a 64-byte boundary.
         let offset = scalar.len().next_multiple_of(64);
-        let mut map = memmap2::MmapMut::map_anon(offset + lanes.len()).ok()?;
-        map[..scalar.len()].copy_from_slice(&scalar);
-        map[offset..].copy_from_slice(&lanes);
-        let map = map.make_exec().ok()?;
+        let mut both = scalar;
+        both.resize(offset, 0);
+        both.extend_from_slice(&lanes);
+        let map = executable(&both)?;
         let base = map.as_ptr();
         // SAFETY: each range holds a complete function compiled for this machine with
         // the signature it is cast to (the calling convention is the ISA's default,
@@ -128,6 +128,13 @@ impl Native {
         // SAFETY: as in `eval`, with rows of lanes.
         unsafe { (self.lanes)(consts.as_ptr(), x.as_ptr(), u.as_ptr(), k, t, out.as_mut_ptr()) != 0 }
     }
+}
+
+/// `code` in a fresh mapping made executable (and no longer writable).
+pub(crate) fn executable(code: &[u8]) -> Option<memmap2::Mmap> {
+    let mut map = memmap2::MmapMut::map_anon(code.len()).ok()?;
+    map.copy_from_slice(code);
+    map.make_exec().ok()
 }
 
 /// The machine's ISA at the optimisation level "speed".
