@@ -16,11 +16,13 @@ use criterion::{criterion_group, criterion_main, BenchmarkGroup, Criterion};
 use ilc_core::nalgebra::DMatrix;
 use std::sync::atomic::AtomicBool;
 
-use ilc_core::plants::{BuiltinPlant, SingleLink, SingleLinkParams};
+use ilc_core::plants::{SingleLink, SingleLinkParams};
 use ilc_core::{
     learn, learn_batch, rollout, single_link_reference, update, BatchOptions, BatchSetup, Disturbance, LearningGain,
     LearningSetup, Plant, RunOptions,
 };
+use std::sync::Arc;
+use ilc_core::PType;
 
 const N: usize = 60;
 const TRIALS: usize = 50;
@@ -257,7 +259,7 @@ fn bench_learn(c: &mut Criterion, f: &Fixture) {
         reference: f.reference.clone(),
         x0: f.x0.to_vec(),
         u0: vec![0.0; N],
-        gain: LearningGain::Constant(DMatrix::from_row_slice(1, 2, &[2.0, 2.0])),
+        law: Arc::new(PType::new(LearningGain::Constant(DMatrix::from_row_slice(1, 2, &[2.0, 2.0])))),
         disturbance: Disturbance::default(),
     };
     let options = RunOptions {
@@ -330,23 +332,23 @@ fn hand_batch(link: &HandLink, reference: &[f64], x0: [f64; 2], l: [f64; 2], pla
 fn bench_batch(c: &mut Criterion, f: &Fixture) {
     let mut group = c.benchmark_group("batch_1000x50");
     configure(&mut group);
+    let plants = [f.plant.clone()];
     let setup = BatchSetup {
-        plants: vec![BuiltinPlant::SingleLink(f.plant.clone())],
         realizations: BATCH,
         first_realization: 0,
         reference: f.reference.clone(),
         x0: f.x0.to_vec(),
         u0: vec![0.0; N],
-        gain: LearningGain::Constant(DMatrix::from_row_slice(1, 2, &[2.0, 2.0])),
+        law: Arc::new(PType::new(LearningGain::Constant(DMatrix::from_row_slice(1, 2, &[2.0, 2.0])))),
         disturbance: Disturbance::default(),
     };
     let options = BatchOptions { trials: TRIALS, per_realization: false };
     let cancel = AtomicBool::new(false);
-    let ours = learn_batch(&setup, &options, &cancel).unwrap();
+    let ours = learn_batch(&plants, &setup, &options, &cancel).unwrap();
     let hand = hand_batch(&f.hand, &f.reference, f.x0, [2.0, 2.0], BATCH, TRIALS);
     assert_close("batch max_abs_error", &ours.batch_max_abs_error, &hand);
     group.bench_function("ilc_core/learn_batch", |b| {
-        b.iter(|| black_box(learn_batch(black_box(&setup), &options, &cancel).unwrap()))
+        b.iter(|| black_box(learn_batch(&plants, black_box(&setup), &options, &cancel).unwrap()))
     });
     group.bench_function("hand/two_threads", |b| {
         b.iter(|| black_box(hand_batch(&f.hand, black_box(&f.reference), f.x0, [2.0, 2.0], BATCH, TRIALS)))

@@ -24,8 +24,9 @@ use std::time::Instant;
 use ilc_core::expr::{ExpressionPlant, ExpressionPlantSpec};
 use ilc_core::plants::{SingleLink, SingleLinkParams};
 use ilc_core::nalgebra::DMatrix;
-use ilc_core::plants::BuiltinPlant;
 use ilc_core::{learn_batch, rollout, single_link_reference, BatchOptions, BatchSetup, Disturbance, LearningGain, Plant, LANES};
+use std::sync::Arc;
+use ilc_core::PType;
 
 const N: usize = 60;
 /// Trials per run: 60 x 32768 ~ 2 million steps.
@@ -161,26 +162,24 @@ fn time_rollout<P: Plant>(plant: &P) -> f64 {
 fn time_batches(builtin: &SingleLink, expression: &ExpressionPlant, disturbance: Disturbance) -> Result<(f64, f64, f64), ilc_core::IlcError> {
     let (b, trials) = (10_000, 50);
     let (reference, x0) = single_link_reference(builtin, N, std::f64::consts::FRAC_PI_2)?;
-    let setup = |plant: BuiltinPlant| BatchSetup {
-        plants: vec![plant],
+    let setup = BatchSetup {
         realizations: b,
         first_realization: 0,
         reference: reference.clone(),
         x0: x0.to_vec(),
         u0: vec![0.0; N],
-        gain: LearningGain::Constant(DMatrix::from_row_slice(1, 2, &[2.0, 2.0])),
-        disturbance: disturbance.clone(),
+        law: Arc::new(PType::new(LearningGain::Constant(DMatrix::from_row_slice(1, 2, &[2.0, 2.0])))),
+        disturbance,
     };
-    let (sb, se) = (setup(BuiltinPlant::SingleLink(builtin.clone())), setup(BuiltinPlant::Expression(Box::new(expression.clone()))));
     let options = BatchOptions { trials, per_realization: false };
     let steps = (b * trials * N) as f64;
     let (mut tb, mut te, mut ratio) = (Vec::new(), Vec::new(), Vec::new());
     for _ in 0..5 {
         let start = Instant::now();
-        let rb = learn_batch(&sb, &options, &AtomicBool::new(false))?;
+        let rb = learn_batch(std::slice::from_ref(builtin), &setup, &options, &AtomicBool::new(false))?;
         let b_ns = start.elapsed().as_nanos() as f64 / steps;
         let start = Instant::now();
-        let re = learn_batch(&se, &options, &AtomicBool::new(false))?;
+        let re = learn_batch(std::slice::from_ref(expression), &setup, &options, &AtomicBool::new(false))?;
         let e_ns = start.elapsed().as_nanos() as f64 / steps;
         assert_eq!(rb.next_input, re.next_input, "the expression batch differs from the built-in one");
         tb.push(b_ns);

@@ -5,11 +5,13 @@ use std::sync::atomic::AtomicBool;
 
 use ilc_core::nalgebra::DMatrix;
 use ilc_core::trig::{sin, sin_lanes};
-use ilc_core::plants::{BuiltinPlant, SingleLink, SingleLinkParams, TwoLinkArm, TwoLinkArmParams};
+use ilc_core::plants::{SingleLink, SingleLinkParams, TwoLinkArm, TwoLinkArmParams};
 use ilc_core::{
     learn, learn_batch, learn_batch_stepwise, single_link_reference, BatchPlant, BatchOptions, BatchSetup, Disturbance, IlcError, LearningGain,
     LearningSetup, Plant, RunOptions, SplitMix64, LANES,
 };
+use std::sync::Arc;
+use ilc_core::PType;
 
 fn link(scale: f64) -> SingleLink {
     let mut p = SingleLinkParams::REPRODUCTION;
@@ -18,24 +20,20 @@ fn link(scale: f64) -> SingleLink {
     SingleLink::new(p).expect("valid parameters")
 }
 
-fn link_batch(realizations: usize, first: u64, disturbance: Disturbance, varied: bool) -> BatchSetup {
+fn link_batch(realizations: usize, first: u64, disturbance: Disturbance, varied: bool) -> (Vec<SingleLink>, BatchSetup) {
     let base = link(1.0);
     let (reference, x0) = single_link_reference(&base, 60, std::f64::consts::FRAC_PI_2).expect("reference");
-    let plants = if varied {
-        (0..realizations).map(|b| BuiltinPlant::SingleLink(link(1.0 + 0.01 * (first as f64 + b as f64)))).collect()
-    } else {
-        vec![BuiltinPlant::SingleLink(base)]
-    };
-    BatchSetup {
-        plants,
+    let plants = if varied { (0..realizations).map(|b| link(1.0 + 0.01 * (first as f64 + b as f64))).collect() } else { vec![base] };
+    let setup = BatchSetup {
         realizations,
         first_realization: first,
         reference,
         x0: x0.to_vec(),
         u0: vec![0.0; 60],
-        gain: LearningGain::Constant(DMatrix::from_row_slice(1, 2, &[2.0, 2.0])),
+        law: Arc::new(PType::new(LearningGain::Constant(DMatrix::from_row_slice(1, 2, &[2.0, 2.0])))),
         disturbance,
-    }
+    };
+    (plants, setup)
 }
 
 #[test]
@@ -69,11 +67,11 @@ fn our_sin_is_within_an_ulp_of_std_sin() {
     eprintln!("sin_lanes: worst error {worst:.3} ulp over {} draws", 20_000 * LANES);
 }
 
-fn single(setup: &BatchSetup, b: usize, trials: usize) -> ilc_core::LearningResult {
-    let plant = if setup.plants.len() == 1 { &setup.plants[0] } else { &setup.plants[b] };
+fn single<P: Plant>(plants: &[P], setup: &BatchSetup, b: usize, trials: usize) -> ilc_core::LearningResult {
+    let plant = if plants.len() == 1 { &plants[0] } else { &plants[b] };
     let mut d = setup.disturbance.clone();
     d.seed = SplitMix64::realization_seed(d.seed, setup.first_realization + b as u64);
-    let run = LearningSetup { reference: setup.reference.clone(), x0: setup.x0.clone(), u0: setup.u0.clone(), gain: setup.gain.clone(), disturbance: d };
+    let run = LearningSetup { reference: setup.reference.clone(), x0: setup.x0.clone(), u0: setup.u0.clone(), law: setup.law.clone(), disturbance: d };
     learn(plant, &run, &RunOptions { trials, keep_history: false, alpha: 1.0 }).expect("single run")
 }
 
@@ -81,13 +79,13 @@ fn single(setup: &BatchSetup, b: usize, trials: usize) -> ilc_core::LearningResu
 fn lane_kernel_matches_single_runs() {
     for noisy in [false, true] {
         let d = if noisy { Disturbance::uniform(1e-3, 1e-4, 1e-3, 5) } else { Disturbance::default() };
-        let setup = link_batch(19, 0, d, true); // 19: two full lane groups and a partial one
+        let (plants, setup) = link_batch(19, 0, d, true); // 19: two full lane groups and a partial one
         let t = 40;
-        let res = learn_batch(&setup, &BatchOptions { trials: t, per_realization: true }, &AtomicBool::new(false)).expect("batch");
+        let res = learn_batch(&plants, &setup, &BatchOptions { trials: t, per_realization: true }, &AtomicBool::new(false)).expect("batch");
         assert!(res.vectorized);
         let per = res.max_abs_error.as_ref().expect("per realization");
         for b in 0..19 {
-            let one = single(&setup, b, t);
+            let one = single(&plants, &setup, b, t);
             // one sin (ilc_core::trig) for lanes and single runs: the same bits
             assert_eq!(&per[b * t * 2..(b + 1) * t * 2], &one.max_abs_error[..], "realization {b}");
             assert_eq!(&res.next_input[b * 60..(b + 1) * 60], &one.next_input[..], "realization {b}");
@@ -107,21 +105,21 @@ fn generic_path_equals_single_runs_bit_for_bit() {
     let arm = TwoLinkArm::new(TwoLinkArmParams { dt: 0.02, ..TwoLinkArmParams::DEFAULT }).expect("arm");
     let n = 20;
     let reference = vec![0.0; (n + 1) * 4];
+    let plants = [arm];
     let setup = BatchSetup {
-        plants: vec![BuiltinPlant::TwoLinkArm(arm)],
         realizations: 5,
         first_realization: 3,
         reference,
         x0: vec![-std::f64::consts::FRAC_PI_2, 0.0, 0.0, 0.0],
         u0: vec![0.0; n * 2],
-        gain: LearningGain::Constant(DMatrix::from_row_slice(2, 4, &[0.0, 0.0, 0.05, 0.0, 0.0, 0.0, 0.0, 0.05])),
+        law: Arc::new(PType::new(LearningGain::Constant(DMatrix::from_row_slice(2, 4, &[0.0, 0.0, 0.05, 0.0, 0.0, 0.0, 0.0, 0.05])))),
         disturbance: Disturbance::uniform(1e-3, 1e-3, 1e-3, 77),
     };
-    let res = learn_batch(&setup, &BatchOptions { trials: 10, per_realization: true }, &AtomicBool::new(false)).expect("batch");
+    let res = learn_batch(&plants, &setup, &BatchOptions { trials: 10, per_realization: true }, &AtomicBool::new(false)).expect("batch");
     assert!(!res.vectorized);
     let per = res.max_abs_error.expect("per realization");
     for b in 0..5 {
-        let one = single(&setup, b, 10);
+        let one = single(&plants, &setup, b, 10);
         assert_eq!(&per[b * 40..(b + 1) * 40], &one.max_abs_error[..]);
     }
 }
@@ -131,9 +129,9 @@ fn same_numbers_for_any_thread_count_and_split() {
     let d = Disturbance::uniform(1e-3, 1e-4, 1e-3, 21);
     let whole = link_batch(37, 0, d.clone(), true);
     let opts = BatchOptions { trials: 25, per_realization: true };
-    let run_with = |threads: usize, setup: &BatchSetup| {
+    let run_with = |threads: usize, (plants, setup): &(Vec<SingleLink>, BatchSetup)| {
         rayon::ThreadPoolBuilder::new().num_threads(threads).build().expect("pool").install(|| {
-            learn_batch(setup, &opts, &AtomicBool::new(false)).expect("batch")
+            learn_batch(plants, setup, &opts, &AtomicBool::new(false)).expect("batch")
         })
     };
     let one = run_with(1, &whole);
@@ -154,28 +152,29 @@ fn same_numbers_for_any_thread_count_and_split() {
 
 #[test]
 fn summary_mode_keeps_no_per_realization_metrics() {
-    let setup = link_batch(50, 0, Disturbance::uniform(1e-3, 1e-4, 1e-3, 1), false);
-    let full = learn_batch(&setup, &BatchOptions { trials: 12, per_realization: true }, &AtomicBool::new(false)).expect("batch");
-    let lean = learn_batch(&setup, &BatchOptions { trials: 12, per_realization: false }, &AtomicBool::new(false)).expect("batch");
+    let (plants, setup) = link_batch(50, 0, Disturbance::uniform(1e-3, 1e-4, 1e-3, 1), false);
+    let full = learn_batch(&plants, &setup, &BatchOptions { trials: 12, per_realization: true }, &AtomicBool::new(false)).expect("batch");
+    let lean = learn_batch(&plants, &setup, &BatchOptions { trials: 12, per_realization: false }, &AtomicBool::new(false)).expect("batch");
     assert!(lean.max_abs_error.is_none());
     assert_eq!(full.batch_max_abs_error, lean.batch_max_abs_error);
 }
 
 #[test]
 fn cancellation_and_bad_setups_are_errors() {
-    let setup = link_batch(16, 0, Disturbance::default(), false);
+    let (plants, setup) = link_batch(16, 0, Disturbance::default(), false);
     let cancelled = AtomicBool::new(true);
-    let err = learn_batch(&setup, &BatchOptions { trials: 5, per_realization: false }, &cancelled).expect_err("cancelled");
+    let err = learn_batch(&plants, &setup, &BatchOptions { trials: 5, per_realization: false }, &cancelled).expect_err("cancelled");
     assert_eq!(err, IlcError::Interrupted { completed: 0 });
     let mut bad = setup.clone();
     bad.realizations = 0;
-    assert!(matches!(learn_batch(&bad, &BatchOptions { trials: 5, per_realization: false }, &AtomicBool::new(false)), Err(IlcError::InvalidParameter { what: "realizations", .. })));
-    let mut bad = setup.clone();
-    bad.plants = vec![bad.plants[0].clone(), bad.plants[0].clone()];
-    assert!(matches!(learn_batch(&bad, &BatchOptions { trials: 5, per_realization: false }, &AtomicBool::new(false)), Err(IlcError::DimensionMismatch { what: "plants", .. })));
+    assert!(matches!(learn_batch(&plants, &bad, &BatchOptions { trials: 5, per_realization: false }, &AtomicBool::new(false)), Err(IlcError::InvalidParameter { what: "realizations", .. })));
+    let two = [plants[0].clone(), plants[0].clone()];
+    assert!(matches!(learn_batch(&two, &setup, &BatchOptions { trials: 5, per_realization: false }, &AtomicBool::new(false)), Err(IlcError::DimensionMismatch { what: "plants", .. })));
+    let none: [SingleLink; 0] = [];
+    assert!(matches!(learn_batch(&none, &setup, &BatchOptions { trials: 5, per_realization: false }, &AtomicBool::new(false)), Err(IlcError::DimensionMismatch { what: "plants", .. })));
     let mut bad = setup;
-    bad.gain = LearningGain::Constant(DMatrix::from_row_slice(1, 2, &[2.0, 400.0]));
-    let err = learn_batch(&bad, &BatchOptions { trials: 400, per_realization: false }, &AtomicBool::new(false))
+    bad.law = Arc::new(PType::new(LearningGain::Constant(DMatrix::from_row_slice(1, 2, &[2.0, 400.0]))));
+    let err = learn_batch(&plants, &bad, &BatchOptions { trials: 400, per_realization: false }, &AtomicBool::new(false))
         .expect_err("an exploding run is an error");
     assert!(matches!(err, IlcError::RealizationDivergence { trial, completed, .. } if trial == completed && trial > 0), "{err:?}");
 }
@@ -212,20 +211,20 @@ impl BatchPlant for Stepped {
 fn stepwise_batch_equals_the_batch_bit_for_bit_and_stops_on_errors() {
     let arm = TwoLinkArm::new(TwoLinkArmParams { dt: 0.02, ..TwoLinkArmParams::DEFAULT }).expect("arm");
     let n = 20;
+    let plants = [arm.clone()];
     let mut setup = BatchSetup {
-        plants: vec![BuiltinPlant::TwoLinkArm(arm.clone())],
         realizations: 6,
         first_realization: 3,
         reference: (0..(n + 1) * 4).map(|i| 0.01 * (i as f64 * 0.3).sin()).collect(),
         x0: vec![0.0; 4],
         u0: (0..6 * n * 2).map(|i| 0.001 * i as f64).collect(),
-        gain: LearningGain::Constant(DMatrix::from_row_slice(2, 4, &[0.0, 0.0, 0.05, 0.0, 0.0, 0.0, 0.0, 0.05])),
+        law: Arc::new(PType::new(LearningGain::Constant(DMatrix::from_row_slice(2, 4, &[0.0, 0.0, 0.05, 0.0, 0.0, 0.0, 0.0, 0.05])))),
         disturbance: Disturbance::uniform(1e-3, 1e-3, 1e-3, 77),
     };
     let cancel = AtomicBool::new(false);
     for per_realization in [true, false] {
         let opts = BatchOptions { trials: 7, per_realization };
-        let whole = learn_batch(&setup, &opts, &cancel).expect("batch");
+        let whole = learn_batch(&plants, &setup, &opts, &cancel).expect("batch");
         let stepped = learn_batch_stepwise(&mut Stepped { plant: arm.clone(), fail_at: None }, &setup, &opts, &cancel).expect("stepwise");
         assert_eq!(stepped, whole);
     }

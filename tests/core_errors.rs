@@ -9,6 +9,8 @@ use ilc_core::{
     alpha_norm, condition_rho, learn, link_angle_reference, rollout, single_link_reference,
     sup_norm, update, Disturbance, IlcError, LearningGain, LearningSetup, Noise, Plant, RunOptions,
 };
+use std::sync::Arc;
+use ilc_core::PType;
 
 #[track_caller]
 fn dimension<T: std::fmt::Debug>(r: Result<T, IlcError>, name: &str) {
@@ -41,7 +43,7 @@ fn link_setup(n: usize) -> LearningSetup {
         reference,
         x0: x0.to_vec(),
         u0: vec![0.0; n],
-        gain: gain_22(),
+        law: Arc::new(PType::new(gain_22())),
         disturbance: Disturbance::default(),
     }
 }
@@ -158,7 +160,7 @@ fn horizon_longer_than_a_time_varying_sequence_is_refused() {
         reference: vec![0.0; 2 * (n + 1)],
         x0: vec![0.0; 3],
         u0: vec![0.0; 2 * n],
-        gain: gain.clone(),
+        law: Arc::new(PType::new(gain.clone())),
         disturbance: Disturbance::default(),
     };
     assert!(learn(&plant, &setup(3), &OPTS).is_ok());
@@ -244,18 +246,18 @@ fn learn_rejects_bad_setups_and_options() {
     dimension(with(&|s| s.x0.push(0.0)), "x0");
     dimension(with(&|s| s.u0.pop().map(|_| ()).unwrap()), "u0");
     dimension(
-        with(&|s| s.gain = LearningGain::Constant(DMatrix::zeros(2, 1))),
+        with(&|s| s.law = Arc::new(PType::new(LearningGain::Constant(DMatrix::zeros(2, 1))))),
         "learning_gain",
     );
     dimension(
-        with(&|s| s.gain = LearningGain::TimeVarying(vec![DMatrix::zeros(1, 2); n - 1])),
+        with(&|s| s.law = Arc::new(PType::new(LearningGain::TimeVarying(vec![DMatrix::zeros(1, 2); n - 1])))),
         "learning_gain (number of steps)",
     );
     invalid(with(&|s| s.reference[5] = f64::NAN), "reference");
     invalid(with(&|s| s.x0[1] = f64::INFINITY), "x0");
     invalid(with(&|s| s.u0[0] = f64::NAN), "u0");
     invalid(
-        with(&|s| s.gain = LearningGain::Constant(DMatrix::from_row_slice(1, 2, &[2.0, f64::NAN]))),
+        with(&|s| s.law = Arc::new(PType::new(LearningGain::Constant(DMatrix::from_row_slice(1, 2, &[2.0, f64::NAN]))))),
         "learning_gain",
     );
     // Disturbances: bad radii, given values of the wrong size or not finite.
@@ -300,7 +302,7 @@ fn divergence_is_an_error_not_a_panic() {
     // |1 - 1000 dt/(nJ)| ~ 293: every trial multiplies the error by ~293 until it overflows.
     let plant = link();
     let mut setup = link_setup(20);
-    setup.gain = LearningGain::Constant(DMatrix::from_row_slice(1, 2, &[0.0, 1000.0]));
+    setup.law = Arc::new(PType::new(LearningGain::Constant(DMatrix::from_row_slice(1, 2, &[0.0, 1000.0]))));
     match learn(
         &plant,
         &setup,
@@ -512,11 +514,11 @@ fn plants_with_a_zero_dimension_are_refused() {
             reference: vec![0.0; 4],
             x0: vec![0.0; p],
             u0: vec![0.0; 3 * r],
-            gain: LearningGain::Constant(DMatrix::zeros(r, m)),
+            law: Arc::new(PType::new(LearningGain::Constant(DMatrix::zeros(r, m)))),
             disturbance: Disturbance::uniform(1e-3, 1e-3, 1e-3, 0),
         };
         dimension(learn(&plant, &setup, &OPTS), "plant");
-        dimension(condition_rho(&plant, &setup.gain, &[0.0; 4], 3), "plant");
+        dimension(condition_rho(&plant, &LearningGain::Constant(DMatrix::zeros(r, m)), &[0.0; 4], 3), "plant");
     }
 }
 
@@ -547,7 +549,7 @@ fn no_length_combination_panics() {
                 reference: x.clone(),
                 x0: x0.clone(),
                 u0: u.clone(),
-                gain: LearningGain::TimeVarying(vec![DMatrix::zeros(2, 2); lu]),
+                law: Arc::new(PType::new(LearningGain::TimeVarying(vec![DMatrix::zeros(2, 2); lu]))),
                 disturbance: Disturbance::uniform(1e-3, 1e-3, 1e-3, 1),
             };
             let _ = learn(&lti, &setup, &OPTS);

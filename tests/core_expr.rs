@@ -11,6 +11,8 @@ use ilc_core::{
     learn, single_link_reference, Disturbance, IlcError, LearningGain, LearningResult, LearningSetup, Plant,
     RunOptions, LANES,
 };
+use std::sync::Arc;
+use ilc_core::PType;
 
 // ---------------------------------------------------------------------------------------
 // Helpers
@@ -702,7 +704,7 @@ fn learn_single_link<P: Plant>(plant: &P, builtin: &SingleLink) -> LearningResul
         reference,
         x0: x0.to_vec(),
         u0: vec![0.0; 60],
-        gain: LearningGain::Constant(DMatrix::from_row_slice(1, 2, &[2.0, 2.0])),
+        law: Arc::new(PType::new(LearningGain::Constant(DMatrix::from_row_slice(1, 2, &[2.0, 2.0])))),
         disturbance: Disturbance::default(),
     };
     learn(plant, &setup, &RunOptions { trials: 50, keep_history: true, alpha: 1.0 }).unwrap()

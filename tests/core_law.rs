@@ -6,6 +6,8 @@ use ilc_core::plants::{SingleLink, SingleLinkParams};
 use ilc_core::{
     learn, single_link_reference, update, Disturbance, LearningGain, LearningSetup, RunOptions,
 };
+use std::sync::Arc;
+use ilc_core::PType;
 
 #[test]
 fn constant_gain_update_equals_hand_computation() {
@@ -103,7 +105,7 @@ fn learn_applies_exactly_the_public_law() {
         reference,
         x0: x0.to_vec(),
         u0: vec![0.1; 30],
-        gain: gain.clone(),
+        law: Arc::new(PType::new(gain.clone())),
         disturbance: Disturbance::uniform(1e-3, 1e-4, 1e-3, 3),
     };
     let res = learn(

@@ -9,6 +9,8 @@ use ilc_core::{
     condition_rho, learn, rollout, single_link_reference, Disturbance, LearningGain,
     LearningResult, LearningSetup, Plant, RunOptions,
 };
+use std::sync::Arc;
+use ilc_core::PType;
 
 const N: usize = 60;
 
@@ -42,7 +44,7 @@ fn noise_free_single_link_converges_to_machine_precision() {
         reference,
         x0: x0.to_vec(),
         u0: vec![0.0; N],
-        gain: paper_gain(),
+        law: Arc::new(PType::new(paper_gain())),
         disturbance: Disturbance::default(),
     };
     let res = learn(&plant, &setup, &options(300)).unwrap();
@@ -103,7 +105,7 @@ fn time_varying_gain_converges() {
         reference,
         x0: x0.to_vec(),
         u0: vec![0.0; N],
-        gain,
+        law: Arc::new(PType::new(gain)),
         disturbance: Disturbance::default(),
     };
     let res = learn(&plant, &setup, &options(200)).unwrap();
@@ -175,7 +177,7 @@ fn two_link_mimo_learning_converges_to_the_generating_input() {
         reference: y_d,
         x0: x0.to_vec(),
         u0: vec![0.0; 2 * n],
-        gain,
+        law: Arc::new(PType::new(gain)),
         disturbance: Disturbance::default(),
     };
     let trials = 100;
@@ -369,7 +371,7 @@ fn bounded_disturbances_give_bounded_errors() {
         reference: reference.clone(),
         x0: x0.to_vec(),
         u0: vec![0.0; N],
-        gain: paper_gain(),
+        law: Arc::new(PType::new(paper_gain())),
         disturbance: Disturbance::default(),
     };
     let alpha = 3.0;

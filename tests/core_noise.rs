@@ -10,6 +10,8 @@ use ilc_core::{
     euclidean, learn, single_link_reference, Disturbance, LearningGain, LearningResult,
     LearningSetup, Noise, Plant, RunOptions, Signal, SplitMix64,
 };
+use std::sync::Arc;
+use ilc_core::PType;
 
 /// SplitMix64 written from its definition (Steele, Lea, Flood 2014; Vigna's
 /// `splitmix64.c`): state += 0x9E3779B97F4A7C15, then the variant-13 finaliser.
@@ -152,7 +154,7 @@ fn setup(disturbance: Disturbance) -> (SingleLink, LearningSetup) {
         reference,
         x0: x0.to_vec(),
         u0: vec![0.0; N],
-        gain: LearningGain::Constant(DMatrix::from_row_slice(1, 2, &[2.0, 2.0])),
+        law: Arc::new(PType::new(LearningGain::Constant(DMatrix::from_row_slice(1, 2, &[2.0, 2.0])))),
         disturbance,
     };
     (plant, setup)

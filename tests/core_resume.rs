@@ -5,11 +5,13 @@
 use std::sync::atomic::AtomicBool;
 
 use ilc_core::nalgebra::DMatrix;
-use ilc_core::plants::{BuiltinPlant, SingleLink, SingleLinkParams};
+use ilc_core::plants::{SingleLink, SingleLinkParams};
 use ilc_core::{
     learn, learn_batch, learn_until_stopped, single_link_reference, BatchOptions, BatchSetup, Disturbance, IlcError,
     LearningGain, LearningSetup, Plant, RunOptions,
 };
+use std::sync::Arc;
+use ilc_core::PType;
 
 fn link() -> SingleLink {
     SingleLink::new(SingleLinkParams::REPRODUCTION).expect("valid parameters")
@@ -21,7 +23,7 @@ fn link_setup(gain: f64, disturbance: Disturbance) -> LearningSetup {
         reference,
         x0: x0.to_vec(),
         u0: vec![0.0; 60],
-        gain: LearningGain::Constant(DMatrix::from_row_slice(1, 2, &[gain, gain])),
+        law: Arc::new(PType::new(LearningGain::Constant(DMatrix::from_row_slice(1, 2, &[gain, gain])))),
         disturbance,
     }
 }
@@ -61,7 +63,7 @@ fn a_single_run_continued_from_a_checkpoint_equals_the_whole_run() {
         reference: (0..=40).map(|k| (0.1 * k as f64).sin()).collect(),
         x0: vec![0.0, 0.0],
         u0: vec![0.0; 40],
-        gain: LearningGain::Constant(DMatrix::from_row_slice(1, 1, &[5.0])),
+        law: Arc::new(PType::new(LearningGain::Constant(DMatrix::from_row_slice(1, 1, &[5.0])))),
         disturbance: Disturbance::uniform(1e-4, 1e-5, 1e-4, 5),
     };
     assert_eq!(chunked(&plant, &general, &[12], true), chunked(&plant, &general, &[5, 7], true));
@@ -70,23 +72,23 @@ fn a_single_run_continued_from_a_checkpoint_equals_the_whole_run() {
 #[test]
 fn a_batch_continued_from_a_checkpoint_equals_the_whole_batch() {
     let (reference, x0) = single_link_reference(&link(), 60, std::f64::consts::FRAC_PI_2).expect("reference");
+    let plants = [link()];
     let setup = BatchSetup {
-        plants: vec![BuiltinPlant::SingleLink(link())],
         realizations: 37,
         first_realization: 0,
         reference,
         x0: x0.to_vec(),
         u0: vec![0.0; 60],
-        gain: LearningGain::Constant(DMatrix::from_row_slice(1, 2, &[2.0, 2.0])),
+        law: Arc::new(PType::new(LearningGain::Constant(DMatrix::from_row_slice(1, 2, &[2.0, 2.0])))),
         disturbance: Disturbance::uniform(1e-3, 1e-4, 1e-3, 3),
     };
     let cancel = AtomicBool::new(false);
-    let whole = learn_batch(&setup, &BatchOptions { trials: 20, per_realization: true }, &cancel).expect("whole");
+    let whole = learn_batch(&plants, &setup, &BatchOptions { trials: 20, per_realization: true }, &cancel).expect("whole");
     let mut s = setup.clone();
     let (mut per, mut worst) = (Vec::new(), Vec::new());
     let mut parts = Vec::new();
     for t in [6, 14] {
-        let res = learn_batch(&s, &BatchOptions { trials: t, per_realization: true }, &cancel).expect("chunk");
+        let res = learn_batch(&plants, &s, &BatchOptions { trials: t, per_realization: true }, &cancel).expect("chunk");
         parts.push(res.max_abs_error.clone().expect("kept"));
         worst.extend_from_slice(&res.batch_max_abs_error);
         s.u0 = res.next_input;

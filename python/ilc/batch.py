@@ -194,9 +194,9 @@ class BatchRun:
     def _run_here(self) -> BatchResult:
         d = self.disturbance
         args = (
-            self.realizations, self.first_realization,
+            self.law._native(), self.realizations, self.first_realization,
             np.ascontiguousarray(self.reference.T), self.x0, np.ascontiguousarray(np.swapaxes(self.u0, -1, -2)),
-            self.law.checked_gain(self.reference.shape[1] - 1), self.trials, self.per_realization,
+            self.trials, self.per_realization,
             d.b_w, d.b_v, d.b_x0, d.seed, self.first_trial,
         )
         plant = self.plants[0]

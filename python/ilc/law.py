@@ -31,6 +31,18 @@ class LearningLaw:
         a.flags.writeable = False
         object.__setattr__(self, "learning_gain", a)
 
+    def _native(self) -> _core.Law:
+        """The Rust law, built once per (immutable) law object."""
+        cached = self.__dict__.get("_compiled")
+        if cached is None:
+            cached = _core.Law.p_type(self.learning_gain)
+            object.__setattr__(self, "_compiled", cached)
+        return cached
+
+    def __getstate__(self) -> dict:
+        # The Rust law is rebuilt after unpickling.
+        return {k: v for k, v in self.__dict__.items() if k != "_compiled"}
+
     @property
     def time_varying(self) -> bool:
         return self.learning_gain.ndim == 3

@@ -123,10 +123,10 @@ class LearningRun:
             "_native_args",
             (
                 self.plant._native(),
+                self.law._native(),
                 np.ascontiguousarray(ref.T),
                 self.x0,
                 np.ascontiguousarray(u0.T),
-                gain,
                 self.trials,
                 self.keep_history,
                 self.alpha,

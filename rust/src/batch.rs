@@ -15,12 +15,14 @@
 
 use std::sync::atomic::{AtomicBool, Ordering};
 
+use std::sync::Arc;
+
+use crate::engine::{by_shape, known_dim, learn_cancellable, LearningSetup, RunOptions};
 use crate::error::{check_finite, check_len, product, IlcError};
-use crate::law::LearningGain;
-use crate::learning::{by_shape, known_dim, learn_cancellable, LearningSetup, RunOptions};
+use crate::laws::{Law, LearningGain, Problem};
 use crate::noise::{Disturbance, Noise, Signal, SplitMix64};
-use crate::plant::Plant;
-use crate::plants::{BuiltinPlant, SingleLink};
+use crate::plant::{Builtin, Plant};
+use crate::plants::SingleLink;
 use crate::trig::{in_kernel_range, sin_lanes, SIN_LIMIT, SIN_TINY};
 
 mod stepwise;
@@ -29,11 +31,11 @@ pub use stepwise::{learn_batch_stepwise, BatchPlant};
 /// Realizations per lane group of the vectorised kernel.
 pub const LANES: usize = 16;
 
-/// What a batch is given. `plants` holds one plant for all realizations, or one per
-/// realization. The reference, x_d(0), u_0 and the gain are shared.
-#[derive(Debug, Clone, PartialEq)]
+/// What a batch is given besides its plants (one plant for all realizations, or one per
+/// realization). The reference, x_d(0), u_0 and the law are shared; each realization
+/// runs the law from its own start.
+#[derive(Debug, Clone)]
 pub struct BatchSetup {
-    pub plants: Vec<BuiltinPlant>,
     pub realizations: usize,
     /// The index of this batch's first realization in a larger batch (0 for a whole one).
     pub first_realization: u64,
@@ -42,7 +44,7 @@ pub struct BatchSetup {
     /// u_0: n x r for all realizations, or B x n x r, one per realization (as a run
     /// resumed from a checkpoint needs).
     pub u0: Vec<f64>,
-    pub gain: LearningGain,
+    pub law: Arc<dyn Law>,
     /// Zero or uniform-ball noise (given arrays are for single runs).
     pub disturbance: Disturbance,
 }
@@ -71,29 +73,31 @@ pub struct BatchResult {
     pub vectorized: bool,
 }
 
-impl BatchSetup {
-    fn plant(&self, b: usize) -> &BuiltinPlant {
-        if self.plants.len() == 1 {
-            &self.plants[0]
-        } else {
-            &self.plants[b]
-        }
+/// Realization b's plant: the only one, or the b-th.
+fn plant_of<P>(plants: &[P], b: usize) -> &P {
+    if plants.len() == 1 {
+        &plants[0]
+    } else {
+        &plants[b]
     }
+}
 
-    fn validate(&self, options: &BatchOptions) -> Result<(usize, usize, usize, usize), IlcError> {
+impl BatchSetup {
+    fn validate<P: Plant>(&self, plants: &[P], options: &BatchOptions) -> Result<(usize, usize, usize, usize), IlcError> {
         if self.realizations == 0 {
             return Err(IlcError::InvalidParameter { what: "realizations", message: "must be >= 1".into() });
         }
-        if self.plants.is_empty() || self.plants.len() != 1 && self.plants.len() != self.realizations {
+        if plants.is_empty() || plants.len() != 1 && plants.len() != self.realizations {
             return Err(IlcError::DimensionMismatch {
                 what: "plants",
                 expected: format!("1 or {} (one per realization)", self.realizations),
-                got: format!("{}", self.plants.len()),
+                got: format!("{}", plants.len()),
             });
         }
-        let first = &self.plants[0];
+        let first = &plants[0];
+        crate::rollout::check_dims(first)?;
         let dims = (first.state_dim(), first.input_dim(), first.output_dim());
-        for (b, plant) in self.plants.iter().enumerate() {
+        for (b, plant) in plants.iter().enumerate() {
             let d = (plant.state_dim(), plant.input_dim(), plant.output_dim());
             if d != dims {
                 return Err(IlcError::DimensionMismatch {
@@ -104,7 +108,7 @@ impl BatchSetup {
             }
         }
         let n = self.validate_common(options, dims)?;
-        for plant in &self.plants {
+        for plant in plants {
             crate::rollout::check_horizon(plant, n)?;
         }
         Ok((dims.0, dims.1, dims.2, n))
@@ -129,7 +133,7 @@ impl BatchSetup {
             noise.validate(what, 0, 0)?;
         }
         let (p, r, m) = dims;
-        let n = crate::learning::reference_horizon(&self.reference, m)?;
+        let n = crate::engine::reference_horizon(&self.reference, m)?;
         check_finite("reference", &self.reference)?;
         check_len("x0", self.x0.len(), p)?;
         check_finite("x0", &self.x0)?;
@@ -141,7 +145,7 @@ impl BatchSetup {
             });
         }
         check_finite("u0", &self.u0)?;
-        self.gain.validate(r, m, n)?;
+        self.law.check(&Problem { dims, horizon: n, reference: &self.reference, x0: &self.x0 })?;
         // Every realization's u_T (and metrics, when kept); the metrics of the groups in
         // flight.
         let per = if options.per_realization { options.trials.checked_mul(m) } else { Some(0) };
@@ -169,14 +173,19 @@ impl BatchSetup {
     }
 }
 
-/// Runs the batch on the rayon thread pool. `cancel` stops it (with
-/// [`IlcError::Interrupted`]) within one trial of one lane group.
-pub fn learn_batch(setup: &BatchSetup, options: &BatchOptions, cancel: &AtomicBool) -> Result<BatchResult, IlcError> {
+/// Runs the batch of `plants` (one for all realizations, or one per realization: any
+/// [`Plant`], including one of your own) on the rayon thread pool, each realization a
+/// learning run of its own. Law (3) on single links or on expression plants with the same
+/// expressions runs in lane kernels, [`LANES`] realizations at once, with the numbers of
+/// the single runs. `cancel` stops it (with [`IlcError::Interrupted`]) within one trial
+/// of one lane group.
+pub fn learn_batch<P: Plant + Sync>(plants: &[P], setup: &BatchSetup, options: &BatchOptions, cancel: &AtomicBool) -> Result<BatchResult, IlcError> {
     use rayon::prelude::*;
-    let (p, r, m, n) = setup.validate(options)?;
+    let (p, r, m, n) = setup.validate(plants, options)?;
     let (big_b, t) = (setup.realizations, options.trials);
-    let vectorized = single_link_kernel_applies(setup);
-    let expression_lanes = !vectorized && expression_kernel_applies(setup);
+    let gain = setup.law.causal_form().map(|form| form.gain);
+    let vectorized = gain.is_some_and(|g| single_link_kernel_applies(plants, g));
+    let expression_lanes = !vectorized && gain.is_some() && expression_kernel_applies(plants);
     let group = if vectorized || expression_lanes { LANES } else { 1 };
     let groups = big_b.div_ceil(group);
     let per_realization = options.per_realization;
@@ -191,17 +200,21 @@ pub fn learn_batch(setup: &BatchSetup, options: &BatchOptions, cancel: &AtomicBo
             .map(|g| {
                 let start = g * group;
                 let count = group.min(big_b - start);
-                if vectorized {
-                    single_link_group(setup, start, count, t, n, per_realization, cancel)
-                } else if expression_lanes {
-                    by_shape!((p, r, m), expression_group::<>(setup, start, count, t, n, per_realization, true, cancel))
-                } else {
-                    let plant = setup.plant(start);
+                match gain {
+                    Some(gain) if vectorized => return single_link_group(&Lanes { plants, setup, gain, start, count }, t, n, per_realization, cancel),
+                    Some(gain) if expression_lanes => {
+                        let group = Lanes { plants, setup, gain, start, count };
+                        return by_shape!((p, r, m), expression_group::<P>(&group, t, n, per_realization, true, cancel));
+                    }
+                    _ => {}
+                }
+                {
+                    let plant = plant_of(plants, start);
                     let run = LearningSetup {
                         reference: setup.reference.clone(),
                         x0: setup.x0.clone(),
                         u0: setup.u0_of(start, n * r).to_vec(),
-                        gain: setup.gain.clone(),
+                        law: setup.law.clone(),
                         disturbance: setup.realization_disturbance(start),
                     };
                     let res = learn_cancellable(plant, &run, &RunOptions { trials: t, keep_history: false, alpha: 1.0 }, cancel)
@@ -280,22 +293,23 @@ fn tag_realization(err: IlcError, b: u64) -> IlcError {
     }
 }
 
-fn single_link_kernel_applies(setup: &BatchSetup) -> bool {
-    let gain_ok = match &setup.gain {
+/// Whether law (3) with `gain` on `plants` runs in the single-link lane kernel.
+fn single_link_kernel_applies<P: Plant>(plants: &[P], gain: &LearningGain) -> bool {
+    let gain_ok = match gain {
         LearningGain::Constant(l) => l.shape() == (1, 2),
         LearningGain::TimeVarying(ls) => ls.iter().all(|l| l.shape() == (1, 2)),
     };
-    gain_ok && setup.plants.iter().all(|p| matches!(p, BuiltinPlant::SingleLink(_)))
+    gain_ok && plants.iter().all(|p| matches!(p.builtin(), Some(Builtin::SingleLink(_))))
 }
 
 /// Whether every plant is an expression plant with the same expressions (parameter
 /// values may differ): then [`expression_group`] evaluates each operation for
 /// [`LANES`] realizations at once.
-fn expression_kernel_applies(setup: &BatchSetup) -> bool {
-    let BuiltinPlant::Expression(first) = &setup.plants[0] else { return false };
+fn expression_kernel_applies<P: Plant>(plants: &[P]) -> bool {
+    let Some(Builtin::Expression(first)) = plants[0].builtin() else { return false };
     let a = first.spec();
-    setup.plants.iter().all(|p| match p {
-        BuiltinPlant::Expression(e) => {
+    plants.iter().all(|p| match p.builtin() {
+        Some(Builtin::Expression(e)) => {
             let b = e.spec();
             (&a.states, &a.inputs, &a.f, &a.b, &a.a) == (&b.states, &b.inputs, &b.f, &b.b, &b.a)
                 && a.dt == b.dt
@@ -317,34 +331,42 @@ fn mark_non_finite(bad: &mut [Option<usize>; LANES], rows: &[[f64; LANES]], k: u
     }
 }
 
-/// [`LANES`] realizations of an expression plant side by side: the same operations, in
-/// the same order, as the general learning loop of one realization (the programs'
-/// lanes give the scalar bits), so the numbers are those of single runs. With `fused`,
-/// a trial runs as one AVX2 function where there is one
-/// ([`crate::expr::ExpressionPlant::trial_kernel`]), else step by step.
-#[allow(clippy::too_many_arguments)]
-fn expression_group<const P_: usize, const R_: usize, const M_: usize>(
-    setup: &BatchSetup,
+/// A lane group of a batch under law (3) with `gain`: realizations `start` to
+/// `start + count - 1`, padded to [`LANES`] with copies of the first.
+struct Lanes<'a, P> {
+    plants: &'a [P],
+    setup: &'a BatchSetup,
+    gain: &'a LearningGain,
     start: usize,
     count: usize,
+}
+
+/// [`LANES`] realizations of an expression plant side by side: the same operations, in
+/// the same order, as the engine's per-step form of law (3) on one realization (the
+/// programs' lanes give the scalar bits), so the numbers are those of single runs. With
+/// `fused`, a trial runs as one AVX2 function where there is one
+/// ([`crate::expr::ExpressionPlant::trial_kernel`]), else step by step.
+fn expression_group<P: Plant, const P_: usize, const R_: usize, const M_: usize>(
+    group: &Lanes<'_, P>,
     t: usize,
     n: usize,
     per_realization: bool,
     fused: bool,
     cancel: &AtomicBool,
 ) -> Result<GroupOutput, IlcError> {
-    let plant_of = |b: usize| -> &crate::expr::ExpressionPlant {
-        match setup.plant(b) {
-            BuiltinPlant::Expression(e) => e,
+    let Lanes { plants, setup, gain, start, count } = *group;
+    let expression_of = |b: usize| -> &crate::expr::ExpressionPlant {
+        match plant_of(plants, b).builtin() {
+            Some(Builtin::Expression(e)) => e,
             _ => unreachable!("checked by expression_kernel_applies"),
         }
     };
     let lane_b = |l: usize| start + if l < count { l } else { 0 };
-    let first = plant_of(start);
+    let first = expression_of(start);
     // P_, R_, M_: the dimensions of a `by_shape` copy.
     let (p, r, m) = (known_dim(P_, first.state_dim()), known_dim(R_, first.input_dim()), known_dim(M_, first.output_dim()));
     let values: Vec<[f64; LANES]> = (0..first.spec().parameters.len())
-        .map(|i| std::array::from_fn(|l| plant_of(lane_b(l)).spec().parameters[i].1))
+        .map(|i| std::array::from_fn(|l| expression_of(lane_b(l)).spec().parameters[i].1))
         .collect();
     let lanes = first.lanes(&values)?;
     let d = &setup.disturbance;
@@ -358,7 +380,7 @@ fn expression_group<const P_: usize, const R_: usize, const M_: usize>(
     let (mut has_w, mut has_v) = (false, false);
     let mut metrics = GroupMetrics::new(count, t, m, per_realization);
     #[cfg(all(target_arch = "x86_64", unix))]
-    let mut fused = fused.then(|| FusedTrial::new(setup, first.dt(), n, p, r, m));
+    let mut fused = fused.then(|| FusedTrial::new(gain, first.dt(), n, p, r, m));
     #[cfg(not(all(target_arch = "x86_64", unix)))]
     let _ = fused;
     // Nothing to draw: the noise streams are not run (their fills would say "none").
@@ -397,7 +419,7 @@ fn expression_group<const P_: usize, const R_: usize, const M_: usize>(
         // The batch's first plant's kernel serves every group: the expressions, hence
         // the programs, are the same (expression_kernel_applies), and a kernel is
         // compiled once per plant object, so a batch of distinct objects compiles one.
-        let done = match fused.as_mut().map(|f| (f, plant_of(0).trial_kernel(has_w, has_v))) {
+        let done = match fused.as_mut().map(|f| (f, expression_of(0).trial_kernel(has_w, has_v))) {
             Some((f, Some(kernel))) => f.run(kernel, &lanes, &x, &mut u, &wl, &vl, &setup.reference, &mut max_abs, &mut bad),
             _ => false,
         };
@@ -441,7 +463,7 @@ fn expression_group<const P_: usize, const R_: usize, const M_: usize>(
                 mark_non_finite(&mut bad, &y, k);
             }
             if k > 0 {
-                let gain = setup.gain.at(k - 1).as_slice();
+                let gain = gain.at(k - 1).as_slice();
                 let uk = &mut u[(k - 1) * r..k * r];
                 let mut finite = true;
                 for (j, ej) in y.iter().enumerate() {
@@ -489,9 +511,9 @@ struct FusedTrial {
 
 #[cfg(all(target_arch = "x86_64", unix))]
 impl FusedTrial {
-    fn new(setup: &BatchSetup, dt: f64, n: usize, p: usize, r: usize, m: usize) -> FusedTrial {
+    fn new(gain: &LearningGain, dt: f64, n: usize, p: usize, r: usize, m: usize) -> FusedTrial {
         FusedTrial {
-            gains: (0..n).flat_map(|k| setup.gain.at(k).as_slice().to_vec()).collect(),
+            gains: (0..n).flat_map(|k| gain.at(k).as_slice().to_vec()).collect(),
             // t as ExpressionPlant::time computes it
             kt: (0..=n).flat_map(|k| [k as f64, k as f64 * dt]).collect(),
             x: vec![[0.0; LANES]; p],
@@ -558,18 +580,11 @@ struct LinkLanes {
     gravity_torque: [f64; LANES],
 }
 
-fn single_link_group(
-    setup: &BatchSetup,
-    start: usize,
-    count: usize,
-    t: usize,
-    n: usize,
-    per_realization: bool,
-    cancel: &AtomicBool,
-) -> Result<GroupOutput, IlcError> {
+fn single_link_group<P: Plant>(group: &Lanes<'_, P>, t: usize, n: usize, per_realization: bool, cancel: &AtomicBool) -> Result<GroupOutput, IlcError> {
+    let Lanes { plants, setup, gain, start, count } = *group;
     let link = |b: usize| -> &SingleLink {
-        match setup.plant(b) {
-            BuiltinPlant::SingleLink(l) => l,
+        match plant_of(plants, b).builtin() {
+            Some(Builtin::SingleLink(l)) => l,
             _ => unreachable!("checked by single_link_kernel_applies"),
         }
     };
@@ -586,7 +601,7 @@ fn single_link_group(
     }
     let gains: Vec<[f64; 2]> = (0..n)
         .map(|k| {
-            let l = setup.gain.at(k);
+            let l = gain.at(k);
             [l[(0, 0)], l[(0, 1)]]
         })
         .collect();
@@ -1030,11 +1045,11 @@ mod tests {
                 .b(b.clone())
                 .a(a.clone());
             let plant = ExpressionPlant::new(&spec).unwrap_or_else(|e| panic!("case {case}: {e}"));
-            let plants: Vec<BuiltinPlant> = (0..19)
+            let plants: Vec<ExpressionPlant> = (0..19)
                 .map(|l| {
                     let mut one = plant.clone();
                     one.set_parameters(&[0.7 + 0.01 * l as f64, -1.3 - 0.02 * l as f64]).expect("finite");
-                    BuiltinPlant::Expression(Box::new(one))
+                    one
                 })
                 .collect();
             let n = 9;
@@ -1042,14 +1057,18 @@ mod tests {
             // case 1: gains so large that a finite error makes the next input infinite
             let scale = if case == 1 { 1e306 } else { 1.0 };
             let gain = |value: &mut dyn FnMut(f64) -> f64| nalgebra::DMatrix::from_fn(r, m, |_, _| value(1.0) * scale);
+            // drawn in this order: reference, x0, u0, gain
+            let reference = (0..(n + 1) * m).map(|_| value(2.0)).collect();
+            let x0 = (0..p).map(|_| value(1.0)).collect();
+            let u0 = (0..19 * n * r).map(|_| value(0.5)).collect();
+            let gain = if time_varying { LearningGain::TimeVarying((0..n).map(|_| gain(&mut value)).collect()) } else { LearningGain::Constant(gain(&mut value)) };
             let setup = BatchSetup {
-                plants,
                 realizations: 19,
                 first_realization: 4,
-                reference: (0..(n + 1) * m).map(|_| value(2.0)).collect(),
-                x0: (0..p).map(|_| value(1.0)).collect(),
-                u0: (0..19 * n * r).map(|_| value(0.5)).collect(),
-                gain: if time_varying { LearningGain::TimeVarying((0..n).map(|_| gain(&mut value)).collect()) } else { LearningGain::Constant(gain(&mut value)) },
+                reference,
+                x0,
+                u0,
+                law: Arc::new(crate::laws::PType::new(gain.clone())),
                 disturbance: Disturbance::uniform(
                     if noise & 1 == 1 { 1e-2 } else { 0.0 },
                     if noise & 2 == 2 { 1e-2 } else { 0.0 },
@@ -1057,7 +1076,7 @@ mod tests {
                     case,
                 ),
             };
-            assert!(expression_kernel_applies(&setup));
+            assert!(expression_kernel_applies(&plants));
             cases += 1;
             if plant.trial_kernel(noise & 1 == 1, noise & 2 == 2).is_some() {
                 fused += 1;
@@ -1065,8 +1084,9 @@ mod tests {
             let cancel = AtomicBool::new(false);
             for start in [0, 16] {
                 let count = LANES.min(19 - start);
-                let by_steps = expression_group::<0, 0, 0>(&setup, start, count, 6, n, true, false, &cancel);
-                let at_once = expression_group::<0, 0, 0>(&setup, start, count, 6, n, true, true, &cancel);
+                let group = Lanes { plants: &plants, setup: &setup, gain: &gain, start, count };
+                let by_steps = expression_group::<_, 0, 0, 0>(&group, 6, n, true, false, &cancel);
+                let at_once = expression_group::<_, 0, 0, 0>(&group, 6, n, true, true, &cancel);
                 let what = format!("case {case}: f {f:?}, B {b:?}, A {a:?}, noise {noise}, group at {start}");
                 match (by_steps, at_once) {
                     (Ok(s), Ok(o)) => {

@@ -4,7 +4,7 @@
 use nalgebra::DMatrix;
 
 use crate::error::{check_finite, check_len, IlcError};
-use crate::law::LearningGain;
+use crate::laws::LearningGain;
 use crate::plant::Plant;
 
 /// Condition (4) evaluated along states x(0..n-1).

@@ -9,7 +9,7 @@
 use nalgebra::DMatrix;
 
 use crate::error::{check_finite, check_len, IlcError};
-use crate::law::LearningGain;
+use crate::laws::LearningGain;
 use crate::noise::SplitMix64;
 use crate::plant::Plant;
 

@@ -7,17 +7,21 @@
 //! * [`Plant`]: the plant (1)-(2), `x(k+1) = f(x, k) + B(x, k) u + w`, `y = A(k) x + v`.
 //!   Built in: [`plants::SingleLink`] (the paper's experiment, eqs. 21-26),
 //!   [`plants::LinearTimeVarying`] and [`plants::TwoLinkArm`].
-//! * [`rollout()`]: one trial. [`update()`]: the learning law (3).
-//!   [`learn()`]: T trials in one call.
-//! * [`learn_batch()`]: many realizations on all cores; [`learn_batch_stepwise()`]: a
-//!   batch whose plant ([`BatchPlant`]) is evaluated elsewhere, one call per step.
+//! * [`Law`]: a learning law ([`laws`]); [`PType`] is the paper's law (3), which
+//!   [`update()`] applies once.
+//! * [`rollout()`]: one trial. [`learn()`]: T trials of rollout and law in one call
+//!   ([`learn_general`]: the general engine that every faster path equals).
+//! * [`learn_batch()`]: many realizations of any plant on all cores;
+//!   [`learn_batch_stepwise()`]: a batch whose plant ([`BatchPlant`]) is evaluated
+//!   elsewhere, one call per step.
 //! * [`condition_rho()`]: condition (4). [`alpha_norm()`]: the paper's alpha-norm.
 //!
 //! Sequences are flat, time-major slices (`s[k*d..(k+1)*d]` is time k).
 //!
 //! ```
+//! use std::sync::Arc;
 //! use ilc_core::{learn, plants::{SingleLink, SingleLinkParams}, single_link_reference,
-//!                LearningGain, LearningSetup, RunOptions, Disturbance, nalgebra::DMatrix};
+//!                LearningGain, LearningSetup, PType, RunOptions, Disturbance, nalgebra::DMatrix};
 //!
 //! let plant = SingleLink::new(SingleLinkParams::REPRODUCTION)?;
 //! let (reference, x0) = single_link_reference(&plant, 60, std::f64::consts::FRAC_PI_2)?;
@@ -26,7 +30,7 @@
 //!     x0: x0.to_vec(),
 //!     u0: vec![0.0; 60],
 //!     // law (3) with L = [l2, l1] = [2, 2], in the order of y = (angle, rate)
-//!     gain: LearningGain::Constant(DMatrix::from_row_slice(1, 2, &[2.0, 2.0])),
+//!     law: Arc::new(PType::new(LearningGain::Constant(DMatrix::from_row_slice(1, 2, &[2.0, 2.0])))),
 //!     disturbance: Disturbance::default(),
 //! };
 //! let result = learn(&plant, &setup, &RunOptions { trials: 100, keep_history: false, alpha: 1.0 })?;
@@ -45,8 +49,8 @@ mod condition;
 mod constants;
 mod error;
 pub mod expr;
-mod law;
-mod learning;
+mod engine;
+pub mod laws;
 mod lifted;
 mod noise;
 mod norms;
@@ -65,12 +69,12 @@ pub use constants::{
     StateBox,
 };
 pub use error::IlcError;
-pub use law::{update, LearningGain};
-pub use learning::{learn, learn_cancellable, learn_until_stopped, History, LearningResult, LearningSetup, RunOptions, Stopped};
+pub use engine::{learn, learn_cancellable, learn_general, learn_until_stopped, History, LearningResult, LearningSetup, RunOptions, Stopped};
+pub use laws::{update, Law, LawState, LearningGain, PType};
 pub use noise::{Disturbance, Noise, Signal, SplitMix64};
 pub use norms::{alpha_norm, euclidean, sup_norm};
 pub use lifted::{LiftedReport, LiftedSystem};
-pub use plant::{finite_difference_jacobian, Plant};
+pub use plant::{finite_difference_jacobian, Builtin, Plant};
 pub use reachability::{inverse_gain, invert_reference, law_fixed_point, Inversion};
 pub use theory::{Bounds, ProofConstants};
 pub use reference::{link_angle_reference, single_link_reference};

@@ -18,7 +18,7 @@
 use nalgebra::{DMatrix, DVector, DVectorView};
 
 use crate::error::{check_finite, check_len, IlcError};
-use crate::law::LearningGain;
+use crate::laws::LearningGain;
 use crate::plant::Plant;
 
 /// The linearisation of a plant along a trajectory, with the gain of law (3).

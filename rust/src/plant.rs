@@ -61,17 +61,24 @@ pub trait Plant {
         None
     }
 
-    /// T trials of rollout and law (3), as [`crate::learn_cancellable`] documents. The
-    /// default is the general loop over this trait's methods; a plant may override it
-    /// with a fused kernel that gives the same numbers (the single link does).
-    fn learning_run(
-        &self,
-        setup: &crate::LearningSetup,
-        options: &crate::RunOptions,
-        cancel: &std::sync::atomic::AtomicBool,
-    ) -> Result<crate::LearningResult, crate::Stopped> {
-        crate::learning::learn_general(self, setup, options, cancel)
+    /// The built-in plant this is, if it is one: learning runs then call it without
+    /// going through this trait object or wrapper at every step, and use its fused
+    /// kernels. Every plant outside the crate keeps the default, `None`.
+    fn builtin(&self) -> Option<Builtin<'_>> {
+        None
     }
+}
+
+/// A reference to a built-in plant (see [`Plant::builtin`]). The single link has fused
+/// kernels of law (3) for single runs and batches, expression plants lane kernels for
+/// batches; they give the general engine's numbers bit for bit.
+#[derive(Debug, Clone, Copy)]
+#[non_exhaustive]
+pub enum Builtin<'a> {
+    SingleLink(&'a crate::plants::SingleLink),
+    LinearTimeVarying(&'a crate::plants::LinearTimeVarying),
+    TwoLinkArm(&'a crate::plants::TwoLinkArm),
+    Expression(&'a crate::expr::ExpressionPlant),
 }
 
 impl<P: Plant + ?Sized> Plant for &P {
@@ -105,13 +112,8 @@ impl<P: Plant + ?Sized> Plant for &P {
     fn state_jacobian(&self, k: usize, x: &[f64], u: &[f64], out: &mut DMatrix<f64>) {
         (**self).state_jacobian(k, x, u, out)
     }
-    fn learning_run(
-        &self,
-        setup: &crate::LearningSetup,
-        options: &crate::RunOptions,
-        cancel: &std::sync::atomic::AtomicBool,
-    ) -> Result<crate::LearningResult, crate::Stopped> {
-        (**self).learning_run(setup, options, cancel)
+    fn builtin(&self) -> Option<Builtin<'_>> {
+        (**self).builtin()
     }
 }
 

@@ -12,7 +12,7 @@
 use nalgebra::{DMatrix, DVector};
 
 use crate::error::{check_finite, check_len, IlcError};
-use crate::law::LearningGain;
+use crate::laws::LearningGain;
 use crate::plant::Plant;
 
 /// A state and input trajectory computed from a reference.

@@ -16,9 +16,10 @@ use ilc_core::plants::{
     TwoLinkArmParams,
 };
 use ilc_core::{
-    BatchOptions, BatchResult, BatchSetup, Disturbance, IlcError, LearningGain, LearningResult, LearningSetup, Noise, Plant, ProofConstants,
-    RunOptions, StateBox,
+    BatchOptions, BatchResult, BatchSetup, Builtin, Disturbance, IlcError, Law, LearningGain, LearningResult, LearningSetup, Noise, PType,
+    Plant, ProofConstants, RunOptions, StateBox,
 };
+use std::sync::Arc;
 use numpy::{IntoPyArray, PyArrayDyn, PyReadonlyArrayDyn, PyUntypedArrayMethods};
 use pyo3::exceptions::PyTypeError;
 use pyo3::prelude::*;
@@ -286,13 +287,8 @@ impl Plant for NativePlant {
     fn state_jacobian(&self, k: usize, x: &[f64], u: &[f64], out: &mut DMatrix<f64>) {
         native!(self, p => p.state_jacobian(k, x, u, out))
     }
-    fn learning_run(
-        &self,
-        setup: &LearningSetup,
-        options: &RunOptions,
-        cancel: &AtomicBool,
-    ) -> Result<LearningResult, ilc_core::Stopped> {
-        native!(self, p => p.learning_run(setup, options, cancel))
+    fn builtin(&self) -> Option<Builtin<'_>> {
+        native!(self, p => p.builtin())
     }
 }
 
@@ -434,6 +430,27 @@ impl PyPlant {
     }
 }
 
+/// A learning law of the core. Build it through the `ilc` package's law classes.
+#[pyclass(frozen, module = "ilc._core", name = "Law")]
+struct PyLaw {
+    law: Arc<dyn Law>,
+}
+
+#[pymethods]
+impl PyLaw {
+    /// Law (3) with gain L: (r, m), or (n, r, m) for L(k).
+    #[staticmethod]
+    fn p_type(learning_gain: PyReadonlyArrayDyn<'_, f64>) -> PyResult<Self> {
+        Ok(PyLaw { law: Arc::new(PType::new(gain(&learning_gain)?)) })
+    }
+
+    /// The law's name, as in a configuration's `[law] type`.
+    #[getter]
+    fn kind(&self) -> &'static str {
+        self.law.kind()
+    }
+}
+
 /// One trial. Returns (x, y), time-major: (n+1, p) and (n+1, m).
 #[pyfunction]
 #[pyo3(signature = (plant, x0, u, w=None, v=None))]
@@ -473,17 +490,17 @@ fn update<'py>(
     array(py, u, &shape)
 }
 
-/// T trials of rollout and law (3). Returns a dict of arrays (time-major).
+/// T trials of rollout and the law. Returns a dict of arrays (time-major).
 #[pyfunction]
-#[pyo3(signature = (plant, reference, x0, u0, learning_gain, trials, keep_history, alpha, w=None, v=None, x0_error=None, seed=0, first_trial=0))]
+#[pyo3(signature = (plant, law, reference, x0, u0, trials, keep_history, alpha, w=None, v=None, x0_error=None, seed=0, first_trial=0))]
 #[allow(clippy::too_many_arguments)]
 fn learn<'py>(
     py: Python<'py>,
     plant: &PyPlant,
+    law: &PyLaw,
     reference: PyReadonlyArrayDyn<'_, f64>,
     x0: PyReadonlyArrayDyn<'_, f64>,
     u0: PyReadonlyArrayDyn<'_, f64>,
-    learning_gain: PyReadonlyArrayDyn<'_, f64>,
     trials: usize,
     keep_history: bool,
     alpha: f64,
@@ -498,7 +515,7 @@ fn learn<'py>(
         reference: to_vec(&reference),
         x0: to_vec(&x0),
         u0: to_vec(&u0),
-        gain: gain(&learning_gain)?,
+        law: law.law.clone(),
         disturbance: Disturbance { w: noise(w, 3)?, v: noise(v, 3)?, x0: noise(x0_error, 2)?, seed, first_trial },
     };
     let options = RunOptions { trials, keep_history, alpha };
@@ -844,17 +861,17 @@ fn inverse_gain<'py>(
 /// B realizations in parallel. Returns a dict: batch_max_abs_error (T, m),
 /// max_abs_error (B, T, m) or None, next_input (B, n, r), vectorized.
 #[pyfunction]
-#[pyo3(signature = (plants, realizations, first_realization, reference, x0, u0, learning_gain, trials, per_realization, b_w, b_v, b_x0, seed, first_trial=0))]
+#[pyo3(signature = (plants, law, realizations, first_realization, reference, x0, u0, trials, per_realization, b_w, b_v, b_x0, seed, first_trial=0))]
 #[allow(clippy::too_many_arguments)]
 fn learn_batch<'py>(
     py: Python<'py>,
     plants: Vec<PyRef<'py, PyPlant>>,
+    law: &PyLaw,
     realizations: usize,
     first_realization: u64,
     reference: PyReadonlyArrayDyn<'_, f64>,
     x0: PyReadonlyArrayDyn<'_, f64>,
     u0: PyReadonlyArrayDyn<'_, f64>,
-    learning_gain: PyReadonlyArrayDyn<'_, f64>,
     trials: usize,
     per_realization: bool,
     b_w: f64,
@@ -867,11 +884,11 @@ fn learn_batch<'py>(
         return Err(to_py_err(py, IlcError::InvalidParameter { what: "plants", message: "at least one plant is needed".into() }));
     }
     let (_, r, m) = plants[0].dims();
-    let builtin = plants.iter().map(|p| p.core_plant(py, "plants").cloned()).collect::<PyResult<_>>()?;
-    let setup = batch_setup(builtin, (realizations, first_realization), (&reference, &x0, &u0, &learning_gain), (b_w, b_v, b_x0, seed, first_trial))?;
+    let builtin: Vec<BuiltinPlant> = plants.iter().map(|p| p.core_plant(py, "plants").cloned()).collect::<PyResult<_>>()?;
+    let setup = batch_setup(law, (realizations, first_realization), (&reference, &x0, &u0), (b_w, b_v, b_x0, seed, first_trial));
     let n = (setup.reference.len() / m.max(1)).saturating_sub(1);
     let options = BatchOptions { trials, per_realization };
-    let res = match interruptible(py, work_estimate(&plants[0], realizations, trials, n), |cancel| ilc_core::learn_batch(&setup, &options, cancel))? {
+    let res = match interruptible(py, work_estimate(&plants[0], realizations, trials, n), |cancel| ilc_core::learn_batch(&builtin, &setup, &options, cancel))? {
         Outcome::Done(result) => core(py, result)?,
         // A batch completes its trials for all realizations at the end only.
         Outcome::Signalled(signal, _) => return Err(signal),
@@ -882,7 +899,7 @@ fn learn_batch<'py>(
 /// The batch of `learn_batch` with a plant of vectorised Python functions (see
 /// vectorized.rs), on this thread with the GIL held; Ctrl-C stops it between steps.
 #[pyfunction]
-#[pyo3(signature = (f, b, a, dims, realizations, first_realization, reference, x0, u0, learning_gain, trials, per_realization, b_w, b_v, b_x0, seed, first_trial=0))]
+#[pyo3(signature = (f, b, a, dims, law, realizations, first_realization, reference, x0, u0, trials, per_realization, b_w, b_v, b_x0, seed, first_trial=0))]
 #[allow(clippy::too_many_arguments)]
 fn learn_batch_vectorized<'py>(
     py: Python<'py>,
@@ -890,12 +907,12 @@ fn learn_batch_vectorized<'py>(
     b: Bound<'py, PyAny>,
     a: Bound<'py, PyAny>,
     dims: (usize, usize, usize),
+    law: &PyLaw,
     realizations: usize,
     first_realization: u64,
     reference: PyReadonlyArrayDyn<'_, f64>,
     x0: PyReadonlyArrayDyn<'_, f64>,
     u0: PyReadonlyArrayDyn<'_, f64>,
-    learning_gain: PyReadonlyArrayDyn<'_, f64>,
     trials: usize,
     per_realization: bool,
     b_w: f64,
@@ -905,7 +922,7 @@ fn learn_batch_vectorized<'py>(
     first_trial: u64,
 ) -> PyResult<Bound<'py, PyDict>> {
     let (_, r, m) = dims;
-    let setup = batch_setup(Vec::new(), (realizations, first_realization), (&reference, &x0, &u0, &learning_gain), (b_w, b_v, b_x0, seed, first_trial))?;
+    let setup = batch_setup(law, (realizations, first_realization), (&reference, &x0, &u0), (b_w, b_v, b_x0, seed, first_trial));
     let n = (setup.reference.len() / m.max(1)).saturating_sub(1);
     let options = BatchOptions { trials, per_realization };
     let mut plant = vectorized::VectorizedCallback { py, f, b, a, dims, realizations, error: None };
@@ -916,21 +933,20 @@ fn learn_batch_vectorized<'py>(
     batch_dict(py, core(py, result)?, (realizations, trials, n, r, m))
 }
 
-type Arrays<'a, 'py> = (&'a PyReadonlyArrayDyn<'py, f64>, &'a PyReadonlyArrayDyn<'py, f64>, &'a PyReadonlyArrayDyn<'py, f64>, &'a PyReadonlyArrayDyn<'py, f64>);
+type Arrays<'a, 'py> = (&'a PyReadonlyArrayDyn<'py, f64>, &'a PyReadonlyArrayDyn<'py, f64>, &'a PyReadonlyArrayDyn<'py, f64>);
 
-/// A batch's setup from the arguments both batch entries take: (B, first realization),
-/// (reference, x0, u0, gain) and (b_w, b_v, b_x0, seed, first trial).
-fn batch_setup(plants: Vec<BuiltinPlant>, (realizations, first_realization): (usize, u64), (reference, x0, u0, learning_gain): Arrays<'_, '_>, (b_w, b_v, b_x0, seed, first_trial): (f64, f64, f64, u64, u64)) -> PyResult<BatchSetup> {
-    Ok(BatchSetup {
-        plants,
+/// A batch's setup from the arguments both batch entries take: the law, (B, first
+/// realization), (reference, x0, u0) and (b_w, b_v, b_x0, seed, first trial).
+fn batch_setup(law: &PyLaw, (realizations, first_realization): (usize, u64), (reference, x0, u0): Arrays<'_, '_>, (b_w, b_v, b_x0, seed, first_trial): (f64, f64, f64, u64, u64)) -> BatchSetup {
+    BatchSetup {
         realizations,
         first_realization,
         reference: to_vec(reference),
         x0: to_vec(x0),
         u0: to_vec(u0),
-        gain: gain(learning_gain)?,
+        law: law.law.clone(),
         disturbance: Disturbance { first_trial, ..Disturbance::uniform(b_w, b_v, b_x0, seed) },
-    })
+    }
 }
 
 /// A batch's result as the dict `ilc.BatchRun` reads.
@@ -950,6 +966,7 @@ fn batch_dict<'py>(py: Python<'py>, res: BatchResult, (realizations, trials, n, 
 fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     m.add_class::<PyPlant>()?;
+    m.add_class::<PyLaw>()?;
     m.add_function(wrap_pyfunction!(all_finite, m)?)?;
     m.add_function(wrap_pyfunction!(rollout, m)?)?;
     m.add_function(wrap_pyfunction!(update, m)?)?;

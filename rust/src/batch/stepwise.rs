@@ -1,6 +1,6 @@
 //! Batches of plants evaluated outside the core, one call per time step for the whole
 //! batch (a vectorised Python function, another simulator, a GPU): the trials, the
-//! disturbances, law (3) and the metrics are the core's, with the operations of a
+//! disturbances, the law and the metrics are the core's, with the operations of a
 //! single run in the same order, so realization b gives its single run's numbers when
 //! the plant computes each realization's step as its single-plant form does.
 
@@ -8,6 +8,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 
 use super::{BatchOptions, BatchResult, BatchSetup, GroupMetrics};
 use crate::error::IlcError;
+use crate::laws::{LawState, Problem, Trial};
 use crate::noise::Signal;
 
 /// B plants stepped together. Arrays are realization-major: `x[b * p + i]` is state i
@@ -21,13 +22,28 @@ pub trait BatchPlant {
     fn output(&mut self, k: usize, x: &[f64], y: &mut [f64]) -> Result<(), IlcError>;
 }
 
-/// The batch of [`super::learn_batch`] with a [`BatchPlant`] (`setup.plants` is not
-/// used), on the calling thread: the plant's calls are the parallel part. `cancel`
+/// The batch of [`super::learn_batch`] with a [`BatchPlant`], on the calling thread: the
+/// plant's calls are the parallel part. A law with a per-step form (law 3) is applied
+/// during the steps; any other after each trial, realization by realization. `cancel`
 /// stops it between steps.
 pub fn learn_batch_stepwise(plant: &mut dyn BatchPlant, setup: &BatchSetup, options: &BatchOptions, cancel: &AtomicBool) -> Result<BatchResult, IlcError> {
     let dims = plant.dims();
     let (p, r, m) = dims;
+    if p == 0 || r == 0 || m == 0 {
+        return Err(IlcError::DimensionMismatch { what: "plant", expected: "state, input and output dimensions >= 1".into(), got: format!("p = {p}, r = {r}, m = {m}") });
+    }
     let n = setup.validate_common(options, dims)?;
+    let causal = setup.law.causal_form();
+    let problem = Problem { dims, horizon: n, reference: &setup.reference, x0: &setup.x0 };
+    // Each realization's run of a law without a per-step form, and its trial's y and e
+    // (B x (n+1) x m).
+    let mut laws: Vec<Box<dyn LawState + '_>> = match causal {
+        Some(_) => Vec::new(),
+        None => (0..setup.realizations).map(|_| setup.law.start(&problem)).collect::<Result<_, _>>()?,
+    };
+    let trial_len = if causal.is_some() { 0 } else { setup.realizations * (n + 1) * m };
+    let (mut ys, mut es) = (vec![0.0; trial_len], vec![0.0; trial_len]);
+    let mut next_b = vec![0.0; n * r];
     let (big_b, t) = (setup.realizations, options.trials);
     let d = &setup.disturbance;
     let seeds: Vec<u64> = (0..big_b).map(|b| setup.realization_disturbance(b).seed).collect();
@@ -89,6 +105,9 @@ pub fn learn_batch_stepwise(plant: &mut dyn BatchPlant, setup: &BatchSetup, opti
                         *a += e;
                     }
                 }
+                if causal.is_none() {
+                    ys[(b * (n + 1) + k) * m..(b * (n + 1) + k + 1) * m].copy_from_slice(yb);
+                }
                 // e(k) = y_d(k) - y(k), into y
                 for (j, yj) in yb.iter_mut().enumerate() {
                     let e = setup.reference[k * m + j] - *yj;
@@ -99,9 +118,13 @@ pub fn learn_batch_stepwise(plant: &mut dyn BatchPlant, setup: &BatchSetup, opti
                     }
                     max_abs[j * big_b + b] = f64::max(max_abs[j * big_b + b], e.abs());
                 }
+                let Some(form) = causal else {
+                    es[(b * (n + 1) + k) * m..(b * (n + 1) + k + 1) * m].copy_from_slice(yb);
+                    continue;
+                };
                 if k > 0 {
                     // Law (3) for u(k-1), in the order of update_unchecked.
-                    let l = setup.gain.at(k - 1).as_slice();
+                    let l = form.gain.at(k - 1).as_slice();
                     let ub = &mut u[(b * n + k - 1) * r..(b * n + k) * r];
                     for (j, &ej) in yb.iter().enumerate() {
                         for (ii, ui) in ub.iter_mut().enumerate() {
@@ -113,6 +136,18 @@ pub fn learn_batch_stepwise(plant: &mut dyn BatchPlant, setup: &BatchSetup, opti
                     }
                 }
             }
+        }
+        // A law without a per-step form: each realization's next input from its trial.
+        for (b, law) in laws.iter_mut().enumerate() {
+            let ub = &mut u[b * n * r..(b + 1) * n * r];
+            next_b.copy_from_slice(ub);
+            let (ye, trial_values) = (b * (n + 1) * m, (n + 1) * m);
+            let trial = Trial { index: i, input: ub, output: &ys[ye..ye + trial_values], error: &es[ye..ye + trial_values] };
+            law.next_input(&trial, &mut next_b)?;
+            if let Some(at) = next_b.iter().position(|v| !v.is_finite()) {
+                return Err(divergence(setup, b, i, at / r, "the next input"));
+            }
+            ub.copy_from_slice(&next_b);
         }
         for j in 0..m {
             metrics.record(i, j, &max_abs[j * big_b..(j + 1) * big_b]);

@@ -800,6 +800,11 @@ impl Plant for ExpressionPlant {
         self.b_depends_on_state
     }
 
+    /// Batches get lane kernels of law (3) (batch.rs).
+    fn builtin(&self) -> Option<crate::plant::Builtin<'_>> {
+        Some(crate::plant::Builtin::Expression(self))
+    }
+
     fn state_jacobian(&self, k: usize, x: &[f64], u: &[f64], out: &mut DMatrix<f64>) {
         let Some(program) = &self.jacobian else {
             crate::plant::finite_difference_jacobian(self, k, x, u, out);

@@ -104,6 +104,9 @@ impl LinearTimeVarying {
 }
 
 impl Plant for LinearTimeVarying {
+    fn builtin(&self) -> Option<crate::plant::Builtin<'_>> {
+        Some(crate::plant::Builtin::LinearTimeVarying(self))
+    }
     /// The longest horizon n the sequences cover: A_k, B_k for k < n, C_k for k <= n.
     /// `None` when all three are constant.
     fn max_horizon(&self) -> Option<usize> {

@@ -2,7 +2,10 @@
 
 mod linear;
 mod single_link;
+mod single_link_fused;
 mod two_link;
+
+pub(crate) use single_link_fused::learn_single_link;
 
 pub use linear::{LinearTimeVarying, MatrixSequence};
 pub use single_link::{SingleLink, SingleLinkParams};
@@ -10,7 +13,7 @@ pub use two_link::{TwoLinkArm, TwoLinkArmParams};
 
 use nalgebra::DMatrix;
 
-use crate::plant::Plant;
+use crate::plant::{Builtin, Plant};
 
 /// Any of the built-in plants, dispatched by `match` (no virtual call per step).
 #[derive(Debug, Clone, PartialEq)]
@@ -69,13 +72,7 @@ impl Plant for BuiltinPlant {
     fn state_jacobian(&self, k: usize, x: &[f64], u: &[f64], out: &mut DMatrix<f64>) {
         dispatch!(self, p => p.state_jacobian(k, x, u, out))
     }
-    /// On the concrete plant: the `match` happens once per run, not at every step.
-    fn learning_run(
-        &self,
-        setup: &crate::LearningSetup,
-        options: &crate::RunOptions,
-        cancel: &std::sync::atomic::AtomicBool,
-    ) -> Result<crate::LearningResult, crate::Stopped> {
-        dispatch!(self, p => p.learning_run(setup, options, cancel))
+    fn builtin(&self) -> Option<Builtin<'_>> {
+        dispatch!(self, p => p.builtin())
     }
 }

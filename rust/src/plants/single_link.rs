@@ -198,14 +198,9 @@ impl Plant for SingleLink {
         false
     }
 
-    /// A fused kernel with the general loop's numbers (see `learning::learn_single_link`).
-    fn learning_run(
-        &self,
-        setup: &crate::LearningSetup,
-        options: &crate::RunOptions,
-        cancel: &std::sync::atomic::AtomicBool,
-    ) -> Result<crate::LearningResult, crate::Stopped> {
-        crate::learning::learn_single_link(self, setup, options, cancel)
+    /// Runs get the fused kernel of law (3) (single_link_fused.rs), batches its lanes.
+    fn builtin(&self) -> Option<crate::plant::Builtin<'_>> {
+        Some(crate::plant::Builtin::SingleLink(self))
     }
 
     fn state_jacobian(&self, _k: usize, x: &[f64], _u: &[f64], out: &mut DMatrix<f64>) {

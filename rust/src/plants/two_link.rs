@@ -120,6 +120,9 @@ impl TwoLinkArm {
 }
 
 impl Plant for TwoLinkArm {
+    fn builtin(&self) -> Option<crate::plant::Builtin<'_>> {
+        Some(crate::plant::Builtin::TwoLinkArm(self))
+    }
     fn state_dim(&self) -> usize {
         4
     }

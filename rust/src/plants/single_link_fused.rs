@@ -1,0 +1,320 @@
+//! The fused kernel of law (3) on the single link: a learning run whose every trial
+//! is one pass over k that steps the plant, observes y and e, takes the metrics and
+//! applies law (3) to u(k-1) as soon as e(k) is known, two trials in flight.
+
+use std::sync::atomic::{AtomicBool, Ordering};
+
+use super::SingleLink;
+use crate::engine::{causal_shape, History, LearningResult, LearningSetup, RunOptions, Stopped};
+use crate::error::IlcError;
+use crate::laws::LearningGain;
+use crate::noise::{Noise, Signal};
+
+/// Law (3) with gain `gain` on the single link, for a checked run of horizon n (so L(k)
+/// is 1 x 2): per trial one pass over k that steps the plant, observes y and e, takes
+/// the metrics and applies law (3) to u(k-1) as soon as e(k) is known; scalars in
+/// registers, no intermediate arrays unless the history is kept. Each operation is
+/// that of the engine's per-step form, in the same order, so the numbers are the same
+/// bit for bit (a test checks it against the general engine). A non-finite value sends
+/// the run to the engine's loop, which stops at the first one and says where.
+pub(crate) fn learn_single_link(
+    link: &SingleLink,
+    n: usize,
+    setup: &LearningSetup,
+    gain: &LearningGain,
+    options: &RunOptions,
+    cancel: &AtomicBool,
+) -> Result<LearningResult, Stopped> {
+    let d = &setup.disturbance;
+    let noisy = !(matches!(d.w, Noise::Zero) && matches!(d.v, Noise::Zero) && matches!(d.x0, Noise::Zero));
+    let keep = options.keep_history;
+    let unit_alpha = options.alpha == 1.0;
+    // The common cases compiled without their branches.
+    macro_rules! run {
+        ($($noisy:literal, $keep:literal, $unit:literal);*) => {
+            match (noisy, keep, unit_alpha) {
+                $(($noisy, $keep, $unit) => single_link_kernel::<$noisy, $keep, $unit>(link, setup, gain, options, cancel, n),)*
+            }
+        };
+    }
+    run!(false, false, true; false, false, false; false, true, true; false, true, false;
+         true, false, true; true, false, false; true, true, true; true, true, false)
+}
+
+/// The running values of one trial of the fused single-link kernel, passed by value so
+/// that they stay in registers.
+#[derive(Clone, Copy)]
+struct LinkState {
+    x: [f64; 2],
+    max: [f64; 2],
+    /// sup_k |e(k)|^2 (its sqrt is the sup norm) and the alpha-weighted sup.
+    sup: f64,
+    alpha_sup: f64,
+    finite: bool,
+}
+
+/// One trial's disturbances.
+struct LinkNoise {
+    w: Vec<f64>,
+    v: Vec<f64>,
+    has_w: bool,
+    has_v: bool,
+}
+
+/// One trial's rows of the history (empty unless it is kept).
+#[derive(Default)]
+struct TrialHistory<'a> {
+    u: &'a mut [f64],
+    x: &'a mut [f64],
+    y: &'a mut [f64],
+    e: &'a mut [f64],
+}
+
+/// What every trial of the fused kernel reads.
+struct LinkRun<'a> {
+    consts: (f64, f64, f64, f64, f64),
+    reference: &'a [f64],
+    gains: Vec<[f64; 2]>,
+    alpha_weights: Vec<f64>,
+    n: usize,
+}
+
+impl LinkNoise {
+    /// Buffers for a horizon of n, or none without noise.
+    fn new(noisy: bool, n: usize) -> Self {
+        let len = |l: usize| if noisy { l } else { 0 };
+        LinkNoise { w: vec![0.0; len(2 * n)], v: vec![0.0; len(2 * (n + 1))], has_w: false, has_v: false }
+    }
+
+    /// Trial i starts: x(0) = x_d(0) + its initial-state error, its w and v drawn.
+    #[inline(always)]
+    fn start<const NOISY: bool>(&mut self, setup: &LearningSetup, i: usize) -> LinkState {
+        let mut x = [setup.x0[0], setup.x0[1]];
+        (self.has_w, self.has_v) = (false, false);
+        if NOISY {
+            let d = &setup.disturbance;
+            let mut x0_err = [0.0; 2];
+            if let Some(err) = d.fill(Signal::InitialState, d.seed, i, 2, &mut x0_err) {
+                x[0] += err[0];
+                x[1] += err[1];
+            }
+            self.has_w = d.fill(Signal::State, d.seed, i, 2, &mut self.w).is_some();
+            self.has_v = d.fill(Signal::Output, d.seed, i, 2, &mut self.v).is_some();
+        }
+        LinkState { x, max: [0.0; 2], sup: 0.0, alpha_sup: 0.0, finite: true }
+    }
+
+    /// Time k of the trial: y(k) and e(k), law (3) for u(k-1), the metrics, and the step
+    /// to x(k+1) with u(k). `u` holds this trial's input at k and beyond, and receives
+    /// the next trial's at k-1; `h` the history when kept.
+    #[inline(always)]
+    fn visit<const KEEP: bool, const UNIT_ALPHA: bool>(&self, mut s: LinkState, k: usize, run: &LinkRun, u: &mut [f64], h: &mut TrialHistory) -> LinkState {
+        let (inv_n, dt, dt_over_j, damping, gravity_torque) = run.consts;
+        let x = s.x;
+        // y = A x + v, e = y_d - y, as Plant::output and the general loop.
+        let mut y = [x[0] * inv_n, x[1] * inv_n];
+        if self.has_v {
+            y[0] += self.v[2 * k];
+            y[1] += self.v[2 * k + 1];
+        }
+        let e0 = run.reference[2 * k] - y[0];
+        let e1 = run.reference[2 * k + 1] - y[1];
+        if k == 0 {
+            // e(0) enters no input; the others do, so the inputs' check covers them.
+            s.finite = e0.is_finite() & e1.is_finite();
+        } else {
+            // Law (3) for u(k-1), used already: in the order of update_unchecked.
+            let uk = &mut u[k - 1];
+            *uk += run.gains[k - 1][0] * e0;
+            *uk += run.gains[k - 1][1] * e1;
+            s.finite &= uk.is_finite();
+        }
+        // `a > m` picks what f64::max picks for the values here (no NaN reaches a
+        // result: a NaN or inf in e(k+1) makes u(k) non-finite, checked after the
+        // trial), in one instruction instead of four.
+        let (a0, a1) = (e0.abs(), e1.abs());
+        s.max[0] = if a0 > s.max[0] { a0 } else { s.max[0] };
+        s.max[1] = if a1 > s.max[1] { a1 } else { s.max[1] };
+        // sup_k sqrt(s_k) = sqrt(sup_k s_k) exactly (sqrt is monotone and correctly
+        // rounded): one sqrt per trial, unless alpha > 1 needs one per step.
+        let square = e0 * e0 + e1 * e1;
+        s.sup = if square > s.sup { square } else { s.sup };
+        if !UNIT_ALPHA {
+            s.alpha_sup = s.alpha_sup.max(square.sqrt() * run.alpha_weights[k]);
+        }
+        if KEEP {
+            h.x[2 * k..2 * k + 2].copy_from_slice(&x);
+            h.y[2 * k..2 * k + 2].copy_from_slice(&y);
+            h.e[2 * k..2 * k + 2].copy_from_slice(&[e0, e1]);
+        }
+        if k < run.n {
+            if KEEP {
+                h.u[k] = u[k];
+            }
+            // Plant::step of SingleLink, then w.
+            let [x1, x2] = x;
+            s.x = [x1 + dt * x2, x2 + dt_over_j * (-damping * x2 - gravity_torque * crate::trig::sin(x1 * inv_n)) + dt_over_j * u[k]];
+            if self.has_w {
+                s.x[0] += self.w[2 * k];
+                s.x[1] += self.w[2 * k + 1];
+            }
+        }
+        s
+    }
+}
+
+impl LinkState {
+    const IDLE: LinkState = LinkState { x: [0.0; 2], max: [0.0; 2], sup: 0.0, alpha_sup: 0.0, finite: true };
+
+    /// Trial i's metrics into the result's arrays.
+    fn finish<const UNIT_ALPHA: bool>(&self, i: usize, max_abs_error: &mut [f64], sup_norm_error: &mut [f64], alpha_norm_error: &mut [f64]) {
+        max_abs_error[2 * i] = self.max[0];
+        max_abs_error[2 * i + 1] = self.max[1];
+        sup_norm_error[i] = self.sup.sqrt();
+        alpha_norm_error[i] = if UNIT_ALPHA { sup_norm_error[i] } else { self.alpha_sup };
+    }
+}
+
+/// Trials in flight at once in the fused single-link kernel (3 and 4 were slower).
+const WAVE: usize = 2;
+
+/// Trials run in pairs, the second one step behind the first: its u(k) is final once
+/// the first has seen e(k+1), so the two chains through `sin` (one plant's step is a
+/// dependency chain) overlap in the pipeline. Each trial's operations are those of a
+/// trial run alone, in the same order, so the numbers do not change.
+#[inline(always)]
+fn single_link_kernel<const NOISY: bool, const KEEP: bool, const UNIT_ALPHA: bool>(
+    link: &SingleLink,
+    setup: &LearningSetup,
+    gain: &LearningGain,
+    options: &RunOptions,
+    cancel: &AtomicBool,
+    n: usize,
+) -> Result<LearningResult, Stopped> {
+    let t = options.trials;
+    let run = LinkRun {
+        consts: link.step_constants(),
+        reference: &setup.reference[..2 * (n + 1)],
+        gains: (0..n).map(|k| [gain.at(k)[(0, 0)], gain.at(k)[(0, 1)]]).collect(),
+        alpha_weights: crate::norms::alpha_weights(options.alpha, n),
+        n,
+    };
+    let mut max_abs_error = vec![0.0_f64; t * 2];
+    let mut sup_norm_error = vec![0.0; t];
+    let mut alpha_norm_error = vec![0.0; t];
+    // Written by index: measured faster than appending, zeroing included.
+    let keep_len = |len: usize| if KEEP { t * len } else { 0 };
+    let mut h = History { u: vec![0.0; keep_len(n)], x: vec![0.0; keep_len(2 * (n + 1))], y: vec![0.0; keep_len(2 * (n + 1))], e: vec![0.0; keep_len(2 * (n + 1))] };
+    let mut u = setup.u0.clone();
+    let mut noise: [LinkNoise; WAVE] = std::array::from_fn(|_| LinkNoise::new(NOISY, n));
+
+    let mut i = 0;
+    while i < t {
+        if cancel.load(Ordering::Relaxed) {
+            let result = LearningResult { trials: t, horizon: n, max_abs_error, sup_norm_error, alpha_norm_error, next_input: Vec::new(), history: KEEP.then_some(h) };
+            return Err(Stopped { error: IlcError::Interrupted { completed: i }, completed: Some(Box::new(result.truncated(i, u, (2, 1, 2)))) });
+        }
+        let group = WAVE.min(t - i);
+        let mut state: [LinkState; WAVE] = std::array::from_fn(|w| if w < group { noise[w].start::<NOISY>(setup, i + w) } else { LinkState::IDLE });
+        let mut rows: [TrialHistory; WAVE] = Default::default();
+        if KEEP {
+            let (lu, lx) = (n, 2 * (n + 1));
+            let trials = h.u[i * lu..].chunks_mut(lu).zip(h.x[i * lx..].chunks_mut(lx)).zip(h.y[i * lx..].chunks_mut(lx).zip(h.e[i * lx..].chunks_mut(lx)));
+            for (row, ((u, x), (y, e))) in rows.iter_mut().zip(trials) {
+                *row = TrialHistory { u, x, y, e };
+            }
+        }
+        if group == WAVE {
+            // Trial i + w is w steps behind trial i.
+            for j in 0..=n + WAVE - 1 {
+                for w in 0..WAVE {
+                    let k = j.wrapping_sub(w);
+                    if k <= n {
+                        state[w] = noise[w].visit::<KEEP, UNIT_ALPHA>(state[w], k, &run, &mut u, &mut rows[w]);
+                    }
+                }
+            }
+        } else {
+            for w in 0..group {
+                for k in 0..=n {
+                    state[w] = noise[w].visit::<KEEP, UNIT_ALPHA>(state[w], k, &run, &mut u, &mut rows[w]);
+                }
+            }
+        }
+        for (w, trial) in state.iter().take(group).enumerate() {
+            if !trial.finite {
+                // The engine's loop stops at the first non-finite value and says where
+                // (the numbers are the same up to there).
+                return causal_shape::<_, 2, 1, 2>(link, n, setup, gain, options, cancel);
+            }
+            trial.finish::<UNIT_ALPHA>(i + w, &mut max_abs_error, &mut sup_norm_error, &mut alpha_norm_error);
+        }
+        i += group;
+    }
+    let history = KEEP.then_some(h);
+    Ok(LearningResult { trials: t, horizon: n, max_abs_error, sup_norm_error, alpha_norm_error, next_input: u, history })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::engine::{learn_general, learn_until_stopped};
+    use crate::laws::PType;
+    use crate::noise::Disturbance;
+    use crate::plants::SingleLinkParams;
+    use nalgebra::DMatrix;
+    use std::sync::Arc;
+
+    fn setup(gain: LearningGain, disturbance: Disturbance) -> (SingleLink, LearningSetup) {
+        let link = SingleLink::new(SingleLinkParams::REPRODUCTION).unwrap();
+        let (reference, x0) = crate::single_link_reference(&link, 60, std::f64::consts::FRAC_PI_2).unwrap();
+        let u0 = (0..60).map(|k| 0.01 * k as f64).collect();
+        (link, LearningSetup { reference, x0: x0.to_vec(), u0, law: Arc::new(PType::new(gain)), disturbance })
+    }
+
+    /// The fused single-link kernel gives the general engine's numbers bit for bit, for
+    /// trial counts that fill a wave or not, any disturbance source, time-varying gains
+    /// and with or without the history.
+    #[test]
+    fn fused_single_link_equals_the_general_engine() {
+        let constant = LearningGain::Constant(DMatrix::from_row_slice(1, 2, &[2.0, 2.0]));
+        let varying = LearningGain::TimeVarying((0..60).map(|k| DMatrix::from_row_slice(1, 2, &[1.5 + 0.01 * k as f64, 2.0])).collect());
+        let given = |trials: usize| Disturbance {
+            w: Noise::Given { values: (0..trials * 120).map(|i| 1e-4 * ((i as f64) * 0.37).sin()).collect(), per_trial: true },
+            v: Noise::Given { values: (0..122).map(|i| 1e-5 * ((i as f64) * 0.11).cos()).collect(), per_trial: false },
+            x0: Noise::Given { values: vec![1e-3, -2e-3], per_trial: false },
+            seed: 0,
+            first_trial: 0,
+        };
+        let cancel = AtomicBool::new(false);
+        for gain in [constant, varying] {
+            for source in 0..3 {
+                for trials in [1, 3, 4, 5, 7] {
+                    let disturbance = [Disturbance::default(), Disturbance::uniform(1e-3, 1e-4, 1e-3, 7), given(trials)][source].clone();
+                    for (keep_history, alpha) in [(false, 1.0), (true, 1.0), (false, 1.3), (true, 1.3)] {
+                        let (link, s) = setup(gain.clone(), disturbance.clone());
+                        let options = RunOptions { trials, keep_history, alpha };
+                        let fused = learn_single_link(&link, 60, &s, &gain, &options, &cancel).unwrap();
+                        let general = learn_general(&link, &s, &options, &cancel).unwrap();
+                        assert_eq!(fused, general, "trials {trials}, history {keep_history}, {:?}", disturbance.w);
+                        assert_eq!(learn_until_stopped(&link, &s, &options, &cancel).unwrap(), fused, "the run takes the fused kernel");
+                    }
+                }
+            }
+        }
+    }
+
+    /// A gain that violates condition (4) badly diverges; the fused kernel reports the
+    /// same trial and step as the general engine.
+    #[test]
+    fn fused_single_link_reports_divergence_like_the_general_engine() {
+        let gain = LearningGain::Constant(DMatrix::from_row_slice(1, 2, &[400.0, 400.0]));
+        let (link, s) = setup(gain.clone(), Disturbance::default());
+        let cancel = AtomicBool::new(false);
+        let options = RunOptions { trials: 200, keep_history: false, alpha: 1.0 };
+        let fused = learn_single_link(&link, 60, &s, &gain, &options, &cancel);
+        let general = learn_general(&link, &s, &options, &cancel);
+        assert!(matches!(fused, Err(Stopped { error: IlcError::Divergence { .. }, .. })), "{fused:?}");
+        assert_eq!(fused, general);
+    }
+}
