@@ -163,18 +163,18 @@ impl Law for Decaying {
             dims => Err(IlcError::DimensionMismatch { what: "plant", expected: "r = 1, m = 2".into(), got: format!("{dims:?}") }),
         }
     }
-    fn start<'a>(&'a self, _problem: &ilc_core::laws::Problem<'_>) -> Result<Box<dyn LawState + 'a>, IlcError> {
+    fn start(&self, _problem: &ilc_core::laws::Problem<'_>) -> Result<Box<dyn LawState>, IlcError> {
         Ok(Box::new(DecayingRun { gamma: self.gamma }))
     }
 }
 
 impl LawState for DecayingRun {
-    fn next_input(&mut self, trial: &ilc_core::laws::Trial<'_>, next: &mut [f64]) -> Result<(), IlcError> {
+    fn next_input(&mut self, _problem: &ilc_core::laws::Problem<'_>, trial: &ilc_core::laws::Trial<'_>, next: &mut [f64]) -> Result<ilc_core::laws::Next, IlcError> {
         for (k, u) in next.iter_mut().enumerate() {
             *u += self.gamma * trial.error[2 * (k + 1) + 1];
         }
         self.gamma *= 0.9;
-        Ok(())
+        Ok(ilc_core::laws::Next::Trial)
     }
 }
 

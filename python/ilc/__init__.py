@@ -1,7 +1,8 @@
 """ilc: iterative learning control of discrete-time nonlinear systems, after
 D. Wang, "Convergence and robustness of discrete time nonlinear systems with iterative
-learning control", Automatica 34(11), 1998. The plant, rollout and learning law (3) run
-in Rust (``ilc._core``); this package adds configuration, results, plots and the CLI.
+learning control", Automatica 34(11), 1998, with the field's other learning laws. The
+plant, rollout and laws run in Rust (``ilc._core``); this package adds configuration,
+results, plots and the CLI.
 
 Convention: signals are arrays with one row per signal and one column per time step
 (as in python-control); histories add a leading trial axis.
@@ -16,7 +17,17 @@ from .disturbance import Disturbance
 from .errors import ArgumentTypeError, ConfigError, DimensionError, DivergenceError, IlcError, LogError, ParameterError
 from .experiment import paper_experiment
 from .hardware import TrialByTrial
-from .law import LearningLaw
+from .law import (
+    FilteredLaw,
+    GradientLaw,
+    InverseModelLaw,
+    Law,
+    LearningLaw,
+    ModelFreeLaw,
+    NormOptimalLaw,
+    OptimizationLaw,
+    PDLaw,
+)
 from .log import TrialLog
 from .norms import alpha_norm, sup_norm
 from .plants import (
@@ -48,7 +59,15 @@ __all__ = [
     "ExperimentConfig",
     "ExpressionPlant",
     "IlcError",
+    "FilteredLaw",
+    "GradientLaw",
+    "InverseModelLaw",
+    "Law",
     "LearningLaw",
+    "ModelFreeLaw",
+    "NormOptimalLaw",
+    "OptimizationLaw",
+    "PDLaw",
     "LearningResult",
     "LearningRun",
     "LinearTimeVarying",

@@ -16,7 +16,7 @@ import numpy as np
 
 from . import _core, _validate
 from .disturbance import NO_DISTURBANCE, Disturbance
-from .law import LearningLaw
+from .law import Law, relative_degree_of
 from .plants import Plant, VectorizedPlant
 
 
@@ -67,8 +67,8 @@ class BatchResult:
 
 @dataclass(frozen=True, eq=False)
 class BatchRun:
-    """``realizations`` independent learning runs of law (3) towards one ``reference``
-    (m, n+1) from ``x0`` (p,), in parallel.
+    """``realizations`` independent learning runs of ``law`` (any :class:`~ilc.Law`)
+    towards one ``reference`` (m, n+1) from ``x0`` (p,), in parallel.
 
     ``plant`` is one plant for all realizations or a sequence of plants, one per
     realization (parameters may differ; dimensions must agree). Each realization draws
@@ -81,7 +81,7 @@ class BatchRun:
     """
 
     plant: Any
-    law: LearningLaw
+    law: Law
     reference: Any = field(repr=False)
     x0: Any = field(repr=False)
     realizations: int | None = None
@@ -106,8 +106,8 @@ class BatchRun:
         if len(plants) not in (1, b):
             raise _validate.DimensionError(f"plant: expected 1 plant or {b} (one per realization), got {len(plants)}")
         object.__setattr__(self, "realizations", b)
-        if not isinstance(self.law, LearningLaw):
-            raise _validate.ArgumentTypeError(f"law: expected an ilc.LearningLaw, got {type(self.law).__name__}")
+        if not isinstance(self.law, Law):
+            raise _validate.ArgumentTypeError(f"law: expected an ilc law (ilc.LearningLaw, ilc.FilteredLaw, ...), got {type(self.law).__name__}")
         if not isinstance(self.disturbance, Disturbance):
             raise _validate.ArgumentTypeError(f"disturbance: expected an ilc.Disturbance, got {type(self.disturbance).__name__}")
         d = self.disturbance
@@ -128,9 +128,7 @@ class BatchRun:
         else:
             u0 = _validate.array("u0", self.u0, (r, n), "(r, n), or (B, r, n) one per realization")
         object.__setattr__(self, "u0", u0)
-        if self.law.shape != (r, m):
-            raise _validate.DimensionError(f"learning_gain: expected (r, m) = {(r, m)} for this plant, got {self.law.shape}")
-        self.law.checked_gain(n)
+        self.law._check(plants[0], n)
         object.__setattr__(self, "trials", _validate.integer("trials", self.trials, minimum=1))
         object.__setattr__(self, "first_realization", _validate.integer("first_realization", self.first_realization))
         object.__setattr__(self, "first_trial", _validate.integer("first_trial", self.first_trial))
@@ -194,7 +192,7 @@ class BatchRun:
     def _run_here(self) -> BatchResult:
         d = self.disturbance
         args = (
-            self.law._native(), self.realizations, self.first_realization,
+            self._native_law(), self.realizations, self.first_realization,
             np.ascontiguousarray(self.reference.T), self.x0, np.ascontiguousarray(np.swapaxes(self.u0, -1, -2)),
             self.trials, self.per_realization,
             d.b_w, d.b_v, d.b_x0, d.seed, self.first_trial,
@@ -211,6 +209,27 @@ class BatchRun:
             vectorized=out["vectorized"],
             first_realization=self.first_realization,
         )
+
+
+    def _native_law(self) -> Any:
+        """The Rust law of the batch (its relative degree found from the first plant)."""
+        plant, u0 = self.plants[0], (self.u0[0] if self.u0.ndim == 3 else self.u0)
+        d = getattr(self.law, "relative_degree", None) or 1
+        if self.law._degree_needed():
+            try:
+                if not _first_markov_nonzero(plant, self.x0, u0):
+                    d = relative_degree_of(plant, self.x0, u0)
+            except Exception:  # noqa: BLE001 - a probe: the batch itself reports what is wrong with the plant
+                pass
+        return self.law._native_for(plant, self.reference.shape[1] - 1, u0, d)
+
+
+def _first_markov_nonzero(plant: Plant, x0: np.ndarray, u0: np.ndarray) -> bool:
+    """Whether every A(k+1) B(x0, k) is nonzero (relative degree 1), in one evaluation."""
+    _, r, m = plant.dims
+    n = u0.shape[1]
+    report = _core.condition_rho(plant._native(), np.zeros((r, m)), np.ascontiguousarray(np.repeat(x0[None, :], n + 1, axis=0)), n)
+    return report["zero_step"] is None
 
 
 #: Batches of more plant-steps than this run in groups of trials (see BatchRun.run).

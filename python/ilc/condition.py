@@ -19,12 +19,15 @@ class ConditionReport:
     states, reached at ``worst_step``. ``exact`` is True when B does not depend on x:
     then ``rho`` is the sup of condition (4) over all states; otherwise it is an estimate
     along the given states. ``min_singular_value``: the smallest singular value of
-    A(k+1) B(x(k), k) over k (0 when A3's full rank fails)."""
+    A(k+1) B(x(k), k) over k (0 when A3's full rank fails). ``zero_step``: the first k
+    where A(k+1) B(x(k), k) = 0 (then u(k) does not move y(k+1): the relative degree is
+    above 1, and law (3) must pair u(k) with a later error), or None."""
 
     rho: float
     worst_step: int
     exact: bool
     min_singular_value: float
+    zero_step: int | None = None
 
     @property
     def holds(self) -> bool:

@@ -1,12 +1,19 @@
-"""Trial-by-trial learning for a real machine: no plant model, only law (3).
+"""Trial-by-trial learning for a real machine: no plant model in the loop, any law.
 
     learner = TrialByTrial(law, reference, log="runs/arm")   # log: optional
-    u = learner.input            # run this trial on the machine ...
+    u = learner.input            # run this experiment on the machine ...
     u = learner.record(y)        # ... pass the measured outputs, get the next input
 
-With a log directory, every recorded trial (its input, measured outputs and error) is on
-disk before ``record`` returns, and a new ``TrialByTrial`` on the same directory (the
-next session, after a crash) continues from the last recorded trial.
+Most laws take one experiment per trial. A law that asks for more (the model-free law
+runs two extra experiments per trial) gives their inputs in turn: ``learner.experiment``
+says which one ``learner.input`` is (0 for the trial itself). Model-based laws need
+their model (``law.model``) and the state it starts from (``x0``).
+
+With a log directory, every completed trial (its input, measured outputs and error) is
+on disk before ``record`` returns the next trial's input, and a new ``TrialByTrial`` on
+the same directory (the next session, after a crash) continues from the last recorded
+trial; a trial whose extra experiments were not all recorded is run again from its
+start.
 """
 
 from __future__ import annotations
@@ -15,52 +22,80 @@ from typing import Any
 
 import numpy as np
 
-from . import _validate
-from .law import LearningLaw
+from . import _core, _validate
+from .law import Law
 
 
 class TrialByTrial:
     """Holds the learning state between trials on hardware.
 
-    ``reference`` is y_d (m, n+1); ``u0`` the first input (r, n), zero by default.
-    After each trial, :meth:`record` takes the measured outputs y_i (m, n+1), applies
-    law (3) and returns u_{i+1}. The per-trial max |e| per output is kept in
-    ``max_abs_error``. With ``log`` (a directory), each trial is recorded there and
-    the learner resumes from it (see the module's docstring and :mod:`ilc.log`).
+    ``reference`` is y_d (m, n+1); ``u0`` the first input (r, n), zero by default;
+    ``x0`` the state a model-based law starts its model from (default: zeros of the
+    model's state dimension, or the law's ``model_x0``). After each experiment,
+    :meth:`record` takes the measured outputs y (m, n+1) and returns the next input. The
+    per-trial max |e| per output is kept in ``max_abs_error``. With ``log`` (a
+    directory), each trial is recorded there and the learner resumes from it (see the
+    module's docstring and :mod:`ilc.log`). The P-type and PD laws pair u(k) with
+    e(k+d) for their given relative degree d (default 1: there is no model to find it
+    from).
     """
 
-    def __init__(self, law: LearningLaw, reference: Any, u0: Any = None, log: Any = None):
-        if not isinstance(law, LearningLaw):
-            raise _validate.ArgumentTypeError(f"law: expected an ilc.LearningLaw, got {type(law).__name__}")
-        r, m = law.shape
+    def __init__(self, law: Law, reference: Any, u0: Any = None, log: Any = None, x0: Any = None):
+        if not isinstance(law, Law):
+            raise _validate.ArgumentTypeError(f"law: expected an ilc law (ilc.LearningLaw, ilc.FilteredLaw, ...), got {type(law).__name__}")
         self.law = law
-        self.reference = _validate.array("reference", reference, (m, None), "(m, n+1)")
-        n = self.reference.shape[1] - 1
+        model = getattr(law, "model", None)
+        self.reference = _validate.array("reference", reference, None)
+        if self.reference.ndim != 2:
+            raise _validate.DimensionError(f"reference: expected shape (m, n+1), got {self.reference.shape}")
+        m, n = self.reference.shape[0], self.reference.shape[1] - 1
         if n < 1:
             raise _validate.DimensionError(f"reference: needs at least 2 time steps, got shape {self.reference.shape}")
-        law.checked_gain(n)
+        r = _law_inputs(law, model)
+        if r is None:
+            if u0 is None:
+                raise _validate.ParameterError("u0: this law does not fix the number of inputs r; give u0 (r, n)")
+            r = _validate.array("u0", u0).shape[0]
         self._u = np.zeros((r, n)) if u0 is None else _validate.array("u0", u0, (r, n), "(r, n)")
+        p = model.dims[0] if model is not None else 0
+        if x0 is None:
+            state = np.zeros(p) if getattr(law, "model_x0", None) is None else np.asarray(law.model_x0, float)
+        else:
+            state = _validate.array("x0", x0, (p,) if model is not None else None)
+        law._check(_Dims((max(p, state.size), r, m)), n)
+        self._run = _core.LawRun(law._native_for(None, n, self._u, getattr(law, "relative_degree", None) or 1),
+                                 np.ascontiguousarray(self.reference.T), np.ascontiguousarray(self._u.T), state)
+        self._trial_u = self._u.copy()
+        self._experiment = 0
+        self._trial_record: np.ndarray | None = None
         self._max_abs_error: list[np.ndarray] = []
         self._log = None
         if log is not None:
-            from .log import TrialLog, digest
+            from .log import TrialLog, describe_value, digest
 
-            description = {"kind": "TrialByTrial", "learning_gain": digest(law.learning_gain),
-                           "reference": digest(self.reference), "u0": digest(self._u)}
+            description = {"kind": "TrialByTrial", "law": describe_value(law), "reference": digest(self.reference),
+                           "u0": digest(self._u), "x0": digest(state)}
             # A record: max |e| per output, then the trial's u (r, n), y and e (m, n+1).
             self._log = TrialLog(log, description, m + r * n + 2 * m * (n + 1), resume=True)
             if self._log.completed:
                 self._u = self._log.inputs.reshape(r, n).copy()
+                self._trial_u = self._u.copy()
                 self._max_abs_error = list(self._log.metrics[:, :m])
 
     @property
     def trial(self) -> int:
-        """The index i of the trial to run next."""
+        """The index i of the trial in progress (or to run next)."""
         return len(self._max_abs_error)
 
     @property
+    def experiment(self) -> int:
+        """Which experiment of the trial :attr:`input` is for: 0 the trial itself, j >= 1
+        the law's j-th extra experiment."""
+        return self._experiment
+
+    @property
     def input(self) -> np.ndarray:
-        """u_i, the input to apply in the next trial (a copy), shape (r, n)."""
+        """The input to apply in the next experiment (a copy), shape (r, n)."""
         return self._u.copy()
 
     @property
@@ -70,15 +105,30 @@ class TrialByTrial:
         return np.array(self._max_abs_error).reshape(-1, m)
 
     def record(self, y: Any) -> np.ndarray:
-        """Takes the measured outputs of the trial just run, returns the next input."""
+        """Takes the measured outputs of the experiment just run, returns the next input."""
         y = _validate.array("y", y, self.reference.shape, "(m, n+1), like the reference")
         e = self.reference - y
-        u_next = self.law.update(self._u, e)
-        max_abs = np.abs(e).max(axis=1)
-        if self._log is not None:
-            self._log.append(np.concatenate([max_abs, self._u.ravel(), y.ravel(), e.ravel()])[None], u_next)
-        self._u = u_next
-        self._max_abs_error.append(max_abs)
+        next_u, kind = self._run.next(self.trial, self._experiment, np.ascontiguousarray(self._u.T), np.ascontiguousarray(y.T),
+                                      np.ascontiguousarray(e.T))
+        next_u = next_u.T
+        if not np.isfinite(next_u).all():
+            from .errors import DivergenceError
+
+            k = int(np.argwhere(~np.isfinite(next_u))[0][1])
+            raise DivergenceError(f"record: the next input is not finite at k = {k}", trial=self.trial, step=k,
+                                  completed=self.trial)
+        if self._experiment == 0:
+            self._trial_record = np.concatenate([np.abs(e).max(axis=1), self._u.ravel(), y.ravel(), e.ravel()])
+        if kind == "experiment":
+            self._experiment += 1
+        else:
+            assert self._trial_record is not None
+            if self._log is not None:
+                self._log.append(self._trial_record[None], next_u)
+            self._max_abs_error.append(self._trial_record[: self.reference.shape[0]])
+            self._experiment = 0
+            self._trial_u = next_u
+        self._u = next_u
         return self.input
 
     def logged_trials(self) -> dict[str, np.ndarray]:
@@ -93,3 +143,19 @@ class TrialByTrial:
         return {"max_abs_error": rows[:, :m].copy(), "u": rows[:, m:u_end].reshape(t, r, n),
                 "y": rows[:, u_end:u_end + m * (n + 1)].reshape(t, m, n + 1),
                 "e": rows[:, u_end + m * (n + 1):].reshape(t, m, n + 1)}
+
+
+class _Dims:
+    """A stand-in for a plant in the laws' shape checks: its dimensions only."""
+
+    def __init__(self, dims: tuple[int, int, int]):
+        self.dims = dims
+
+
+def _law_inputs(law: Law, model: Any) -> int | None:
+    """The number of inputs r the law fixes (from its gain or its model), or None."""
+    for name in ("learning_gain", "gain_p"):
+        gain = getattr(law, name, None)
+        if isinstance(gain, np.ndarray):
+            return gain.shape[-2]
+    return None if model is None else model.dims[1]

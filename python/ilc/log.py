@@ -230,17 +230,22 @@ def _describe(run: Any) -> dict:
     for f in dataclasses.fields(run):
         if f.name in ("first_trial", "first_realization") and getattr(run, f.name) == 0:
             continue
-        value = getattr(run, f.name)
-        if isinstance(value, np.ndarray):
-            out[f.name] = digest(value)
-        elif isinstance(value, (tuple, list)):
-            out[f.name] = [repr(v) for v in value]
-        elif dataclasses.is_dataclass(value):
-            out[f.name] = {g.name: (digest(getattr(value, g.name)) if isinstance(getattr(value, g.name), np.ndarray)
-                                    else repr(getattr(value, g.name))) for g in dataclasses.fields(value)}
-        else:
-            out[f.name] = value if isinstance(value, (bool, int, float, str, type(None))) else repr(value)
+        out[f.name] = describe_value(getattr(run, f.name))
     return out
+
+
+def describe_value(value: Any) -> Any:
+    """A field of a run for its description: arrays by digest, a dataclass (a plant, a
+    law) by its class and fields."""
+    if isinstance(value, np.ndarray):
+        return digest(value)
+    if isinstance(value, (tuple, list)):
+        return [repr(v) for v in value]
+    if dataclasses.is_dataclass(value):
+        fields = {g.name: (digest(getattr(value, g.name)) if isinstance(getattr(value, g.name), np.ndarray)
+                           else repr(getattr(value, g.name))) for g in dataclasses.fields(value)}
+        return {"class": type(value).__name__, **fields}
+    return value if isinstance(value, (bool, int, float, str, type(None))) else repr(value)
 
 
 class LogNote(UserWarning):

@@ -11,7 +11,7 @@ import numpy as np
 from . import _core, _validate
 from .errors import IlcError
 from .disturbance import NO_DISTURBANCE, Disturbance
-from .law import LearningLaw
+from .law import Law, LearningLaw, PDLaw, relative_degree_of
 from .norms import alpha_norm
 from .plants import Plant, SingleLink
 
@@ -21,9 +21,12 @@ class LearningResult:
     """What a learning run produced. Trial i = 0..T-1 applied input ``u[i]``.
 
     Shapes (signals as rows, time as columns): ``max_abs_error`` (T, m),
-    ``sup_norm_error`` and ``alpha_norm_error`` (T,), ``next_input`` (r, n), the input
-    law (3) computes after the last trial. With the history kept: ``u`` (T, r, n),
-    ``x`` (T, p, n+1), ``y`` and ``e`` (T, m, n+1); otherwise these are None.
+    ``sup_norm_error``, ``alpha_norm_error`` and ``error_norm`` (T,) (the last the
+    Euclidean norm of e_i over k = 0..n and every output), ``next_input`` (r, n), the
+    input the law computes after the last trial. ``experiments``: how many experiments
+    the trials took (more than T for a law with extra experiments). With the history
+    kept: ``u`` (T, r, n), ``x`` (T, p, n+1), ``y`` and ``e`` (T, m, n+1); otherwise
+    these are None.
     """
 
     plant: Plant
@@ -33,6 +36,8 @@ class LearningResult:
     sup_norm_error: np.ndarray
     alpha_norm_error: np.ndarray
     next_input: np.ndarray
+    error_norm: np.ndarray = field(default=None, repr=False)  # type: ignore[assignment]
+    experiments: int = 0
     u: np.ndarray | None = field(default=None, repr=False)
     x: np.ndarray | None = field(default=None, repr=False)
     y: np.ndarray | None = field(default=None, repr=False)
@@ -65,10 +70,11 @@ class LearningResult:
 
 @dataclass(frozen=True, eq=False)
 class LearningRun:
-    """T trials of ``plant`` under ``law`` towards ``reference`` (m, n+1).
+    """T trials of ``plant`` under ``law`` (any :class:`~ilc.Law`) towards ``reference``
+    (m, n+1).
 
     Trial i starts from ``x0`` (= x_d(0), shape (p,)) plus its initial-state error, runs
-    input u_i with its disturbances, and law (3) gives u_{i+1}. ``u0`` is (r, n), zero
+    input u_i with its disturbances, and the law gives u_{i+1}. ``u0`` is (r, n), zero
     by default. ``alpha`` (>= 1) is the alpha of the per-trial alpha-norm metric.
     ``keep_history=False`` keeps only the per-trial metrics. ``first_trial`` is the
     index, in a longer experiment, of this run's first trial: trial i draws the
@@ -78,7 +84,7 @@ class LearningRun:
     """
 
     plant: Plant
-    law: LearningLaw
+    law: Law
     reference: Any = field(repr=False)
     x0: Any = field(repr=False)
     trials: int = 50
@@ -91,8 +97,8 @@ class LearningRun:
     def __post_init__(self) -> None:
         if not isinstance(self.plant, Plant):
             raise _validate.ArgumentTypeError(f"plant: expected an ilc plant, got {type(self.plant).__name__}")
-        if not isinstance(self.law, LearningLaw):
-            raise _validate.ArgumentTypeError(f"law: expected an ilc.LearningLaw, got {type(self.law).__name__}")
+        if not isinstance(self.law, Law):
+            raise _validate.ArgumentTypeError(f"law: expected an ilc law (ilc.LearningLaw, ilc.FilteredLaw, ...), got {type(self.law).__name__}")
         if not isinstance(self.disturbance, Disturbance):
             raise _validate.ArgumentTypeError(
                 f"disturbance: expected an ilc.Disturbance, got {type(self.disturbance).__name__}"
@@ -106,14 +112,12 @@ class LearningRun:
         object.__setattr__(self, "x0", _validate.array("x0", self.x0, (p,), "(p,)"))
         u0 = np.zeros((r, n)) if self.u0 is None else _validate.array("u0", self.u0, (r, n), "(r, n)")
         object.__setattr__(self, "u0", u0)
-        if self.law.shape != (r, m):
-            raise _validate.DimensionError(f"learning_gain: expected (r, m) = {(r, m)} for this plant, got {self.law.shape}")
-        gain = self.law.checked_gain(n)
+        self.law._check(self.plant, n)
         object.__setattr__(self, "trials", _validate.integer("trials", self.trials, minimum=1))
         object.__setattr__(self, "alpha", _validate.real("alpha", self.alpha, minimum=1.0))
         if not isinstance(self.keep_history, bool):
             raise _validate.ArgumentTypeError(f"keep_history: expected a bool, got {type(self.keep_history).__name__}")
-        _warn_if_condition_fails(self.plant, self.law, gain, self.x0, n)
+        native_law = _checked_law(self.plant, self.law, self.x0, u0)
         object.__setattr__(self, "first_trial", _validate.integer("first_trial", self.first_trial))
         # The arguments of the native call, converted once and positional (keywords
         # cost a measurable part of a short call): run() only calls it.
@@ -123,7 +127,7 @@ class LearningRun:
             "_native_args",
             (
                 self.plant._native(),
-                self.law._native(),
+                native_law,
                 np.ascontiguousarray(ref.T),
                 self.x0,
                 np.ascontiguousarray(u0.T),
@@ -177,7 +181,7 @@ class LearningRun:
         result = object.__new__(LearningResult)
         fields = result.__dict__
         fields["plant"], fields["reference"], fields["alpha"] = self.plant, self.reference, self.alpha
-        for name in ("max_abs_error", "sup_norm_error", "alpha_norm_error"):
+        for name in ("max_abs_error", "sup_norm_error", "alpha_norm_error", "error_norm", "experiments"):
             fields[name] = out[name]
         fields["next_input"] = out["next_input"].T
         for name in ("u", "x", "y", "e"):
@@ -186,21 +190,48 @@ class LearningRun:
         return result
 
 
-def _warn_if_condition_fails(plant: Plant, law: LearningLaw, gain: np.ndarray, x0: np.ndarray, n: int) -> None:
-    """Warns (ilc.theory.ConditionWarning) before a run whose law fails condition (4):
-    exactly when B does not depend on x (the single link in closed form), else at the
-    states x0 (where a failure means the sup fails too)."""
-    if isinstance(plant, SingleLink) and gain.ndim == 2:
-        # ||1 - L A B|| with A = I/n, B = (0, dt/J): the rate gain alone counts.
-        rho = abs(1.0 - gain.item(0, 1) * plant.dt / (plant.n * plant.inertia))
+def _checked_law(plant: Plant, law: Law, x0: np.ndarray, u0: np.ndarray) -> Any:
+    """The Rust law of a run, after a warning (ilc.theory.ConditionWarning) when law (3)
+    or the PD law fails condition (4), or its analogue ||I - L(k) A(k+d) F..F B|| for
+    relative degree d: exactly when B does not depend on x (the single link in closed
+    form), else along x0 (d = 1) or the first trial's states (d > 1), where a failure
+    means the sup fails too. The relative degree the law needs is found here too: d = 1
+    when every A(k+1) B is nonzero (read off the same evaluation), else from the
+    plant's Markov parameters along the first trial."""
+    n = u0.shape[1]
+    gain = law.learning_gain if isinstance(law, LearningLaw) else law.condition_gain(n) if isinstance(law, PDLaw) else None
+    given = getattr(law, "relative_degree", None)
+    if not (gain is not None or law._degree_needed()):
+        return law._native_for(plant, n, u0, given or 1)
+    rho = None
+    if isinstance(plant, SingleLink):
+        d = 1  # A(k+1) B = (0, dt/(n J)) for every x
+        if gain is not None and gain.ndim == 2:
+            # ||1 - L A B|| with A = I/n, B = (0, dt/J): the rate gain alone counts.
+            rho = abs(1.0 - gain.item(0, 1) * plant.dt / (plant.n * plant.inertia))
     else:
+        _, r, m = plant.dims
+        states = np.ascontiguousarray(np.repeat(x0[None, :], n + 1, axis=0))
         try:
-            states = np.ascontiguousarray(np.repeat(x0[None, :], n + 1, axis=0))
-            rho = _core.condition_rho(plant._native(), gain, states, n)["rho"]
+            report = _core.condition_rho(plant._native(), np.ascontiguousarray(gain if gain is not None else np.zeros((r, m))), states, n)
         except IlcError:
-            return  # the run itself reports what is wrong
-    if not rho < 1.0:
+            return law._native_for(plant, n, u0, given or 1)  # the run itself reports what is wrong
+        d = 1 if report["zero_step"] is None else relative_degree_of(plant, x0, u0)
+        if gain is not None and (given or d) == 1:
+            rho = report["rho"]
+    d = given or d
+    if gain is not None and rho is None:
+        try:
+            x, _ = plant.rollout(x0, u0)
+            markov = _core.markov(plant._native(), np.ascontiguousarray(x.T), np.ascontiguousarray(u0.T), d)
+            gains = np.broadcast_to(gain, (n,) + gain.shape[-2:])[: markov.shape[0]]
+            rho = max(float(np.linalg.norm(np.eye(gain.shape[-2]) - g @ mk, 2)) for g, mk in zip(gains, markov))
+        except IlcError:
+            pass  # the run itself reports what is wrong
+    if rho is not None and not rho < 1.0:
         from .theory import ConditionWarning
 
-        warnings.warn(f"condition (4) fails for this plant and law: rho = {rho:.6g} >= 1; the learning may diverge",
+        what = "condition (4)" if d == 1 else f"condition (4) for relative degree {d} (||I - L(k) A(k+{d}) F..F B||)"
+        warnings.warn(f"{what} fails for this plant and law: rho = {rho:.6g} >= 1; the learning may diverge",
                       ConditionWarning, stacklevel=4)
+    return law._native_for(plant, n, u0, d)

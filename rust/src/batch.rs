@@ -107,7 +107,7 @@ impl BatchSetup {
                 });
             }
         }
-        let n = self.validate_common(options, dims)?;
+        let n = self.validate_common(options, dims, Some(first))?;
         for plant in plants {
             crate::rollout::check_horizon(plant, n)?;
         }
@@ -116,7 +116,7 @@ impl BatchSetup {
 
     /// The checks of everything but the plants, for a plant of dimensions `dims`;
     /// returns the horizon n.
-    fn validate_common(&self, options: &BatchOptions, dims: (usize, usize, usize)) -> Result<usize, IlcError> {
+    fn validate_common(&self, options: &BatchOptions, dims: (usize, usize, usize), plant: Option<&dyn Plant>) -> Result<usize, IlcError> {
         if self.realizations == 0 {
             return Err(IlcError::InvalidParameter { what: "realizations", message: "must be >= 1".into() });
         }
@@ -145,7 +145,7 @@ impl BatchSetup {
             });
         }
         check_finite("u0", &self.u0)?;
-        self.law.check(&Problem { dims, horizon: n, reference: &self.reference, x0: &self.x0 })?;
+        self.law.check(&Problem { dims, horizon: n, reference: &self.reference, x0: &self.x0, u0: &self.u0[..(n * r).min(self.u0.len())], plant })?;
         // Every realization's u_T (and metrics, when kept); the metrics of the groups in
         // flight.
         let per = if options.per_realization { options.trials.checked_mul(m) } else { Some(0) };
@@ -183,7 +183,8 @@ pub fn learn_batch<P: Plant + Sync>(plants: &[P], setup: &BatchSetup, options: &
     use rayon::prelude::*;
     let (p, r, m, n) = setup.validate(plants, options)?;
     let (big_b, t) = (setup.realizations, options.trials);
-    let gain = setup.law.causal_form().map(|form| form.gain);
+    // Law (3) of relative degree 1 is what the lane kernels run.
+    let gain = setup.law.causal_form().filter(|form| form.relative_degree == 1).map(|form| form.gain);
     let vectorized = gain.is_some_and(|g| single_link_kernel_applies(plants, g));
     let expression_lanes = !vectorized && gain.is_some() && expression_kernel_applies(plants);
     let group = if vectorized || expression_lanes { LANES } else { 1 };

@@ -11,7 +11,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 
 use crate::error::{check_finite, check_len, product, IlcError};
-use crate::laws::{Law, LawState, LearningGain, Problem, Trial};
+use crate::laws::{CausalForm, Law, LawState, LearningGain, Next, Problem, Trial};
 use crate::noise::{Disturbance, Signal};
 use crate::plant::{Builtin, Plant};
 use crate::rollout::{check_dims, check_horizon};
@@ -70,6 +70,12 @@ pub struct LearningResult {
     pub sup_norm_error: Vec<f64>,
     /// T: sup_k ||e_i(k)|| alpha^-k.
     pub alpha_norm_error: Vec<f64>,
+    /// T: the Euclidean norm of e_i over k = 0..n and every output, (sum_k |e_i(k)|^2)^(1/2)
+    /// (the "norm of the error" ILC studies compare).
+    pub error_norm: Vec<f64>,
+    /// The experiments of the trials: `trials`, plus the extra experiments of a law that
+    /// asks for them ([`crate::laws::Next::Experiment`]).
+    pub experiments: usize,
     /// u_T, the input law (3) computes after the last trial (n x r).
     pub next_input: Vec<f64>,
     /// Every trial's signals when [`RunOptions::keep_history`] is set.
@@ -112,10 +118,10 @@ pub fn learn_until_stopped<P: Plant + ?Sized>(
     let Some(form) = setup.law.causal_form() else {
         return on_builtin!(plant, p => learn_checked(p, n, setup, options, cancel));
     };
-    if let Some(Builtin::SingleLink(link)) = plant.builtin() {
+    if let (Some(Builtin::SingleLink(link)), 1) = (plant.builtin(), form.relative_degree) {
         return crate::plants::learn_single_link(link, n, setup, form.gain, options, cancel);
     }
-    on_builtin!(plant, p => causal_run(p, n, setup, form.gain, options, cancel))
+    on_builtin!(plant, p => causal_run(p, n, setup, form, options, cancel))
 }
 
 /// `$run` with `$p` the built-in plant `$plant` is (so that its steps are called
@@ -176,6 +182,7 @@ impl LearningResult {
         self.max_abs_error.truncate(trials * m);
         self.sup_norm_error.truncate(trials);
         self.alpha_norm_error.truncate(trials);
+        self.error_norm.truncate(trials);
         if let Some(h) = self.history.as_mut() {
             h.u.truncate(trials * n * r);
             h.x.truncate(trials * (n + 1) * p);
@@ -217,20 +224,24 @@ pub(crate) const fn known_dim(fixed: usize, dim: usize) -> usize {
 }
 
 /// How a run turns its trials into inputs: law (3) step by step during the rollout
-/// ([`PerStep`]), or a law after each trial ([`PerTrial`]). The loop that runs the
+/// ([`PerStep`]), or a law after each experiment ([`PerTrial`]). The loop that runs the
 /// trials ([`run_trials`]) is the same for both.
 trait Learner {
     /// After y(k) and e(k) of the trial are known; `next` holds the trial's input on
     /// entry to the trial and becomes the next one.
     fn at_step(&mut self, k: usize, y: &[f64], e: &[f64], next: &mut [f64]);
-    /// After trial i (with input `u`): the rest of the next input.
-    fn end(&mut self, i: usize, u: &[f64], next: &mut [f64]) -> Result<(), IlcError>;
+    /// After trial i (with input `u`): the rest of the next input, or the input of an
+    /// extra experiment.
+    fn end(&mut self, problem: &Problem<'_>, i: usize, u: &[f64], next: &mut [f64]) -> Result<Next, IlcError>;
+    /// After extra experiment `trial` (its input, y and e): as [`Learner::end`].
+    fn extra(&mut self, problem: &Problem<'_>, trial: &Trial<'_>, next: &mut [f64]) -> Result<Next, IlcError>;
 }
 
-/// Law (3) by its per-step form: u(k-1) += L(k-1) e(k) as soon as e(k) is known, in the
+/// Law (3) by its per-step form: u(k-d) += L(k-d) e(k) as soon as e(k) is known, in the
 /// order of [`crate::laws::update`].
 struct PerStep<'a, const R_: usize, const M_: usize> {
     gain: &'a LearningGain,
+    d: usize,
     r: usize,
     m: usize,
 }
@@ -238,12 +249,13 @@ struct PerStep<'a, const R_: usize, const M_: usize> {
 impl<const R_: usize, const M_: usize> Learner for PerStep<'_, R_, M_> {
     #[inline(always)]
     fn at_step(&mut self, k: usize, _y: &[f64], e: &[f64], next: &mut [f64]) {
-        if k == 0 {
+        if k < self.d {
             return;
         }
         let (r, m) = (known_dim(R_, self.r), known_dim(M_, self.m));
-        let l = self.gain.at(k - 1).as_slice();
-        let uk = &mut next[(k - 1) * r..k * r];
+        let at = k - self.d;
+        let l = self.gain.at(at).as_slice();
+        let uk = &mut next[at * r..(at + 1) * r];
         for (j, &ej) in e[..m].iter().enumerate() {
             for (ii, ui) in uk.iter_mut().enumerate() {
                 *ui += l[ii + j * r] * ej;
@@ -251,12 +263,16 @@ impl<const R_: usize, const M_: usize> Learner for PerStep<'_, R_, M_> {
         }
     }
 
-    fn end(&mut self, _i: usize, _u: &[f64], _next: &mut [f64]) -> Result<(), IlcError> {
-        Ok(())
+    fn end(&mut self, _problem: &Problem<'_>, _i: usize, _u: &[f64], _next: &mut [f64]) -> Result<Next, IlcError> {
+        Ok(Next::Trial)
+    }
+
+    fn extra(&mut self, _problem: &Problem<'_>, _trial: &Trial<'_>, _next: &mut [f64]) -> Result<Next, IlcError> {
+        Ok(Next::Trial)
     }
 }
 
-/// A law after each trial: the trial's y and e are kept for [`LawState::next_input`].
+/// A law after each experiment: the trial's y and e are kept for [`LawState::next_input`].
 struct PerTrial<'a> {
     law: &'a mut dyn LawState,
     y: Vec<f64>,
@@ -272,24 +288,28 @@ impl Learner for PerTrial<'_> {
         self.e[k * m..(k + 1) * m].copy_from_slice(e);
     }
 
-    fn end(&mut self, i: usize, u: &[f64], next: &mut [f64]) -> Result<(), IlcError> {
-        self.law.next_input(&Trial { index: i, input: u, output: &self.y, error: &self.e }, next)
+    fn end(&mut self, problem: &Problem<'_>, i: usize, u: &[f64], next: &mut [f64]) -> Result<Next, IlcError> {
+        self.law.next_input(problem, &Trial { index: i, experiment: 0, input: u, output: &self.y, error: &self.e }, next)
+    }
+
+    fn extra(&mut self, problem: &Problem<'_>, trial: &Trial<'_>, next: &mut [f64]) -> Result<Next, IlcError> {
+        self.law.next_input(problem, trial, next)
     }
 }
 
 /// The general engine on a checked run of horizon n.
 fn learn_checked<P: Plant + ?Sized>(plant: &P, n: usize, setup: &LearningSetup, options: &RunOptions, cancel: &AtomicBool) -> Result<LearningResult, Stopped> {
     let dims = (plant.state_dim(), plant.input_dim(), plant.output_dim());
-    let mut law = setup.law.start(&problem(setup, dims, n))?;
+    let mut law = setup.law.start(&problem(setup, dims, n, Some(&plant)))?;
     let m = dims.2;
     let mut learner = PerTrial { law: &mut *law, y: vec![0.0; (n + 1) * m], e: vec![0.0; (n + 1) * m], m };
     by_shape!(dims, run_trials::<P, PerTrial>(plant, n, setup, options, cancel, &mut learner))
 }
 
 /// Law (3) by its per-step form on a checked run.
-fn causal_run<P: Plant + ?Sized>(plant: &P, n: usize, setup: &LearningSetup, gain: &LearningGain, options: &RunOptions, cancel: &AtomicBool) -> Result<LearningResult, Stopped> {
+fn causal_run<P: Plant + ?Sized>(plant: &P, n: usize, setup: &LearningSetup, form: CausalForm<'_>, options: &RunOptions, cancel: &AtomicBool) -> Result<LearningResult, Stopped> {
     let dims = (plant.state_dim(), plant.input_dim(), plant.output_dim());
-    by_shape!(dims, causal_shape::<P>(plant, n, setup, gain, options, cancel))
+    by_shape!(dims, causal_shape::<P>(plant, n, setup, form, options, cancel))
 }
 
 /// [`causal_run`] in the copy for dimensions (`P_`, `R_`, `M_`).
@@ -297,11 +317,11 @@ pub(crate) fn causal_shape<P: Plant + ?Sized, const P_: usize, const R_: usize, 
     plant: &P,
     n: usize,
     setup: &LearningSetup,
-    gain: &LearningGain,
+    form: CausalForm<'_>,
     options: &RunOptions,
     cancel: &AtomicBool,
 ) -> Result<LearningResult, Stopped> {
-    let mut learner = PerStep::<R_, M_> { gain, r: plant.input_dim(), m: plant.output_dim() };
+    let mut learner = PerStep::<R_, M_> { gain: form.gain, d: form.relative_degree, r: plant.input_dim(), m: plant.output_dim() };
     run_trials::<P, PerStep<R_, M_>, P_, R_, M_>(plant, n, setup, options, cancel, &mut learner)
 }
 
@@ -335,18 +355,29 @@ fn run_trials<P: Plant + ?Sized, L: Learner, const P_: usize, const R_: usize, c
     let mut max_abs_error = vec![0.0_f64; t * m];
     let mut sup_norm_error = vec![0.0; t];
     let mut alpha_norm_error = vec![0.0; t];
+    let mut error_norm = vec![0.0; t];
+    // Those of the completed trials, and those run.
+    let (mut completed_experiments, mut experiments) = (0, 0);
+    // The extra experiments some laws ask for (the model-free law): their buffers.
+    let extra = setup.law.experiments_per_trial() > 1;
+    let extra_len = |len: usize| if extra { len } else { 0 };
+    let (mut extra_u, mut extra_x) = (vec![0.0; extra_len(n * r)], vec![0.0; extra_len((n + 1) * p)]);
+    let (mut extra_y, mut extra_e) = (vec![0.0; extra_len((n + 1) * m)], vec![0.0; extra_len((n + 1) * m)]);
+    let problem = problem(setup, (p, r, m), n, Some(&plant));
     let mut history = options.keep_history.then(|| History {
         u: Vec::with_capacity(t * n * r),
         x: Vec::with_capacity(t * (n + 1) * p),
         y: Vec::with_capacity(t * (n + 1) * m),
         e: Vec::with_capacity(t * (n + 1) * m),
     });
-    let result = |max_abs_error, sup_norm_error, alpha_norm_error, next_input, history| LearningResult {
+    let result = |max_abs_error, sup_norm_error, alpha_norm_error, error_norm, experiments, next_input, history| LearningResult {
         trials: t,
         horizon: n,
         max_abs_error,
         sup_norm_error,
         alpha_norm_error,
+        error_norm,
+        experiments,
         next_input,
         history,
     };
@@ -357,7 +388,7 @@ fn run_trials<P: Plant + ?Sized, L: Learner, const P_: usize, const R_: usize, c
                 return Err(Stopped {
                     error: $error,
                     completed: Some(Box::new(
-                        result(max_abs_error, sup_norm_error, alpha_norm_error, Vec::new(), history).truncated(i, u, (p, r, m)),
+                        result(max_abs_error, sup_norm_error, alpha_norm_error, error_norm, completed_experiments, Vec::new(), history).truncated(i, u, (p, r, m)),
                     )),
                 })
             };
@@ -378,7 +409,7 @@ fn run_trials<P: Plant + ?Sized, L: Learner, const P_: usize, const R_: usize, c
             h.u.extend_from_slice(&u);
         }
         let maxes = &mut max_abs_error[i * m..(i + 1) * m];
-        let (mut sup, mut alpha_sup) = (0.0_f64, 0.0_f64);
+        let (mut sup, mut alpha_sup, mut sum) = (0.0_f64, 0.0_f64, 0.0_f64);
         for k in 0..=n {
             if k > 0 {
                 // x(k) = f(x(k-1), k-1) + B u(k-1) + w(k-1)
@@ -408,6 +439,7 @@ fn run_trials<P: Plant + ?Sized, L: Learner, const P_: usize, const R_: usize, c
             // rounded): one sqrt per trial, unless alpha > 1 needs one per step.
             let square: f64 = ek.iter().map(|v| v * v).sum();
             sup = sup.max(square);
+            sum += square;
             if !unit_alpha {
                 alpha_sup = alpha_sup.max(square.sqrt() * alpha_weights[k]);
             }
@@ -418,7 +450,23 @@ fn run_trials<P: Plant + ?Sized, L: Learner, const P_: usize, const R_: usize, c
             }
             learner.at_step(k, &yk, &ek, &mut next);
         }
-        if let Err(error) = learner.end(i, &u, &mut next) {
+        experiments += 1;
+        let mut asked = learner.end(&problem, i, &u, &mut next);
+        // Extra experiments, until the law gives the next trial's input.
+        let mut j = 0;
+        while let Ok(Next::Experiment) = asked {
+            j += 1;
+            if let Some(at) = next.iter().position(|v| !v.is_finite()) {
+                stop!(IlcError::Divergence { trial: i, step: at / r, what: "the input of an extra experiment", completed: i });
+            }
+            extra_u.copy_from_slice(&next);
+            if let Err(error) = extra_experiment(plant, setup, (i, j), &extra_u, &mut extra_x, &mut extra_y, &mut extra_e) {
+                stop!(error);
+            }
+            experiments += 1;
+            asked = learner.extra(&problem, &Trial { index: i, experiment: j, input: &extra_u, output: &extra_y, error: &extra_e }, &mut next);
+        }
+        if let Err(error) = asked {
             stop!(error);
         }
         if let Some(at) = next.iter().position(|v| !v.is_finite()) {
@@ -427,8 +475,40 @@ fn run_trials<P: Plant + ?Sized, L: Learner, const P_: usize, const R_: usize, c
         std::mem::swap(&mut u, &mut next);
         sup_norm_error[i] = sup.sqrt();
         alpha_norm_error[i] = if unit_alpha { sup_norm_error[i] } else { alpha_sup };
+        error_norm[i] = sum.sqrt();
+        completed_experiments = experiments;
     }
-    Ok(result(max_abs_error, sup_norm_error, alpha_norm_error, u, history))
+    Ok(result(max_abs_error, sup_norm_error, alpha_norm_error, error_norm, experiments, u, history))
+}
+
+/// Extra experiment j of trial i with input `u`: from x_d(0) plus its initial-state
+/// error, with its own disturbance draws (those of the seed
+/// [`crate::SplitMix64::experiment_seed`]; given disturbances are the trial's), into
+/// `x`, `y` and `e` = y_d - y. A non-finite state or output is a divergence of trial i.
+fn extra_experiment<P: Plant + ?Sized>(plant: &P, setup: &LearningSetup, (i, j): (usize, usize), u: &[f64], x: &mut [f64], y: &mut [f64], e: &mut [f64]) -> Result<(), IlcError> {
+    let (p, m) = (plant.state_dim(), plant.output_dim());
+    let n = u.len() / plant.input_dim();
+    let d = &setup.disturbance;
+    let seed = crate::noise::SplitMix64::experiment_seed(d.seed, j as u64);
+    let mut x0 = setup.x0.clone();
+    let mut x0_err = vec![0.0; p];
+    if let Some(err) = d.fill(Signal::InitialState, seed, i, p, &mut x0_err) {
+        x0.iter_mut().zip(err).for_each(|(a, b)| *a += b);
+    }
+    let (mut w, mut v) = (vec![0.0; n * p], vec![0.0; (n + 1) * m]);
+    let w = d.fill(Signal::State, seed, i, p, &mut w);
+    let v = d.fill(Signal::Output, seed, i, m, &mut v);
+    crate::rollout::rollout_unchecked(plant, &x0, u, w, v, x, y);
+    for (k, ((ek, yk), rk)) in e.chunks_exact_mut(m).zip(y.chunks_exact(m)).zip(setup.reference.chunks_exact(m)).enumerate() {
+        for ((ej, yj), rj) in ek.iter_mut().zip(yk).zip(rk) {
+            *ej = rj - yj;
+        }
+        if !ek.iter().all(|v| v.is_finite()) {
+            let what = if x[k * p..(k + 1) * p].iter().all(|v| v.is_finite()) { "the output of an extra experiment" } else { "the state of an extra experiment" };
+            return Err(IlcError::Divergence { trial: i, step: k, what, completed: i });
+        }
+    }
+    Ok(())
 }
 
 /// The horizon n of a time-major reference of (n+1) x m values, n >= 1.
@@ -443,9 +523,9 @@ pub(crate) fn reference_horizon(reference: &[f64], m: usize) -> Result<usize, Il
     Ok(reference.len() / m - 1)
 }
 
-/// The problem a run's law sees.
-fn problem(setup: &LearningSetup, dims: (usize, usize, usize), n: usize) -> Problem<'_> {
-    Problem { dims, horizon: n, reference: &setup.reference, x0: &setup.x0 }
+/// The problem a run's law sees, with `plant` the plant that runs the trials.
+fn problem<'a>(setup: &'a LearningSetup, dims: (usize, usize, usize), n: usize, plant: Option<&'a dyn Plant>) -> Problem<'a> {
+    Problem { dims, horizon: n, reference: &setup.reference, x0: &setup.x0, u0: &setup.u0, plant }
 }
 
 /// Checks a run's arguments against the plant; returns the horizon n.
@@ -459,7 +539,7 @@ pub(crate) fn check_run<P: Plant + ?Sized>(plant: &P, setup: &LearningSetup, opt
     check_finite("x0", &setup.x0)?;
     check_len("u0", setup.u0.len(), n * r)?;
     check_finite("u0", &setup.u0)?;
-    setup.law.check(&problem(setup, (p, r, m), n))?;
+    setup.law.check(&problem(setup, (p, r, m), n, Some(&plant)))?;
     if options.trials == 0 {
         return Err(IlcError::InvalidParameter {
             what: "trials",

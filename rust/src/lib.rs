@@ -63,7 +63,7 @@ mod theory;
 pub mod trig;
 
 pub use batch::{learn_batch, learn_batch_stepwise, BatchPlant, BatchOptions, BatchResult, BatchSetup, LANES};
-pub use condition::{condition_rho, ConditionReport};
+pub use condition::{condition_rho, relative_degree, ConditionReport};
 pub use constants::{
     condition_over_region, estimate_constants, gain_bound, plant_constants, ExactConstants, PlantConstants, RegionCondition,
     StateBox,
@@ -73,7 +73,7 @@ pub use engine::{learn, learn_cancellable, learn_general, learn_until_stopped, H
 pub use laws::{update, Law, LawState, LearningGain, PType};
 pub use noise::{Disturbance, Noise, Signal, SplitMix64};
 pub use norms::{alpha_norm, euclidean, sup_norm};
-pub use lifted::{LiftedReport, LiftedSystem};
+pub use lifted::{LiftedReport, LiftedSystem, Linearization};
 pub use plant::{finite_difference_jacobian, Builtin, Plant};
 pub use reachability::{inverse_gain, invert_reference, law_fixed_point, Inversion};
 pub use theory::{Bounds, ProofConstants};

@@ -21,9 +21,13 @@ use crate::error::{check_finite, check_len, IlcError};
 use crate::laws::LearningGain;
 use crate::plant::Plant;
 
-/// The linearisation of a plant along a trajectory, with the gain of law (3).
+/// A plant linearised along a trajectory (x_bar, u_bar): F_k = d step / d x,
+/// G_k = B(x_bar(k), k) and H_{k+1} = A(k+1), k = 0..n-1. It applies the lifted map T
+/// (du(0..n-1) to dy(1..n)) and its transpose by sweeps through the model, and solves
+/// the quadratic problems of the model-based laws by a Riccati recursion: time and
+/// memory linear in n, never an n x n matrix.
 #[derive(Debug, Clone)]
-pub struct LiftedSystem {
+pub struct Linearization {
     n: usize,
     p: usize,
     r: usize,
@@ -31,6 +35,15 @@ pub struct LiftedSystem {
     f: Vec<DMatrix<f64>>, // F_k, k = 0..n-1
     g: Vec<DMatrix<f64>>, // G_k, k = 0..n-1
     h: Vec<DMatrix<f64>>, // H_k, k = 1..n (stored at k-1)
+}
+
+/// F_k, G_k and H_{k+1} of a [`Linearization`], k = 0..n-1.
+pub(crate) type Parts<'a> = (&'a [DMatrix<f64>], &'a [DMatrix<f64>], &'a [DMatrix<f64>]);
+
+/// The linearisation of a plant along a trajectory, with the gain of law (3).
+#[derive(Debug, Clone)]
+pub struct LiftedSystem {
+    lin: Linearization,
     gain: LearningGain,
 }
 
@@ -48,9 +61,9 @@ pub struct LiftedReport {
     pub peak_power: usize,
 }
 
-impl LiftedSystem {
+impl Linearization {
     /// Linearises `plant` along states `x_bar` ((n+1) x p) and inputs `u_bar` (n x r).
-    pub fn new<P: Plant + ?Sized>(plant: &P, x_bar: &[f64], u_bar: &[f64], gain: &LearningGain) -> Result<Self, IlcError> {
+    pub fn new<P: Plant + ?Sized>(plant: &P, x_bar: &[f64], u_bar: &[f64]) -> Result<Self, IlcError> {
         let (p, r, m) = (plant.state_dim(), plant.input_dim(), plant.output_dim());
         if r == 0 || !u_bar.len().is_multiple_of(r) || u_bar.is_empty() {
             return Err(IlcError::DimensionMismatch {
@@ -64,7 +77,6 @@ impl LiftedSystem {
         check_len("states", x_bar.len(), (n + 1) * p)?;
         check_finite("states", x_bar)?;
         check_finite("inputs", u_bar)?;
-        gain.validate(r, m, n)?;
         let mut f = Vec::with_capacity(n);
         let mut g = Vec::with_capacity(n);
         let mut h = Vec::with_capacity(n);
@@ -77,20 +89,48 @@ impl LiftedSystem {
             let mut hk = DMatrix::zeros(m, p);
             plant.output_matrix(k + 1, &mut hk);
             check_finite("plant jacobian", fk.as_slice())?;
+            check_finite("plant input matrix B", gk.as_slice())?;
+            check_finite("plant output matrix A", hk.as_slice())?;
             f.push(fk);
             g.push(gk);
             h.push(hk);
         }
-        Ok(LiftedSystem { n, p, r, m, f, g, h, gain: gain.clone() })
+        Ok(Linearization { n, p, r, m, f, g, h })
     }
 
-    /// n r, the dimension of the lifted input.
-    pub fn dim(&self) -> usize {
-        self.n * self.r
+    /// Linearises `plant` along its own trial from `x0` with input `u` (no disturbance):
+    /// the model's prediction of the trial, as the model-based laws use it.
+    pub fn along_trial<P: Plant + ?Sized>(plant: &P, x0: &[f64], u: &[f64]) -> Result<Self, IlcError> {
+        let (p, r, m) = (plant.state_dim(), plant.input_dim(), plant.output_dim());
+        let n = u.len() / r.max(1);
+        let (mut x, mut y) = (vec![0.0; (n + 1) * p], vec![0.0; (n + 1) * m]);
+        crate::rollout(plant, x0, u, None, None, &mut x, &mut y)?;
+        if let Some(i) = x.iter().position(|v| !v.is_finite()) {
+            return Err(IlcError::InvalidParameter {
+                what: "model",
+                message: format!("the model's prediction of the trial is not finite at k = {}", i / p),
+            });
+        }
+        Linearization::new(plant, &x, u)
     }
 
-    /// `out = P v`: v is du(0..n-1) (n x r), out is dy(1..n) (n x m).
-    pub fn apply_p(&self, v: &[f64], out: &mut [f64]) {
+    /// n, the horizon.
+    pub fn horizon(&self) -> usize {
+        self.n
+    }
+
+    /// F_k, G_k (k = 0..n-1) and H_{k+1} (stored at k).
+    pub(crate) fn parts(&self) -> Parts<'_> {
+        (&self.f, &self.g, &self.h)
+    }
+
+    /// (p, r, m).
+    pub fn dims(&self) -> (usize, usize, usize) {
+        (self.p, self.r, self.m)
+    }
+
+    /// `out = T v`: v is du(0..n-1) (n x r), out is dy(1..n) (n x m).
+    pub fn apply_t(&self, v: &[f64], out: &mut [f64]) {
         let (p, r, m) = (self.p, self.r, self.m);
         let mut dx = DVector::<f64>::zeros(p);
         for k in 0..self.n {
@@ -100,8 +140,8 @@ impl LiftedSystem {
         }
     }
 
-    /// `out = P^T w` by the adjoint sweep: w is (n x m), out is (n x r).
-    pub fn apply_pt(&self, w: &[f64], out: &mut [f64]) {
+    /// `out = T^T w` by the adjoint sweep backwards in time: w is (n x m), out is (n x r).
+    pub fn apply_tt(&self, w: &[f64], out: &mut [f64]) {
         let (p, r, m) = (self.p, self.r, self.m);
         let mut lambda = DVector::<f64>::zeros(p);
         for k in (0..self.n).rev() {
@@ -114,11 +154,137 @@ impl LiftedSystem {
         }
     }
 
+    /// ||Q^(1/2) T||_2^2, the largest eigenvalue of T^T Q T, by `iterations` steps of the
+    /// power method from a fixed start (a lower estimate that converges to it from below).
+    pub fn gain_squared(&self, q: &DMatrix<f64>, iterations: usize) -> f64 {
+        let (r, m) = (self.r, self.m);
+        let mut v: Vec<f64> = (0..self.n * r).map(|i| 1.0 + 0.5 * ((i as f64) * 0.7).sin()).collect();
+        let (mut tv, mut w) = (vec![0.0; self.n * m], vec![0.0; self.n * r]);
+        let mut estimate = 0.0;
+        for _ in 0..iterations {
+            let norm = crate::norms::euclidean(&v);
+            if norm == 0.0 || !norm.is_finite() {
+                return estimate;
+            }
+            v.iter_mut().for_each(|x| *x /= norm);
+            self.apply_t(&v, &mut tv);
+            let mut qtv = tv.clone();
+            for (chunk, out) in tv.chunks_exact(m).zip(qtv.chunks_exact_mut(m)) {
+                out.copy_from_slice((q * DVectorView::from_slice(chunk, m)).as_slice());
+            }
+            estimate = dot(&tv, &qtv);
+            self.apply_tt(&qtv, &mut w);
+            std::mem::swap(&mut v, &mut w);
+        }
+        estimate
+    }
+
+    /// The du (n x r) that minimises
+    /// `sum_k ||e(k) - (T du)(k)||^2_Q + ||du(k)||^2_R + ||u(k) + du(k)||^2_S`
+    /// over k = 0..n-1, with `e` the lifted error e(1..n) (n x m) and `u` (n x r) the
+    /// current input (S may be zero). Solved as the LQ tracking problem it is, by a
+    /// backward Riccati recursion and a forward pass: O(n p^3) time, O(n r p) memory.
+    /// Where a stage's Hessian is singular (R = S = 0 and an input that moves no output
+    /// within the trial, as the last d-1 of relative degree d), that stage takes the
+    /// least-norm step.
+    pub fn solve_quadratic(&self, e: &[f64], u: &[f64], q: &DMatrix<f64>, r_weight: &DMatrix<f64>, s_weight: &DMatrix<f64>, du: &mut [f64]) -> Result<(), IlcError> {
+        let (p, r, m, n) = (self.p, self.r, self.m, self.n);
+        let mut gains: Vec<DMatrix<f64>> = Vec::with_capacity(n); // K_k, r x p
+        let mut feed: Vec<DVector<f64>> = Vec::with_capacity(n); // k_k, r
+        let mut big_p = DMatrix::<f64>::zeros(p, p);
+        let mut small_p = DVector::<f64>::zeros(p);
+        for k in (0..n).rev() {
+            let (fk, gk, hk) = (&self.f[k], &self.g[k], &self.h[k]);
+            let ek = DVectorView::from_slice(&e[k * m..(k + 1) * m], m);
+            let uk = DVectorView::from_slice(&u[k * r..(k + 1) * r], r);
+            // The cost of dx(k+1) = z: z' M z - 2 c' z.
+            let qh = q * hk;
+            let mut mm = hk.tr_mul(&qh) + &big_p;
+            mm = (&mm + mm.transpose()) * 0.5;
+            let c = qh.tr_mul(&ek) + &small_p;
+            let mg = &mm * gk;
+            let mut w = gk.tr_mul(&mg) + r_weight + s_weight;
+            w = (&w + w.transpose()) * 0.5;
+            let winv = symmetric_pseudo_inverse(&w).ok_or_else(|| IlcError::InvalidParameter {
+                what: "model",
+                message: format!("the quadratic problem of the law is not finite at k = {k} (a model or weight too large)"),
+            })?;
+            let gain = &winv * mg.tr_mul(fk); // W^-1 G' M F
+            let ff = &winv * (gk.tr_mul(&c) - s_weight * uk); // W^-1 (G' c - S u)
+            // P_k = F' M (F - G K), p_k = F' (c - M G k)
+            big_p = fk.tr_mul(&(&mm * (fk - gk * &gain)));
+            big_p = (&big_p + big_p.transpose()) * 0.5;
+            small_p = fk.tr_mul(&(&c - &mg * &ff));
+            gains.push(gain);
+            feed.push(ff);
+        }
+        gains.reverse();
+        feed.reverse();
+        let mut dx = DVector::<f64>::zeros(p);
+        for k in 0..n {
+            let step = &feed[k] - &gains[k] * &dx;
+            du[k * r..(k + 1) * r].copy_from_slice(step.as_slice());
+            dx = &self.f[k] * &dx + &self.g[k] * &step;
+        }
+        if let Some(i) = du.iter().position(|v| !v.is_finite()) {
+            return Err(IlcError::InvalidParameter {
+                what: "model",
+                message: format!("the law's quadratic problem gave a non-finite input at k = {}", i / r),
+            });
+        }
+        Ok(())
+    }
+}
+
+/// The pseudo-inverse of a symmetric positive semi-definite matrix, eigenvalues below
+/// 1e-12 of the largest taken as 0 (an all-zero matrix gives zero); `None` when it is not
+/// finite.
+fn symmetric_pseudo_inverse(w: &DMatrix<f64>) -> Option<DMatrix<f64>> {
+    if !w.iter().all(|v| v.is_finite()) {
+        return None;
+    }
+    let eig = w.clone().symmetric_eigen();
+    let largest = eig.eigenvalues.iter().fold(0.0_f64, |a, &b| a.max(b.abs()));
+    let cut = 1e-12 * largest;
+    let mut out = DMatrix::zeros(w.nrows(), w.ncols());
+    for (i, &lambda) in eig.eigenvalues.iter().enumerate() {
+        if lambda > cut && lambda > 0.0 {
+            let v = eig.eigenvectors.column(i);
+            out += (v * v.transpose()) / lambda;
+        }
+    }
+    Some(out)
+}
+
+impl LiftedSystem {
+    /// Linearises `plant` along states `x_bar` ((n+1) x p) and inputs `u_bar` (n x r).
+    pub fn new<P: Plant + ?Sized>(plant: &P, x_bar: &[f64], u_bar: &[f64], gain: &LearningGain) -> Result<Self, IlcError> {
+        let (r, m) = (plant.input_dim(), plant.output_dim());
+        let lin = Linearization::new(plant, x_bar, u_bar)?;
+        gain.validate(r, m, lin.n)?;
+        Ok(LiftedSystem { lin, gain: gain.clone() })
+    }
+
+    /// n r, the dimension of the lifted input.
+    pub fn dim(&self) -> usize {
+        self.lin.n * self.lin.r
+    }
+
+    /// `out = P v`: v is du(0..n-1) (n x r), out is dy(1..n) (n x m).
+    pub fn apply_p(&self, v: &[f64], out: &mut [f64]) {
+        self.lin.apply_t(v, out)
+    }
+
+    /// `out = P^T w` by the adjoint sweep: w is (n x m), out is (n x r).
+    pub fn apply_pt(&self, w: &[f64], out: &mut [f64]) {
+        self.lin.apply_tt(w, out)
+    }
+
     /// `out = (I - L P) v`.
     pub fn apply_m(&self, v: &[f64], out: &mut [f64], scratch: &mut [f64]) {
-        let (r, m) = (self.r, self.m);
+        let (r, m) = (self.lin.r, self.lin.m);
         self.apply_p(v, scratch);
-        for k in 0..self.n {
+        for k in 0..self.lin.n {
             let lz = self.gain.at(k) * DVectorView::from_slice(&scratch[k * m..(k + 1) * m], m);
             for j in 0..r {
                 out[k * r + j] = v[k * r + j] - lz[j];
@@ -128,8 +294,8 @@ impl LiftedSystem {
 
     /// `out = (I - L P)^T v = v - P^T L^T v`.
     pub fn apply_mt(&self, v: &[f64], out: &mut [f64], scratch: &mut [f64]) {
-        let (r, m) = (self.r, self.m);
-        for k in 0..self.n {
+        let (r, m) = (self.lin.r, self.lin.m);
+        for k in 0..self.lin.n {
             let ltv = self.gain.at(k).tr_mul(&DVectorView::from_slice(&v[k * r..(k + 1) * r], r));
             scratch[k * m..(k + 1) * m].copy_from_slice(ltv.as_slice());
         }
@@ -142,7 +308,7 @@ impl LiftedSystem {
     /// `v <- M^j v`.
     pub fn apply_m_power(&self, j: usize, v: &mut Vec<f64>) {
         let mut tmp = vec![0.0; v.len()];
-        let mut scratch = vec![0.0; self.n * self.m];
+        let mut scratch = vec![0.0; self.lin.n * self.lin.m];
         for _ in 0..j {
             self.apply_m(v, &mut tmp, &mut scratch);
             std::mem::swap(v, &mut tmp);
@@ -151,10 +317,10 @@ impl LiftedSystem {
 
     /// max_k spectral radius of the diagonal blocks I - L(k) A(k+1) B.
     pub fn spectral_radius(&self) -> f64 {
-        let identity = DMatrix::<f64>::identity(self.r, self.r);
-        (0..self.n)
+        let identity = DMatrix::<f64>::identity(self.lin.r, self.lin.r);
+        (0..self.lin.n)
             .map(|k| {
-                let block = &identity - self.gain.at(k) * (&self.h[k] * &self.g[k]);
+                let block = &identity - self.gain.at(k) * (&self.lin.h[k] * &self.lin.g[k]);
                 block.complex_eigenvalues().iter().map(|z| z.norm()).fold(0.0, f64::max)
             })
             .fold(0.0, f64::max)
@@ -198,7 +364,7 @@ impl LiftedSystem {
     fn lanczos_norm(&self, j: usize, start: &[f64], k: usize) -> f64 {
         let d = start.len();
         let mut tmp = vec![0.0; d];
-        let mut scratch = vec![0.0; self.n * self.m];
+        let mut scratch = vec![0.0; self.lin.n * self.lin.m];
         // w = (M^j)^T M^j q
         let apply = |q: &[f64], w: &mut Vec<f64>, tmp: &mut Vec<f64>, scratch: &mut Vec<f64>| {
             w.copy_from_slice(q);

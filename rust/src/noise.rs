@@ -43,6 +43,12 @@ impl SplitMix64 {
         seed ^ mix64(index.wrapping_mul(0xD1B5_4A32_D192_ED03))
     }
 
+    /// The seed of extra experiment `j` (>= 1) of each trial of a run whose seed is
+    /// `seed` (a law that asks for more than one experiment per trial): 0 is `seed`.
+    pub fn experiment_seed(seed: u64, j: u64) -> u64 {
+        seed ^ mix64(j.wrapping_mul(0xA24B_AED4_963E_E407))
+    }
+
     /// The next 64 random bits.
     #[inline]
     pub fn next_u64(&mut self) -> u64 {

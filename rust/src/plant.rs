@@ -61,6 +61,13 @@ pub trait Plant {
         None
     }
 
+    /// Whether the plant is linear: f(x, k) = F_k x and B independent of x, so that its
+    /// linearisation (F_k, B_k, A(k)) does not depend on the trajectory and the
+    /// model-based laws compute it once. Default false.
+    fn is_linear(&self) -> bool {
+        false
+    }
+
     /// The built-in plant this is, if it is one: learning runs then call it without
     /// going through this trait object or wrapper at every step, and use its fused
     /// kernels. Every plant outside the crate keeps the default, `None`.
@@ -111,6 +118,9 @@ impl<P: Plant + ?Sized> Plant for &P {
     }
     fn state_jacobian(&self, k: usize, x: &[f64], u: &[f64], out: &mut DMatrix<f64>) {
         (**self).state_jacobian(k, x, u, out)
+    }
+    fn is_linear(&self) -> bool {
+        (**self).is_linear()
     }
     fn builtin(&self) -> Option<Builtin<'_>> {
         (**self).builtin()

@@ -15,6 +15,7 @@ use ilc_core::plants::{
     BuiltinPlant, LinearTimeVarying, MatrixSequence, SingleLink, SingleLinkParams, TwoLinkArm,
     TwoLinkArmParams,
 };
+use ilc_core::laws;
 use ilc_core::{
     BatchOptions, BatchResult, BatchSetup, Builtin, Disturbance, IlcError, Law, LearningGain, LearningResult, LearningSetup, Noise, PType,
     Plant, ProofConstants, RunOptions, StateBox,
@@ -73,7 +74,7 @@ const INLINE_WORK: f64 = 1e7;
 
 /// An estimate of a run's operations: trials x steps x the matrix products of a step.
 fn work_estimate(plant: &PyPlant, runs: usize, trials: usize, steps: usize) -> f64 {
-    if let NativePlant::Callback(_) = plant.plant {
+    if let NativePlant::Callback(_) = *plant.plant {
         // On this (the main) thread: a worker thread would create a Python thread state
         // at every callback (~20 us a step). The callbacks check for Ctrl-C themselves.
         return 0.0;
@@ -152,6 +153,8 @@ fn learning_dict<'py>(py: Python<'py>, result: LearningResult, (p, r, m): (usize
     out.set_item("max_abs_error", array(py, result.max_abs_error, &[t, m])?)?;
     out.set_item("sup_norm_error", array(py, result.sup_norm_error, &[t])?)?;
     out.set_item("alpha_norm_error", array(py, result.alpha_norm_error, &[t])?)?;
+    out.set_item("error_norm", array(py, result.error_norm, &[t])?)?;
+    out.set_item("experiments", result.experiments)?;
     out.set_item("next_input", array(py, result.next_input, &[n, r])?)?;
     if let Some(h) = result.history {
         out.set_item("u", array(py, h.u, &[t, n, r])?)?;
@@ -234,6 +237,9 @@ fn all_finite(a: PyReadonlyArrayDyn<'_, f64>) -> bool {
     }
 }
 
+/// Two arrays returned together.
+type ArrayPair<'py> = (Bound<'py, PyArrayDyn<f64>>, Bound<'py, PyArrayDyn<f64>>);
+
 fn array<'py>(py: Python<'py>, v: Vec<f64>, shape: &[usize]) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
     // Built in its shape (one array object, the Vec's memory, no copy).
     numpy::ndarray::ArrayD::from_shape_vec(shape, v)
@@ -287,6 +293,9 @@ impl Plant for NativePlant {
     fn state_jacobian(&self, k: usize, x: &[f64], u: &[f64], out: &mut DMatrix<f64>) {
         native!(self, p => p.state_jacobian(k, x, u, out))
     }
+    fn is_linear(&self) -> bool {
+        native!(self, p => p.is_linear())
+    }
     fn builtin(&self) -> Option<Builtin<'_>> {
         native!(self, p => p.builtin())
     }
@@ -295,18 +304,18 @@ impl Plant for NativePlant {
 /// A plant of the core. Build it through the `ilc` package's plant classes.
 #[pyclass(frozen, module = "ilc._core", name = "Plant")]
 struct PyPlant {
-    plant: NativePlant,
+    plant: Arc<NativePlant>,
 }
 
 impl PyPlant {
     fn builtin(plant: BuiltinPlant) -> Self {
-        PyPlant { plant: NativePlant::Builtin(plant) }
+        PyPlant { plant: Arc::new(NativePlant::Builtin(plant)) }
     }
 
     /// The exception a Python callback raised during the last call, if any: it replaces
     /// the divergence its NaN caused.
     fn callback_error(&self) -> Option<PyErr> {
-        match &self.plant {
+        match &*self.plant {
             NativePlant::Callback(c) => c.take_error(),
             NativePlant::Builtin(_) => None,
         }
@@ -322,7 +331,7 @@ impl PyPlant {
 
     /// The core plant, for the calls that need one (batches, the single link's reference).
     fn core_plant(&self, py: Python<'_>, what: &'static str) -> PyResult<&BuiltinPlant> {
-        match &self.plant {
+        match &*self.plant {
             NativePlant::Builtin(p) => Ok(p),
             NativePlant::Callback(_) => Err(to_py_err(py, IlcError::InvalidParameter {
                 what,
@@ -387,14 +396,14 @@ impl PyPlant {
     /// A plant of Python functions: `f(x, k)` (p,), `b(x, k)` (p, r), `a(k)` (m, p).
     #[staticmethod]
     fn callable(f: Py<PyAny>, b: Py<PyAny>, a: Py<PyAny>, dims: (usize, usize, usize)) -> Self {
-        PyPlant { plant: NativePlant::Callback(CallbackPlant::new(dims, Form::Affine { f, b, a })) }
+        PyPlant { plant: Arc::new(NativePlant::Callback(CallbackPlant::new(dims, Form::Affine { f, b, a }))) }
     }
 
     /// A plant of python-control's functions `update(t, x, u, params)` and
     /// `output(t, x, u, params)`, sampled every `dt`.
     #[staticmethod]
     fn control_update(update: Py<PyAny>, output: Py<PyAny>, params: Py<PyAny>, dt: f64, dims: (usize, usize, usize)) -> Self {
-        PyPlant { plant: NativePlant::Callback(CallbackPlant::new(dims, Form::Update { update, output, params, dt })) }
+        PyPlant { plant: Arc::new(NativePlant::Callback(CallbackPlant::new(dims, Form::Update { update, output, params, dt }))) }
     }
 
     /// (p, r, m): state, input and output dimensions.
@@ -434,14 +443,145 @@ impl PyPlant {
 #[pyclass(frozen, module = "ilc._core", name = "Law")]
 struct PyLaw {
     law: Arc<dyn Law>,
+    /// The plant a model-based law uses as its model, if it was given: its Python
+    /// callbacks' errors are reported like the plant's.
+    model: Option<Arc<NativePlant>>,
+}
+
+impl PyLaw {
+    fn new(law: impl Law + 'static) -> Self {
+        PyLaw { law: Arc::new(law), model: None }
+    }
+
+    /// The exception a Python callback of the law's model raised, if any.
+    fn callback_error(&self) -> Option<PyErr> {
+        match self.model.as_deref() {
+            Some(NativePlant::Callback(c)) => c.take_error(),
+            _ => None,
+        }
+    }
+}
+
+/// The model of a model-based law: a plant and its initial state, or the default (the
+/// plant that runs the trials).
+fn law_model(model: Option<&PyPlant>, model_x0: Option<PyReadonlyArrayDyn<'_, f64>>) -> (laws::Model, Option<Arc<NativePlant>>) {
+    match model {
+        Some(plant) => (laws::Model::new(plant.plant.clone(), model_x0.as_ref().map(to_vec)), Some(plant.plant.clone())),
+        None => (laws::Model::default(), None),
+    }
+}
+
+/// A weight: a number (times the identity) or a matrix.
+fn weight(value: &Bound<'_, PyAny>, what: &str) -> PyResult<laws::Weight> {
+    if value.is_instance_of::<PyFloat>() || value.is_instance_of::<PyInt>() {
+        return Ok(laws::Weight::Scalar(value.extract()?));
+    }
+    let a: PyReadonlyArrayDyn<'_, f64> = value.extract()?;
+    Ok(laws::Weight::Matrix(matrix(&a, what)?))
 }
 
 #[pymethods]
 impl PyLaw {
-    /// Law (3) with gain L: (r, m), or (n, r, m) for L(k).
+    /// Law (3) with gain L: (r, m), or (n, r, m) for L(k); relative degree d.
     #[staticmethod]
-    fn p_type(learning_gain: PyReadonlyArrayDyn<'_, f64>) -> PyResult<Self> {
-        Ok(PyLaw { law: Arc::new(PType::new(gain(&learning_gain)?)) })
+    #[pyo3(signature = (learning_gain, relative_degree=1))]
+    fn p_type(learning_gain: PyReadonlyArrayDyn<'_, f64>, relative_degree: usize) -> PyResult<Self> {
+        Ok(PyLaw::new(PType::new(gain(&learning_gain)?).with_relative_degree(relative_degree)))
+    }
+
+    /// The PD law with gains Γp and Γd (each (r, m) or (n, r, m)).
+    #[staticmethod]
+    #[pyo3(signature = (gain_p, gain_d, relative_degree=1))]
+    fn pd(gain_p: PyReadonlyArrayDyn<'_, f64>, gain_d: PyReadonlyArrayDyn<'_, f64>, relative_degree: usize) -> PyResult<Self> {
+        Ok(PyLaw::new(laws::PD::new(gain(&gain_p)?, gain(&gain_d)?).with_relative_degree(relative_degree)))
+    }
+
+    /// The filtered law Q[u + L e]. L: `learning_gain` (r, m) with `lead`, after the filter
+    /// `l_b`/`l_a` when given; or `inverse_gamma` times the inverse of `model` (or of the
+    /// plant). Q: `q_b`/`q_a`, or none. `edge`: "zero" or "pad". `baseline`: filter u - it.
+    #[staticmethod]
+    #[pyo3(signature = (learning_gain=None, lead=1, l_b=None, l_a=None, inverse_gamma=None, model=None, model_x0=None, q_b=None, q_a=None, edge="zero", baseline=None))]
+    #[allow(clippy::too_many_arguments)]
+    fn filtered(
+        py: Python<'_>,
+        learning_gain: Option<PyReadonlyArrayDyn<'_, f64>>,
+        lead: usize,
+        l_b: Option<PyReadonlyArrayDyn<'_, f64>>,
+        l_a: Option<PyReadonlyArrayDyn<'_, f64>>,
+        inverse_gamma: Option<f64>,
+        model: Option<PyRef<'_, PyPlant>>,
+        model_x0: Option<PyReadonlyArrayDyn<'_, f64>>,
+        q_b: Option<PyReadonlyArrayDyn<'_, f64>>,
+        q_a: Option<PyReadonlyArrayDyn<'_, f64>>,
+        edge: &str,
+        baseline: Option<PyReadonlyArrayDyn<'_, f64>>,
+    ) -> PyResult<Self> {
+        let (model, native) = law_model(model.as_deref(), model_x0);
+        let learning = match (inverse_gamma, learning_gain) {
+            (Some(gamma), None) => laws::LearningFilter::Inverse { gamma, model },
+            (None, Some(g)) => {
+                let gain = matrix(&g, "learning_gain")?;
+                match (l_b, l_a) {
+                    (Some(b), Some(a)) => laws::LearningFilter::Filter { gain, filter: core(py, laws::IirFilter::new("l filter", &to_vec(&b), &to_vec(&a)))?, lead },
+                    (None, None) => laws::LearningFilter::Lead { gain, lead },
+                    _ => return Err(to_py_err(py, IlcError::InvalidParameter { what: "l_b, l_a", message: "give both of the learning filter's coefficients, or neither".into() })),
+                }
+            }
+            _ => return Err(to_py_err(py, IlcError::InvalidParameter { what: "learning_gain", message: "give either a learning gain or inverse_gamma (the inverse of a model)".into() })),
+        };
+        let q = match (q_b, q_a) {
+            (Some(b), Some(a)) => Some(core(py, laws::IirFilter::new("q filter", &to_vec(&b), &to_vec(&a)))?),
+            (None, None) => None,
+            _ => return Err(to_py_err(py, IlcError::InvalidParameter { what: "q_b, q_a", message: "give both of the Q filter's coefficients, or neither".into() })),
+        };
+        let edge = match edge {
+            "zero" => laws::Edge::Zero,
+            "pad" => laws::Edge::Pad,
+            other => return Err(to_py_err(py, IlcError::InvalidParameter { what: "edge", message: format!("expected \"zero\" or \"pad\", got {other:?}") })),
+        };
+        let mut law = laws::Filtered::new(learning, q, edge);
+        if let Some(b) = baseline {
+            law = law.with_baseline(to_vec(&b));
+        }
+        Ok(PyLaw { law: Arc::new(law), model: native })
+    }
+
+    /// The inverse-model law with gain gamma.
+    #[staticmethod]
+    #[pyo3(signature = (gamma, model=None, model_x0=None))]
+    fn inverse(gamma: f64, model: Option<PyRef<'_, PyPlant>>, model_x0: Option<PyReadonlyArrayDyn<'_, f64>>) -> Self {
+        let (model, native) = law_model(model.as_deref(), model_x0);
+        PyLaw { law: Arc::new(laws::InverseModel::new(gamma, model)), model: native }
+    }
+
+    /// The gradient law with step beta (None: 1/||Q^(1/2) T||^2) and weight Q.
+    #[staticmethod]
+    #[pyo3(signature = (beta, q_weight, model=None, model_x0=None))]
+    fn gradient(beta: Option<f64>, q_weight: &Bound<'_, PyAny>, model: Option<PyRef<'_, PyPlant>>, model_x0: Option<PyReadonlyArrayDyn<'_, f64>>) -> PyResult<Self> {
+        let (model, native) = law_model(model.as_deref(), model_x0);
+        Ok(PyLaw { law: Arc::new(laws::Gradient::new(beta, weight(q_weight, "q_weight")?, model)), model: native })
+    }
+
+    /// The norm-optimal law with weights Q and R.
+    #[staticmethod]
+    #[pyo3(signature = (q_weight, r_weight, model=None, model_x0=None))]
+    fn norm_optimal(q_weight: &Bound<'_, PyAny>, r_weight: &Bound<'_, PyAny>, model: Option<PyRef<'_, PyPlant>>, model_x0: Option<PyReadonlyArrayDyn<'_, f64>>) -> PyResult<Self> {
+        let (model, native) = law_model(model.as_deref(), model_x0);
+        Ok(PyLaw { law: Arc::new(laws::NormOptimal::new(weight(q_weight, "q_weight")?, weight(r_weight, "r_weight")?, model)), model: native })
+    }
+
+    /// Norrlöf's optimization law with rho and lam.
+    #[staticmethod]
+    #[pyo3(signature = (rho, lam, model=None, model_x0=None))]
+    fn optimization(rho: f64, lam: f64, model: Option<PyRef<'_, PyPlant>>, model_x0: Option<PyReadonlyArrayDyn<'_, f64>>) -> Self {
+        let (model, native) = law_model(model.as_deref(), model_x0);
+        PyLaw { law: Arc::new(laws::Optimization::new(rho, lam, model)), model: native }
+    }
+
+    /// The model-free gradient law with perturbation alpha and step beta.
+    #[staticmethod]
+    fn model_free(alpha: f64, beta: f64) -> Self {
+        PyLaw::new(laws::ModelFree::new(alpha, beta))
     }
 
     /// The law's name, as in a configuration's `[law] type`.
@@ -449,6 +589,117 @@ impl PyLaw {
     fn kind(&self) -> &'static str {
         self.law.kind()
     }
+
+    /// Experiments per trial (more than 1 for the model-free law).
+    #[getter]
+    fn experiments_per_trial(&self) -> usize {
+        self.law.experiments_per_trial()
+    }
+}
+
+/// One learning run of a law on a real machine (no plant in the core): the law's state
+/// between the experiments that Python records.
+#[pyclass(module = "ilc._core", name = "LawRun")]
+struct PyLawRun {
+    model: Option<Arc<NativePlant>>,
+    state: std::sync::Mutex<Box<dyn ilc_core::LawState>>,
+    dims: (usize, usize, usize),
+    reference: Vec<f64>,
+    x0: Vec<f64>,
+    u0: Vec<f64>,
+}
+
+#[pymethods]
+impl PyLawRun {
+    /// A run of `law` towards `reference` (n+1, m) from `u0` (n, r); `x0` is the state
+    /// the model-based laws start their model from (p values, p = `states`).
+    #[new]
+    fn new(py: Python<'_>, law: &PyLaw, reference: PyReadonlyArrayDyn<'_, f64>, u0: PyReadonlyArrayDyn<'_, f64>, x0: PyReadonlyArrayDyn<'_, f64>) -> PyResult<Self> {
+        // (n+1, m) and (n, r), checked by the Python layer
+        let (rs, us) = (reference.shape().to_vec(), u0.shape().to_vec());
+        if rs.len() != 2 || us.len() != 2 || rs[0] != us[0] + 1 || us[0] == 0 {
+            return Err(to_py_err(py, IlcError::DimensionMismatch { what: "reference, u0", expected: "(n+1, m) and (n, r), n >= 1".into(), got: format!("{rs:?} and {us:?}") }));
+        }
+        let (n, r, m) = (us[0], us[1], rs[1]);
+        let (reference, u0, x0) = (to_vec(&reference), to_vec(&u0), to_vec(&x0));
+        let dims = (x0.len(), r, m);
+        let problem = laws::Problem { dims, horizon: n, reference: &reference, x0: &x0, u0: &u0, plant: None };
+        core(py, law.law.check(&problem))?;
+        let state = core(py, law.law.start(&problem))?;
+        Ok(PyLawRun { model: law.model.clone(), state: std::sync::Mutex::new(state), dims, reference, x0, u0 })
+    }
+
+    /// From experiment `experiment` (0: the trial itself) of trial `index`, with its
+    /// input (n, r), outputs and errors (n+1, m): the next input (n, r) and whether it is
+    /// the next trial's ("trial") or an extra experiment's ("experiment").
+    fn next<'py>(
+        &self,
+        py: Python<'py>,
+        index: usize,
+        experiment: usize,
+        input: PyReadonlyArrayDyn<'_, f64>,
+        output: PyReadonlyArrayDyn<'_, f64>,
+        error: PyReadonlyArrayDyn<'_, f64>,
+    ) -> PyResult<(Bound<'py, PyArrayDyn<f64>>, &'static str)> {
+        let (input, output, error) = (to_vec(&input), to_vec(&output), to_vec(&error));
+        let n = self.u0.len() / self.dims.1;
+        for (what, got, want) in [("input", input.len(), self.u0.len()), ("output", output.len(), self.reference.len()), ("error", error.len(), self.reference.len())] {
+            if got != want {
+                return Err(to_py_err(py, IlcError::DimensionMismatch { what: "trial", expected: format!("{what} of {want} values"), got: format!("{got}") }));
+            }
+        }
+        let problem = laws::Problem { dims: self.dims, horizon: n, reference: &self.reference, x0: &self.x0, u0: &self.u0, plant: None };
+        let mut next = input.clone();
+        let trial = laws::Trial { index, experiment, input: &input, output: &output, error: &error };
+        // With the GIL held: a model of Python functions needs it, and a law's step on
+        // one trial is short.
+        let mut state = self.state.lock().map_err(|_| pyo3::exceptions::PyRuntimeError::new_err("a law's run panicked before (a bug in ilc)"))?;
+        let kind = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| state.next_input(&problem, &trial, &mut next)))
+            .map_err(|_| pyo3::exceptions::PyRuntimeError::new_err("the computation panicked (a bug in ilc)"))?;
+        if let Some(NativePlant::Callback(c)) = self.model.as_deref() {
+            if let Some(err) = c.take_error() {
+                return Err(err);
+            }
+        }
+        let kind = core(py, kind)?;
+        let kind = if kind == laws::Next::Trial { "trial" } else { "experiment" };
+        Ok((array(py, next, &[n, self.dims.1])?, kind))
+    }
+}
+
+/// The Markov parameters M_d(k) = A(k+d) F_{k+d-1}..F_{k+1} B(x(k), k), k = 0..n-d,
+/// along states (n+1, p) and inputs (n, r): returns (n-d+1, m, r).
+#[pyfunction]
+fn markov<'py>(py: Python<'py>, plant: &PyPlant, states: PyReadonlyArrayDyn<'_, f64>, inputs: PyReadonlyArrayDyn<'_, f64>, d: usize) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
+    let (_, r, m) = plant.dims();
+    let lin = plant.checked(py, ilc_core::Linearization::new(&*plant.plant, &to_vec(&states), &to_vec(&inputs)))?;
+    if d == 0 || d > lin.horizon() {
+        return Err(to_py_err(py, IlcError::InvalidParameter { what: "relative_degree", message: format!("must be in 1..={}, got {d}", lin.horizon()) }));
+    }
+    let mut flat = Vec::new();
+    for mk in lin.markov(d) {
+        for i in 0..m {
+            for j in 0..r {
+                flat.push(mk[(i, j)]);
+            }
+        }
+    }
+    array(py, flat, &[lin.horizon() + 1 - d, m, r])
+}
+
+/// The relative degree along the trial from x0 (p,) with inputs (n, r), or None.
+#[pyfunction]
+fn relative_degree(py: Python<'_>, plant: &PyPlant, x0: PyReadonlyArrayDyn<'_, f64>, inputs: PyReadonlyArrayDyn<'_, f64>) -> PyResult<Option<usize>> {
+    plant.checked(py, ilc_core::relative_degree(&*plant.plant, &to_vec(&x0), &to_vec(&inputs)))
+}
+
+/// A digital Butterworth low-pass of `order` with cutoff `cutoff` Hz at sampling interval
+/// `dt`: returns (b, a).
+#[pyfunction]
+fn butterworth<'py>(py: Python<'py>, order: usize, cutoff: f64, dt: f64) -> PyResult<ArrayPair<'py>> {
+    let filter = core(py, laws::butterworth(order, cutoff, dt))?;
+    let (b, a) = filter.coefficients();
+    Ok((array(py, b.to_vec(), &[b.len()])?, array(py, a.to_vec(), &[a.len()])?))
 }
 
 /// One trial. Returns (x, y), time-major: (n+1, p) and (n+1, m).
@@ -461,7 +712,7 @@ fn rollout<'py>(
     u: PyReadonlyArrayDyn<'_, f64>,
     w: Option<PyReadonlyArrayDyn<'_, f64>>,
     v: Option<PyReadonlyArrayDyn<'_, f64>>,
-) -> PyResult<(Bound<'py, PyArrayDyn<f64>>, Bound<'py, PyArrayDyn<f64>>)> {
+) -> PyResult<ArrayPair<'py>> {
     let (p, r, m) = plant.dims();
     let (x0, u) = (to_vec(&x0), to_vec(&u));
     let (w, v) = (w.as_ref().map(to_vec), v.as_ref().map(to_vec));
@@ -469,7 +720,7 @@ fn rollout<'py>(
     let mut x = vec![0.0; (n + 1) * p];
     let mut y = vec![0.0; (n + 1) * m];
     let res = py.detach(|| {
-        ilc_core::rollout(&plant.plant, &x0, &u, w.as_deref(), v.as_deref(), &mut x, &mut y)
+        ilc_core::rollout(&*plant.plant, &x0, &u, w.as_deref(), v.as_deref(), &mut x, &mut y)
     });
     plant.checked(py, res)?;
     Ok((array(py, x, &[n + 1, p])?, array(py, y, &[n + 1, m])?))
@@ -520,16 +771,18 @@ fn learn<'py>(
     };
     let options = RunOptions { trials, keep_history, alpha };
     let dims = (p, r, m);
-    let estimate = work_estimate(plant, 1, trials, setup.u0.len() / r.max(1));
-    match interruptible(py, estimate, |cancel| ilc_core::learn_until_stopped(&plant.plant, &setup, &options, cancel))? {
+    // A model of Python functions is called on this thread, like such a plant.
+    let callback_model = matches!(law.model.as_deref(), Some(NativePlant::Callback(_)));
+    let estimate = if callback_model { 0.0 } else { work_estimate(plant, 1, trials, setup.u0.len() / r.max(1)) };
+    match interruptible(py, estimate, |cancel| ilc_core::learn_until_stopped(&*plant.plant, &setup, &options, cancel))? {
         // A kept callback error always wins: a run must not succeed past a failed call.
-        Outcome::Done(Ok(result)) => match plant.callback_error() {
+        Outcome::Done(Ok(result)) => match plant.callback_error().or_else(|| law.callback_error()) {
             Some(err) => Err(err),
             None => learning_dict(py, result, dims),
         },
         Outcome::Done(Err(stopped)) => {
             // A callback's own exception explains the divergence its NaN caused.
-            let err = plant.callback_error().unwrap_or_else(|| to_py_err(py, stopped.error));
+            let err = plant.callback_error().or_else(|| law.callback_error()).unwrap_or_else(|| to_py_err(py, stopped.error));
             Err(with_partial(py, err, stopped.completed, dims))
         }
         Outcome::Signalled(signal, Ok(result)) => Err(with_partial(py, signal, Some(Box::new(result)), dims)),
@@ -553,12 +806,13 @@ fn condition_rho<'py>(
     states: PyReadonlyArrayDyn<'_, f64>,
     horizon: usize,
 ) -> PyResult<Bound<'py, PyDict>> {
-    let report = plant.checked(py, ilc_core::condition_rho(&plant.plant, &gain(&learning_gain)?, &to_vec(&states), horizon))?;
+    let report = plant.checked(py, ilc_core::condition_rho(&*plant.plant, &gain(&learning_gain)?, &to_vec(&states), horizon))?;
     let out = PyDict::new(py);
     out.set_item("rho", report.rho)?;
     out.set_item("worst_step", report.worst_step)?;
     out.set_item("exact", report.exact)?;
     out.set_item("min_singular_value", report.min_singular_value)?;
+    out.set_item("zero_step", report.zero_step)?;
     Ok(out)
 }
 
@@ -570,8 +824,8 @@ fn single_link_reference<'py>(
     plant: &PyPlant,
     horizon: usize,
     final_angle: f64,
-) -> PyResult<(Bound<'py, PyArrayDyn<f64>>, Bound<'py, PyArrayDyn<f64>>)> {
-    let NativePlant::Builtin(BuiltinPlant::SingleLink(link)) = &plant.plant else {
+) -> PyResult<ArrayPair<'py>> {
+    let NativePlant::Builtin(BuiltinPlant::SingleLink(link)) = &*plant.plant else {
         return Err(PyTypeError::new_err("plant: expected a SingleLink plant"));
     };
     let (y, x0) = core(py, ilc_core::single_link_reference(link, horizon, final_angle))?;
@@ -604,7 +858,7 @@ fn plant_constants<'py>(
     let (_, r, m) = plant.dims();
     core(py, gain.validate(r, m, horizon))?;
     let boxed = region(lo, hi, samples, seed);
-    let c = py.detach(|| match &plant.plant {
+    let c = py.detach(|| match &*plant.plant {
         NativePlant::Builtin(p) => ilc_core::plant_constants(p, horizon, boxed.as_ref()),
         NativePlant::Callback(p) => match boxed.as_ref() {
             Some(region) => ilc_core::estimate_constants(p, horizon, region),
@@ -644,7 +898,7 @@ fn condition_over_region<'py>(
 ) -> PyResult<Bound<'py, PyDict>> {
     let gain = gain(&learning_gain)?;
     let boxed = StateBox { lo: to_vec(&lo), hi: to_vec(&hi), samples, seed };
-    let rep = py.detach(|| ilc_core::condition_over_region(&plant.plant, &gain, horizon, &boxed));
+    let rep = py.detach(|| ilc_core::condition_over_region(&*plant.plant, &gain, horizon, &boxed));
     let rep = plant.checked(py, rep)?;
     let out = PyDict::new(py);
     let p = rep.worst_state.len();
@@ -680,10 +934,10 @@ fn invert_reference<'py>(
 ) -> PyResult<Bound<'py, PyDict>> {
     let (reference, x0) = (to_vec(&reference), to_vec(&x0));
     let inv = match learning_gain {
-        None => py.detach(|| ilc_core::invert_reference(&plant.plant, &reference, &x0)),
+        None => py.detach(|| ilc_core::invert_reference(&*plant.plant, &reference, &x0)),
         Some(g) => {
             let g = gain(&g)?;
-            py.detach(|| ilc_core::law_fixed_point(&plant.plant, &reference, &x0, &g))
+            py.detach(|| ilc_core::law_fixed_point(&*plant.plant, &reference, &x0, &g))
         }
     };
     inversion_dict(py, plant.checked(py, inv)?, plant.dims())
@@ -761,7 +1015,7 @@ fn lifted_analysis<'py>(
     let (x, u) = (to_vec(&states), to_vec(&inputs));
     let du0 = initial_error.as_ref().map(to_vec);
     let res = py.detach(|| -> Result<_, IlcError> {
-        let sys = ilc_core::LiftedSystem::new(&plant.plant, &x, &u, &gain)?;
+        let sys = ilc_core::LiftedSystem::new(&*plant.plant, &x, &u, &gain)?;
         let report = sys.analyze(max_power, iterations, seed)?;
         let predicted = match du0 {
             None => None,
@@ -811,7 +1065,7 @@ fn lifted_apply<'py>(
     v: PyReadonlyArrayDyn<'_, f64>,
 ) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
     let gain = gain(&learning_gain)?;
-    let sys = plant.checked(py, ilc_core::LiftedSystem::new(&plant.plant, &to_vec(&states), &to_vec(&inputs), &gain))?;
+    let sys = plant.checked(py, ilc_core::LiftedSystem::new(&*plant.plant, &to_vec(&states), &to_vec(&inputs), &gain))?;
     let (_, r, m) = plant.dims();
     let n = sys.dim() / r;
     let v = to_vec(&v);
@@ -845,7 +1099,7 @@ fn inverse_gain<'py>(
     gamma: f64,
 ) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
     let (_, r, m) = plant.dims();
-    let g = plant.checked(py, ilc_core::inverse_gain(&plant.plant, &to_vec(&states), horizon, gamma))?;
+    let g = plant.checked(py, ilc_core::inverse_gain(&*plant.plant, &to_vec(&states), horizon, gamma))?;
     let mut flat = Vec::with_capacity(horizon * r * m);
     for k in 0..horizon {
         let l = g.at(k);
@@ -967,7 +1221,11 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     m.add_class::<PyPlant>()?;
     m.add_class::<PyLaw>()?;
+    m.add_class::<PyLawRun>()?;
     m.add_function(wrap_pyfunction!(all_finite, m)?)?;
+    m.add_function(wrap_pyfunction!(butterworth, m)?)?;
+    m.add_function(wrap_pyfunction!(markov, m)?)?;
+    m.add_function(wrap_pyfunction!(relative_degree, m)?)?;
     m.add_function(wrap_pyfunction!(rollout, m)?)?;
     m.add_function(wrap_pyfunction!(update, m)?)?;
     m.add_function(wrap_pyfunction!(learn, m)?)?;

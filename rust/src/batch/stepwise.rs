@@ -8,7 +8,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 
 use super::{BatchOptions, BatchResult, BatchSetup, GroupMetrics};
 use crate::error::IlcError;
-use crate::laws::{LawState, Problem, Trial};
+use crate::laws::{LawState, Next, Problem, Trial};
 use crate::noise::Signal;
 
 /// B plants stepped together. Arrays are realization-major: `x[b * p + i]` is state i
@@ -32,9 +32,10 @@ pub fn learn_batch_stepwise(plant: &mut dyn BatchPlant, setup: &BatchSetup, opti
     if p == 0 || r == 0 || m == 0 {
         return Err(IlcError::DimensionMismatch { what: "plant", expected: "state, input and output dimensions >= 1".into(), got: format!("p = {p}, r = {r}, m = {m}") });
     }
-    let n = setup.validate_common(options, dims)?;
+    let n = setup.validate_common(options, dims, None)?;
     let causal = setup.law.causal_form();
-    let problem = Problem { dims, horizon: n, reference: &setup.reference, x0: &setup.x0 };
+    // The plant is stepped elsewhere: a model-based law needs a model of its own.
+    let problem = Problem { dims, horizon: n, reference: &setup.reference, x0: &setup.x0, u0: &setup.u0[..n * r], plant: None };
     // Each realization's run of a law without a per-step form, and its trial's y and e
     // (B x (n+1) x m).
     let mut laws: Vec<Box<dyn LawState + '_>> = match causal {
@@ -142,8 +143,13 @@ pub fn learn_batch_stepwise(plant: &mut dyn BatchPlant, setup: &BatchSetup, opti
             let ub = &mut u[b * n * r..(b + 1) * n * r];
             next_b.copy_from_slice(ub);
             let (ye, trial_values) = (b * (n + 1) * m, (n + 1) * m);
-            let trial = Trial { index: i, input: ub, output: &ys[ye..ye + trial_values], error: &es[ye..ye + trial_values] };
-            law.next_input(&trial, &mut next_b)?;
+            let trial = Trial { index: i, experiment: 0, input: ub, output: &ys[ye..ye + trial_values], error: &es[ye..ye + trial_values] };
+            if law.next_input(&problem, &trial, &mut next_b)? == Next::Experiment {
+                return Err(IlcError::InvalidParameter {
+                    what: "law",
+                    message: format!("the {} law asks for extra experiments, which a batch of a plant stepped elsewhere does not run", setup.law.kind()),
+                });
+            }
             if let Some(at) = next_b.iter().position(|v| !v.is_finite()) {
                 return Err(divergence(setup, b, i, at / r, "the next input"));
             }

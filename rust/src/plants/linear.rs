@@ -104,6 +104,9 @@ impl LinearTimeVarying {
 }
 
 impl Plant for LinearTimeVarying {
+    fn is_linear(&self) -> bool {
+        true
+    }
     fn builtin(&self) -> Option<crate::plant::Builtin<'_>> {
         Some(crate::plant::Builtin::LinearTimeVarying(self))
     }

@@ -72,6 +72,9 @@ impl Plant for BuiltinPlant {
     fn state_jacobian(&self, k: usize, x: &[f64], u: &[f64], out: &mut DMatrix<f64>) {
         dispatch!(self, p => p.state_jacobian(k, x, u, out))
     }
+    fn is_linear(&self) -> bool {
+        dispatch!(self, p => p.is_linear())
+    }
     fn builtin(&self) -> Option<Builtin<'_>> {
         dispatch!(self, p => p.builtin())
     }

@@ -7,7 +7,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use super::SingleLink;
 use crate::engine::{causal_shape, History, LearningResult, LearningSetup, RunOptions, Stopped};
 use crate::error::IlcError;
-use crate::laws::LearningGain;
+use crate::laws::{CausalForm, LearningGain};
 use crate::noise::{Noise, Signal};
 
 /// Law (3) with gain `gain` on the single link, for a checked run of horizon n (so L(k)
@@ -47,9 +47,11 @@ pub(crate) fn learn_single_link(
 struct LinkState {
     x: [f64; 2],
     max: [f64; 2],
-    /// sup_k |e(k)|^2 (its sqrt is the sup norm) and the alpha-weighted sup.
+    /// sup_k |e(k)|^2 (its sqrt is the sup norm), the alpha-weighted sup and
+    /// sum_k |e(k)|^2.
     sup: f64,
     alpha_sup: f64,
+    sum: f64,
     finite: bool,
 }
 
@@ -101,7 +103,7 @@ impl LinkNoise {
             self.has_w = d.fill(Signal::State, d.seed, i, 2, &mut self.w).is_some();
             self.has_v = d.fill(Signal::Output, d.seed, i, 2, &mut self.v).is_some();
         }
-        LinkState { x, max: [0.0; 2], sup: 0.0, alpha_sup: 0.0, finite: true }
+        LinkState { x, max: [0.0; 2], sup: 0.0, alpha_sup: 0.0, sum: 0.0, finite: true }
     }
 
     /// Time k of the trial: y(k) and e(k), law (3) for u(k-1), the metrics, and the step
@@ -139,6 +141,7 @@ impl LinkNoise {
         // rounded): one sqrt per trial, unless alpha > 1 needs one per step.
         let square = e0 * e0 + e1 * e1;
         s.sup = if square > s.sup { square } else { s.sup };
+        s.sum += square;
         if !UNIT_ALPHA {
             s.alpha_sup = s.alpha_sup.max(square.sqrt() * run.alpha_weights[k]);
         }
@@ -164,14 +167,35 @@ impl LinkNoise {
 }
 
 impl LinkState {
-    const IDLE: LinkState = LinkState { x: [0.0; 2], max: [0.0; 2], sup: 0.0, alpha_sup: 0.0, finite: true };
+    const IDLE: LinkState = LinkState { x: [0.0; 2], max: [0.0; 2], sup: 0.0, alpha_sup: 0.0, sum: 0.0, finite: true };
 
     /// Trial i's metrics into the result's arrays.
-    fn finish<const UNIT_ALPHA: bool>(&self, i: usize, max_abs_error: &mut [f64], sup_norm_error: &mut [f64], alpha_norm_error: &mut [f64]) {
-        max_abs_error[2 * i] = self.max[0];
-        max_abs_error[2 * i + 1] = self.max[1];
-        sup_norm_error[i] = self.sup.sqrt();
-        alpha_norm_error[i] = if UNIT_ALPHA { sup_norm_error[i] } else { self.alpha_sup };
+    fn finish<const UNIT_ALPHA: bool>(&self, i: usize, m: &mut Metrics) {
+        m.max_abs_error[2 * i] = self.max[0];
+        m.max_abs_error[2 * i + 1] = self.max[1];
+        m.sup_norm_error[i] = self.sup.sqrt();
+        m.alpha_norm_error[i] = if UNIT_ALPHA { m.sup_norm_error[i] } else { self.alpha_sup };
+        m.error_norm[i] = self.sum.sqrt();
+    }
+}
+
+/// The per-trial metrics of a run.
+struct Metrics {
+    max_abs_error: Vec<f64>,
+    sup_norm_error: Vec<f64>,
+    alpha_norm_error: Vec<f64>,
+    error_norm: Vec<f64>,
+}
+
+impl Metrics {
+    fn new(t: usize) -> Self {
+        Metrics { max_abs_error: vec![0.0; t * 2], sup_norm_error: vec![0.0; t], alpha_norm_error: vec![0.0; t], error_norm: vec![0.0; t] }
+    }
+
+    /// The result of a run of `t` trials and horizon n.
+    fn result(self, t: usize, n: usize, next_input: Vec<f64>, history: Option<History>) -> LearningResult {
+        let Metrics { max_abs_error, sup_norm_error, alpha_norm_error, error_norm } = self;
+        LearningResult { trials: t, horizon: n, max_abs_error, sup_norm_error, alpha_norm_error, error_norm, experiments: t, next_input, history }
     }
 }
 
@@ -199,9 +223,7 @@ fn single_link_kernel<const NOISY: bool, const KEEP: bool, const UNIT_ALPHA: boo
         alpha_weights: crate::norms::alpha_weights(options.alpha, n),
         n,
     };
-    let mut max_abs_error = vec![0.0_f64; t * 2];
-    let mut sup_norm_error = vec![0.0; t];
-    let mut alpha_norm_error = vec![0.0; t];
+    let mut metrics = Metrics::new(t);
     // Written by index: measured faster than appending, zeroing included.
     let keep_len = |len: usize| if KEEP { t * len } else { 0 };
     let mut h = History { u: vec![0.0; keep_len(n)], x: vec![0.0; keep_len(2 * (n + 1))], y: vec![0.0; keep_len(2 * (n + 1))], e: vec![0.0; keep_len(2 * (n + 1))] };
@@ -211,7 +233,8 @@ fn single_link_kernel<const NOISY: bool, const KEEP: bool, const UNIT_ALPHA: boo
     let mut i = 0;
     while i < t {
         if cancel.load(Ordering::Relaxed) {
-            let result = LearningResult { trials: t, horizon: n, max_abs_error, sup_norm_error, alpha_norm_error, next_input: Vec::new(), history: KEEP.then_some(h) };
+            let mut result = metrics.result(t, n, Vec::new(), KEEP.then_some(h));
+            result.experiments = i;
             return Err(Stopped { error: IlcError::Interrupted { completed: i }, completed: Some(Box::new(result.truncated(i, u, (2, 1, 2)))) });
         }
         let group = WAVE.min(t - i);
@@ -245,14 +268,13 @@ fn single_link_kernel<const NOISY: bool, const KEEP: bool, const UNIT_ALPHA: boo
             if !trial.finite {
                 // The engine's loop stops at the first non-finite value and says where
                 // (the numbers are the same up to there).
-                return causal_shape::<_, 2, 1, 2>(link, n, setup, gain, options, cancel);
+                return causal_shape::<_, 2, 1, 2>(link, n, setup, CausalForm { gain, relative_degree: 1 }, options, cancel);
             }
-            trial.finish::<UNIT_ALPHA>(i + w, &mut max_abs_error, &mut sup_norm_error, &mut alpha_norm_error);
+            trial.finish::<UNIT_ALPHA>(i + w, &mut metrics);
         }
         i += group;
     }
-    let history = KEEP.then_some(h);
-    Ok(LearningResult { trials: t, horizon: n, max_abs_error, sup_norm_error, alpha_norm_error, next_input: u, history })
+    Ok(metrics.result(t, n, u, KEEP.then_some(h)))
 }
 
 #[cfg(test)]
