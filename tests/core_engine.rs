@@ -240,3 +240,35 @@ fn a_batch_of_plants_of_ones_own_equals_their_single_runs() {
     let one = learn(&plants[0], &single, &RunOptions { trials: 4, keep_history: false, alpha: 1.0 }).expect("single");
     assert_eq!(&batch.next_input[..60], &one.next_input[..]);
 }
+
+#[test]
+fn known_inputs_add_the_learned_input_to_the_known_one() {
+    use ilc_core::plants::KnownInputs;
+    // a linear plant with two inputs; the second is learned, the first known
+    let inner = LinearTimeVarying::new(
+        MatrixSequence::Constant(DMatrix::from_row_slice(2, 2, &[0.9, 0.1, 0.0, 0.8])),
+        MatrixSequence::Constant(DMatrix::from_row_slice(2, 2, &[1.0, 0.0, 0.0, 0.1])),
+        MatrixSequence::Constant(DMatrix::from_row_slice(1, 2, &[1.0, 1.0])),
+    )
+    .expect("plant");
+    let n = 12;
+    let known: Vec<f64> = (0..n).flat_map(|k| [0.1 * k as f64, 0.5]).collect();
+    let plant = KnownInputs::new(Arc::new(inner.clone()), known.clone(), vec![1]).expect("known inputs");
+    assert_eq!((plant.state_dim(), plant.input_dim(), plant.output_dim(), plant.max_horizon()), (2, 1, 1, Some(n)));
+    let u: Vec<f64> = (0..n).map(|k| (k as f64).sin()).collect();
+    let full: Vec<f64> = (0..n).flat_map(|k| [known[2 * k], known[2 * k + 1] + u[k]]).collect();
+    let (mut x, mut y, mut xf, mut yf) = (vec![0.0; 2 * (n + 1)], vec![0.0; n + 1], vec![0.0; 2 * (n + 1)], vec![0.0; n + 1]);
+    rollout(&plant, &[0.0, 0.0], &u, None, None, &mut x, &mut y).expect("rollout");
+    rollout(&inner, &[0.0, 0.0], &full, None, None, &mut xf, &mut yf).expect("rollout");
+    assert_eq!((x, y), (xf, yf));
+    let mut b = DMatrix::zeros(2, 1);
+    plant.input_matrix(0, &[0.0, 0.0], &mut b);
+    assert_eq!(b.as_slice(), &[0.0, 0.1]);
+    assert!(plant.is_linear());
+    // a longer horizon than the known inputs is refused; so are bad channels
+    assert!(rollout(&plant, &[0.0, 0.0], &vec![0.0; n + 1], None, None, &mut vec![0.0; 2 * (n + 2)], &mut vec![0.0; n + 2]).is_err());
+    for learned in [vec![2], vec![1, 1], vec![]] {
+        assert!(KnownInputs::new(Arc::new(inner.clone()), known.clone(), learned).is_err());
+    }
+    assert!(KnownInputs::new(Arc::new(inner.clone()), vec![0.0; 3], vec![0]).is_err());
+}

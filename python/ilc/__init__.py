@@ -27,6 +27,7 @@ from .law import (
     NormOptimalLaw,
     OptimizationLaw,
     PDLaw,
+    filter_coefficients,
 )
 from .log import TrialLog
 from .norms import alpha_norm, sup_norm
@@ -35,11 +36,14 @@ from .plants import (
     VectorizedPlant,
     ControlPlant,
     ExpressionPlant,
+    KnownInputs,
     LinearTimeVarying,
     Plant,
     SingleLink,
     TwoLinkArm,
     from_control,
+    parallel,
+    serial,
 )
 from .run import LearningResult, LearningRun
 
@@ -70,6 +74,7 @@ __all__ = [
     "PDLaw",
     "LearningResult",
     "LearningRun",
+    "KnownInputs",
     "LinearTimeVarying",
     "LogError",
     "ParameterError",
@@ -84,9 +89,12 @@ __all__ = [
     "alpha_norm",
     "condition_rho",
     "config_from_dict",
+    "filter_coefficients",
     "from_control",
     "load_config",
     "paper_experiment",
+    "parallel",
+    "serial",
     "sup_norm",
     "theory",
 ]

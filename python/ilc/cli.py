@@ -1,7 +1,7 @@
 """The ``ilc`` command.
 
     ilc reproduce [--trials N] [--no-disturbance] [--seed S] [--batch B] [--json PATH] [--plot PATH | --no-plot] [--quiet]
-                  [--log DIR [--resume]] [--plant builtin|expression|python]
+                  [--log DIR [--resume]] [--plant builtin|expression|python] [--law TYPE]
     ilc run CONFIG.toml [--json PATH] [--plot PATH | --no-plot] [--quiet] [--log DIR [--resume]]
     ilc analyze CONFIG.toml [--json PATH]
 
@@ -23,11 +23,13 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from .checks import check_law
 from .condition import condition_rho
 from .config import ExperimentConfig, load_config
 from .errors import ConfigError, IlcError
-from .experiment import paper_experiment
+from .experiment import PAPER_LAWS, paper_experiment
 from .batch import BatchRun
+from .law import LearningLaw
 from .plants import SingleLink, single_link_as
 from .theory import ConditionWarning, RegionCondition, analyze, measured_alpha_norms
 
@@ -78,6 +80,8 @@ def _parser() -> argparse.ArgumentParser:
     rep.add_argument("--plant", choices=("builtin", "expression", "python"), default="builtin",
                      help="define the single link as the built-in plant (default), as expressions compiled in Rust, "
                           "or as Python functions: the same numbers, at different costs")
+    rep.add_argument("--law", choices=tuple(PAPER_LAWS), default="p",
+                     help="the learning law: p (the paper's law 3, default) or another with the parameters of docs/laws.md")
     _outputs(rep, "ilc-reproduce.png")
     run = sub.add_parser("run", help="run an experiment configured in a TOML file")
     run.add_argument("config", help="the TOML configuration file")
@@ -98,8 +102,19 @@ def _plant_dict(plant: Any) -> dict[str, Any]:
 
 
 def _theory(config: ExperimentConfig, out) -> tuple[Any, Any]:
-    """The theory report of an experiment, or None with the reason printed."""
+    """The theory report of an experiment (the paper's, for law (3)), or None with the
+    reason printed; for the other laws their convergence check."""
     reference, x0 = config.reference_and_x0()
+    if not isinstance(config.law, LearningLaw):
+        try:
+            check = check_law(config.plant, config.law, reference, x0)
+        except IlcError as exc:
+            print(f"law check: not available ({exc})", file=out)
+            return None, str(exc)
+        print(f"convergence check of the {config.law.kind} law:", file=out)
+        for line in check.lines():
+            print("  " + line, file=out)
+        return check, None
     try:
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always", ConditionWarning)
@@ -117,12 +132,31 @@ def _theory(config: ExperimentConfig, out) -> tuple[Any, Any]:
 def _print_header(config: ExperimentConfig, out) -> None:
     plant, law, d = config.plant, config.law, config.disturbance
     print(f"plant: {plant!r}", file=out)
-    print(f"law (3): L = {np.array2string(law.learning_gain, precision=6)} (columns in the order of y)", file=out)
+    if isinstance(law, LearningLaw):
+        print(f"law (3): L = {np.array2string(law.learning_gain, precision=6)} (columns in the order of y)", file=out)
+    else:
+        print(f"law: {_law_text(law)}", file=out)
     print(f"disturbance: b_w = {d.b_w:g}, b_v = {d.b_v:g}, b_x0 = {d.b_x0:g}, seed = {d.seed}", file=out)
+
+
+def _law_text(law: Any) -> str:
+    """The law's type and parameters on one line."""
+    params = law.parameters()
+    kind = params.pop("type")
+    text = ", ".join(f"{k} = {np.array2string(np.asarray(v), precision=6) if isinstance(v, list) else v}"
+                     for k, v in params.items() if v is not None and v is not False)
+    return f"{kind} ({text})"
+
+
+def _law_json(law: Any) -> dict[str, Any]:
+    """The law's type and parameters, JSON-able."""
+    return {k: (v if isinstance(v, (bool, int, float, str, list, type(None))) else repr(v)) for k, v in law.parameters().items()}
 
 
 def _print_condition(config: ExperimentConfig, cond: Any, where: str, out) -> None:
     plant, law = config.plant, config.law
+    if not isinstance(law, LearningLaw):
+        return
     if isinstance(cond, RegionCondition):
         print(f"condition (4): rho = {cond.rho:.6g} (estimate over a box of states, worst at k = {cond.worst_step}); "
               f"rho < 1 {'holds' if cond.rho < 1 else 'FAILS'}", file=out)
@@ -176,12 +210,15 @@ def _experiment(config: ExperimentConfig, args: argparse.Namespace, out=sys.stdo
         steps = result.trials * run.horizon
         print(f"plant defined as {getattr(args, 'plant', plant.model)}: {steps} plant-steps in {seconds:.3g} s "
               f"({seconds / steps * 1e9:.0f} ns per step)", file=out)
-    if theory is not None:
+    paper_law = isinstance(law, LearningLaw)
+    cond, where = None, ""
+    if paper_law and theory is not None:
         cond, where = theory.condition, "the reference states x_d"
-    else:
+    elif paper_law:
         states = result.x[-1] if result.x is not None else np.repeat(run.x0[:, None], run.horizon + 1, axis=1)
         cond, where = condition_rho(plant, law, states), "the last trial's states"
-    _print_condition(config, cond, where, out)
+    if cond is not None:
+        _print_condition(config, cond, where, out)
 
     say = (lambda *a: None) if args.quiet else (lambda *a: print(*a, file=out))
     # The single link's table is in degrees, as in the paper's Fig. 2.
@@ -189,10 +226,10 @@ def _experiment(config: ExperimentConfig, args: argparse.Namespace, out=sys.stdo
     scale = 180.0 / math.pi if angle else 1.0
     names = ("angle (deg)", "rate (deg/s)") if angle else tuple(plant.output_label(j) for j in range(m))
     header = "  ".join(f"max|e| {name}".rjust(20) for name in names)
-    say(f"{'trial':>6}  {header}  {'sup_k ||e(k)||':>16}")
+    say(f"{'trial':>6}  {header}  {'sup_k ||e(k)||':>16}  {'||e|| (all k)':>16}")
     for i in range(result.trials):
         row = "  ".join(f"{v * scale:20.6e}" for v in result.max_abs_error[i])
-        say(f"{i + 1:6d}  {row}  {result.sup_norm_error[i]:16.6e}")
+        say(f"{i + 1:6d}  {row}  {result.sup_norm_error[i]:16.6e}  {result.error_norm[i]:16.6e}")
     first, last = result.max_abs_error[0] * scale, result.max_abs_error[-1] * scale
     print(
         f"max |e| per output, trial 1: {np.array2string(first, precision=4)}; trial {result.trials}:"
@@ -200,7 +237,7 @@ def _experiment(config: ExperimentConfig, args: argparse.Namespace, out=sys.stdo
         file=out,
     )
     measured = None
-    if theory is not None:
+    if theory is not None and paper_law:
         if theory.bounds is not None and result.u is not None:
             measured = measured_alpha_norms(result, theory.inversion, theory.bounds.alpha)
         print("theory (Wang 1998, proof of the theorem), measured values from the last trial:", file=out)
@@ -218,22 +255,25 @@ def _experiment(config: ExperimentConfig, args: argparse.Namespace, out=sys.stdo
     dist = config.disturbance
     report = {
         "plant": _plant_dict(described) | ({"definition": getattr(args, "plant", "builtin")} if described is not plant else {}),
-        "learning_gain": law.learning_gain.tolist(),
+        "law": _law_json(law),
+        **({"learning_gain": law.learning_gain.tolist()} if paper_law else {}),
         "x0": run.x0.tolist(),
         "reference": run.reference.tolist(),
         "u0": run.u0.tolist(),
         "disturbance": {"b_w": dist.b_w, "b_v": dist.b_v, "b_x0": dist.b_x0, "seed": dist.seed},
-        "rho": cond.rho,
-        "condition": {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in vars(cond).items()}
-        | {"evaluated_along": where},
         "trials": result.trials,
+        "experiments": result.experiments,
         "horizon": run.horizon,
         "units": "SI: radians, rad/s; x0 in the plant's state units (motor side for single_link)",
         "max_abs_error": result.max_abs_error.tolist(),
         "sup_norm_error": result.sup_norm_error.tolist(),
+        "error_norm": result.error_norm.tolist(),
     }
+    if cond is not None:
+        report["rho"] = cond.rho
+        report["condition"] = {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in vars(cond).items()} | {"evaluated_along": where}
     if theory is not None:
-        report["theory"] = _theory_json(theory, measured)
+        report["theory" if paper_law else "law_check"] = _theory_json(theory, measured) if paper_law else theory.as_dict()
     return _finished(report, interrupted)
 
 
@@ -245,7 +285,7 @@ def _batch_experiment(config: ExperimentConfig, args: argparse.Namespace, batch:
     run = BatchRun(plant, law, single.reference, single.x0, realizations=batch, trials=single.trials,
                    u0=single.u0, disturbance=config.disturbance, per_realization=False)
     _print_header(config, out)
-    cond = condition_rho(plant, law, plant.n * single.reference) if isinstance(plant, SingleLink) else None
+    cond = condition_rho(plant, law, plant.n * single.reference) if isinstance(plant, SingleLink) and isinstance(law, LearningLaw) else None
     if cond is not None:
         _print_condition(config, cond, "the reference states x_d", out)
     result, interrupted = _run(run, args)
@@ -281,7 +321,8 @@ def _batch_experiment(config: ExperimentConfig, args: argparse.Namespace, batch:
     dist = config.disturbance
     report = {
         "plant": _plant_dict(plant),
-        "learning_gain": law.learning_gain.tolist(),
+        "law": _law_json(law),
+        **({"learning_gain": law.learning_gain.tolist()} if isinstance(law, LearningLaw) else {}),
         "x0": single.x0.tolist(),
         "reference": single.reference.tolist(),
         "u0": single.u0.tolist(),
@@ -330,10 +371,12 @@ def _analysis(config: ExperimentConfig, out=sys.stdout) -> dict[str, Any]:
     theory, reason = _theory(config, out)
     if theory is None:
         raise ConfigError(f"cannot analyze this experiment: {reason}")
+    if not isinstance(config.law, LearningLaw):
+        return {"plant": _plant_dict(config.plant), "law": _law_json(config.law), "law_check": theory.as_dict()}
     _print_condition(config, theory.condition, "the reference states x_d", out)
     for line in theory.lines():
         print(line, file=out)
-    return {"plant": _plant_dict(config.plant), "learning_gain": config.law.learning_gain.tolist(),
+    return {"plant": _plant_dict(config.plant), "law": _law_json(config.law), "learning_gain": config.law.learning_gain.tolist(),
             "rho": theory.constants.rho, "theory": _theory_json(theory, None)}
 
 
@@ -348,6 +391,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         theory_config = None
         if args.command == "reproduce":
             config = paper_experiment(trials=args.trials, disturbance=not args.no_disturbance, seed=args.seed)
+            config = replace(config, law=PAPER_LAWS[args.law])
             if args.plant != "builtin":
                 # The theory is the single link's (closed forms); the run uses the plant
                 # defined the chosen way.

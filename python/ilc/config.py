@@ -1,6 +1,6 @@
 """Configuration of an experiment as frozen dataclasses, loadable from TOML.
 
-A TOML file has up to six tables; every key is optional and defaults to the paper's
+A TOML file has up to seven tables; every key is optional and defaults to the paper's
 experiment as this project reproduces it (see :func:`ilc.experiment.paper_experiment`)::
 
     [plant]                # model = "single_link" (default) | "two_link_arm" | "linear_time_varying" | "expression"
@@ -10,8 +10,10 @@ experiment as this project reproduces it (see :func:`ilc.experiment.paper_experi
     horizon = 60           # n: time runs k = 0..n
     final_angle_deg = 90.0 # single_link only: the end of eq. (28)
     # values = [[...], ...]  a given y_d of shape (m, n+1), with x0 = [...] (p values)
-    [law]
+    [law]                  # type = "p" (default, law 3) | "pd" | "filtered" | "inverse" | "gradient"
+                           #        | "norm_optimal" | "optimization" | "model_free"
     learning_gain = [[2.0, 2.0]]   # (r, m), or (n, r, m) for a time-varying L(k)
+    [model]                # optional, in [plant]'s schema: the model of a model-based law
     [disturbance]
     b_w = 1e-3             # bounds of w, v and the initial-state error (Euclidean norm)
     b_v = 1e-4
@@ -44,7 +46,7 @@ import numpy as np
 from .disturbance import Disturbance
 from . import _validate
 from .errors import ArgumentTypeError, ConfigError, IlcError
-from .law import LearningLaw
+from .law import LAWS, Law, LearningLaw
 from .plants import PLANTS, Plant, SingleLink
 from .run import LearningRun
 
@@ -117,15 +119,16 @@ class ExperimentConfig:
 
     plant: Plant = field(default_factory=SingleLink)
     reference: ReferenceConfig = field(default_factory=ReferenceConfig)
-    law: LearningLaw = field(default_factory=lambda: LearningLaw([[2.0, 2.0]]))
+    law: Law = field(default_factory=lambda: LearningLaw([[2.0, 2.0]]))
     disturbance: Disturbance = DEFAULT_DISTURBANCE
     run: RunConfig = field(default_factory=RunConfig)
     theory: TheoryConfig = field(default_factory=TheoryConfig)
 
     def __post_init__(self) -> None:
-        for name, cls in (("plant", Plant), ("reference", ReferenceConfig), ("law", LearningLaw),
+        for name, cls in (("plant", Plant), ("reference", ReferenceConfig), ("law", Law),
                           ("disturbance", Disturbance), ("run", RunConfig), ("theory", TheoryConfig)):
-            _validate.instance(name, getattr(self, name), cls, f"an ilc.{cls.__name__}" if cls is not Plant else "an ilc plant")
+            what = {Plant: "an ilc plant", Law: "an ilc law"}.get(cls, f"an ilc.{cls.__name__}")
+            _validate.instance(name, getattr(self, name), cls, what)
 
     def reference_and_x0(self) -> tuple[np.ndarray, np.ndarray]:
         """y_d (m, n+1) and x_d(0) (p,)."""
@@ -169,9 +172,39 @@ def _take(table: dict[str, Any], cls: type, where: str, defaults: Any = None) ->
         raise ConfigError(f"[{where}] {exc}") from None
 
 
+def _plant(table: Any, where: str) -> Plant:
+    """A plant from a ``[plant]``-schema table (``model`` names the class)."""
+    if not isinstance(table, dict):
+        raise ConfigError(f"[{where}]: expected a table of keys, got {type(table).__name__}")
+    plant = dict(table)
+    model = plant.pop("model", "single_link")
+    if not isinstance(model, str) or model not in PLANTS:
+        raise ConfigError(f"[{where}] model: unknown model {model!r}; known: {', '.join(PLANTS)}")
+    return _take(plant, PLANTS[model], where)
+
+
+def _law(table: Any, model: Plant | None) -> Law:
+    """A law from the ``[law]`` table (``type`` names it, default "p": law (3)), with the
+    ``[model]`` table's plant as its model."""
+    if not isinstance(table, dict):
+        raise ConfigError(f"[law]: expected a table of keys, got {type(table).__name__}")
+    law = dict(table)
+    kind = law.pop("type", "p")
+    if not isinstance(kind, str) or kind not in LAWS:
+        raise ConfigError(f"[law] type: unknown law {kind!r}; known: {', '.join(LAWS)}")
+    cls = LAWS[kind]
+    if "model" in law:
+        raise ConfigError("[law] model: give the model as a [model] table (in [plant]'s schema)")
+    if model is not None:
+        if "model" not in {f.name for f in fields(cls)}:
+            raise ConfigError(f"[model]: the {kind!r} law uses no model")
+        law["model"] = model
+    return _take(law, cls, "law")
+
+
 def config_from_dict(data: dict[str, Any]) -> ExperimentConfig:
     """An :class:`ExperimentConfig` from a parsed TOML document."""
-    tables = ("plant", "reference", "law", "disturbance", "run", "theory")
+    tables = ("plant", "reference", "law", "model", "disturbance", "run", "theory")
     if not isinstance(data, dict):
         raise ConfigError(f"config: expected a dict of tables, got {type(data).__name__}")
     unknown = sorted(map(str, set(data) - set(tables)))
@@ -180,17 +213,12 @@ def config_from_dict(data: dict[str, Any]) -> ExperimentConfig:
     try:
         kwargs: dict[str, Any] = {}
         if "plant" in data:
-            if not isinstance(data["plant"], dict):
-                raise ConfigError(f"[plant]: expected a table of keys, got {type(data['plant']).__name__}")
-            plant = dict(data["plant"])
-            model = plant.pop("model", "single_link")
-            if not isinstance(model, str) or model not in PLANTS:
-                raise ConfigError(f"[plant] model: unknown model {model!r}; known: {', '.join(PLANTS)}")
-            kwargs["plant"] = _take(plant, PLANTS[model], "plant")
+            kwargs["plant"] = _plant(data["plant"], "plant")
         if "reference" in data:
             kwargs["reference"] = _take(data["reference"], ReferenceConfig, "reference")
-        if "law" in data:
-            kwargs["law"] = _take(data["law"], LearningLaw, "law")
+        model = _plant(data["model"], "model") if "model" in data else None
+        if "law" in data or model is not None:
+            kwargs["law"] = _law(data.get("law", {}), model)
         if "disturbance" in data:
             kwargs["disturbance"] = _take(data["disturbance"], Disturbance, "disturbance", DEFAULT_DISTURBANCE)
         if "run" in data:

@@ -501,6 +501,27 @@ class ModelFreeLaw(Law):
         return _core.Law.model_free(self.alpha, self.beta)
 
 
+def filter_coefficients(system: Any) -> tuple[np.ndarray, np.ndarray]:
+    """The (b, a) coefficients in powers of z^-1 (as scipy.signal.lfilter and
+    :class:`FilteredLaw` take them) of a discrete SISO python-control transfer function
+    (or anything with ``num`` and ``den`` in descending powers of z): the numerator is
+    padded with leading zeros to the denominator's length, so that a strictly proper
+    filter keeps its delay."""
+    try:
+        num = np.atleast_1d(np.squeeze(np.asarray(system.num, dtype=object)).tolist())
+        den = np.atleast_1d(np.squeeze(np.asarray(system.den, dtype=object)).tolist())
+        b, a = np.asarray(num, dtype=float).ravel(), np.asarray(den, dtype=float).ravel()
+    except (AttributeError, TypeError, ValueError) as exc:
+        raise _validate.ArgumentTypeError(f"system: expected a SISO transfer function with num and den, got {type(system).__name__} ({exc})") from None
+    if getattr(system, "dt", 1) in (None, 0, False):
+        raise _validate.ParameterError("system: expected a discrete-time transfer function (dt > 0)")
+    b, a = np.trim_zeros(b, "f"), np.trim_zeros(a, "f")
+    if a.size == 0 or b.size > a.size:
+        raise _validate.ParameterError(f"system: expected a proper transfer function, got numerator degree {b.size - 1} over {a.size - 1}")
+    b = np.concatenate([np.zeros(a.size - b.size), b])
+    return _validate.array("system numerator", b), _validate.array("system denominator", a)
+
+
 #: The laws a configuration's ``[law] type`` names.
 LAWS: dict[str, type[Law]] = {cls.kind: cls for cls in (LearningLaw, PDLaw, FilteredLaw, InverseModelLaw, GradientLaw,
                                                           NormOptimalLaw, OptimizationLaw, ModelFreeLaw)}

@@ -353,6 +353,101 @@ def from_control(system: Any, params: Any = None) -> Plant:
                                       f"{type(system).__name__}")
 
 
+@dataclass(frozen=True, eq=False)
+class KnownInputs(Plant):
+    """``plant`` with some inputs known rather than learned: at step k its input is
+    ``known[:, k]`` plus the learned input u(k) on the channels ``learned``. ``known`` is
+    (r_plant, n), one column per step k = 0..n-1 (the horizon is at most n); the plant
+    has ``len(learned)`` inputs. This is how learning runs around an existing feedback
+    loop: see :func:`serial` and :func:`parallel`."""
+
+    model: ClassVar[str] = "known_inputs"
+
+    plant: Plant
+    known: Any = field(repr=False)
+    learned: Any = (0,)
+
+    def __post_init__(self) -> None:
+        _validate.instance("plant", self.plant, Plant, "an ilc plant")
+        _, r, _ = self.plant.dims
+        object.__setattr__(self, "known", _validate.array("known", self.known, (r, None), f"(r_plant, n) with r_plant = {r}"))
+        if isinstance(self.learned, (str, bytes)) or not hasattr(self.learned, "__iter__"):
+            raise _validate.ArgumentTypeError(f"learned: expected a sequence of input indices, got {type(self.learned).__name__}")
+        object.__setattr__(self, "learned", tuple(_validate.integer("learned", i) for i in self.learned))
+        self._native()
+
+    def _build(self) -> _core.Plant:
+        return _core.Plant.known_inputs(self.plant._native(), np.ascontiguousarray(self.known.T), list(self.learned))
+
+    @property
+    def dt(self) -> Any:
+        """The wrapped plant's sampling interval, if it has one."""
+        return getattr(self.plant, "dt", None)
+
+    @property
+    def output_names(self) -> tuple[str, ...]:  # type: ignore[override]
+        return self.plant.output_names
+
+    @property
+    def input_names(self) -> tuple[str, ...]:  # type: ignore[override]
+        names = self.plant.input_names
+        return tuple(names[i] if i < len(names) else f"u{i + 1}" for i in self.learned)
+
+
+def _loop_plant(name: str, system: Any) -> Plant:
+    """An ilc plant from an ilc plant or a discrete python-control system."""
+    return system if isinstance(system, Plant) else from_control(system)
+
+
+def parallel(loop: Any, reference: Any) -> KnownInputs:
+    """Learning added to the reference of an existing feedback loop ("parallel" ILC): the
+    closed loop ``loop`` (an ilc plant, or a discrete python-control system such as
+    ``control.c2d(control.feedback(P*C), dt)``) has the loop's reference as its inputs
+    (m of them, one per output); its input at step k is y_d(k) + u(k), u learned.
+    ``reference`` is y_d (m, n+1)."""
+    plant = _loop_plant("loop", loop)
+    ref = _validate.array("reference", reference, (plant.dims[2], None), "(m, n+1)")
+    r = plant.dims[1]
+    if r != ref.shape[0]:
+        raise _validate.DimensionError(f"loop: expected as many inputs (the loop's reference) as outputs, got r = {r}, m = {ref.shape[0]}")
+    return KnownInputs(plant, ref[:, :-1], tuple(range(r)))
+
+
+def serial(reference_loop: Any, input_loop: Any, reference: Any) -> KnownInputs:
+    """Learning added to the plant input inside an existing feedback loop ("serial" ILC):
+    y = G_r y_d + G_u u, with ``reference_loop`` G_r from the loop's reference to the
+    output (``control.c2d(control.feedback(P*C), dt)``) and ``input_loop`` G_u from the
+    plant input (``control.c2d(control.feedback(P, C), dt)``), ilc plants or discrete
+    python-control systems. The reference (m, n+1) enters G_r; u, learned, enters G_u.
+    The two are simulated side by side (their states stacked), as
+    IterativeLearningControl2.jl's ``lsim([Gr Gu], [r; a])``."""
+    gr, gu = _loop_plant("reference_loop", reference_loop), _loop_plant("input_loop", input_loop)
+    for name, g in (("reference_loop", gr), ("input_loop", gu)):
+        if not isinstance(g, LinearTimeVarying):
+            raise _validate.ArgumentTypeError(f"{name}: expected a linear loop (a python-control StateSpace or ilc.LinearTimeVarying), "
+                                              f"got {type(g).__name__}; for a nonlinear loop build one plant with both inputs and use ilc.KnownInputs")
+    ref = _validate.array("reference", reference, (gr.dims[2], None), "(m, n+1)")
+    if gu.dims[2] != gr.dims[2] or gr.dims[1] != ref.shape[0]:
+        raise _validate.DimensionError(f"reference_loop, input_loop: expected m inputs of the reference loop and m outputs of both, got "
+                                       f"{gr.dims} and {gu.dims} (p, r, m)")
+    combined = _side_by_side(gr, gu)
+    n = ref.shape[1] - 1
+    known = np.vstack([ref[:, :-1], np.zeros((gu.dims[1], n))])
+    return KnownInputs(combined, known, tuple(range(gr.dims[1], gr.dims[1] + gu.dims[1])))
+
+
+def _side_by_side(a: "LinearTimeVarying", b: "LinearTimeVarying") -> "LinearTimeVarying":
+    """x = (x_a, x_b), u = (u_a, u_b), y = y_a + y_b (constant matrices only)."""
+    for g in (a, b):
+        if g.A.ndim != 2 or g.B.ndim != 2 or g.C.ndim != 2:
+            raise _validate.ParameterError("serial: the loops must be time-invariant (constant A, B, C)")
+    pa, pb = a.A.shape[0], b.A.shape[0]
+    A = np.block([[a.A, np.zeros((pa, pb))], [np.zeros((pb, pa)), b.A]])
+    B = np.block([[a.B, np.zeros((pa, b.B.shape[1]))], [np.zeros((pb, a.B.shape[1])), b.B]])
+    C = np.hstack([a.C, b.C])
+    return LinearTimeVarying(A=A, B=B, C=C)
+
+
 def _strings(name: str, value: Any, shape: tuple[int, ...]) -> tuple:
     """Nested tuples of strings of the given shape (a tuple of rows for 2-D)."""
     if isinstance(value, str) or not hasattr(value, "__iter__"):

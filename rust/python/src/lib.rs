@@ -12,7 +12,7 @@ mod vectorized;
 use callback::{CallbackPlant, Form};
 use ilc_core::nalgebra::DMatrix;
 use ilc_core::plants::{
-    BuiltinPlant, LinearTimeVarying, MatrixSequence, SingleLink, SingleLinkParams, TwoLinkArm,
+    BuiltinPlant, KnownInputs, LinearTimeVarying, MatrixSequence, SingleLink, SingleLinkParams, TwoLinkArm,
     TwoLinkArmParams,
 };
 use ilc_core::laws;
@@ -74,7 +74,7 @@ const INLINE_WORK: f64 = 1e7;
 
 /// An estimate of a run's operations: trials x steps x the matrix products of a step.
 fn work_estimate(plant: &PyPlant, runs: usize, trials: usize, steps: usize) -> f64 {
-    if let NativePlant::Callback(_) = *plant.plant {
+    if plant.plant.calls_python() {
         // On this (the main) thread: a worker thread would create a Python thread state
         // at every callback (~20 us a step). The callbacks check for Ctrl-C themselves.
         return 0.0;
@@ -251,6 +251,28 @@ fn array<'py>(py: Python<'py>, v: Vec<f64>, shape: &[usize]) -> PyResult<Bound<'
 enum NativePlant {
     Builtin(BuiltinPlant),
     Callback(CallbackPlant),
+    /// A plant with known inputs (`inner` is the plant it wraps).
+    Known { plant: KnownInputs, inner: Arc<NativePlant> },
+}
+
+impl NativePlant {
+    /// Whether the plant, or the plant it wraps, calls Python.
+    fn calls_python(&self) -> bool {
+        match self {
+            NativePlant::Builtin(_) => false,
+            NativePlant::Callback(_) => true,
+            NativePlant::Known { inner, .. } => inner.calls_python(),
+        }
+    }
+
+    /// The exception a Python callback raised during the last call, if any.
+    fn callback_error(&self) -> Option<PyErr> {
+        match self {
+            NativePlant::Builtin(_) => None,
+            NativePlant::Callback(c) => c.take_error(),
+            NativePlant::Known { inner, .. } => inner.callback_error(),
+        }
+    }
 }
 
 macro_rules! native {
@@ -258,6 +280,7 @@ macro_rules! native {
         match $self {
             NativePlant::Builtin($p) => $e,
             NativePlant::Callback($p) => $e,
+            NativePlant::Known { plant: $p, .. } => $e,
         }
     };
 }
@@ -315,10 +338,7 @@ impl PyPlant {
     /// The exception a Python callback raised during the last call, if any: it replaces
     /// the divergence its NaN caused.
     fn callback_error(&self) -> Option<PyErr> {
-        match &*self.plant {
-            NativePlant::Callback(c) => c.take_error(),
-            NativePlant::Builtin(_) => None,
-        }
+        self.plant.callback_error()
     }
 
     /// `core(py, r)`, unless a Python callback raised meanwhile: then its exception.
@@ -329,17 +349,18 @@ impl PyPlant {
         }
     }
 
-    /// The core plant, for the calls that need one (batches, the single link's reference).
-    fn core_plant(&self, py: Python<'_>, what: &'static str) -> PyResult<&BuiltinPlant> {
-        match &*self.plant {
-            NativePlant::Builtin(p) => Ok(p),
-            NativePlant::Callback(_) => Err(to_py_err(py, IlcError::InvalidParameter {
+    /// The plant of a batch realization: any plant that does not call Python (the batch
+    /// runs on all cores).
+    fn batch_plant(&self, py: Python<'_>, what: &'static str) -> PyResult<&NativePlant> {
+        if self.plant.calls_python() {
+            return Err(to_py_err(py, IlcError::InvalidParameter {
                 what,
                 message: "a plant defined by Python functions runs single runs and the theory toolkit; batches need a \
                           built-in or expression plant, or Python functions of the whole batch (ilc.VectorizedPlant)"
                     .into(),
-            })),
+            }));
         }
+        Ok(&self.plant)
     }
 }
 
@@ -404,6 +425,14 @@ impl PyPlant {
     #[staticmethod]
     fn control_update(update: Py<PyAny>, output: Py<PyAny>, params: Py<PyAny>, dt: f64, dims: (usize, usize, usize)) -> Self {
         PyPlant { plant: Arc::new(NativePlant::Callback(CallbackPlant::new(dims, Form::Update { update, output, params, dt }))) }
+    }
+
+    /// `plant` with known inputs (n, r_plant) and the learned input added to the inputs
+    /// `learned`.
+    #[staticmethod]
+    fn known_inputs(py: Python<'_>, plant: &PyPlant, known: PyReadonlyArrayDyn<'_, f64>, learned: Vec<usize>) -> PyResult<Self> {
+        let wrapped = core(py, KnownInputs::new(plant.plant.clone(), to_vec(&known), learned))?;
+        Ok(PyPlant { plant: Arc::new(NativePlant::Known { plant: wrapped, inner: plant.plant.clone() }) })
     }
 
     /// (p, r, m): state, input and output dimensions.
@@ -860,11 +889,11 @@ fn plant_constants<'py>(
     let boxed = region(lo, hi, samples, seed);
     let c = py.detach(|| match &*plant.plant {
         NativePlant::Builtin(p) => ilc_core::plant_constants(p, horizon, boxed.as_ref()),
-        NativePlant::Callback(p) => match boxed.as_ref() {
-            Some(region) => ilc_core::estimate_constants(p, horizon, region),
+        NativePlant::Callback(_) | NativePlant::Known { .. } => match boxed.as_ref() {
+            Some(region) => ilc_core::estimate_constants(&*plant.plant, horizon, region),
             None => Err(IlcError::InvalidParameter {
                 what: "region",
-                message: "a plant of Python functions has constants only as estimates over a region of states".into(),
+                message: "this plant has its constants only as estimates over a region of states".into(),
             }),
         },
     });
@@ -1138,11 +1167,11 @@ fn learn_batch<'py>(
         return Err(to_py_err(py, IlcError::InvalidParameter { what: "plants", message: "at least one plant is needed".into() }));
     }
     let (_, r, m) = plants[0].dims();
-    let builtin: Vec<BuiltinPlant> = plants.iter().map(|p| p.core_plant(py, "plants").cloned()).collect::<PyResult<_>>()?;
+    let natives: Vec<&NativePlant> = plants.iter().map(|p| p.batch_plant(py, "plants")).collect::<PyResult<_>>()?;
     let setup = batch_setup(law, (realizations, first_realization), (&reference, &x0, &u0), (b_w, b_v, b_x0, seed, first_trial));
     let n = (setup.reference.len() / m.max(1)).saturating_sub(1);
     let options = BatchOptions { trials, per_realization };
-    let res = match interruptible(py, work_estimate(&plants[0], realizations, trials, n), |cancel| ilc_core::learn_batch(&builtin, &setup, &options, cancel))? {
+    let res = match interruptible(py, work_estimate(&plants[0], realizations, trials, n), |cancel| ilc_core::learn_batch(&natives, &setup, &options, cancel))? {
         Outcome::Done(result) => core(py, result)?,
         // A batch completes its trials for all realizations at the end only.
         Outcome::Signalled(signal, _) => return Err(signal),

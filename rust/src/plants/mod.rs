@@ -1,5 +1,6 @@
 //! The built-in plants.
 
+mod known_inputs;
 mod linear;
 mod single_link;
 mod single_link_fused;
@@ -7,6 +8,7 @@ mod two_link;
 
 pub(crate) use single_link_fused::learn_single_link;
 
+pub use known_inputs::KnownInputs;
 pub use linear::{LinearTimeVarying, MatrixSequence};
 pub use single_link::{SingleLink, SingleLinkParams};
 pub use two_link::{TwoLinkArm, TwoLinkArmParams};
