@@ -83,3 +83,24 @@ def test_configuration_objects_pickle(link):
     assert pickle.loads(pickle.dumps(ilc.ExperimentConfig())).plant == ilc.SingleLink()
     for obj in (ilc.TwoLinkArm(), ilc.LinearTimeVarying(np.eye(2), np.ones((2, 1)), np.ones((1, 2)))):
         assert pickle.loads(pickle.dumps(obj)).dims == obj.dims
+
+
+@pytest.mark.parametrize("cls", list(ilc.law.LAWS.values()), ids=lambda c: c.__name__)
+def test_every_law_key_is_documented(cls):
+    text = (ROOT / "docs" / "configuration.md").read_text()
+    section = text.split(f"<!-- {cls.__name__} -->")[1].split("<!--")[0].split("\n\n")[0]
+    rows = dict(re.findall(r"^\| `(\w+)` \| ([^|]*) \|", section, flags=re.M))
+    for f in dataclasses.fields(cls):
+        assert f.name in rows, f"{cls.__name__}.{f.name} is not in docs/configuration.md"
+        shown = rows[f.name].strip()
+        if f.default is dataclasses.MISSING:
+            assert shown == "required", (f.name, shown)
+        elif f.default is None:
+            assert shown == "`none`", (f.name, shown)
+        elif isinstance(f.default, bool):
+            assert shown == f"`{str(f.default).lower()}`", (f.name, shown)
+        elif isinstance(f.default, str):
+            assert shown == f'`"{f.default}"`', (f.name, shown)
+        else:
+            assert float(shown.strip("`")) == pytest.approx(float(f.default)), (f.name, shown)
+    assert f'type = "{cls.kind}"' in text

@@ -11,6 +11,7 @@ Convention: signals are arrays with one row per signal and one column per time s
 from ._core import __version__
 from .condition import ConditionReport, condition_rho
 from . import theory
+from . import checks
 from .batch import BatchResult, BatchRun
 from .config import ExperimentConfig, ReferenceConfig, RunConfig, TheoryConfig, config_from_dict, load_config
 from .disturbance import Disturbance
@@ -97,4 +98,5 @@ __all__ = [
     "serial",
     "sup_norm",
     "theory",
+    "checks",
 ]

@@ -4,6 +4,7 @@
                   [--log DIR [--resume]] [--plant builtin|expression|python] [--law TYPE]
     ilc run CONFIG.toml [--json PATH] [--plot PATH | --no-plot] [--quiet] [--log DIR [--resume]]
     ilc analyze CONFIG.toml [--json PATH]
+    ilc compare [--trials N] [--batch B] [--seed S] [--benchmark paper|two_mass] [--json PATH] [--plot PATH | --no-plot]
 
 Errors are one line on stderr and exit code 2; Ctrl-C exits with code 130 (a run with
 --log keeps every completed trial).
@@ -90,7 +91,43 @@ def _parser() -> argparse.ArgumentParser:
     ana.add_argument("config", help="the TOML configuration file")
     ana.add_argument("--json", metavar="PATH", help="write the analysis as JSON to PATH")
     ana.add_argument("--quiet", action="store_true", help="(no effect; accepted for symmetry)")
+    cmp = sub.add_parser("compare", help="run every learning law on the paper's experiment and on a two-mass PID loop, law beside law")
+    cmp.add_argument("--trials", type=_positive_int, default=10, help="trials per law and case (default 10)")
+    cmp.add_argument("--batch", type=_positive_int, default=1, metavar="B",
+                     help="run the noisy cases as batches of B realizations (the table then holds the largest error over the batch)")
+    cmp.add_argument("--seed", type=_seed, default=0, help="seed of the disturbance draws (default 0)")
+    cmp.add_argument("--benchmark", choices=("paper", "two_mass"), action="append",
+                     help="run only this benchmark (repeatable; default both)")
+    cmp.add_argument("--json", metavar="PATH", help="write every error per trial as JSON to PATH")
+    cmp.add_argument("--plot", metavar="PATH", default="ilc-compare.png", help="PNG figure path (default ilc-compare.png)")
+    cmp.add_argument("--no-plot", action="store_true", help="do not draw the figure")
+    cmp.add_argument("--quiet", action="store_true", help="(no effect; accepted for symmetry)")
     return parser
+
+
+def _comparison(args: argparse.Namespace, out=sys.stdout) -> dict[str, Any]:
+    """`ilc compare`: the tables, the figure and the JSON report."""
+    from .compare import compare, plot, table
+
+    cases = compare(trials=args.trials, batch=args.batch, seed=args.seed, benchmarks=tuple(args.benchmark or ("paper", "two_mass")))
+    columns = tuple(sorted({c for c in (1, 2, 3, 5, 10, 20, 50, args.trials) if c <= args.trials}))
+    for case in cases:
+        for line in table(case, columns):
+            print(line, file=out)
+        print(file=out)
+    if not args.no_plot:
+        try:
+            import matplotlib.pyplot as plt
+
+            plt.close(plot(cases, path=args.plot))
+            print(f"figure: {args.plot}", file=out)
+        except ImportError as exc:
+            print(f"ilc: no figure ({exc})", file=sys.stderr)
+    return {"trials": args.trials, "batch": args.batch, "seed": args.seed,
+            "cases": [{"benchmark": c.benchmark, "case": c.name,
+                       "error_norm": {k: v.tolist() for k, v in c.error_norm.items()},
+                       "max_abs_error": {k: v.tolist() for k, v in c.max_abs_error.items()},
+                       "failed": c.failed} for c in cases]}
 
 
 def _plant_dict(plant: Any) -> dict[str, Any]:
@@ -389,6 +426,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     warnings.formatwarning = lambda message, category, *rest, **kw: f"ilc: {category.__name__}: {message}\n"
     try:
         theory_config = None
+        if args.command == "compare":
+            _write_json(args, _comparison(args))
+            return 0
         if args.command == "reproduce":
             config = paper_experiment(trials=args.trials, disturbance=not args.no_disturbance, seed=args.seed)
             config = replace(config, law=PAPER_LAWS[args.law])
