@@ -3,6 +3,7 @@
 //! plant interface, the checks and nalgebra's small-matrix products is visible as a ratio.
 //!
 //! Groups: `single_link_step`, `rollout_60`, `law3_update_60`, `learn_50_trials`,
+//! `law3_paths_50_trials` (the engine's fused, per-step and general paths of law 3),
 //! `batch_1000x50` (the batch on all cores against a hand-written loop on two threads).
 //! Kept short (20 samples, 1.5 s each) so that `cargo bench` ends in well under two
 //! minutes on two cores.
@@ -18,7 +19,7 @@ use std::sync::atomic::AtomicBool;
 
 use ilc_core::plants::{SingleLink, SingleLinkParams};
 use ilc_core::{
-    learn, learn_batch, rollout, single_link_reference, update, BatchOptions, BatchSetup, Disturbance, LearningGain,
+    learn, learn_batch, learn_general, rollout, single_link_reference, update, BatchOptions, BatchSetup, Disturbance, LearningGain,
     LearningSetup, Plant, RunOptions,
 };
 use std::sync::Arc;
@@ -291,6 +292,61 @@ fn bench_learn(c: &mut Criterion, f: &Fixture) {
     group.finish();
 }
 
+/// The single link behind a plant type of one's own: a run of it takes law (3)'s
+/// per-step path of the engine, not the single link's fused kernel.
+struct Wrapped(SingleLink);
+
+impl Plant for Wrapped {
+    fn state_dim(&self) -> usize {
+        2
+    }
+    fn input_dim(&self) -> usize {
+        1
+    }
+    fn output_dim(&self) -> usize {
+        2
+    }
+    #[inline]
+    fn step(&self, k: usize, x: &[f64], u: &[f64], x_next: &mut [f64]) {
+        self.0.step(k, x, u, x_next)
+    }
+    #[inline]
+    fn output(&self, k: usize, x: &[f64], y: &mut [f64]) {
+        self.0.output(k, x, y)
+    }
+    fn input_matrix(&self, k: usize, x: &[f64], out: &mut DMatrix<f64>) {
+        self.0.input_matrix(k, x, out)
+    }
+    fn output_matrix(&self, k: usize, out: &mut DMatrix<f64>) {
+        self.0.output_matrix(k, out)
+    }
+}
+
+/// Law (3) on the single link by the engine's three paths, which give the same numbers
+/// (checked here): the fused kernel, the per-step form on any plant, and the general
+/// trial-by-trial engine (rollout, then the law).
+fn bench_engine_paths(c: &mut Criterion, f: &Fixture) {
+    let mut group = c.benchmark_group("law3_paths_50_trials");
+    configure(&mut group);
+    let setup = LearningSetup {
+        reference: f.reference.clone(),
+        x0: f.x0.to_vec(),
+        u0: vec![0.0; N],
+        law: Arc::new(PType::new(LearningGain::Constant(DMatrix::from_row_slice(1, 2, &[2.0, 2.0])))),
+        disturbance: Disturbance::default(),
+    };
+    let options = RunOptions { trials: TRIALS, keep_history: false, alpha: 1.0 };
+    let cancel = AtomicBool::new(false);
+    let wrapped = Wrapped(f.plant.clone());
+    let fused = learn(&f.plant, &setup, &options).unwrap();
+    assert_eq!(learn(&wrapped, &setup, &options).unwrap(), fused);
+    assert_eq!(learn_general(&f.plant, &setup, &options, &cancel).unwrap(), fused);
+    group.bench_function("fused", |b| b.iter(|| black_box(learn(&f.plant, black_box(&setup), &options).unwrap())));
+    group.bench_function("per_step", |b| b.iter(|| black_box(learn(&wrapped, black_box(&setup), &options).unwrap())));
+    group.bench_function("general", |b| b.iter(|| black_box(learn_general(&f.plant, black_box(&setup), &options, &cancel).unwrap())));
+    group.finish();
+}
+
 const BATCH: usize = 1000;
 
 /// What `learn_batch` computes, by hand on two threads with the standard `sin`: for
@@ -362,6 +418,7 @@ fn benches(c: &mut Criterion) {
     bench_rollout(c, &f);
     bench_update(c, &f);
     bench_learn(c, &f);
+    bench_engine_paths(c, &f);
     bench_batch(c, &f);
 }
 

@@ -112,3 +112,13 @@ def test_disagreement_is_reported_and_fails_the_run(bench, monkeypatch, tmp_path
     bad = [c for c in d["agreement"]["checks"] if not c["passed"]]
     assert not d["agreement"]["passed"] and [c["implementation"] for c in bad] == ["numpy vectorised"]
     assert bad[0]["next_input_deviation"] == pytest.approx(1e-6, rel=1e-6)
+
+
+def test_the_laws_benchmark_runs_in_quick_mode(tmp_path):
+    script = SCRIPT.parent / "laws.py"
+    out = tmp_path / "laws.json"
+    proc = subprocess.run([sys.executable, str(script), "--quick", "--json", str(out)], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    rows = json.loads(out.read_text())["rows"]
+    assert {r["law"] for r in rows} >= {"p (law 3)", "gradient", "norm_optimal"}
+    assert all(math.isfinite(r["us_per_trial"]) and r["us_per_trial"] > 0 for r in rows)
