@@ -267,3 +267,71 @@ def test_bad_law_arguments_are_named():
         ilc.LearningRun(lti(*SISO), ilc.PDLaw([[1.0]], [[1.0, 2.0]]), reference(1), np.zeros(3))
     with pytest.raises(ilc.ParameterError, match="model"):
         ilc.TrialByTrial(ilc.InverseModelLaw(), reference(1), u0=np.zeros((1, N)))
+
+
+ALL_LAWS = {
+    "p": ilc.LearningLaw([[0.5]]),
+    "pd": ilc.PDLaw([[0.4]], [[0.1]]),
+    "filtered": ilc.FilteredLaw(learning_gain=[[2.0]], q_b=[0.3], q_a=[1.0, -0.7]),
+    "inverse": ilc.InverseModelLaw(gamma=0.5),
+    "gradient": ilc.GradientLaw(beta=2.0),
+    "norm_optimal": ilc.NormOptimalLaw(q_weight=1.0, r_weight=1e-2),
+    "optimization": ilc.OptimizationLaw(rho=1e-3, lam=1e-2),
+    "model_free": ilc.ModelFreeLaw(alpha=1.0, beta=2.0),
+}
+
+
+@pytest.mark.parametrize("name", list(ALL_LAWS))
+def test_every_law_runs_in_batches_as_in_single_runs(name):
+    law = ALL_LAWS[name]
+    A, B, C = SISO
+    plants = [lti(A * (1 - 0.01 * b), B, C) for b in range(5)]
+    d = ilc.Disturbance(b_w=1e-4, b_v=1e-4, b_x0=1e-4, seed=3)
+    batch = ilc.BatchRun(plants, law, reference(1), np.zeros(3), trials=4, disturbance=d).run()
+    for b, plant in enumerate(plants):
+        one = ilc.BatchRun(plant, law, reference(1), np.zeros(3), realizations=1, first_realization=b, trials=4, disturbance=d).run()
+        np.testing.assert_array_equal(batch.max_abs_error[b], one.max_abs_error[0], err_msg=name)
+        np.testing.assert_array_equal(batch.next_input[b], one.next_input[0], err_msg=name)
+    # realization 0 of a batch is the single run with the batch's seed
+    single = ilc.LearningRun(plants[0], law, reference(1), np.zeros(3), trials=4, disturbance=d).run()
+    np.testing.assert_array_equal(batch.max_abs_error[0], single.max_abs_error)
+
+
+def test_a_batch_stepped_elsewhere_runs_laws_that_need_the_whole_trial():
+    A, B, C = SISO
+    plant = lti(A, B, C)
+
+    def f(X, k):
+        return A @ X
+
+    vectorized = ilc.VectorizedPlant(f, lambda X, k: B, lambda k: C, 3, 1, 1)
+    for law in (ilc.FilteredLaw(learning_gain=[[2.0]], q_b=[0.3], q_a=[1.0, -0.7]), ilc.NormOptimalLaw(q_weight=1.0, r_weight=1e-2, model=plant)):
+        stepped = ilc.BatchRun(vectorized, law, reference(1), np.zeros(3), realizations=3, trials=3).run()
+        single = ilc.LearningRun(plant, law, reference(1), np.zeros(3), trials=3).run()
+        np.testing.assert_allclose(stepped.next_input[2], single.next_input, rtol=1e-12, atol=1e-15)
+    with pytest.raises(ilc.ParameterError, match="model"):
+        ilc.BatchRun(vectorized, ilc.GradientLaw(beta=1.0), reference(1), np.zeros(3), realizations=2, trials=2).run()
+    with pytest.raises(ilc.ParameterError, match="extra experiments"):
+        ilc.BatchRun(vectorized, ilc.ModelFreeLaw(), reference(1), np.zeros(3), realizations=2, trials=2).run()
+
+
+def test_logged_runs_of_a_law_with_extra_experiments_resume(tmp_path):
+    A, B, C = SISO
+    plant, law = lti(A, B, C), ilc.ModelFreeLaw(alpha=1.0, beta=2.0)
+    d = ilc.Disturbance(b_v=1e-4, seed=5)
+    whole = ilc.LearningRun(plant, law, reference(1), np.zeros(3), trials=6, disturbance=d).run()
+    logged = ilc.LearningRun(plant, law, reference(1), np.zeros(3), trials=6, disturbance=d).run(log=tmp_path / "run")
+    np.testing.assert_array_equal(logged.next_input, whole.next_input)
+    # read back from the log (every trial complete there)
+    resumed = ilc.LearningRun(plant, law, reference(1), np.zeros(3), trials=6, disturbance=d).run(log=tmp_path / "run", resume=True)
+    np.testing.assert_array_equal(resumed.next_input, whole.next_input)
+    np.testing.assert_array_equal(resumed.error_norm, whole.error_norm)
+    assert resumed.experiments == whole.experiments == 18
+    # on hardware: a trial is on disk once its extra experiments are in
+    learner = ilc.TrialByTrial(law, reference(1), u0=np.zeros((1, N)), log=tmp_path / "machine")
+    for _ in range(5):  # trial 0 and its two extra experiments, then trial 1 and its first
+        learner.record(plant.rollout(np.zeros(3), learner.input)[1])
+    assert (learner.trial, learner.experiment) == (1, 2)  # the second extra experiment is next
+    again = ilc.TrialByTrial(law, reference(1), u0=np.zeros((1, N)), log=tmp_path / "machine")
+    assert (again.trial, again.experiment) == (1, 0)  # trial 1 is run again from its start
+    np.testing.assert_array_equal(again.input, learner._trial_u)

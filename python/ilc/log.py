@@ -319,7 +319,7 @@ def run_logged(run: Any, directory: Any, resume: bool, executor: Any = None, chu
     n = run.reference.shape[1] - 1
     if isinstance(run, LearningRun):
         hist = (n * r + (n + 1) * (p + 2 * m)) if run.keep_history else 0
-        log = TrialLog(directory, _describe(run), m + 2 + hist, resume)
+        log = TrialLog(directory, _describe(run), m + 3 + hist, resume)
 
         def group(first: int, count: int, inputs: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
             u0 = run.u0 if inputs is None else inputs.reshape(r, n)
@@ -362,12 +362,15 @@ def run_logged(run: Any, directory: Any, resume: bool, executor: Any = None, chu
 
 
 def _vectorized(run: Any) -> bool:
-    # As the core decides: every plant a single link (the gain is then 1 x 2).
-    return all(p.model == "single_link" for p in run.plants)
+    # As the core decides: law (3) of relative degree 1 and every plant a single link
+    # (the gain is then 1 x 2).
+    from .law import LearningLaw
+
+    return isinstance(run.law, LearningLaw) and run.law.relative_degree in (None, 1) and all(p.model == "single_link" for p in run.plants)
 
 
 def _single_rows(res: Any) -> np.ndarray:
-    rows = [res.max_abs_error, res.sup_norm_error[:, None], res.alpha_norm_error[:, None]]
+    rows = [res.max_abs_error, res.sup_norm_error[:, None], res.alpha_norm_error[:, None], res.error_norm[:, None]]
     if res.u is not None:
         rows += [a.reshape(res.trials, -1) for a in (res.u, res.x, res.y, res.e)]
     return np.concatenate(rows, axis=1)
@@ -380,11 +383,12 @@ def _single_result(run: Any, rows: np.ndarray, next_input: np.ndarray, dims: tup
     t = rows.shape[0]
     hist = {}
     if run.keep_history:
-        at = m + 2
+        at = m + 3
         for name, shape in (("u", (r, n)), ("x", (p, n + 1)), ("y", (m, n + 1)), ("e", (m, n + 1))):
             size = shape[0] * shape[1]
             hist[name] = rows[:, at:at + size].reshape(t, *shape).copy()
             at += size
     return LearningResult(plant=run.plant, reference=run.reference, alpha=run.alpha,
                           max_abs_error=rows[:, :m].copy(), sup_norm_error=rows[:, m].copy(),
-                          alpha_norm_error=rows[:, m + 1].copy(), next_input=next_input, **hist)
+                          alpha_norm_error=rows[:, m + 1].copy(), error_norm=rows[:, m + 2].copy(),
+                          experiments=t * run.law.experiments_per_trial, next_input=next_input, **hist)
