@@ -253,16 +253,21 @@ fn bench_update(c: &mut Criterion, f: &Fixture) {
     group.finish();
 }
 
-fn bench_learn(c: &mut Criterion, f: &Fixture) {
-    let mut group = c.benchmark_group("learn_50_trials");
-    configure(&mut group);
-    let setup = LearningSetup {
+/// The paper's run: law (3) with L = [2, 2] from u_0 = 0, no disturbance.
+fn paper_setup(f: &Fixture) -> LearningSetup {
+    LearningSetup {
         reference: f.reference.clone(),
         x0: f.x0.to_vec(),
         u0: vec![0.0; N],
         law: Arc::new(PType::new(LearningGain::Constant(DMatrix::from_row_slice(1, 2, &[2.0, 2.0])))),
         disturbance: Disturbance::default(),
-    };
+    }
+}
+
+fn bench_learn(c: &mut Criterion, f: &Fixture) {
+    let mut group = c.benchmark_group("learn_50_trials");
+    configure(&mut group);
+    let setup = paper_setup(f);
     let options = RunOptions {
         trials: TRIALS,
         keep_history: false,
@@ -328,13 +333,7 @@ impl Plant for Wrapped {
 fn bench_engine_paths(c: &mut Criterion, f: &Fixture) {
     let mut group = c.benchmark_group("law3_paths_50_trials");
     configure(&mut group);
-    let setup = LearningSetup {
-        reference: f.reference.clone(),
-        x0: f.x0.to_vec(),
-        u0: vec![0.0; N],
-        law: Arc::new(PType::new(LearningGain::Constant(DMatrix::from_row_slice(1, 2, &[2.0, 2.0])))),
-        disturbance: Disturbance::default(),
-    };
+    let setup = paper_setup(f);
     let options = RunOptions { trials: TRIALS, keep_history: false, alpha: 1.0 };
     let cancel = AtomicBool::new(false);
     let wrapped = Wrapped(f.plant.clone());
