@@ -177,3 +177,23 @@ def test_known_inputs_are_checked():
     with pytest.raises(ilc.ParameterError, match="horizon"):
         known.rollout(np.zeros(2), np.zeros((1, 11)))
     np.testing.assert_array_equal(known.input_matrix(0, [0.0, 0.0]), [[1.0], [0.0]])
+
+
+def test_analyze_prints_condition_4_for_the_relative_degree_of_the_plant(tmp_path):
+    # a double integrator's position: relative degree 2, where the paper's theorem (A3) fails
+    toml = tmp_path / "position.toml"
+    toml.write_text("""
+[plant]
+model = "linear_time_varying"
+A = [[1.0, 0.1], [0.0, 1.0]]
+B = [[0.0], [0.1]]
+C = [[1.0, 0.0]]
+[reference]
+values = [[0.0, 0.0, 0.01, 0.03, 0.06, 0.1, 0.15, 0.21, 0.28, 0.36, 0.45]]
+x0 = [0.0, 0.0]
+[law]
+learning_gain = [[50.0]]
+""")
+    done = subprocess.run([sys.executable, "-m", "ilc", "analyze", str(toml)], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    assert "condition (4) for d = 2" in done.stdout and "= 0.5: holds" in done.stdout

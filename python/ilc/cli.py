@@ -30,7 +30,8 @@ from .config import ExperimentConfig, load_config
 from .errors import ConfigError, IlcError
 from .experiment import PAPER_LAWS, paper_experiment
 from .batch import BatchRun
-from .law import LearningLaw
+from . import _validate
+from .law import LearningLaw, relative_degree_of
 from .plants import SingleLink, single_link_as
 from .theory import ConditionWarning, RegionCondition, analyze, measured_alpha_norms
 
@@ -138,11 +139,24 @@ def _plant_dict(plant: Any) -> dict[str, Any]:
     return out
 
 
-def _theory(config: ExperimentConfig, out) -> tuple[Any, Any]:
-    """The theory report of an experiment (the paper's, for law (3)), or None with the
-    reason printed; for the other laws their convergence check."""
+def _paper_theory(config: ExperimentConfig) -> bool:
+    """Whether the paper's theory is the experiment's: law (3) on a plant of relative
+    degree 1 (the theorem's A3)."""
+    law = config.law
+    if not isinstance(law, LearningLaw):
+        return False
+    if law.relative_degree is not None:
+        return law.relative_degree == 1
     reference, x0 = config.reference_and_x0()
-    if not isinstance(config.law, LearningLaw):
+    _, r, _ = config.plant.dims
+    return relative_degree_of(config.plant, _validate.array("reference.x0", x0), np.zeros((r, reference.shape[1] - 1))) == 1
+
+
+def _theory(config: ExperimentConfig, out) -> tuple[Any, Any]:
+    """The theory report of an experiment (the paper's, for law (3) of relative degree
+    1), or None with the reason printed; otherwise the law's convergence check."""
+    reference, x0 = config.reference_and_x0()
+    if not _paper_theory(config):
         try:
             check = check_law(config.plant, config.law, reference, x0)
         except IlcError as exc:
@@ -247,7 +261,7 @@ def _experiment(config: ExperimentConfig, args: argparse.Namespace, out=sys.stdo
         steps = result.trials * run.horizon
         print(f"plant defined as {getattr(args, 'plant', plant.model)}: {steps} plant-steps in {seconds:.3g} s "
               f"({seconds / steps * 1e9:.0f} ns per step)", file=out)
-    paper_law = isinstance(law, LearningLaw)
+    paper_law = _paper_theory(config)
     cond, where = None, ""
     if paper_law and theory is not None:
         cond, where = theory.condition, "the reference states x_d"
@@ -293,7 +307,7 @@ def _experiment(config: ExperimentConfig, args: argparse.Namespace, out=sys.stdo
     report = {
         "plant": _plant_dict(described) | ({"definition": getattr(args, "plant", "builtin")} if described is not plant else {}),
         "law": _law_json(law),
-        **({"learning_gain": law.learning_gain.tolist()} if paper_law else {}),
+        **({"learning_gain": law.learning_gain.tolist()} if isinstance(law, LearningLaw) else {}),
         "x0": run.x0.tolist(),
         "reference": run.reference.tolist(),
         "u0": run.u0.tolist(),
@@ -408,7 +422,7 @@ def _analysis(config: ExperimentConfig, out=sys.stdout) -> dict[str, Any]:
     theory, reason = _theory(config, out)
     if theory is None:
         raise ConfigError(f"cannot analyze this experiment: {reason}")
-    if not isinstance(config.law, LearningLaw):
+    if not _paper_theory(config):
         return {"plant": _plant_dict(config.plant), "law": _law_json(config.law), "law_check": theory.as_dict()}
     _print_condition(config, theory.condition, "the reference states x_d", out)
     for line in theory.lines():
