@@ -197,3 +197,15 @@ learning_gain = [[50.0]]
     done = subprocess.run([sys.executable, "-m", "ilc", "analyze", str(toml)], capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr
     assert "condition (4) for d = 2" in done.stdout and "= 0.5: holds" in done.stdout
+
+
+def test_the_lifted_map_leaves_out_the_inputs_that_move_no_output():
+    # relative degree 2: u(n-1) moves nothing within the trial and every law leaves it;
+    # that eigenvalue 1 of M is no failure to converge
+    di = ilc.LinearTimeVarying(A=[[1.0, 0.1], [0.0, 1.0]], B=[[0.0], [0.1]], C=[[1.0, 0.0]])
+    ref = (0.01 * np.arange(21) ** 2 / 20)[None, :]
+    check = check_law(di, ilc.NormOptimalLaw(q_weight=1.0, r_weight=1e-8), ref, np.zeros(2))
+    assert "leaves out the 1 input" in check.note
+    assert check.iteration_map.shape == (19, 19) and check.spectral_radius < 1
+    full = iteration_map(di, ilc.NormOptimalLaw(q_weight=1.0, r_weight=1e-8), ref, np.zeros(2))
+    assert abs(full[-1, -1] - 1.0) < 1e-9 and np.allclose(full[-1, :-1], 0.0, atol=1e-9)

@@ -10,7 +10,8 @@ Every law gets two kinds of check:
   guarantees on a linear plant equal to its model; for the inverse-model law |1 - γ|.
 * the lifted iteration map u_{i+1} = M u_i + c of the law on the plant, linearised
   along the first trial: M measured from the law itself (one trial per input
-  coordinate, central differences, so any law, a user's own included), with its
+  coordinate, central differences, so any law, a user's own included; the inputs that
+  move no output within the trial, which every law leaves alone, left out), with its
   spectral radius (< 1: the iteration converges), its norm (< 1: monotonically) and the
   peak of ||M^j|| (the learning transient: condition (4) can hold while the error first
   grows by that factor). Measured for horizons with n r <= ``max_dim`` (default 400).
@@ -128,6 +129,24 @@ def iteration_map(plant: Plant, law: Law, reference: Any, x0: Any, u0: Any = Non
     return M
 
 
+def _live_inputs(plant: Plant, x0: np.ndarray, u: np.ndarray) -> list[int]:
+    """The input coordinates (stacked time-major) that move some output within the trial,
+    by central differences of rollouts."""
+    r, n = u.shape
+    flat = u.T.reshape(-1)
+    h = 1e-4 * max(1.0, float(np.max(np.abs(flat))))
+    responses = []
+    for j in range(n * r):
+        up, down = flat.copy(), flat.copy()
+        up[j] += h
+        down[j] -= h
+        yu = plant.rollout(x0, up.reshape(n, r).T)[1]
+        yd = plant.rollout(x0, down.reshape(n, r).T)[1]
+        responses.append(float(np.max(np.abs(yu - yd))) / (2 * h))
+    scale = max(responses) if responses else 0.0
+    return [j for j, v in enumerate(responses) if v > 1e-9 * scale]
+
+
 def check_law(plant: Plant, law: Law, reference: Any, x0: Any, u0: Any = None, max_dim: int = 400,
               max_power: int = 50) -> LawCheck:
     """The law's convergence check on ``plant`` towards ``reference`` from ``x0`` (see the
@@ -144,7 +163,15 @@ def check_law(plant: Plant, law: Law, reference: Any, x0: Any, u0: Any = None, m
     fields: dict[str, Any] = {}
     if n * r <= max_dim:
         M = iteration_map(plant, law, ref, x0, u)
-        powers, peak, peak_j = np.eye(n * r), 1.0, 0
+        # Inputs that move no output within the trial (the last d-1 for relative degree
+        # d) are left as they are by every law: an eigenvalue 1 of M that is no failure
+        # to converge. The map is taken on the others.
+        live = _live_inputs(plant, x0, u)
+        if len(live) < n * r:
+            M = M[np.ix_(live, live)]
+            dead = n * r - len(live)
+            note = (note + "; " if note else "") + f"the lifted map leaves out the {dead} input{'s' if dead > 1 else ''} that move{'' if dead > 1 else 's'} no output within the trial"
+        powers, peak, peak_j = np.eye(M.shape[0]), 1.0, 0
         for j in range(1, max_power + 1):
             powers = M @ powers
             norm_j = float(np.linalg.norm(powers, 2))
@@ -169,8 +196,11 @@ def _criterion(plant: Plant, law: Law, ref: np.ndarray, x0: np.ndarray, u: np.nd
         name = "condition (4): max_k ||I - L(k) A(k+1) B||" if d == 1 else f"condition (4) for d = {d}: max_k ||I - L(k) A(k+{d}) F..F B||"
         if isinstance(law, PDLaw):
             name += " with L = Γp + Γd"
-        exact = not plant._native().input_matrix_depends_on_state
-        return name, rho, rho < 1, "exact: B does not depend on x" if exact else "along the first trial"
+        # exact where the Markov parameters do not depend on the trajectory: B independent
+        # of x and, for d > 1, a linear plant (F constant)
+        exact = not plant._native().input_matrix_depends_on_state and (d == 1 or _lti(plant) is not None)
+        reason = ("exact: B does not depend on x" if d == 1 else "exact: a linear plant") if exact else "along the first trial"
+        return name, rho, rho < 1, reason
     if isinstance(law, FilteredLaw):
         abc = _lti(plant)
         if abc is None:
