@@ -11,8 +11,13 @@ The laws: law (3) with L = 0 and a moving input (the same arithmetic at every n,
 growth.py: the paper's gain has a learning transient at long horizons that would time
 the slow path of sin); PD with zero gains likewise; the filtered law with a second-order
 Q; the inverse (gamma = 0.5), gradient (beta = 0.1), norm-optimal (R = 1e-3) and
-Norrlöf (rho = lam = 1e-3) laws from u_0 = 0. Run:
-``python benches/laws.py [--quick] [--json PATH]``; docs/performance.md holds the table.
+Norrlöf (rho = lam = 1e-3) laws from u_0 = 0; the constrained law (R = 1e-3) from
+u_0 = 0 with a torque bound of 4 and a rate bound of 1 per step (its QP by Clarabel).
+
+A second table times the constrained law with every kind of constraint active (input,
+rate and output bounds) on a linear plant equal to its model (p = 2, r = 1, m = 1), where
+the QP's difficulty does not change with n: its cost per step should stay flat too. Run:
+``python benches/laws.py [--quick] [--json PATH]``; docs/performance.md holds the tables.
 """
 
 from __future__ import annotations
@@ -58,6 +63,7 @@ def laws() -> dict[str, tuple[ilc.Law, bool]]:
         "gradient": (ilc.GradientLaw(beta=0.1), False),
         "norm_optimal": (ilc.NormOptimalLaw(q_weight=1.0, r_weight=1e-3), False),
         "optimization": (ilc.OptimizationLaw(rho=1e-3, lam=1e-3), False),
+        "constrained": (ilc.ConstrainedLaw(q_weight=1.0, r_weight=1e-3, u_min=-4.0, u_max=4.0, du_max=1.0), False),
     }
 
 
@@ -76,6 +82,20 @@ def rows(horizons, repeats: int) -> list[dict]:
     return out
 
 
+def constrained_rows(horizons, repeats: int) -> list[dict]:
+    """The constrained law with input, rate and output bounds all active, on a damped
+    oscillator equal to its model; the reference is a sine of period 200 steps."""
+    plant = ilc.LinearTimeVarying(A=[[1.0, 0.1], [-0.2, 0.95]], B=[[0.0], [0.1]], C=[[1.0, 0.5]])
+    law = ilc.ConstrainedLaw(q_weight=1.0, r_weight=1e-2, u_min=-0.5, u_max=0.5, du_max=0.05, y_min=-0.7, y_max=0.7)
+    out = []
+    for n in horizons:
+        ref = 0.8 * np.sin(2 * np.pi * np.arange(n + 1) / 200)[None, :]
+        run = ilc.LearningRun(plant, law, ref, np.zeros(2), trials=TRIALS, keep_history=False)
+        s = median_seconds(run.run, repeats) / TRIALS
+        out.append({"law": "constrained (all bounds)", "horizon": n, "us_per_trial": s * 1e6, "ns_per_step": s / n * 1e9})
+    return out
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--quick", action="store_true", help="small sizes, for the test")
@@ -83,13 +103,16 @@ def main(argv=None) -> int:
     ap.add_argument("--json", help="write the figures to this file")
     a = ap.parse_args(argv)
     horizons, repeats = ([100, 1000], 3) if a.quick else ([100, 1000, 10_000, 100_000], a.repeats)
-    result = {"rows": rows(horizons, repeats),
+    result = {"rows": rows(horizons, repeats), "constrained": constrained_rows(horizons, repeats),
               "machine": {"cpu": platform.processor() or platform.machine(), "cpus": len(os.sched_getaffinity(0)),
                           "date": time.strftime("%Y-%m-%d")}}
     print(f"single link, {TRIALS} trials, median of {repeats}: cost per trial (and per step, and against law (3))")
     for r in result["rows"]:
         print(f"  {r['law']:>14}  n = {r['horizon']:>7,}  {r['us_per_trial']:12.1f} us/trial  {r['ns_per_step']:9.1f} ns/step"
               f"  {r['vs_p']:8.1f}x law (3)")
+    print(f"linear oscillator, {TRIALS} trials, median of {repeats}: the constrained law with every bound active")
+    for r in result["constrained"]:
+        print(f"  n = {r['horizon']:>7,}  {r['us_per_trial']:12.1f} us/trial  {r['ns_per_step']:9.1f} ns/step")
     if a.json:
         with open(a.json, "w") as f:
             json.dump(result, f, indent=1)

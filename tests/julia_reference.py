@@ -474,6 +474,38 @@ def model_free_ilc(model, actual, r, alpha, beta, iters=5):
     return norms, a
 
 
+def constrained_ilc(model, actual, r, Q, R, bounds_a, bounds_y, alpha, iters=5):
+    """``ConstrainedILC(; Q, R, U, Y, α)`` (Liao-McPherson et al.), its linear form: with
+    M = hankel_operator(model.Gu), W = M' Q M + R and F = M' Q (-e) + R a (Q, R repeated
+    along the trial), the next a is argmin (v - a)' W (v - a) + α v' F subject to
+    bounds_a = (lo, hi) on v and bounds_y = (lo, hi) on the predicted output
+    M v + lsim(model.Gr, r). Solved by quadprog (an exact active-set method; Julia's suite
+    uses Ipopt, an interior-point one)."""
+    import quadprog
+
+    N = r.shape[1]
+    M = hankel_operator(model.Gu, N)
+    nu, ny = model.Gu.nu, model.Gu.ny
+    QB, RB = np.kron(np.eye(N), Q), np.kron(np.eye(N), R)  # as Julia's init (the same as kron(Q, I) for SISO)
+    W = M.T @ QB @ M + RB
+    w = hv(lsim(model.Gr, r))
+    a = np.zeros((nu, N))
+    norms = []
+    for _ in range(iters):
+        e = r - actual.simulate(r, a_in=a)
+        norms.append(_fro(e))
+        F = M.T @ QB @ hv(-e) + RB @ hv(a)
+        # (v - a)' W (v - a) + α v' F  =  v' W v - (2 W a - α F)' v + const
+        G, c = 2 * W, 2 * W @ hv(a) - alpha * F
+        (alo, ahi), (ylo, yhi) = bounds_a, bounds_y
+        I = np.eye(nu * N)
+        C = np.vstack([I, -I, M, -M])
+        b = np.concatenate([np.full(nu * N, alo), np.full(nu * N, -ahi), np.full(ny * N, ylo) - w, -(np.full(ny * N, yhi) - w)])
+        v = quadprog.solve_qp(G, c, C.T, b)[0]
+        a = v.reshape(nu, N)
+    return norms, a
+
+
 # Values asserted by test/runtests.jl (value, atol), keyed by a short name.
 JULIA_ASSERTED = {
     "heuristic_ref": (0.6358364794186305, 1e-2),
@@ -484,6 +516,7 @@ JULIA_ASSERTED = {
     "mimo_optimization": (4.906366002179874, 1e-2),
     "mimo_model_free": (7.7459826918966925, 1e-2),
     "mimo_gradient": (6.181388606199837, 1e-2),
+    "constrained": (4.4544077312015835, 1e-1),
 }
 
 
@@ -501,4 +534,5 @@ def run_suite():
         "mimo_optimization": optimization_ilc(m.model, m.actual, m.r, rho=1e-5, lam=1e-4)[0],
         "mimo_model_free": model_free_ilc(mr, mr, m.r, 1.0, 1.0, iters=10)[0],
         "mimo_gradient": gradient_ilc(mr, mr, m.r, 1e-2, iters=10)[0],
+        "constrained": constrained_ilc(s.model, s.model, np.sign(s.r), 1000 * np.eye(1), 1e-3 * np.eye(1), (-25.0, 25.0), (-1.1, 1.1), 1.0)[0],
     }

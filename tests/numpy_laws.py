@@ -140,6 +140,48 @@ def optimization(u, e, T, rho, lam):
     return unstack(Qo @ (stack(u) + Lo @ stack(e[:, 1:])), r)
 
 
+def constrained(u, y, e, T, Q, R, S, step=1.0, u_min=None, u_max=None, du_max=None, y_min=None, y_max=None):
+    """The constrained law's QP, dense, solved by quadprog (Goldfarb-Idnani's dual
+    active-set method, exact up to rounding): du = argmin du' H du + 2 step g' du,
+    H = T'QT + R + S, g = -T'Q e(1..n) + S u, under u_min <= u + du <= u_max,
+    |diff(u + du)| <= du_max, y_min <= y(1..n) + T du <= y_max. Bounds are None or
+    broadcastable to the signal: (r, n) for u, (r, n-1) for du, (m, n) for y(1..n)."""
+    import quadprog
+
+    r, n = u.shape
+    m = e.shape[0]
+    Qb, Rb, Sb = (np.kron(np.eye(n), W) for W in (Q, R, S))
+    H = T.T @ Qb @ T + Rb + Sb
+    g = -T.T @ Qb @ stack(e[:, 1:]) + Sb @ stack(u)
+    rows, rhs = [], []  # rows @ du >= rhs
+
+    def add(A, b):
+        rows.append(A)
+        rhs.append(b)
+
+    I = np.eye(n * r)
+    D = np.kron(np.diff(np.eye(n), axis=0), np.eye(r))  # stacked u(k+1) - u(k)
+    if u_max is not None:
+        add(-I, -(stack(np.broadcast_to(u_max, (r, n))) - stack(u)))
+    if u_min is not None:
+        add(I, stack(np.broadcast_to(u_min, (r, n))) - stack(u))
+    if du_max is not None:
+        lim, now = stack(np.broadcast_to(du_max, (r, n - 1))), D @ stack(u)
+        add(-D, -(lim - now))
+        add(D, -lim - now)
+    if y_max is not None:
+        add(-T, -(stack(np.broadcast_to(y_max, (m, n))) - stack(y[:, 1:])))
+    if y_min is not None:
+        add(T, stack(np.broadcast_to(y_min, (m, n))) - stack(y[:, 1:]))
+    if rows:
+        C, b = np.vstack(rows), np.concatenate(rhs)
+        keep = np.isfinite(b)
+        du = quadprog.solve_qp(H, -step * g, C[keep].T, b[keep])[0]
+    else:
+        du = np.linalg.solve(H, -step * g)
+    return u + unstack(du, r)
+
+
 def run(step, simulate, u0, reference, trials):
     """trials of u_{i+1} = step(i, u_i, e_i) with e_i = reference - simulate(u_i):
     the inputs (trials+1, r, n) and errors (trials, m, n+1)."""

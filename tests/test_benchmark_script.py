@@ -119,6 +119,7 @@ def test_the_laws_benchmark_runs_in_quick_mode(tmp_path):
     out = tmp_path / "laws.json"
     proc = subprocess.run([sys.executable, str(script), "--quick", "--json", str(out)], capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stdout + proc.stderr
-    rows = json.loads(out.read_text())["rows"]
-    assert {r["law"] for r in rows} >= {"p (law 3)", "gradient", "norm_optimal"}
+    figures = json.loads(out.read_text())
+    rows = figures["rows"] + figures["constrained"]
+    assert {r["law"] for r in rows} >= {"p (law 3)", "gradient", "norm_optimal", "constrained", "constrained (all bounds)"}
     assert all(math.isfinite(r["us_per_trial"]) and r["us_per_trial"] > 0 for r in rows)

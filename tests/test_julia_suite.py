@@ -145,11 +145,32 @@ def test_mimo_model_free_and_gradient_on_the_reference_loop(mimo):
     assert abs(norms[-1] - 6.181388606199837) < 1e-11
 
 
+def test_constrained_ilc(siso):
+    """ConstrainedILC(; Q = 1000, R = 0.001, U: |a| <= 25, Y: |y| <= 1.1, α = 1) on a
+    square-wave reference, model = plant: ilc.ConstrainedLaw with s_weight = R (Julia's R
+    penalises the input itself) and step = α / 2. The suite asserts 4.4544077312015835
+    (atol 1e-1, from Ipopt); the exact QP (the numpy replica, quadprog) gives
+    4.454407764; ilc (Clarabel) agrees with it to 2.4e-10 in the last trial (1.1e-8 in
+    the second)."""
+    g, r = siso
+    r = np.sign(r)
+    law = ilc.ConstrainedLaw(q_weight=1000.0, r_weight=0.0, s_weight=1e-3, step=0.5, u_min=-25.0, u_max=25.0, y_min=-1.1, y_max=1.1)
+    plant = ilc.serial(g["Gr"], g["Gu"], r)
+    result = ilc.LearningRun(plant, law, r, np.zeros(plant.dims[0]), trials=5, keep_history=True).run()
+    check(result.error_norm, 4.4544077312015835, 1e-1)
+    assert abs(result.error_norm[-1] - 4.4544077312015835) < 1e-6
+    b = jr.siso_benchmark()
+    exact = jr.constrained_ilc(b.model, b.model, np.sign(b.r), 1000 * np.eye(1), 1e-3 * np.eye(1), (-25.0, 25.0), (-1.1, 1.1), 1.0)[0]
+    assert np.max(np.abs(np.array(result.error_norm) - exact)) < 1e-7
+    assert np.max(np.abs(result.u)) <= 25.0
+    assert np.max(np.abs(result.y[1:, :, 1:])) <= 1.1 + 1e-8  # from the second trial on, as the suite's docs say
+
+
 #: The values runtests.jl asserts (norm(sol.E[end])).
 ASSERTED = {
     "heuristic_ref": 0.6358364794186305, "optimization": 0.5615131021547797, "heuristic_input": 1.416392979780404,
     "model_free": 0.9347317369952786, "gradient": 0.8851911872861579, "mimo_optimization": 4.906366002179874,
-    "mimo_model_free": 7.7459826918966925, "mimo_gradient": 6.181388606199837,
+    "mimo_model_free": 7.7459826918966925, "mimo_gradient": 6.181388606199837, "constrained": 4.4544077312015835,
 }
 
 
@@ -158,4 +179,7 @@ def test_the_numpy_replica_of_the_julia_conventions_reproduces_the_suite():
     assert set(results) == set(ASSERTED)
     for name, norms in results.items():
         assert np.all(np.diff(norms) < 0), name
-        assert abs(norms[-1] - ASSERTED[name]) < 1e-9, (name, norms[-1], ASSERTED[name])
+        # The suite's constrained value came from Ipopt (interior point, tolerance 1e-8);
+        # the replica's QP is solved exactly by quadprog.
+        tol = 1e-7 if name == "constrained" else 1e-9
+        assert abs(norms[-1] - ASSERTED[name]) < tol, (name, norms[-1], ASSERTED[name])

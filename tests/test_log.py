@@ -117,7 +117,7 @@ def test_a_log_of_another_run_or_an_existing_log_is_refused(tmp_path):
 def record_size(run):
     p, r, m = run.plant.dims
     n = run.horizon
-    width = m + 3 + ((n * r + (n + 1) * (p + 2 * m)) if run.keep_history else 0)
+    width = m + 4 + ((n * r + (n + 1) * (p + 2 * m)) if run.keep_history else 0)
     return ilc_log._RECORD.size + 8 * width + ilc_log._CRC.size
 
 
@@ -138,8 +138,9 @@ def test_a_damaged_record_before_the_checkpoint_is_named(tmp_path):
 def test_a_truncated_record_after_the_checkpoint_is_dropped_and_named(tmp_path):
     run = single(trials=8, keep_history=False)
     whole = run.run()
-    log = ilc.TrialLog(tmp_path, ilc_log._describe(run), 5, resume=False)
-    rows = np.column_stack([whole.max_abs_error, whole.sup_norm_error, whole.alpha_norm_error, whole.error_norm])
+    log = ilc.TrialLog(tmp_path, ilc_log._describe(run), 6, resume=False)
+    rows = np.column_stack([whole.max_abs_error, whole.sup_norm_error, whole.alpha_norm_error, whole.error_norm,
+                            whole.saturated])
     # Three trials complete (records and checkpoint), then half a record of the fourth,
     # as a kill during the write leaves it.
     part = single(trials=3, keep_history=False).run()

@@ -15,10 +15,21 @@ from . import checks
 from .batch import BatchResult, BatchRun
 from .config import ExperimentConfig, ReferenceConfig, RunConfig, TheoryConfig, config_from_dict, load_config
 from .disturbance import Disturbance
-from .errors import ArgumentTypeError, ConfigError, DimensionError, DivergenceError, IlcError, LogError, ParameterError
+from .errors import (
+    ArgumentTypeError,
+    ConfigError,
+    DimensionError,
+    DivergenceError,
+    IlcError,
+    InfeasibleError,
+    LogError,
+    ParameterError,
+    SolverError,
+)
 from .experiment import paper_experiment
 from .hardware import TrialByTrial
 from .law import (
+    ConstrainedLaw,
     FilteredLaw,
     GradientLaw,
     InverseModelLaw,
@@ -40,6 +51,7 @@ from .plants import (
     KnownInputs,
     LinearTimeVarying,
     Plant,
+    Saturated,
     SingleLink,
     TwoLinkArm,
     from_control,
@@ -57,6 +69,7 @@ __all__ = [
     "VectorizedPlant",
     "ConditionReport",
     "ConfigError",
+    "ConstrainedLaw",
     "ControlPlant",
     "DimensionError",
     "Disturbance",
@@ -64,6 +77,7 @@ __all__ = [
     "ExperimentConfig",
     "ExpressionPlant",
     "IlcError",
+    "InfeasibleError",
     "FilteredLaw",
     "GradientLaw",
     "InverseModelLaw",
@@ -76,6 +90,7 @@ __all__ = [
     "LearningResult",
     "LearningRun",
     "KnownInputs",
+    "Saturated",
     "LinearTimeVarying",
     "LogError",
     "ParameterError",
@@ -83,6 +98,7 @@ __all__ = [
     "ReferenceConfig",
     "RunConfig",
     "SingleLink",
+    "SolverError",
     "TheoryConfig",
     "TrialByTrial",
     "TrialLog",

@@ -108,3 +108,22 @@ def instance(name: str, value: Any, cls: type, what: str) -> Any:
     if not isinstance(value, cls):
         raise ArgumentTypeError(f"{name}: expected {what}, got {type(value).__name__}")
     return value
+
+
+def bound(name: str, value: Any) -> np.ndarray | None:
+    """A bound as given: a number, one per channel (dim,) or one per channel and step
+    (dim, steps); +-inf is no bound, NaN is refused."""
+    if value is None:
+        return None
+    if isinstance(value, (str, bytes, bool)):
+        raise ArgumentTypeError(f"{name}: expected a number or an array of numbers, got {type(value).__name__}")
+    try:
+        a = np.array(value, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise ArgumentTypeError(f"{name}: cannot be read as an array of numbers ({exc})") from None
+    if a.ndim > 2:
+        raise DimensionError(f"{name}: expected a number, (channels,) or (channels, steps), got shape {a.shape}")
+    if np.isnan(a).any():
+        raise ParameterError(f"{name}: must not be NaN (use -inf or inf for no bound)")
+    a.setflags(write=False)
+    return a

@@ -11,7 +11,7 @@ experiment as this project reproduces it (see :func:`ilc.experiment.paper_experi
     final_angle_deg = 90.0 # single_link only: the end of eq. (28)
     # values = [[...], ...]  a given y_d of shape (m, n+1), with x0 = [...] (p values)
     [law]                  # type = "p" (default, law 3) | "pd" | "filtered" | "inverse" | "gradient"
-                           #        | "norm_optimal" | "optimization" | "model_free"
+                           #        | "norm_optimal" | "optimization" | "model_free" | "constrained"
     learning_gain = [[2.0, 2.0]]   # (r, m), or (n, r, m) for a time-varying L(k)
     [model]                # optional, in [plant]'s schema: the model of a model-based law
     [disturbance]
@@ -47,7 +47,7 @@ from .disturbance import Disturbance
 from . import _validate
 from .errors import ArgumentTypeError, ConfigError, IlcError
 from .law import LAWS, Law, LearningLaw
-from .plants import PLANTS, Plant, SingleLink
+from .plants import PLANTS, Plant, Saturated, SingleLink
 from .run import LearningRun
 
 #: The disturbance bounds of the reproduction: w in motor units (rad, rad/s), v in link
@@ -137,11 +137,12 @@ class ExperimentConfig:
             if ref.x0 is None:
                 raise ConfigError("reference.x0: a given reference needs its start state x0")
             return _validate.array("reference.values", ref.values), _validate.array("reference.x0", ref.x0)
-        if not isinstance(self.plant, SingleLink):
+        link = self.plant.plant if isinstance(self.plant, Saturated) else self.plant
+        if not isinstance(link, SingleLink):
             raise ConfigError(
-                f"reference.values: the built-in reference (28) is for single_link; give values and x0 for {self.plant.model}"
+                f"reference.values: the built-in reference (28) is for single_link; give values and x0 for {link.model}"
             )
-        return self.plant.reference(ref.horizon, math.radians(_validate.real("reference.final_angle_deg", ref.final_angle_deg)))
+        return link.reference(ref.horizon, math.radians(_validate.real("reference.final_angle_deg", ref.final_angle_deg)))
 
     def learning_run(self) -> LearningRun:
         reference, x0 = self.reference_and_x0()
@@ -180,7 +181,16 @@ def _plant(table: Any, where: str) -> Plant:
     model = plant.pop("model", "single_link")
     if not isinstance(model, str) or model not in PLANTS:
         raise ConfigError(f"[{where}] model: unknown model {model!r}; known: {', '.join(PLANTS)}")
-    return _take(plant, PLANTS[model], where)
+    limits = {name: plant.pop(name) for name in ("u_min", "u_max") if name in plant}
+    built = _take(plant, PLANTS[model], where)
+    if not limits:
+        return built
+    if where != "plant":
+        raise ConfigError(f"[{where}] {', '.join(limits)}: input limits belong to [plant] (the model is linearised within them)")
+    try:
+        return Saturated(built, **limits)
+    except IlcError as exc:
+        raise ConfigError(f"[{where}] {exc}") from None
 
 
 def _law(table: Any, model: Plant | None) -> Law:

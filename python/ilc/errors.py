@@ -43,3 +43,25 @@ class DivergenceError(IlcError, ValueError):
         self.step = step
         self.completed = completed
         self.realization = realization
+
+
+class InfeasibleError(IlcError, ValueError):
+    """No input of the next trial meets the constrained law's constraints.
+
+    Attributes: ``trial``, the trial the next input was computed from, and ``step``, the
+    first time step k at which the constraints cannot all be met (the message names them).
+    """
+
+    def __init__(self, message: str, trial: int = -1, step: int = -1):
+        super().__init__(message)
+        self.trial = trial
+        self.step = step
+
+
+class SolverError(IlcError, RuntimeError):
+    """The constrained law's QP solver stopped without a solution (``trial``: the trial
+    the next input was computed from)."""
+
+    def __init__(self, message: str, trial: int = -1):
+        super().__init__(message)
+        self.trial = trial

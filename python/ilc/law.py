@@ -11,6 +11,7 @@ e(k+d), d the relative degree (d = 1 in the paper: u(k) first moves y(k+1)).
   :class:`OptimizationLaw`: model-based, on the lifted map T of a model linearised along
   the current trial (default model: the plant itself).
 * :class:`ModelFreeLaw`: the gradient law measured by two extra experiments per trial.
+* :class:`ConstrainedLaw`: a QP per trial under bounds on u, its rate and the predicted y.
 
 docs/laws.md gives each law's equation, what it needs, its convergence condition and how
 ``ilc`` checks it, and when to choose it.
@@ -471,6 +472,86 @@ class OptimizationLaw(_ModelLaw):
         return _core.Law.optimization(self.rho, self.lam, *_model_native(self.model, self.model_x0))
 
 
+def _check_bound(name: str, a: np.ndarray | None, dim: int, steps: int, what: str) -> None:
+    if a is not None and a.ndim >= 1 and a.shape not in ((dim,), (dim, steps)):
+        raise _validate.DimensionError(f"{name}: expected a number, ({dim},) or ({dim}, {steps}) ({what}), got {a.shape}")
+
+
+def _flat_bound(a: np.ndarray | None, skip_first_step: bool = False) -> np.ndarray | None:
+    """A bound as the core takes it: 1 value, one per channel, or time-major."""
+    if a is None:
+        return None
+    if a.ndim == 2:
+        return np.ascontiguousarray((a[:, 1:] if skip_first_step else a).T).ravel()
+    return np.atleast_1d(a).astype(np.float64)
+
+
+@dataclass(frozen=True, eq=False)
+class ConstrainedLaw(_ModelLaw):
+    """The constrained law: each trial, a QP for the next input,
+    ``u_{i+1} = u_i + du``, ``du = argmin du^T H du + 2 step g^T du`` with
+    ``H = T^T Q T + R + S`` and ``g = -T^T Q e_i + S u_i``, subject to
+    ``u_min <= u <= u_max``, ``|u(k+1) - u(k)| <= du_max`` and
+    ``y_min <= y_i + T du <= y_max`` (the outputs the model predicts, k = 1..n).
+
+    With ``step = 1`` the next input minimises ``||e_{i+1}||²_Q + ||u_{i+1} - u_i||²_R +
+    ||u_{i+1}||²_S`` under the constraints (without them: :class:`NormOptimalLaw` for
+    S = 0, :class:`OptimizationLaw` for Q = I, R = lam, S = rho). ``step < 1`` is the
+    relaxed step of Liao-McPherson et al. (2022), which IterativeLearningControl2.jl's
+    ``ConstrainedILC`` implements with ``α = 2 step`` and its ``R`` as ``s_weight``.
+    R + S must be positive definite.
+
+    Each bound is optional: a number, one value per channel, or one per channel and step,
+    shaped as the signal (u_min, u_max: (r, n); du_max: (r, n-1), as ``np.diff(u)``;
+    y_min, y_max: (m, n+1), as y, whose column 0 is not used: no input moves y(0));
+    ``-inf``/``inf`` is no bound. The first trial's input must meet the input bounds.
+    The QP is solved by Clarabel, sparse in the horizon (time linear in n). Constraints
+    that cannot be met raise :class:`~ilc.errors.InfeasibleError` naming the trial, the
+    step and the constraint; a solver failure raises :class:`~ilc.errors.SolverError`."""
+
+    kind: ClassVar[str] = "constrained"
+
+    q_weight: Any = 1.0
+    r_weight: Any = 1.0
+    s_weight: Any = 0.0
+    step: float = 1.0
+    u_min: Any = None
+    u_max: Any = None
+    du_max: Any = None
+    y_min: Any = None
+    y_max: Any = None
+    model: Any = None
+    model_x0: Any = None
+
+    def __post_init__(self) -> None:
+        for name in ("q_weight", "r_weight", "s_weight"):
+            object.__setattr__(self, name, _weight(name, getattr(self, name)))
+        step = _validate.real("step", self.step, positive=True)
+        if step > 1.0:
+            raise _validate.ParameterError(f"step: must be in (0, 1], got {step}")
+        object.__setattr__(self, "step", step)
+        for name in ("u_min", "u_max", "du_max", "y_min", "y_max"):
+            object.__setattr__(self, name, _validate.bound(name, getattr(self, name)))
+        _model_native(self.model, self.model_x0)
+
+    def _check(self, plant: Any, n: int) -> None:
+        super()._check(plant, n)
+        _, r, m = plant.dims
+        _check_weight("q_weight", self.q_weight, m, "m x m")
+        _check_weight("r_weight", self.r_weight, r, "r x r")
+        _check_weight("s_weight", self.s_weight, r, "r x r")
+        _check_bound("u_min", self.u_min, r, n, "r inputs, n steps")
+        _check_bound("u_max", self.u_max, r, n, "r inputs, n steps")
+        _check_bound("du_max", self.du_max, r, n - 1, "r inputs, n - 1 changes")
+        _check_bound("y_min", self.y_min, m, n + 1, "m outputs, k = 0..n")
+        _check_bound("y_max", self.y_max, m, n + 1, "m outputs, k = 0..n")
+
+    def _native_for(self, plant: Any, n: int, u0: np.ndarray, d: int = 1) -> _core.Law:
+        bounds = {name: _flat_bound(getattr(self, name), name.startswith("y")) for name in ("u_min", "u_max", "du_max", "y_min", "y_max")}
+        model, model_x0 = _model_native(self.model, self.model_x0)
+        return _core.Law.constrained(self.q_weight, self.r_weight, self.s_weight, self.step, **bounds, model=model, model_x0=model_x0)
+
+
 @dataclass(frozen=True, eq=False)
 class ModelFreeLaw(Law):
     """The model-free gradient law (Huo et al.; IterativeLearningControl2.jl's
@@ -524,4 +605,4 @@ def filter_coefficients(system: Any) -> tuple[np.ndarray, np.ndarray]:
 
 #: The laws a configuration's ``[law] type`` names.
 LAWS: dict[str, type[Law]] = {cls.kind: cls for cls in (LearningLaw, PDLaw, FilteredLaw, InverseModelLaw, GradientLaw,
-                                                          NormOptimalLaw, OptimizationLaw, ModelFreeLaw)}
+                                                          NormOptimalLaw, OptimizationLaw, ModelFreeLaw, ConstrainedLaw)}

@@ -47,7 +47,7 @@ from .errors import IlcError, LogError
 _RECORD = struct.Struct("<4sIQ")
 _CHECKPOINT = struct.Struct("<4sQQ")
 _CRC = struct.Struct("<I")
-_FORMAT = 1
+_FORMAT = 2  # 2: a saturated-samples column after the error norm
 # A group of trials runs for about this long between checkpoints: long enough that the
 # checkpoint's writes cost little, short enough that little work is redone on resume.
 _GROUP_SECONDS = 0.5
@@ -319,7 +319,7 @@ def run_logged(run: Any, directory: Any, resume: bool, executor: Any = None, chu
     n = run.reference.shape[1] - 1
     if isinstance(run, LearningRun):
         hist = (n * r + (n + 1) * (p + 2 * m)) if run.keep_history else 0
-        log = TrialLog(directory, _describe(run), m + 3 + hist, resume)
+        log = TrialLog(directory, _describe(run), m + 4 + hist, resume)
 
         def group(first: int, count: int, inputs: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
             u0 = run.u0 if inputs is None else inputs.reshape(r, n)
@@ -370,7 +370,8 @@ def _vectorized(run: Any) -> bool:
 
 
 def _single_rows(res: Any) -> np.ndarray:
-    rows = [res.max_abs_error, res.sup_norm_error[:, None], res.alpha_norm_error[:, None], res.error_norm[:, None]]
+    rows = [res.max_abs_error, res.sup_norm_error[:, None], res.alpha_norm_error[:, None], res.error_norm[:, None],
+            res.saturated[:, None]]
     if res.u is not None:
         rows += [a.reshape(res.trials, -1) for a in (res.u, res.x, res.y, res.e)]
     return np.concatenate(rows, axis=1)
@@ -383,7 +384,7 @@ def _single_result(run: Any, rows: np.ndarray, next_input: np.ndarray, dims: tup
     t = rows.shape[0]
     hist = {}
     if run.keep_history:
-        at = m + 3
+        at = m + 4
         for name, shape in (("u", (r, n)), ("x", (p, n + 1)), ("y", (m, n + 1)), ("e", (m, n + 1))):
             size = shape[0] * shape[1]
             hist[name] = rows[:, at:at + size].reshape(t, *shape).copy()
@@ -391,4 +392,4 @@ def _single_result(run: Any, rows: np.ndarray, next_input: np.ndarray, dims: tup
     return LearningResult(plant=run.plant, reference=run.reference, alpha=run.alpha,
                           max_abs_error=rows[:, :m].copy(), sup_norm_error=rows[:, m].copy(),
                           alpha_norm_error=rows[:, m + 1].copy(), error_norm=rows[:, m + 2].copy(),
-                          experiments=t * run.law.experiments_per_trial, next_input=next_input, **hist)
+                          saturated=rows[:, m + 3].astype(np.int64), experiments=t * run.law.experiments_per_trial, next_input=next_input, **hist)

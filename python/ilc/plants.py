@@ -394,6 +394,56 @@ class KnownInputs(Plant):
         return tuple(names[i] if i < len(names) else f"u{i + 1}" for i in self.learned)
 
 
+@dataclass(frozen=True, eq=False)
+class Saturated(Plant):
+    """``plant`` behind actuators that saturate: input j gives at least ``u_min[j]`` and at
+    most ``u_max[j]`` (a number for every input, or one per input; ``-inf``/``inf`` is no
+    limit on that side). The plant clips every input it is given (in :func:`rollout` too);
+    a learning run also projects every input a law computes onto the limits before it is
+    applied, so that no law asks for (and winds up) an input the actuator cannot give,
+    and reports per trial how many samples sat at a limit
+    (:attr:`LearningResult.saturated <ilc.LearningResult>`). :class:`~ilc.ConstrainedLaw`
+    takes the limits as bounds of its QP, so its inputs respect them by construction.
+    The analysis (condition (4), the constants) is that of ``plant``: within the limits
+    the two are the same plant."""
+
+    model: ClassVar[str] = "saturated"
+
+    plant: Plant
+    u_min: Any = -np.inf
+    u_max: Any = np.inf
+
+    def __post_init__(self) -> None:
+        _validate.instance("plant", self.plant, Plant, "an ilc plant")
+        r = self.plant.dims[1]
+        for name, none in (("u_min", -np.inf), ("u_max", np.inf)):
+            given = _validate.bound(name, getattr(self, name))
+            value = np.array(none if given is None else given)
+            if value.ndim == 0:
+                value = np.full(r, float(value))
+            if value.shape != (r,):
+                raise _validate.DimensionError(f"{name}: expected a number or {r} values (one per input), got shape {value.shape}")
+            value.setflags(write=False)
+            object.__setattr__(self, name, value)
+        self._native()
+
+    def _build(self) -> _core.Plant:
+        return _core.Plant.saturated(self.plant._native(), list(self.u_min), list(self.u_max))
+
+    @property
+    def dt(self) -> Any:
+        """The wrapped plant's sampling interval, if it has one."""
+        return getattr(self.plant, "dt", None)
+
+    @property
+    def output_names(self) -> tuple[str, ...]:  # type: ignore[override]
+        return self.plant.output_names
+
+    @property
+    def input_names(self) -> tuple[str, ...]:  # type: ignore[override]
+        return self.plant.input_names
+
+
 def _loop_plant(name: str, system: Any) -> Plant:
     """An ilc plant from an ilc plant or a discrete python-control system."""
     return system if isinstance(system, Plant) else from_control(system)

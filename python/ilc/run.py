@@ -24,7 +24,10 @@ class LearningResult:
     ``sup_norm_error``, ``alpha_norm_error`` and ``error_norm`` (T,) (the last the
     Euclidean norm of e_i over k = 0..n and every output), ``next_input`` (r, n), the
     input the law computes after the last trial. ``experiments``: how many experiments
-    the trials took (more than T for a law with extra experiments). With the history
+    the trials took (more than T for a law with extra experiments). ``saturated`` (T,):
+    for a :class:`~ilc.Saturated` plant, how many samples of u_i sat at an input limit
+    (within 1e-9 (1 + |limit|)): the limits were active in trial i where it is not 0;
+    zeros for a plant without limits. With the history
     kept: ``u`` (T, r, n), ``x`` (T, p, n+1), ``y`` and ``e`` (T, m, n+1); otherwise
     these are None.
     """
@@ -38,6 +41,7 @@ class LearningResult:
     next_input: np.ndarray
     error_norm: np.ndarray = field(default=None, repr=False)  # type: ignore[assignment]
     experiments: int = 0
+    saturated: np.ndarray = field(default=None, repr=False)  # type: ignore[assignment]
     u: np.ndarray | None = field(default=None, repr=False)
     x: np.ndarray | None = field(default=None, repr=False)
     y: np.ndarray | None = field(default=None, repr=False)
@@ -181,7 +185,7 @@ class LearningRun:
         result = object.__new__(LearningResult)
         fields = result.__dict__
         fields["plant"], fields["reference"], fields["alpha"] = self.plant, self.reference, self.alpha
-        for name in ("max_abs_error", "sup_norm_error", "alpha_norm_error", "error_norm", "experiments"):
+        for name in ("max_abs_error", "sup_norm_error", "alpha_norm_error", "error_norm", "experiments", "saturated"):
             fields[name] = out[name]
         fields["next_input"] = out["next_input"].T
         for name in ("u", "x", "y", "e"):

@@ -78,6 +78,10 @@ pub struct LearningResult {
     pub experiments: usize,
     /// u_T, the input law (3) computes after the last trial (n x r).
     pub next_input: Vec<f64>,
+    /// T: for a plant with input limits ([`Plant::input_limits`]), how many samples of
+    /// u_i are at a limit ([`crate::plants::InputLimits::at_limits`]): the limits were
+    /// active in trial i where this is not 0. Zeros for a plant without limits.
+    pub saturated: Vec<usize>,
     /// Every trial's signals when [`RunOptions::keep_history`] is set.
     pub history: Option<History>,
 }
@@ -183,6 +187,7 @@ impl LearningResult {
         self.sup_norm_error.truncate(trials);
         self.alpha_norm_error.truncate(trials);
         self.error_norm.truncate(trials);
+        self.saturated.truncate(trials);
         if let Some(h) = self.history.as_mut() {
             h.u.truncate(trials * n * r);
             h.x.truncate(trials * (n + 1) * p);
@@ -342,7 +347,13 @@ fn run_trials<P: Plant + ?Sized, L: Learner, const P_: usize, const R_: usize, c
     let t = options.trials;
     let d = &setup.disturbance;
 
+    // A plant's input limits: every input applied is projected onto them.
+    let limits = plant.input_limits();
     let mut u = setup.u0.clone();
+    if let Some(limits) = limits {
+        limits.project(&mut u);
+    }
+    let mut saturated = vec![0; t];
     let mut next = vec![0.0; n * r];
     let (mut xk, mut x_next) = (vec![0.0; p], vec![0.0; p]);
     let (mut yk, mut ek) = (vec![0.0; m], vec![0.0; m]);
@@ -370,7 +381,7 @@ fn run_trials<P: Plant + ?Sized, L: Learner, const P_: usize, const R_: usize, c
         y: Vec::with_capacity(t * (n + 1) * m),
         e: Vec::with_capacity(t * (n + 1) * m),
     });
-    let result = |max_abs_error, sup_norm_error, alpha_norm_error, error_norm, experiments, next_input, history| LearningResult {
+    let result = |max_abs_error, sup_norm_error, alpha_norm_error, error_norm, experiments, next_input, saturated, history| LearningResult {
         trials: t,
         horizon: n,
         max_abs_error,
@@ -379,6 +390,7 @@ fn run_trials<P: Plant + ?Sized, L: Learner, const P_: usize, const R_: usize, c
         error_norm,
         experiments,
         next_input,
+        saturated,
         history,
     };
     for i in 0..t {
@@ -388,7 +400,7 @@ fn run_trials<P: Plant + ?Sized, L: Learner, const P_: usize, const R_: usize, c
                 return Err(Stopped {
                     error: $error,
                     completed: Some(Box::new(
-                        result(max_abs_error, sup_norm_error, alpha_norm_error, error_norm, completed_experiments, Vec::new(), history).truncated(i, u, (p, r, m)),
+                        result(max_abs_error, sup_norm_error, alpha_norm_error, error_norm, completed_experiments, Vec::new(), saturated, history).truncated(i, u, (p, r, m)),
                     )),
                 })
             };
@@ -396,6 +408,7 @@ fn run_trials<P: Plant + ?Sized, L: Learner, const P_: usize, const R_: usize, c
         if cancel.load(Ordering::Relaxed) {
             stop!(IlcError::Interrupted { completed: i });
         }
+        saturated[i] = limits.map_or(0, |l| l.at_limits(&u));
         next.copy_from_slice(&u);
         xk.copy_from_slice(&setup.x0);
         if let Some(err) = d.fill(Signal::InitialState, d.seed, i, p, &mut x0_err) {
@@ -459,6 +472,9 @@ fn run_trials<P: Plant + ?Sized, L: Learner, const P_: usize, const R_: usize, c
             if let Some(at) = next.iter().position(|v| !v.is_finite()) {
                 stop!(IlcError::Divergence { trial: i, step: at / r, what: "the input of an extra experiment", completed: i });
             }
+            if let Some(limits) = limits {
+                limits.project(&mut next);
+            }
             extra_u.copy_from_slice(&next);
             if let Err(error) = extra_experiment(plant, setup, (i, j), &extra_u, &mut extra_x, &mut extra_y, &mut extra_e) {
                 stop!(error);
@@ -472,13 +488,16 @@ fn run_trials<P: Plant + ?Sized, L: Learner, const P_: usize, const R_: usize, c
         if let Some(at) = next.iter().position(|v| !v.is_finite()) {
             stop!(IlcError::Divergence { trial: i, step: at / r, what: "the next input", completed: i });
         }
+        if let Some(limits) = limits {
+            limits.project(&mut next);
+        }
         std::mem::swap(&mut u, &mut next);
         sup_norm_error[i] = sup.sqrt();
         alpha_norm_error[i] = if unit_alpha { sup_norm_error[i] } else { alpha_sup };
         error_norm[i] = sum.sqrt();
         completed_experiments = experiments;
     }
-    Ok(result(max_abs_error, sup_norm_error, alpha_norm_error, error_norm, experiments, u, history))
+    Ok(result(max_abs_error, sup_norm_error, alpha_norm_error, error_norm, experiments, u, saturated, history))
 }
 
 /// Extra experiment j of trial i with input `u`: from x_d(0) plus its initial-state

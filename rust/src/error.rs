@@ -34,6 +34,15 @@ pub enum IlcError {
         what: &'static str,
         completed: usize,
     },
+    /// No input of the next trial meets the constrained law's constraints (with the
+    /// model linearised along trial `trial`): `constraint` at step `step` cannot be met
+    /// together with the constraints before that step.
+    #[error("trial {trial}: no next input meets the constraints: {constraint} cannot be met at k = {step} together with the constraints before it")]
+    Infeasible { trial: usize, step: usize, constraint: String },
+    /// The QP solver stopped without a solution (an iteration limit, a numerical
+    /// failure) when the next input was computed from trial `trial`.
+    #[error("trial {trial}: the QP solver stopped without a solution: {status}")]
+    SolverFailure { trial: usize, status: String },
     /// The run was cancelled (Ctrl-C) before it finished.
     #[error("interrupted after {completed} completed trials")]
     Interrupted { completed: usize },

@@ -68,6 +68,13 @@ pub trait Plant {
         false
     }
 
+    /// The limits of the plant's actuators, if it has any ([`crate::plants::Saturated`]):
+    /// a learning run then projects every input a law computes onto them, and the
+    /// constrained law takes them as bounds. Default `None`.
+    fn input_limits(&self) -> Option<&crate::plants::InputLimits> {
+        None
+    }
+
     /// The built-in plant this is, if it is one: learning runs then call it without
     /// going through this trait object or wrapper at every step, and use its fused
     /// kernels. Every plant outside the crate keeps the default, `None`.
@@ -124,6 +131,9 @@ impl<P: Plant + ?Sized> Plant for &P {
     }
     fn builtin(&self) -> Option<Builtin<'_>> {
         (**self).builtin()
+    }
+    fn input_limits(&self) -> Option<&crate::plants::InputLimits> {
+        (**self).input_limits()
     }
 }
 

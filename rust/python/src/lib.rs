@@ -12,7 +12,7 @@ mod vectorized;
 use callback::{CallbackPlant, Form};
 use ilc_core::nalgebra::DMatrix;
 use ilc_core::plants::{
-    BuiltinPlant, KnownInputs, LinearTimeVarying, MatrixSequence, SingleLink, SingleLinkParams, TwoLinkArm,
+    BuiltinPlant, KnownInputs, LinearTimeVarying, MatrixSequence, Saturated, SingleLink, SingleLinkParams, TwoLinkArm,
     TwoLinkArmParams,
 };
 use ilc_core::laws;
@@ -50,6 +50,17 @@ fn to_py_err(py: Python<'_>, err: IlcError) -> PyErr {
                 completed.into_pyobject(py).map(|v| v.into_any().unbind()).unwrap_or_else(|_| py.None()),
                 realization.into_pyobject(py).map(|v| v.into_any().unbind()).unwrap_or_else(|_| py.None()),
             ],
+        ),
+        IlcError::Infeasible { trial, step, .. } => (
+            "InfeasibleError",
+            vec![
+                trial.into_pyobject(py).map(|v| v.into_any().unbind()).unwrap_or_else(|_| py.None()),
+                step.into_pyobject(py).map(|v| v.into_any().unbind()).unwrap_or_else(|_| py.None()),
+            ],
+        ),
+        IlcError::SolverFailure { trial, .. } => (
+            "SolverError",
+            vec![trial.into_pyobject(py).map(|v| v.into_any().unbind()).unwrap_or_else(|_| py.None())],
         ),
         IlcError::Interrupted { .. } => ("IlcError", vec![]),
         _ => ("ParameterError", vec![]),
@@ -156,6 +167,8 @@ fn learning_dict<'py>(py: Python<'py>, result: LearningResult, (p, r, m): (usize
     out.set_item("error_norm", array(py, result.error_norm, &[t])?)?;
     out.set_item("experiments", result.experiments)?;
     out.set_item("next_input", array(py, result.next_input, &[n, r])?)?;
+    let saturated: Vec<i64> = result.saturated.iter().map(|&c| c as i64).collect();
+    out.set_item("saturated", numpy::PyArray1::from_vec(py, saturated))?;
     if let Some(h) = result.history {
         out.set_item("u", array(py, h.u, &[t, n, r])?)?;
         out.set_item("x", array(py, h.x, &[t, n + 1, p])?)?;
@@ -253,6 +266,8 @@ enum NativePlant {
     Callback(CallbackPlant),
     /// A plant with known inputs (`inner` is the plant it wraps).
     Known { plant: KnownInputs, inner: Arc<NativePlant> },
+    /// A plant with input limits (`inner` is the plant it wraps).
+    Saturated { plant: Saturated, inner: Arc<NativePlant> },
 }
 
 impl NativePlant {
@@ -261,7 +276,7 @@ impl NativePlant {
         match self {
             NativePlant::Builtin(_) => false,
             NativePlant::Callback(_) => true,
-            NativePlant::Known { inner, .. } => inner.calls_python(),
+            NativePlant::Known { inner, .. } | NativePlant::Saturated { inner, .. } => inner.calls_python(),
         }
     }
 
@@ -270,7 +285,7 @@ impl NativePlant {
         match self {
             NativePlant::Builtin(_) => None,
             NativePlant::Callback(c) => c.take_error(),
-            NativePlant::Known { inner, .. } => inner.callback_error(),
+            NativePlant::Known { inner, .. } | NativePlant::Saturated { inner, .. } => inner.callback_error(),
         }
     }
 }
@@ -281,6 +296,7 @@ macro_rules! native {
             NativePlant::Builtin($p) => $e,
             NativePlant::Callback($p) => $e,
             NativePlant::Known { plant: $p, .. } => $e,
+            NativePlant::Saturated { plant: $p, .. } => $e,
         }
     };
 }
@@ -321,6 +337,9 @@ impl Plant for NativePlant {
     }
     fn builtin(&self) -> Option<Builtin<'_>> {
         native!(self, p => p.builtin())
+    }
+    fn input_limits(&self) -> Option<&ilc_core::plants::InputLimits> {
+        native!(self, p => p.input_limits())
     }
 }
 
@@ -433,6 +452,13 @@ impl PyPlant {
     fn known_inputs(py: Python<'_>, plant: &PyPlant, known: PyReadonlyArrayDyn<'_, f64>, learned: Vec<usize>) -> PyResult<Self> {
         let wrapped = core(py, KnownInputs::new(plant.plant.clone(), to_vec(&known), learned))?;
         Ok(PyPlant { plant: Arc::new(NativePlant::Known { plant: wrapped, inner: plant.plant.clone() }) })
+    }
+
+    /// `plant` behind actuators with the limits `u_min <= u <= u_max` (r values each).
+    #[staticmethod]
+    fn saturated(py: Python<'_>, plant: &PyPlant, u_min: Vec<f64>, u_max: Vec<f64>) -> PyResult<Self> {
+        let wrapped = core(py, Saturated::new(plant.plant.clone(), u_min, u_max))?;
+        Ok(PyPlant { plant: Arc::new(NativePlant::Saturated { plant: wrapped, inner: plant.plant.clone() }) })
     }
 
     /// (p, r, m): state, input and output dimensions.
@@ -605,6 +631,31 @@ impl PyLaw {
     fn optimization(rho: f64, lam: f64, model: Option<PyRef<'_, PyPlant>>, model_x0: Option<PyReadonlyArrayDyn<'_, f64>>) -> Self {
         let (model, native) = law_model(model.as_deref(), model_x0);
         PyLaw { law: Arc::new(laws::Optimization::new(rho, lam, model)), model: native }
+    }
+
+    /// The constrained law: weights Q, R (input change), S (input), step gamma, optional
+    /// bounds (flat, per channel or per step and channel) and the model.
+    #[staticmethod]
+    #[pyo3(signature = (q_weight, r_weight, s_weight, step, u_min=None, u_max=None, du_max=None, y_min=None, y_max=None, model=None, model_x0=None))]
+    #[allow(clippy::too_many_arguments)]
+    fn constrained(
+        q_weight: &Bound<'_, PyAny>,
+        r_weight: &Bound<'_, PyAny>,
+        s_weight: &Bound<'_, PyAny>,
+        step: f64,
+        u_min: Option<PyReadonlyArrayDyn<'_, f64>>,
+        u_max: Option<PyReadonlyArrayDyn<'_, f64>>,
+        du_max: Option<PyReadonlyArrayDyn<'_, f64>>,
+        y_min: Option<PyReadonlyArrayDyn<'_, f64>>,
+        y_max: Option<PyReadonlyArrayDyn<'_, f64>>,
+        model: Option<PyRef<'_, PyPlant>>,
+        model_x0: Option<PyReadonlyArrayDyn<'_, f64>>,
+    ) -> PyResult<Self> {
+        let (model, native) = law_model(model.as_deref(), model_x0);
+        let bound = |b: &Option<PyReadonlyArrayDyn<'_, f64>>| b.as_ref().map(to_vec);
+        let limits = laws::Limits { u_min: bound(&u_min), u_max: bound(&u_max), du_max: bound(&du_max), y_min: bound(&y_min), y_max: bound(&y_max) };
+        let law = laws::Constrained::new(weight(q_weight, "q_weight")?, weight(r_weight, "r_weight")?, weight(s_weight, "s_weight")?, step, limits, model);
+        Ok(PyLaw { law: Arc::new(law), model: native })
     }
 
     /// The model-free gradient law with perturbation alpha and step beta.
@@ -889,7 +940,7 @@ fn plant_constants<'py>(
     let boxed = region(lo, hi, samples, seed);
     let c = py.detach(|| match &*plant.plant {
         NativePlant::Builtin(p) => ilc_core::plant_constants(p, horizon, boxed.as_ref()),
-        NativePlant::Callback(_) | NativePlant::Known { .. } => match boxed.as_ref() {
+        NativePlant::Callback(_) | NativePlant::Known { .. } | NativePlant::Saturated { .. } => match boxed.as_ref() {
             Some(region) => ilc_core::estimate_constants(&*plant.plant, horizon, region),
             None => Err(IlcError::InvalidParameter {
                 what: "region",

@@ -20,13 +20,15 @@
 //! e_i(1..n).
 //!
 //! Built in: [`PType`] (law 3 of the paper), [`PD`], [`Filtered`], [`InverseModel`],
-//! [`Gradient`], [`NormOptimal`], [`Optimization`] and [`ModelFree`].
+//! [`Gradient`], [`NormOptimal`], [`Optimization`], [`ModelFree`] and [`Constrained`].
 
+mod constrained;
 mod filtered;
 mod model_based;
 mod model_free;
 mod p_type;
 
+pub use constrained::{Constrained, Limits};
 pub use filtered::{butterworth, Edge, Filtered, IirFilter, LearningFilter};
 pub use model_based::{Gradient, InverseModel, Model, NormOptimal, Optimization, Weight};
 pub use model_free::ModelFree;

@@ -88,7 +88,7 @@ pub enum Weight {
 
 impl Weight {
     /// The weight as a dim x dim matrix, checked.
-    fn matrix(&self, what: &'static str, dim: usize) -> Result<DMatrix<f64>, IlcError> {
+    pub(crate) fn matrix(&self, what: &'static str, dim: usize) -> Result<DMatrix<f64>, IlcError> {
         let w = match self {
             Weight::Scalar(s) => {
                 if !(s.is_finite() && *s >= 0.0) {
@@ -118,34 +118,39 @@ impl Weight {
 
 /// What each model-based law's run keeps: the model, and the linearisation where it does
 /// not change from trial to trial (a linear model).
-struct ModelRun {
+pub(super) struct ModelRun {
     model: Model,
     cached: Option<Linearization>,
 }
 
 impl ModelRun {
-    fn new(model: &Model) -> Self {
+    pub(super) fn new(model: &Model) -> Self {
         ModelRun { model: model.clone(), cached: None }
     }
 
-    /// T along the model's prediction of a trial with input `u`.
-    fn linearize(&mut self, problem: &Problem<'_>, u: &[f64]) -> Result<&Linearization, IlcError> {
+    /// The model, and its initial state.
+    fn plant<'a>(&'a self, problem: &Problem<'a>) -> Result<(&'a dyn Plant, &'a [f64]), IlcError> {
         let plant: &dyn Plant = match (&self.model.plant, problem.plant) {
             (Some(model), _) => &**model,
             (None, Some(plant)) => plant,
             (None, None) => return Err(IlcError::InvalidParameter { what: "model", message: "no model of the plant".into() }),
         };
-        let linear = plant.is_linear();
-        if !(linear && self.cached.is_some()) {
-            let x0 = self.model.x0.as_deref().unwrap_or(problem.x0);
-            self.cached = Some(Linearization::along_trial(plant, x0, u)?);
+        Ok((plant, self.model.x0.as_deref().unwrap_or(problem.x0)))
+    }
+
+    /// T along the model's prediction of a trial with input `u`.
+    pub(super) fn linearize(&mut self, problem: &Problem<'_>, u: &[f64]) -> Result<&Linearization, IlcError> {
+        let (plant, x0) = self.plant(problem)?;
+        if !(plant.is_linear() && self.cached.is_some()) {
+            let lin = Linearization::along_trial(plant, x0, u)?;
+            self.cached = Some(lin);
         }
         self.cached.as_ref().ok_or_else(|| IlcError::InvalidParameter { what: "model", message: "no linearisation".into() })
     }
 }
 
 /// e(1..n), the errors the inputs u(0..n-1) can change.
-fn lifted_error<'a>(trial: &Trial<'a>, m: usize) -> &'a [f64] {
+pub(super) fn lifted_error<'a>(trial: &Trial<'a>, m: usize) -> &'a [f64] {
     &trial.error[m..]
 }
 

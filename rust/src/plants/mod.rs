@@ -2,6 +2,7 @@
 
 mod known_inputs;
 mod linear;
+mod saturated;
 mod single_link;
 mod single_link_fused;
 mod two_link;
@@ -10,6 +11,7 @@ pub(crate) use single_link_fused::learn_single_link;
 
 pub use known_inputs::KnownInputs;
 pub use linear::{LinearTimeVarying, MatrixSequence};
+pub use saturated::{InputLimits, Saturated};
 pub use single_link::{SingleLink, SingleLinkParams};
 pub use two_link::{TwoLinkArm, TwoLinkArmParams};
 

@@ -195,7 +195,7 @@ impl Metrics {
     /// The result of a run of `t` trials and horizon n.
     fn result(self, t: usize, n: usize, next_input: Vec<f64>, history: Option<History>) -> LearningResult {
         let Metrics { max_abs_error, sup_norm_error, alpha_norm_error, error_norm } = self;
-        LearningResult { trials: t, horizon: n, max_abs_error, sup_norm_error, alpha_norm_error, error_norm, experiments: t, next_input, history }
+        LearningResult { trials: t, horizon: n, max_abs_error, sup_norm_error, alpha_norm_error, error_norm, experiments: t, next_input, saturated: vec![0; t], history }
     }
 }
 
