@@ -12,6 +12,7 @@ from ._core import __version__
 from .condition import ConditionReport, condition_rho
 from . import theory
 from . import checks
+from . import design
 from .batch import BatchResult, BatchRun
 from .config import ExperimentConfig, ReferenceConfig, RunConfig, TheoryConfig, config_from_dict, load_config
 from .disturbance import Disturbance
@@ -115,4 +116,5 @@ __all__ = [
     "sup_norm",
     "theory",
     "checks",
+    "design",
 ]

@@ -29,6 +29,8 @@ class Plant:
     def control_update(update: Any, output: Any, params: Any, dt: float, dims: tuple[int, int, int]) -> Plant: ...
     @staticmethod
     def known_inputs(plant: Plant, known: _F, learned: list[int]) -> Plant: ...
+    @staticmethod
+    def saturated(plant: Plant, u_min: list[float], u_max: list[float]) -> Plant: ...
     @property
     def dims(self) -> tuple[int, int, int]: ...
     @property
@@ -58,6 +60,20 @@ class Law:
     def optimization(rho: float, lam: float, model: Plant | None = None, model_x0: _F | None = None) -> Law: ...
     @staticmethod
     def model_free(alpha: float, beta: float) -> Law: ...
+    @staticmethod
+    def constrained(
+        q_weight: float | _F,
+        r_weight: float | _F,
+        s_weight: float | _F,
+        step: float,
+        u_min: _F | None = None,
+        u_max: _F | None = None,
+        du_max: _F | None = None,
+        y_min: _F | None = None,
+        y_max: _F | None = None,
+        model: Plant | None = None,
+        model_x0: _F | None = None,
+    ) -> Law: ...
     @property
     def kind(self) -> str: ...
     @property

@@ -4,6 +4,7 @@
                   [--log DIR [--resume]] [--plant builtin|expression|python] [--law TYPE]
     ilc run CONFIG.toml [--json PATH] [--plot PATH | --no-plot] [--quiet] [--log DIR [--resume]]
     ilc analyze CONFIG.toml [--json PATH]
+    ilc design CONFIG.toml [--max-transient F] [--margin M] [--json PATH] [--plot PATH | --no-plot]
     ilc compare [--trials N] [--batch B] [--seed S] [--benchmark paper|two_mass] [--json PATH] [--plot PATH | --no-plot]
 
 Errors are one line on stderr and exit code 2; Ctrl-C exits with code 130 (a run with
@@ -31,7 +32,7 @@ from .errors import ConfigError, IlcError
 from .experiment import PAPER_LAWS, paper_experiment
 from .batch import BatchRun
 from . import _validate
-from .law import LearningLaw, relative_degree_of
+from .law import FilteredLaw, LearningLaw, relative_degree_of
 from .plants import SingleLink, single_link_as
 from .theory import ConditionWarning, RegionCondition, analyze, measured_alpha_norms
 
@@ -92,6 +93,16 @@ def _parser() -> argparse.ArgumentParser:
     ana.add_argument("config", help="the TOML configuration file")
     ana.add_argument("--json", metavar="PATH", help="write the analysis as JSON to PATH")
     ana.add_argument("--quiet", action="store_true", help="(no effect; accepted for symmetry)")
+    dsg = sub.add_parser("design", help="design law (3)'s gain (or, for a filtered law on an LTI plant, its Q cutoff) "
+                                        "for a configured experiment, and check the design by running it")
+    dsg.add_argument("config", help="the TOML configuration file")
+    dsg.add_argument("--max-transient", type=float, default=None, metavar="F",
+                     help="scale the gain down until the predicted learning transient is at most F times the first input error")
+    dsg.add_argument("--margin", type=float, default=0.05, help="Q design: the criterion must stay below 1 - margin (default 0.05)")
+    dsg.add_argument("--json", metavar="PATH", help="write the design and its check as JSON to PATH")
+    dsg.add_argument("--plot", metavar="PATH", default="ilc-design.png", help="Q design: the frequency plot's path (default ilc-design.png)")
+    dsg.add_argument("--no-plot", action="store_true", help="do not draw the figure")
+    dsg.add_argument("--quiet", action="store_true", help="(no effect; accepted for symmetry)")
     cmp = sub.add_parser("compare", help="run every learning law on the paper's experiment and on a two-mass PID loop, law beside law")
     cmp.add_argument("--trials", type=_positive_int, default=10, help="trials per law and case (default 10)")
     cmp.add_argument("--batch", type=_positive_int, default=1, metavar="B",
@@ -129,6 +140,48 @@ def _comparison(args: argparse.Namespace, out=sys.stdout) -> dict[str, Any]:
                        "error_norm": {k: v.tolist() for k, v in c.error_norm.items()},
                        "max_abs_error": {k: v.tolist() for k, v in c.max_abs_error.items()},
                        "failed": c.failed} for c in cases]}
+
+
+def _design(config: Any, args: argparse.Namespace) -> dict[str, Any]:
+    """`ilc design`: a Q cutoff for a filtered law with a gain on an LTI plant, else law
+    (3)'s gain over [theory]'s box of states; each printed with its measured check."""
+    from . import design
+    from .checks import _lti
+
+    out = sys.stdout
+
+    reference, x0 = config.reference_and_x0()
+    law, plant = config.law, config.plant
+    if isinstance(law, FilteredLaw) and law.learning_gain is not None and _lti(plant) is not None:
+        filt = design.q_cutoff(plant, law.learning_gain, reference, x0, lead=law.lead, margin=args.margin,
+                               q_order=law.q_order, dt=law.dt)
+        measured = filt.check(config.run.trials)
+        for line in filt.lines() + measured.lines():
+            print(line, file=out)
+        if not args.no_plot:
+            try:
+                import matplotlib.pyplot as plt
+
+                plt.close(filt.plot(path=args.plot))
+                print(f"figure: {args.plot}", file=out)
+            except ImportError as exc:
+                print(f"ilc: no figure ({exc})", file=sys.stderr)
+        return {"design": "q_cutoff", "cutoff_hz": filt.cutoff, "criterion": filt.criterion, "margin": filt.margin,
+                "measured_contraction": measured.measured_contraction, "error_norm": measured.error_norm.tolist()}
+    theory = config.theory
+    gain = design.p_gain(plant, reference, x0, lower=theory.region_lower, upper=theory.region_upper,
+                         max_transient=args.max_transient)
+    check = gain.check()
+    for line in gain.lines() + check.lines():
+        print(line, file=out)
+
+    def listed(a: Any) -> Any:
+        return None if a is None else np.asarray(a).tolist()
+
+    return {"design": "p_gain", "learning_gain": listed(gain.law.learning_gain), "rho": gain.rho, "worst_step": gain.worst_step,
+            "exact": gain.exact, "scale": gain.scale, "peak_transient": gain.peak, "measured_rho": check.measured_rho,
+            "predicted_input_error": listed(check.predicted_input_error), "measured_input_error": listed(check.measured_input_error),
+            "diverged": check.diverged}
 
 
 def _plant_dict(plant: Any) -> dict[str, Any]:
@@ -459,6 +512,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             config = load_config(args.config)
         if args.command == "analyze":
             report = _analysis(config)
+        elif args.command == "design":
+            report = _design(config, args)
         elif getattr(args, "batch", None):
             report = _batch_experiment(config, args, args.batch)
             if theory_config is not None:

@@ -1,0 +1,490 @@
+"""Help choosing gains and filters, each design checked by running it.
+
+- :func:`p_gain`: for law (3), the gains L(k) that minimise the worst rho of condition (4),
+  max over x of ||I - L(k) A(k+1) B(x, k)||, over a box of states (or exactly, where B does
+  not depend on x), with the rho achieved and where; optionally scaled down until the
+  learning transient predicted from the lifted view stays below a given factor.
+- :func:`q_cutoff`: for an LTI plant and a gain with its lead, the highest cutoff of a
+  Butterworth Q filter for which Norrlöf's criterion sup_w |Q(e^jw)|^2 ||I - L G(e^jw)||
+  stays below 1 - margin, with the plot of both sides over frequency.
+
+Each result's ``check(...)`` runs the design and returns the prediction next to the
+measured run (docs/design.md). ``p_gain`` needs scipy (``pip install ilc[design]``).
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import numpy as np
+
+from . import _validate
+from .checks import _criterion, _filter_response, _lti, _response
+from .errors import DivergenceError
+from .law import FilteredLaw, LearningLaw
+from .plants import Plant
+from .theory import invert_reference, lifted_analysis
+
+
+# --------------------------------------------------------------------------- law (3)
+
+
+def _minimax_gain(blocks: list[np.ndarray]) -> tuple[np.ndarray, float, int]:
+    """The L (r x m) minimising max_j ||I - L M_j||_2 over the blocks M_j (m x r), the
+    value, and the j where it is attained. r = 1 is a linear program (|1 - L M_j| is
+    affine in L on each side), solved exactly; r > 1 the convex problem by SLSQP on its
+    epigraph, from the least-squares inverse of the mean block."""
+    try:
+        from scipy.optimize import linprog, minimize  # type: ignore[import-untyped]
+    except ImportError:
+        raise _validate.ParameterError("ilc.design.p_gain needs scipy (pip install ilc[design])") from None
+
+    m, r = blocks[0].shape
+    M = np.array(blocks)
+    if r == 1:
+        # min t  s.t.  1 - L.M_j <= t,  L.M_j - 1 <= t   (variables L (m), t)
+        rows = M[:, :, 0]
+        a_ub = np.block([[-rows, -np.ones((len(rows), 1))], [rows, -np.ones((len(rows), 1))]])
+        b_ub = np.concatenate([-np.ones(len(rows)), np.ones(len(rows))])
+        c = np.zeros(m + 1)
+        c[-1] = 1.0
+        sol = linprog(c, A_ub=a_ub, b_ub=b_ub, bounds=[(None, None)] * m + [(0, None)], method="highs")
+        if sol.status != 0:
+            raise _validate.ParameterError(f"the minimax gain's linear program failed: {sol.message}")
+        # Among the gains that attain the minimax value (a face of the LP, when m > 1), the
+        # least-norm one: the smallest gain in every direction the blocks do not constrain.
+        t = sol.x[-1] + 1e-12 * max(1.0, sol.x[-1])
+        least = minimize(lambda v: float(v @ v), sol.x[:m], jac=lambda v: 2 * v, method="SLSQP",
+                         constraints=[{"type": "ineq", "fun": lambda v: t - np.abs(1.0 - rows @ v)}],
+                         options={"maxiter": 200, "ftol": 1e-15})
+        v = least.x if np.abs(1.0 - rows @ least.x).max() <= t else sol.x[:m]
+        L = v.reshape(1, m)
+    else:
+        eye = np.eye(r)
+
+        def norms(v: np.ndarray) -> np.ndarray:
+            L = v[:-1].reshape(r, m)
+            return np.array([np.linalg.norm(eye - L @ Mj, 2) for Mj in M])
+
+        start = np.linalg.pinv(M.mean(axis=0)).reshape(-1)
+        v0 = np.concatenate([start, [norms(np.concatenate([start, [0.0]])).max()]])
+        sol = minimize(lambda v: v[-1], v0, method="SLSQP", constraints=[{"type": "ineq", "fun": lambda v: v[-1] - norms(v)}],
+                       options={"maxiter": 500, "ftol": 1e-12})
+        L = sol.x[:-1].reshape(r, m)
+        if norms(sol.x).max() > norms(v0).max():  # never return worse than the start
+            L = start.reshape(r, m)
+    values = np.array([np.linalg.norm(np.eye(r) - L @ Mj, 2) for Mj in M])
+    worst = int(np.argmax(values))
+    return L, float(values[worst]), worst
+
+
+def _states(plant: Plant, x0: np.ndarray, lower: Any, upper: Any, samples: int, seed: int) -> np.ndarray:
+    """The states condition (4) is minimised over: x0 alone where B does not depend on x,
+    else the box's corners (up to p = 10) and uniform samples."""
+    p = plant.dims[0]
+    if not plant._native().input_matrix_depends_on_state:
+        return x0[None, :]
+    if lower is None or upper is None:
+        raise _validate.ParameterError("lower, upper: this plant's B depends on x; give the box of states over which "
+                                       "condition (4) is to hold")
+    lo = _validate.array("lower", lower, (p,), "(p,)")
+    hi = _validate.array("upper", upper, (p,), "(p,)")
+    if np.any(lo > hi):
+        raise _validate.ParameterError("lower, upper: lower must be <= upper in every state")
+    corners = np.array([[hi[i] if (c >> i) & 1 else lo[i] for i in range(p)] for c in range(2**p)]) if p <= 10 else np.empty((0, p))
+    rng = np.random.default_rng(seed)
+    return np.vstack([corners, lo + (hi - lo) * rng.random((samples, p))])
+
+
+@dataclass(frozen=True, eq=False)
+class GainDesign:
+    """A designed law (3): ``law``; ``rho`` = max over k and the design's states of
+    ||I - L(k) A(k+1) B(x, k)|| (exact where ``exact``: B does not depend on x), attained
+    at ``worst_step``, ``worst_state``; ``scale`` the factor applied to the rho-optimal gain
+    to meet ``max_transient``. The lifted view along the first trial (u_0 = 0): ``peak``,
+    the worst growth max_j ||M^j|| of the input error over any first input error, and,
+    where the reference is reachable, ``predicted`` (j = 0..max_power), ||M^j du_0|| /
+    ||du_0|| for this run's own first input error du_0 = u_d - u_0."""
+
+    law: LearningLaw
+    rho: float
+    worst_step: int
+    worst_state: np.ndarray = field(repr=False)
+    exact: bool
+    scale: float
+    peak: float
+    predicted: np.ndarray | None = field(repr=False)
+    spectral_radius: float
+    plant: Plant = field(repr=False)
+    reference: np.ndarray = field(repr=False)
+    x0: np.ndarray = field(repr=False)
+
+    def lines(self) -> list[str]:
+        how = "exact: B does not depend on x" if self.exact else "over the design's sampled box of states"
+        out = [f"law (3) gain: rho = {self.rho:.6g} ({how}), worst at k = {self.worst_step}"]
+        if self.scale != 1.0:
+            out.append(f"  scaled by {self.scale:.4g} from the rho-optimal gain, to keep the learning transient down")
+        out.append(f"  lifted view along the first trial: asymptotic rate (spectral radius) {self.spectral_radius:.4g}, "
+                   f"worst transient max_j ||M^j|| = {self.peak:.4g}")
+        if self.predicted is not None:
+            out.append(f"  this run's input error: predicted peak {self.predicted.max():.4g} x its first value")
+        return out
+
+    def check(self, trials: int | None = None) -> "DesignCheck":
+        """Runs the design (no disturbance, u_0 = 0; by default as many trials as the
+        prediction has powers) and measures what it predicted."""
+        from .run import LearningRun
+
+        if trials is None:
+            trials = len(self.predicted) if self.predicted is not None else 30
+        trials = _validate.integer("trials", trials, minimum=2)
+        diverged = None
+        try:
+            result = LearningRun(self.plant, self.law, self.reference, self.x0, trials=trials, keep_history=True).run()
+        except DivergenceError as exc:  # the transient the prediction warned of: keep what ran
+            partial = getattr(exc, "result", None)
+            if partial is None or partial.trials == 0:
+                raise
+            result, diverged, trials = partial, partial.trials, partial.trials
+        inversion = invert_reference(self.plant, self.reference, self.x0)
+        assert result.x is not None  # keep_history=True
+        measured_rho = _rho_along(self.plant, self.law, result.x)
+        du = np.linalg.norm((result.u - inversion.u[None]).reshape(trials, -1), axis=1)
+        ratio = du / du[0] if du[0] > 0 else np.zeros_like(du)
+        predicted = self.predicted
+        return DesignCheck(
+            predicted_rho=self.rho, measured_rho=measured_rho,
+            predicted_input_error=predicted, measured_input_error=ratio,
+            predicted_trials_to=_trials_to(predicted), measured_trials_to=_trials_to(ratio),
+            error_norm=result.error_norm, diverged=diverged,
+        )
+
+
+def _rho_along(plant: Plant, law: LearningLaw, states: np.ndarray) -> float:
+    """max over the trials' states (T, p, n+1) and k of ||I - L(k) A(k+1) B(x_i(k), k)||."""
+    _, r, _ = plant.dims
+    n = states.shape[2] - 1
+    gain = law.checked_gain(n)
+    worst = 0.0
+    for k in range(n):
+        C = plant.output_matrix(k + 1)
+        Lk = gain[k] if gain.ndim == 3 else gain
+        for x in states[:, :, k]:
+            worst = max(worst, float(np.linalg.norm(np.eye(r) - Lk @ C @ plant.input_matrix(k, x), 2)))
+    return worst
+
+
+def _trials_to(curve: np.ndarray | None, level: float = 1e-6) -> int | None:
+    """The first trial j with curve[j] <= level, or None."""
+    if curve is None:
+        return None
+    hits = np.flatnonzero(curve <= level)
+    return int(hits[0]) if hits.size else None
+
+
+@dataclass(frozen=True, eq=False)
+class DesignCheck:
+    """A design's prediction next to its measured run: condition (4)'s rho (predicted over
+    the design's states; measured along the run's states); the input error ||u_j - u_d||
+    relative to its first value, predicted from the lifted view and measured (its peak is
+    the learning transient); the trials each takes to fall below 1e-6; and the run's
+    ``error_norm``."""
+
+    predicted_rho: float
+    measured_rho: float
+    predicted_input_error: np.ndarray | None = field(repr=False)
+    measured_input_error: np.ndarray = field(repr=False)
+    predicted_trials_to: int | None
+    measured_trials_to: int | None
+    error_norm: np.ndarray = field(repr=False)
+    diverged: int | None = None
+
+    def lines(self) -> list[str]:
+        def peak(curve: np.ndarray | None) -> str:
+            return "-" if curve is None else f"{curve.max():.4g}"
+
+        def count(t: int | None, curve: np.ndarray | None) -> str:
+            return "-" if curve is None else (f"> {len(curve) - 1}" if t is None else str(t))
+
+        return [
+            f"{'':22}{'predicted':>14}{'measured':>14}",
+            f"{'rho of (4)':22}{self.predicted_rho:>14.6g}{self.measured_rho:>14.6g}",
+            f"{'transient (peak)':22}{peak(self.predicted_input_error):>14}{peak(self.measured_input_error):>14}",
+            f"{'trials to 1e-6':22}{count(self.predicted_trials_to, self.predicted_input_error):>14}"
+            f"{count(self.measured_trials_to, self.measured_input_error):>14}",
+        ] + ([f"the run diverged in trial {self.diverged} (the measured columns are over the trials before it)"]
+             if self.diverged is not None else [])
+
+
+def p_gain(plant: Plant, reference: Any, x0: Any, *, lower: Any = None, upper: Any = None, samples: int = 256,
+           seed: int = 0, max_transient: float | None = None, max_power: int = 100) -> GainDesign:
+    """Law (3)'s gains L(k) (one per step) minimising max over x of ||I - L(k) A(k+1)
+    B(x, k)|| (condition (4)): exactly where B does not depend on x, else over the box
+    ``lower <= x <= upper`` (its corners and ``samples`` uniform states). With
+    ``max_transient`` (> 1), the gain is scaled down (bisection on a factor in (0, 1]) until
+    the worst learning transient max_j ||M^j|| of the lifted view along the first trial is
+    at most that factor of the first input error; rho then rises, so the result reports
+    both. Needs relative degree 1 (every A(k+1) B nonzero)."""
+    if not isinstance(plant, Plant):
+        raise _validate.ArgumentTypeError(f"plant: expected an ilc plant, got {type(plant).__name__}")
+    p, r, m = plant.dims
+    ref = _validate.array("reference", reference, (m, None), "(m, n+1)")
+    n = ref.shape[1] - 1
+    if n < 1:
+        raise _validate.DimensionError("reference: needs at least 2 samples (k = 0..n, n >= 1)")
+    x0 = _validate.array("x0", x0, (p,), "(p,)")
+    samples = _validate.integer("samples", samples, minimum=1)
+    max_power = _validate.integer("max_power", max_power, minimum=1)
+    if max_transient is not None:
+        max_transient = _validate.real("max_transient", max_transient)
+        if not max_transient >= 1.0:
+            raise _validate.ParameterError(f"max_transient: must be >= 1 (a factor of the first input error), got {max_transient}")
+    states = _states(plant, x0, lower, upper, samples, _validate.integer("seed", seed))
+    blocks_of: list[list[np.ndarray]] = []
+    for k in range(n):
+        C = plant.output_matrix(k + 1)
+        blocks = [C @ plant.input_matrix(k, x) for x in states]
+        for x, b in zip(states, blocks):
+            if np.linalg.svd(b, compute_uv=False).min() <= 1e-12 * max(1.0, np.abs(b).max()):
+                raise _validate.ParameterError(
+                    f"plant: A(k+1) B(x, k) is singular at k = {k} (relative degree > 1, or an input that moves no output "
+                    "in one step); this design needs relative degree 1")
+        blocks_of.append(blocks)
+    gains: list[np.ndarray] = []
+    for k, blocks in enumerate(blocks_of):
+        same = k > 0 and all(np.array_equal(a, b) for a, b in zip(blocks, blocks_of[k - 1]))
+        gains.append(gains[-1] if same else _minimax_gain(blocks)[0])  # the previous step's problem again
+    # One gain for every step where the steps' blocks are the same (an LTI plant, or B
+    # independent of x and k): law (3)'s constant form, which runs in the fused kernels.
+    optimal = np.array(gains)
+    if all(np.array_equal(g, optimal[0]) for g in optimal):
+        optimal = optimal[0]
+
+    def rho_of(scale: float) -> tuple[float, int, int]:
+        best = (-1.0, 0, 0)
+        for k, blocks in enumerate(blocks_of):
+            for j, b in enumerate(blocks):
+                v = float(np.linalg.norm(np.eye(r) - scale * (optimal[k] if optimal.ndim == 3 else optimal) @ b, 2))
+                if v > best[0]:
+                    best = (v, k, j)
+        return best
+
+    u0 = np.zeros((r, n))
+    inversion = invert_reference(plant, ref, x0)
+    du0 = inversion.u - u0 if inversion.reachable(1e-9 * max(1.0, float(np.abs(ref).max()))) else None
+    if du0 is not None and not np.any(du0):
+        du0 = None  # nothing to learn: no transient of this run to predict
+    transient = _transient(plant, optimal, ref, x0, u0, du0, max_power)
+    scale, (peak, radius, predicted) = 1.0, transient(1.0)
+    if max_transient is not None and peak > max_transient:
+        # Bisection on log(scale) over [1e-6, 1]: the transient falls with the gain.
+        lo, hi = math.log(1e-6), 0.0
+        if transient(math.exp(lo))[0] > max_transient:
+            raise _validate.ParameterError(f"max_transient: even 1e-6 times the rho-optimal gain has a transient above {max_transient}")
+        for _ in range(24):
+            mid = 0.5 * (lo + hi)
+            if transient(math.exp(mid))[0] <= max_transient:
+                lo = mid
+            else:
+                hi = mid
+        scale = math.exp(lo)
+        peak, radius, predicted = transient(scale)
+    rho, k, j = rho_of(scale)
+    return GainDesign(law=LearningLaw(scale * optimal), rho=rho, worst_step=k, worst_state=states[j].copy(),
+                      exact=len(states) == 1, scale=scale, peak=peak, predicted=predicted, spectral_radius=radius,
+                      plant=plant, reference=ref, x0=x0)
+
+
+#: Horizons n r up to this use the dense lifted map (exact norms), longer ones Lanczos.
+DENSE_LIFTED = 400
+
+
+def _transient(plant: Plant, gain: np.ndarray, ref: np.ndarray, x0: np.ndarray, u0: np.ndarray, du0: np.ndarray | None,
+               max_power: int) -> Any:
+    """A function of the gain's scale s: (max_j ||M_s^j||, the spectral radius of M_s, and
+    ||M_s^j du0|| / ||du0|| for j = 0..max_power or None) for law (3) with gain s L
+    linearised along the first trial. Law (3) is linear in L, so M_s = I - s (I - M_1):
+    for n r <= DENSE_LIFTED, M_1 is measured once (ilc.checks.iteration_map, exact on a
+    linear plant) and the norms are exact; beyond, each s is a Lanczos estimate
+    (ilc.theory.lifted_analysis, from below)."""
+    from .checks import iteration_map
+
+    r, n = u0.shape
+    flat_du0 = None if du0 is None else du0.T.reshape(-1)
+    if n * r <= DENSE_LIFTED:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            step = np.eye(n * r) - iteration_map(plant, LearningLaw(gain), ref, x0, u0)
+
+        def dense(scale: float) -> tuple[float, float, np.ndarray | None]:
+            M = np.eye(n * r) - scale * step
+            power, peak = np.eye(n * r), 1.0
+            curve = None if flat_du0 is None else [1.0]
+            v = flat_du0
+            first = 1.0 if flat_du0 is None else float(np.linalg.norm(flat_du0))
+            for _ in range(max_power):
+                power = M @ power
+                # ||.||_2 <= ||.||_F: the SVD only where the cheap bound could raise the peak
+                if np.linalg.norm(power) > peak:
+                    peak = max(peak, float(np.linalg.norm(power, 2)))
+                if v is not None and curve is not None:
+                    v = M @ v
+                    curve.append(float(np.linalg.norm(v)) / first)
+            radius = float(np.abs(np.linalg.eigvals(M)).max())
+            return peak, radius, None if curve is None else np.array(curve)
+
+        return dense
+    x_first, _ = plant.rollout(x0, u0)
+
+    def lanczos(scale: float) -> tuple[float, float, np.ndarray | None]:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            report = lifted_analysis(plant, LearningLaw(scale * gain), x_first, u0, max_power=max_power,
+                                     iterations=min(n * r, 60), initial_input_error=du0)
+        curve = None
+        if du0 is not None and report.predicted_input_error is not None:
+            curve = report.predicted_input_error / float(np.linalg.norm(du0))
+        return float(report.peak_norm), float(report.spectral_radius), curve
+
+    return lanczos
+
+
+# --------------------------------------------------------------------------- Q filter
+
+
+@dataclass(frozen=True, eq=False)
+class FilterDesign:
+    """A Q-filter cutoff for an LTI plant: ``law`` (the gain and lead with a Butterworth Q
+    of ``q_order`` at ``cutoff`` Hz), ``criterion`` = sup_w |Q(e^jw)|^2 ||I - L(e^jw) G(e^jw)||
+    (below 1 - margin), ``frequency`` (rad/sample) with ``plant_side`` ||I - L G|| and
+    ``filter_side`` 1/|Q|^2: the criterion holds where the first is below the second."""
+
+    law: FilteredLaw
+    cutoff: float
+    criterion: float
+    margin: float
+    frequency: np.ndarray = field(repr=False)
+    plant_side: np.ndarray = field(repr=False)
+    filter_side: np.ndarray = field(repr=False)
+    plant: Plant = field(repr=False)
+    reference: np.ndarray = field(repr=False)
+    x0: np.ndarray = field(repr=False)
+
+    def lines(self) -> list[str]:
+        return [f"Q filter: Butterworth order {self.law.q_order}, cutoff {self.cutoff:.6g} Hz; "
+                f"sup_w |Q|^2 ||I - L G|| = {self.criterion:.6g} (<= 1 - margin = {1 - self.margin:.6g})"]
+
+    def plot(self, path: Any = None):
+        """||I - L G|| and 1/|Q|^2 over frequency (log-log): the criterion holds where
+        the first is below the second. Needs matplotlib. Returns the figure."""
+        from .plotting import _pyplot
+
+        plt = _pyplot()
+        fig, ax = plt.subplots(figsize=(6.4, 4.0))
+        nyquist = 0.5 / float(self.law.dt if self.law.dt is not None else self.plant.dt)  # type: ignore[attr-defined]
+        hz = self.frequency / math.pi * nyquist
+        # log-log, without w = 0
+        ax.loglog(hz[1:], self.plant_side[1:], label="||I - L G(e^jw)||")
+        ax.loglog(hz[1:], self.filter_side[1:], label="1 / |Q(e^jw)|^2")
+        ax.loglog(hz[1:], self.filter_side[1:] * (1 - self.margin), ":", label=f"(1 - margin) / |Q|^2, margin {self.margin:g}")
+        ax.axvline(self.cutoff, color="gray", lw=0.8)
+        ax.set_xlabel("frequency (Hz)")
+        ax.set_ylim(min(self.plant_side.min(), 0.5) / 2, max(self.plant_side.max(), 2.0) * 4)
+        ax.legend()
+        ax.set_title(f"Q cutoff {self.cutoff:.4g} Hz: the plant side stays below the filter side")
+        fig.tight_layout()
+        if path is not None:
+            fig.savefig(path)
+        return fig
+
+    def check(self, trials: int = 100) -> "FilterCheck":
+        """Runs the design (no disturbance, u_0 = 0) and measures the per-trial contraction of
+        the input's distance to its limit, max_i ||u_{i+1} - u_inf|| / ||u_i - u_inf|| (u_inf the
+        last trial's next input), next to the criterion that bounds it for long horizons."""
+        from .run import LearningRun
+
+        trials = _validate.integer("trials", trials, minimum=3)
+        result = LearningRun(self.plant, self.law, self.reference, self.x0, trials=trials, keep_history=True).run()
+        limit = result.next_input
+        d = np.linalg.norm((result.u - limit[None]).reshape(trials, -1), axis=1)
+        keep = d[:-1] > 1e-8 * d[0]
+        ratios = d[1:][keep] / d[:-1][keep]
+        return FilterCheck(criterion=self.criterion, measured_contraction=float(ratios.max()) if ratios.size else 0.0,
+                           error_norm=result.error_norm)
+
+
+@dataclass(frozen=True, eq=False)
+class FilterCheck:
+    """The Q design's criterion (predicted worst contraction per trial, for long horizons)
+    next to the measured worst contraction of the input's distance to its limit."""
+
+    criterion: float
+    measured_contraction: float
+    error_norm: np.ndarray = field(repr=False)
+
+    def lines(self) -> list[str]:
+        return [f"{'':26}{'predicted':>12}{'measured':>12}",
+                f"{'contraction per trial':26}{self.criterion:>12.4g}{self.measured_contraction:>12.4g}"]
+
+
+def q_cutoff(plant: Plant, learning_gain: Any, reference: Any, x0: Any, *, lead: int | None = None, margin: float = 0.05,
+             q_order: int = 2, dt: float | None = None) -> FilterDesign:
+    """The highest cutoff (Hz) of a zero-phase Butterworth Q of ``q_order`` for which the
+    filtered law Q[u + L e(k + lead)] meets Norrlöf's criterion
+    sup_w |Q(e^jw)|^2 ||I - L e^(jw lead) G(e^jw)|| <= 1 - margin on the LTI ``plant``
+    (bisection over (0, 0.99 Nyquist); the criterion grows with the cutoff). Where it holds
+    up to 0.99 Nyquist, that is the cutoff, and Q could be left out."""
+    if not isinstance(plant, Plant):
+        raise _validate.ArgumentTypeError(f"plant: expected an ilc plant, got {type(plant).__name__}")
+    if _lti(plant) is None:
+        raise _validate.ParameterError("plant: the frequency criterion needs an LTI plant (ilc.LinearTimeVarying with constant "
+                                       "A, B, C, or known inputs around one); for others use p_gain's lifted view")
+    margin = _validate.real("margin", margin, minimum=0.0)
+    if margin >= 1.0:
+        raise _validate.ParameterError(f"margin: must be in [0, 1), got {margin}")
+    step = dt if dt is not None else getattr(plant, "dt", None)
+    if step is None:
+        raise _validate.ParameterError("dt: the cutoff is in Hz; give the sampling interval (this plant has no dt)")
+    step = _validate.real("dt", step, positive=True)
+    _, r, m = plant.dims
+    ref = _validate.array("reference", reference, (m, None), "(m, n+1)")
+    x0 = _validate.array("x0", x0, (plant.dims[0],), "(p,)")
+    nyquist = 0.5 / step
+    base = FilteredLaw(learning_gain=learning_gain, lead=lead, q_order=q_order, dt=step)
+    u0 = np.zeros((r, ref.shape[1] - 1))
+
+    def value(cutoff: float) -> float:
+        law = replace(base, q_cutoff=cutoff)
+        v = _criterion(plant, law, ref, x0, u0)[1]
+        return math.inf if v is None else float(v)
+
+    target = 1.0 - margin
+    top = 0.99 * nyquist  # a Butterworth design closer to Nyquist is ill-conditioned
+    if value(top) <= target:
+        cutoff = top
+    else:
+        lo, hi = 0.0, top
+        for _ in range(30):
+            mid = 0.5 * (lo + hi)
+            if value(mid) <= target:
+                lo = mid
+            else:
+                hi = mid
+        if lo == 0.0:
+            raise _validate.ParameterError(f"margin: no cutoff meets the criterion with margin {margin} "
+                                           "(|1 - L G| > 1 already at low frequency: lower the gain or change the lead)")
+        cutoff = lo
+    law = replace(base, q_cutoff=cutoff)
+    w = np.linspace(0.0, math.pi, 2049)
+    G = _response(_lti(plant), w)  # type: ignore[arg-type]
+    d = law.lead or 1
+    L = law.learning_gain[None] * np.exp(1j * w * d)[:, None, None]
+    plant_side = np.array([np.linalg.norm(np.eye(r) - L[i] @ G[i], 2) if np.all(np.isfinite(G[i])) else np.inf for i in range(len(w))])
+    q_b, q_a = law.q_filter(plant) or (np.ones(1), np.ones(1))  # a cutoff is set: never the default
+    with np.errstate(divide="ignore"):
+        filter_side = 1.0 / np.abs(_filter_response(q_b, q_a, w)) ** 2
+    return FilterDesign(law=law, cutoff=cutoff, criterion=value(cutoff), margin=margin, frequency=w, plant_side=plant_side,
+                        filter_side=filter_side, plant=plant, reference=ref, x0=x0)

@@ -1,0 +1,142 @@
+"""ilc.design: each design against an independent computation, and its prediction against
+the measured run (exact on linear plants, where the lifted view is the run)."""
+
+import json
+
+import control
+import numpy as np
+import pytest
+
+import ilc
+from ilc import design
+from ilc.cli import main
+
+LINK = ilc.SingleLink()
+YD, XD0 = LINK.reference(60)
+
+
+def oscillator(dt=0.05):
+    """A lightly damped oscillator with position and rate measured (relative degree 1)."""
+    return ilc.LinearTimeVarying(A=[[1.0, dt], [-4.0 * dt, 1 - 0.2 * dt]], B=[[0.0], [dt]], C=[[1.0, 0.0], [0.0, 1.0]])
+
+
+def reachable(plant, u):
+    return plant.rollout(np.zeros(plant.dims[0]), u)[1]
+
+
+def test_the_minimax_gain_of_scalar_blocks_is_the_closed_form():
+    """For m = r = 1, min_L max_j |1 - L b_j| over b_j > 0 is attained at L = 2 / (b_min + b_max)
+    with value (b_max - b_min) / (b_max + b_min)."""
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        b = rng.uniform(0.1, 3.0, size=7)
+        L, value, _ = design._minimax_gain([np.array([[v]]) for v in b])
+        assert abs(L[0, 0] - 2 / (b.min() + b.max())) < 1e-9
+        assert abs(value - (b.max() - b.min()) / (b.max() + b.min())) < 1e-9
+
+
+def test_on_the_single_link_the_gain_is_the_least_norm_inverse():
+    d = design.p_gain(LINK, YD, XD0)
+    inverse = ilc.theory.inverse_gain(LINK, np.tile(XD0[:, None], (1, 61)), 1.0).learning_gain[0]
+    assert d.exact and d.rho < 1e-12 and d.law.learning_gain.shape == (1, 2)
+    assert np.max(np.abs(d.law.learning_gain - inverse)) < 1e-9
+    check = d.check()
+    assert check.measured_rho < 1e-12 and check.diverged is None
+    # The lifted view along the first trial predicts the nonlinear run's convergence:
+    # 1e-6 of the first input error in 20 trials predicted, 19 measured.
+    assert abs(check.predicted_trials_to - check.measured_trials_to) <= 2
+    assert any("rho of (4)" in line for line in check.lines())
+
+
+def test_on_a_linear_plant_the_predicted_input_error_is_the_measured_one():
+    plant = oscillator()
+    u = (np.sin(0.05 * np.arange(200)) * (1 - np.cos(0.05 * np.arange(200))))[None, :]
+    ref = reachable(plant, u)
+    fast = design.p_gain(plant, ref, np.zeros(2), max_power=40)
+    fast_check = fast.check()
+    # rho = 0, and yet a transient of 1e30 (the lifted map is nilpotent, not small).
+    assert fast.rho < 1e-12 and fast.peak > 1e20
+    measured = fast_check.measured_input_error
+    assert np.max(np.abs(fast.predicted - measured) / np.maximum(measured, 1.0)) < 1e-8
+    safe = design.p_gain(plant, ref, np.zeros(2), max_transient=2.0, max_power=100)
+    check = safe.check()
+    assert safe.peak <= 2.0 and 0 < safe.scale < 0.1
+    assert abs(safe.rho - (1 - safe.scale)) < 1e-12  # rho of s times a deadbeat gain
+    assert check.measured_input_error.max() <= 2.0
+    assert np.max(np.abs(safe.predicted - check.measured_input_error)) < 1e-9
+    ind = ilc.theory.condition_over_region(plant, safe.law, 200, -np.ones(2), np.ones(2))
+    assert abs(ind.rho - safe.rho) < 1e-12
+
+
+def test_on_the_two_link_arm_the_design_beats_the_inverse_and_the_transient_bound_keeps_it_safe():
+    arm = ilc.TwoLinkArm()
+    n = 60
+    u = np.vstack([np.interp(np.arange(n), [0, n], [8.0, 6.0]), np.full(n, 1.0)])
+    ref = reachable(arm, u)
+    lo, hi = ref.min(axis=1) - 0.2, ref.max(axis=1) + 0.2
+    fast = design.p_gain(arm, ref, np.zeros(4), lower=lo, upper=hi, samples=64)
+    inverse = ilc.theory.inverse_gain(arm, np.tile(((lo + hi) / 2)[:, None], (1, n + 1)), 1.0)
+    baseline = ilc.theory.condition_over_region(arm, inverse, n, lo, hi, samples=64)
+    assert not fast.exact and fast.rho < baseline.rho
+    assert fast.check(trials=10).diverged is not None  # the transient the lifted view predicted (1e14)
+    safe = design.p_gain(arm, ref, np.zeros(4), lower=lo, upper=hi, samples=64, max_transient=10.0)
+    check = safe.check(trials=60)
+    assert check.diverged is None and safe.peak <= 10.0 and check.measured_input_error.max() <= 10.0
+
+
+def test_the_design_needs_relative_degree_1_and_a_box_where_b_depends_on_x():
+    di = ilc.LinearTimeVarying(A=[[1.0, 0.1], [0.0, 1.0]], B=[[0.0], [0.1]], C=[[1.0, 0.0]])
+    with pytest.raises(ilc.ParameterError, match="relative degree"):
+        design.p_gain(di, np.zeros((1, 11)), np.zeros(2))
+    with pytest.raises(ilc.ParameterError, match="lower, upper"):
+        design.p_gain(ilc.TwoLinkArm(), np.zeros((4, 11)), np.zeros(4))
+    with pytest.raises(ilc.ParameterError, match="max_transient"):
+        design.p_gain(LINK, YD, XD0, max_transient=0.5)
+
+
+def lag_plant(dt=0.01):
+    return ilc.from_control(control.c2d(control.ss(control.tf([1.0], [0.02, 0.3, 1.0])), dt))
+
+
+def test_the_q_cutoff_meets_the_criterion_and_makes_a_diverging_law_converge():
+    plant, dt = lag_plant(), 0.01
+    t = np.arange(301) * dt
+    ref = (np.sin(2 * np.pi * t / t[-1]) ** 2)[None, :]
+    d = design.q_cutoff(plant, [[1.0]], ref, np.zeros(2), lead=2, margin=0.05, dt=dt)
+    assert abs(d.criterion - 0.95) < 1e-6 and 0 < d.cutoff < 50
+    # The same criterion from the checks module, at the cutoff and above it.
+    above = ilc.checks.check_law(plant, ilc.FilteredLaw(learning_gain=[[1.0]], lead=2, q_order=2, q_cutoff=1.5 * d.cutoff, dt=dt),
+                                 ref, np.zeros(2), max_dim=0)
+    assert above.value > 0.95
+    check = d.check(200)
+    assert check.measured_contraction <= d.criterion
+    free = ilc.LearningRun(plant, ilc.FilteredLaw(learning_gain=[[1.0]], lead=2), ref, np.zeros(2), trials=200).run()
+    assert free.error_norm[-1] > 100 * free.error_norm[0]  # without Q the same gain diverges
+    assert check.error_norm[-1] < check.error_norm[0]
+    # Both sides of the criterion: the plant side below the filter side times (1 - margin).
+    assert np.all(d.plant_side <= d.filter_side * 0.95 * (1 + 1e-9))
+    pytest.importorskip("matplotlib")
+    import matplotlib
+
+    matplotlib.use("Agg")
+    fig = d.plot()
+    assert len(fig.axes[0].lines) == 4
+
+
+def test_the_q_design_needs_an_lti_plant_and_a_sampling_interval():
+    with pytest.raises(ilc.ParameterError, match="LTI"):
+        design.q_cutoff(LINK, [[2.0, 2.0]], YD, XD0, dt=0.05)
+    with pytest.raises(ilc.ParameterError, match="dt"):
+        design.q_cutoff(lag_plant(), [[1.0]], np.zeros((1, 11)), np.zeros(2))
+    with pytest.raises(ilc.ParameterError, match="margin"):
+        design.q_cutoff(lag_plant(), [[1.0]], np.zeros((1, 11)), np.zeros(2), dt=0.01, margin=1.0)
+
+
+def test_ilc_design_prints_the_design_next_to_its_run(tmp_path, capfd):
+    cfg = tmp_path / "link.toml"
+    cfg.write_text("[reference]\nhorizon = 60\n[run]\ntrials = 30\n")
+    assert main(["design", str(cfg), "--json", str(tmp_path / "d.json")]) == 0
+    out = capfd.readouterr().out
+    assert "rho = 0 (exact" in out and "trials to 1e-6" in out
+    report = json.loads((tmp_path / "d.json").read_text())
+    assert report["design"] == "p_gain" and abs(report["learning_gain"][0][1] - 3.4) < 1e-9
