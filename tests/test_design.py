@@ -140,3 +140,64 @@ def test_ilc_design_prints_the_design_next_to_its_run(tmp_path, capfd):
     assert "rho = 0 (exact" in out and "trials to 1e-6" in out
     report = json.loads((tmp_path / "d.json").read_text())
     assert report["design"] == "p_gain" and abs(report["learning_gain"][0][1] - 3.4) < 1e-9
+
+
+def ramp_oscillator():
+    dt = 0.05
+    osc = ilc.LinearTimeVarying(A=[[1.0, dt], [-4.0 * dt, 1 - 0.2 * dt]], B=[[0.0], [dt]], C=[[1.0, 0.0]])
+    ref = np.sin(0.025 * np.pi * np.arange(201))[None, :]
+    return osc, ref
+
+
+def test_the_gradient_step_and_the_norm_optimal_weight_give_the_predicted_rates_on_a_linear_plant():
+    osc, ref = ramp_oscillator()
+    default = design.gradient_step(osc, ref, np.zeros(2))
+    T = design._lifted_map(osc, np.zeros(2), np.zeros((1, 200)))
+    assert abs(default.law.beta * np.linalg.norm(T, 2) ** 2 - 1) < 1e-9   # beta = 1/||T||^2
+    for chosen in (default, design.gradient_step(osc, ref, np.zeros(2), rate=0.99),
+                   design.norm_optimal_weights(osc, ref, np.zeros(2), rate=0.3)):
+        check = chosen.check()
+        assert np.max(np.abs(check.predicted - check.measured)) < 1e-9
+    slow = design.gradient_step(osc, ref, np.zeros(2), rate=0.99)
+    fast = design.norm_optimal_weights(osc, ref, np.zeros(2), rate=0.3)
+    assert abs(slow.rate - 0.99) < 1e-9 and abs(fast.rate - 0.3) < 1e-9 and slow.law.beta < default.law.beta
+    # The norm-optimal law's own check agrees with the design: the lifted map is monotone.
+    assert ilc.checks.check_law(osc, fast.law, ref, np.zeros(2), max_dim=0).holds
+
+
+def test_rates_outside_what_the_law_reaches_are_refused_with_the_floor():
+    osc, ref = ramp_oscillator()
+    with pytest.raises(ilc.ParameterError, match=r"rate: must be in \[0\.77"):
+        design.gradient_step(osc, ref, np.zeros(2), rate=0.5)
+    with pytest.raises(ilc.ParameterError, match="rate: must be in"):
+        design.norm_optimal_weights(osc, ref, np.zeros(2), rate=1.0)
+    with pytest.raises(ilc.ParameterError, match="no error to learn"):
+        design.norm_optimal_weights(osc, np.zeros((1, 201)), np.zeros(2), rate=0.5)
+
+
+def test_ilc_design_chooses_the_norm_optimal_weight_from_a_rate(tmp_path, capfd):
+    cfg = tmp_path / "no.toml"
+    cfg.write_text('[reference]\nhorizon = 60\n[law]\ntype = "norm_optimal"\n[run]\ntrials = 6\n')
+    assert main(["design", str(cfg), "--rate", "0.3", "--json", str(tmp_path / "d.json")]) == 0
+    assert "norm-optimal law: Q = 1, R = " in capfd.readouterr().out
+    report = json.loads((tmp_path / "d.json").read_text())
+    assert abs(report["rate"] - 0.3) < 1e-9 and report["design"] == "norm_optimal" and len(report["measured"]) == 6
+
+
+def test_the_pd_design_keeps_condition_4_and_predicts_its_own_transient():
+    """Condition (4) depends on Γp + Γd only, so the PD design has law (3)'s rho; its
+    transient is measured from the PD law itself, and on a linear plant is the run's."""
+    plant = oscillator()
+    u = (np.sin(0.05 * np.arange(60)) * (1 - np.cos(0.05 * np.arange(60))))[None, :]
+    ref = reachable(plant, u)
+    p_only = design.p_gain(plant, ref, np.zeros(2), max_transient=3.0, max_power=40)
+    pd = design.p_gain(plant, ref, np.zeros(2), max_transient=3.0, max_power=40, derivative_share=0.3)
+    assert isinstance(pd.law, ilc.PDLaw)
+    assert np.max(np.abs(pd.law.gain_p + pd.law.gain_d - pd.scale / p_only.scale * p_only.law.learning_gain)) < 1e-12
+    assert abs(pd.rho - (1 - pd.scale)) < 1e-12 and pd.peak <= 3.0
+    check = pd.check()
+    assert np.max(np.abs(pd.predicted - check.measured_input_error)) < 1e-9
+    assert abs(check.measured_rho - pd.rho) < 1e-12
+    # On the single link the derivative share speeds convergence: 6 trials to 1e-6, not 20.
+    fast = design.p_gain(LINK, YD, XD0, derivative_share=0.3).check()
+    assert fast.measured_trials_to < design.p_gain(LINK, YD, XD0).check().measured_trials_to

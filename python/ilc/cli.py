@@ -4,7 +4,7 @@
                   [--log DIR [--resume]] [--plant builtin|expression|python] [--law TYPE]
     ilc run CONFIG.toml [--json PATH] [--plot PATH | --no-plot] [--quiet] [--log DIR [--resume]]
     ilc analyze CONFIG.toml [--json PATH]
-    ilc design CONFIG.toml [--max-transient F] [--margin M] [--json PATH] [--plot PATH | --no-plot]
+    ilc design CONFIG.toml [--max-transient F] [--margin M] [--rate R] [--json PATH] [--plot PATH | --no-plot]
     ilc compare [--trials N] [--batch B] [--seed S] [--benchmark paper|two_mass] [--json PATH] [--plot PATH | --no-plot]
 
 Errors are one line on stderr and exit code 2; Ctrl-C exits with code 130 (a run with
@@ -32,7 +32,7 @@ from .errors import ConfigError, IlcError
 from .experiment import PAPER_LAWS, paper_experiment
 from .batch import BatchRun
 from . import _validate
-from .law import FilteredLaw, LearningLaw, relative_degree_of
+from .law import FilteredLaw, GradientLaw, LearningLaw, NormOptimalLaw, relative_degree_of
 from .plants import SingleLink, single_link_as
 from .theory import ConditionWarning, RegionCondition, analyze, measured_alpha_norms
 
@@ -99,6 +99,9 @@ def _parser() -> argparse.ArgumentParser:
     dsg.add_argument("--max-transient", type=float, default=None, metavar="F",
                      help="scale the gain down until the predicted learning transient is at most F times the first input error")
     dsg.add_argument("--margin", type=float, default=0.05, help="Q design: the criterion must stay below 1 - margin (default 0.05)")
+    dsg.add_argument("--rate", type=float, default=None,
+                     help="gradient or norm-optimal law: the target ||e_1|| / ||e_0|| of the first trial "
+                          "(gradient default: the step 1/||T||^2; norm-optimal default 0.5)")
     dsg.add_argument("--json", metavar="PATH", help="write the design and its check as JSON to PATH")
     dsg.add_argument("--plot", metavar="PATH", default="ilc-design.png", help="Q design: the frequency plot's path (default ilc-design.png)")
     dsg.add_argument("--no-plot", action="store_true", help="do not draw the figure")
@@ -143,8 +146,9 @@ def _comparison(args: argparse.Namespace, out=sys.stdout) -> dict[str, Any]:
 
 
 def _design(config: Any, args: argparse.Namespace) -> dict[str, Any]:
-    """`ilc design`: a Q cutoff for a filtered law with a gain on an LTI plant, else law
-    (3)'s gain over [theory]'s box of states; each printed with its measured check."""
+    """`ilc design`: a Q cutoff for a filtered law with a gain on an LTI plant, the step
+    or R for a gradient or norm-optimal law, else law (3)'s gain over [theory]'s box of
+    states; each printed with its measured check."""
     from . import design
     from .checks import _lti
 
@@ -168,6 +172,17 @@ def _design(config: Any, args: argparse.Namespace) -> dict[str, Any]:
                 print(f"ilc: no figure ({exc})", file=sys.stderr)
         return {"design": "q_cutoff", "cutoff_hz": filt.cutoff, "criterion": filt.criterion, "margin": filt.margin,
                 "measured_contraction": measured.measured_contraction, "error_norm": measured.error_norm.tolist()}
+    if isinstance(law, (GradientLaw, NormOptimalLaw)):
+        if isinstance(law, GradientLaw):
+            chosen = design.gradient_step(plant, reference, x0, rate=args.rate, trials=config.run.trials)
+        else:
+            chosen = design.norm_optimal_weights(plant, reference, x0, rate=0.5 if args.rate is None else args.rate,
+                                                 trials=config.run.trials)
+        curves = chosen.check()
+        for line in chosen.lines() + curves.lines():
+            print(line, file=out)
+        return {"design": chosen.law.kind, "beta": getattr(chosen.law, "beta", None), "r_weight": getattr(chosen.law, "r_weight", None),
+                "rate": chosen.rate, "floor": chosen.floor, "predicted": curves.predicted.tolist(), "measured": curves.measured.tolist()}
     theory = config.theory
     gain = design.p_gain(plant, reference, x0, lower=theory.region_lower, upper=theory.region_upper,
                          max_transient=args.max_transient)

@@ -7,6 +7,9 @@
 - :func:`q_cutoff`: for an LTI plant and a gain with its lead, the highest cutoff of a
   Butterworth Q filter for which Norrlöf's criterion sup_w |Q(e^jw)|^2 ||I - L G(e^jw)||
   stays below 1 - margin, with the plot of both sides over frequency.
+- :func:`gradient_step` and :func:`norm_optimal_weights`: the gradient law's step and the
+  norm-optimal law's R (for Q = 1) from a target rate ||e_1|| / ||e_0|| of this run's first
+  error, by the lifted map T of the plant along the first trial.
 
 Each result's ``check(...)`` runs the design and returns the prediction next to the
 measured run (docs/design.md). ``p_gain`` needs scipy (``pip install ilc[design]``).
@@ -24,7 +27,7 @@ import numpy as np
 from . import _validate
 from .checks import _criterion, _filter_response, _lti, _response
 from .errors import DivergenceError
-from .law import FilteredLaw, LearningLaw
+from .law import FilteredLaw, GradientLaw, LearningLaw, NormOptimalLaw, PDLaw
 from .plants import Plant
 from .theory import invert_reference, lifted_analysis
 
@@ -101,15 +104,15 @@ def _states(plant: Plant, x0: np.ndarray, lower: Any, upper: Any, samples: int, 
 
 @dataclass(frozen=True, eq=False)
 class GainDesign:
-    """A designed law (3): ``law``; ``rho`` = max over k and the design's states of
-    ||I - L(k) A(k+1) B(x, k)|| (exact where ``exact``: B does not depend on x), attained
+    """A designed law (3) (or PD law, L = Γp + Γd): ``law``; ``rho`` = max over k and the
+    design's states of ||I - L(k) A(k+1) B(x, k)|| (exact where ``exact``: B does not depend on x), attained
     at ``worst_step``, ``worst_state``; ``scale`` the factor applied to the rho-optimal gain
     to meet ``max_transient``. The lifted view along the first trial (u_0 = 0): ``peak``,
     the worst growth max_j ||M^j|| of the input error over any first input error, and,
     where the reference is reachable, ``predicted`` (j = 0..max_power), ||M^j du_0|| /
     ||du_0|| for this run's own first input error du_0 = u_d - u_0."""
 
-    law: LearningLaw
+    law: Any  # LearningLaw, or PDLaw with derivative_share
     rho: float
     worst_step: int
     worst_state: np.ndarray = field(repr=False)
@@ -124,7 +127,8 @@ class GainDesign:
 
     def lines(self) -> list[str]:
         how = "exact: B does not depend on x" if self.exact else "over the design's sampled box of states"
-        out = [f"law (3) gain: rho = {self.rho:.6g} ({how}), worst at k = {self.worst_step}"]
+        name = "PD law gains (condition (4) with L = Γp + Γd)" if isinstance(self.law, PDLaw) else "law (3) gain"
+        out = [f"{name}: rho = {self.rho:.6g} ({how}), worst at k = {self.worst_step}"]
         if self.scale != 1.0:
             out.append(f"  scaled by {self.scale:.4g} from the rho-optimal gain, to keep the learning transient down")
         out.append(f"  lifted view along the first trial: asymptotic rate (spectral radius) {self.spectral_radius:.4g}, "
@@ -163,11 +167,11 @@ class GainDesign:
         )
 
 
-def _rho_along(plant: Plant, law: LearningLaw, states: np.ndarray) -> float:
+def _rho_along(plant: Plant, law: Any, states: np.ndarray) -> float:
     """max over the trials' states (T, p, n+1) and k of ||I - L(k) A(k+1) B(x_i(k), k)||."""
     _, r, _ = plant.dims
     n = states.shape[2] - 1
-    gain = law.checked_gain(n)
+    gain = law.condition_gain(n) if isinstance(law, PDLaw) else law.checked_gain(n)
     worst = 0.0
     for k in range(n):
         C = plant.output_matrix(k + 1)
@@ -219,15 +223,26 @@ class DesignCheck:
              if self.diverged is not None else [])
 
 
+def _law_of(gain: np.ndarray, derivative_share: float | None) -> Any:
+    """Law (3) with ``gain``, or the PD law whose Γp + Γd is ``gain`` (Γd its share)."""
+    if derivative_share is None:
+        return LearningLaw(gain)
+    return PDLaw(gain_p=(1.0 - derivative_share) * gain, gain_d=derivative_share * gain)
+
+
 def p_gain(plant: Plant, reference: Any, x0: Any, *, lower: Any = None, upper: Any = None, samples: int = 256,
-           seed: int = 0, max_transient: float | None = None, max_power: int = 100) -> GainDesign:
+           seed: int = 0, max_transient: float | None = None, max_power: int = 100,
+           derivative_share: float | None = None) -> GainDesign:
     """Law (3)'s gains L(k) (one per step) minimising max over x of ||I - L(k) A(k+1)
     B(x, k)|| (condition (4)): exactly where B does not depend on x, else over the box
     ``lower <= x <= upper`` (its corners and ``samples`` uniform states). With
     ``max_transient`` (> 1), the gain is scaled down (bisection on a factor in (0, 1]) until
     the worst learning transient max_j ||M^j|| of the lifted view along the first trial is
     at most that factor of the first input error; rho then rises, so the result reports
-    both. Needs relative degree 1 (every A(k+1) B nonzero)."""
+    both. With ``derivative_share`` s the law is the PD law with Γp = (1 - s) L and
+    Γd = s L: condition (4)'s analogue depends on Γp + Γd = L only, the transient on the
+    split (measured from the PD law itself; n r <= 400). Needs relative degree 1 (every
+    A(k+1) B nonzero)."""
     if not isinstance(plant, Plant):
         raise _validate.ArgumentTypeError(f"plant: expected an ilc plant, got {type(plant).__name__}")
     p, r, m = plant.dims
@@ -242,6 +257,11 @@ def p_gain(plant: Plant, reference: Any, x0: Any, *, lower: Any = None, upper: A
         max_transient = _validate.real("max_transient", max_transient)
         if not max_transient >= 1.0:
             raise _validate.ParameterError(f"max_transient: must be >= 1 (a factor of the first input error), got {max_transient}")
+    if derivative_share is not None:
+        derivative_share = _validate.real("derivative_share", derivative_share)
+        if n * r > DENSE_LIFTED:
+            raise _validate.ParameterError(f"derivative_share: the PD law's transient is measured densely, n r <= {DENSE_LIFTED}; "
+                                           f"this run has {n * r}")
     states = _states(plant, x0, lower, upper, samples, _validate.integer("seed", seed))
     blocks_of: list[list[np.ndarray]] = []
     for k in range(n):
@@ -277,23 +297,23 @@ def p_gain(plant: Plant, reference: Any, x0: Any, *, lower: Any = None, upper: A
     du0 = inversion.u - u0 if inversion.reachable(1e-9 * max(1.0, float(np.abs(ref).max()))) else None
     if du0 is not None and not np.any(du0):
         du0 = None  # nothing to learn: no transient of this run to predict
-    transient = _transient(plant, optimal, ref, x0, u0, du0, max_power)
+    transient = _transient(plant, lambda gain: _law_of(gain, derivative_share), optimal, ref, x0, u0, du0, max_power)
     scale, (peak, radius, predicted) = 1.0, transient(1.0)
     if max_transient is not None and peak > max_transient:
         # Bisection on log(scale) over [1e-6, 1]: the transient falls with the gain.
         lo, hi = math.log(1e-6), 0.0
-        if transient(math.exp(lo))[0] > max_transient:
+        if transient(math.exp(lo), max_transient)[0] > max_transient:
             raise _validate.ParameterError(f"max_transient: even 1e-6 times the rho-optimal gain has a transient above {max_transient}")
-        for _ in range(24):
+        for _ in range(20):
             mid = 0.5 * (lo + hi)
-            if transient(math.exp(mid))[0] <= max_transient:
+            if transient(math.exp(mid), max_transient)[0] <= max_transient:
                 lo = mid
             else:
                 hi = mid
         scale = math.exp(lo)
         peak, radius, predicted = transient(scale)
     rho, k, j = rho_of(scale)
-    return GainDesign(law=LearningLaw(scale * optimal), rho=rho, worst_step=k, worst_state=states[j].copy(),
+    return GainDesign(law=_law_of(scale * optimal, derivative_share), rho=rho, worst_step=k, worst_state=states[j].copy(),
                       exact=len(states) == 1, scale=scale, peak=peak, predicted=predicted, spectral_radius=radius,
                       plant=plant, reference=ref, x0=x0)
 
@@ -302,11 +322,12 @@ def p_gain(plant: Plant, reference: Any, x0: Any, *, lower: Any = None, upper: A
 DENSE_LIFTED = 400
 
 
-def _transient(plant: Plant, gain: np.ndarray, ref: np.ndarray, x0: np.ndarray, u0: np.ndarray, du0: np.ndarray | None,
-               max_power: int) -> Any:
-    """A function of the gain's scale s: (max_j ||M_s^j||, the spectral radius of M_s, and
-    ||M_s^j du0|| / ||du0|| for j = 0..max_power or None) for law (3) with gain s L
-    linearised along the first trial. Law (3) is linear in L, so M_s = I - s (I - M_1):
+def _transient(plant: Plant, law_of: Any, gain: np.ndarray, ref: np.ndarray, x0: np.ndarray, u0: np.ndarray,
+               du0: np.ndarray | None, max_power: int) -> Any:
+    """A function of the gain's scale s (and a level above which it may stop early, with
+    the peak found so far): (max_j ||M_s^j||, the spectral radius of M_s, and
+    ||M_s^j du0|| / ||du0|| for j = 0..max_power or None) for the law ``law_of(s L)``
+    linearised along the first trial. The law is linear in L, so M_s = I - s (I - M_1):
     for n r <= DENSE_LIFTED, M_1 is measured once (ilc.checks.iteration_map, exact on a
     linear plant) and the norms are exact; beyond, each s is a Lanczos estimate
     (ilc.theory.lifted_analysis, from below)."""
@@ -317,9 +338,9 @@ def _transient(plant: Plant, gain: np.ndarray, ref: np.ndarray, x0: np.ndarray, 
     if n * r <= DENSE_LIFTED:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            step = np.eye(n * r) - iteration_map(plant, LearningLaw(gain), ref, x0, u0)
+            step = np.eye(n * r) - iteration_map(plant, law_of(gain), ref, x0, u0)
 
-        def dense(scale: float) -> tuple[float, float, np.ndarray | None]:
+        def dense(scale: float, stop_above: float = math.inf) -> tuple[float, float, np.ndarray | None]:
             M = np.eye(n * r) - scale * step
             power, peak = np.eye(n * r), 1.0
             curve = None if flat_du0 is None else [1.0]
@@ -330,6 +351,8 @@ def _transient(plant: Plant, gain: np.ndarray, ref: np.ndarray, x0: np.ndarray, 
                 # ||.||_2 <= ||.||_F: the SVD only where the cheap bound could raise the peak
                 if np.linalg.norm(power) > peak:
                     peak = max(peak, float(np.linalg.norm(power, 2)))
+                    if peak > stop_above:  # enough for a bisection's verdict
+                        return peak, math.nan, None
                 if v is not None and curve is not None:
                     v = M @ v
                     curve.append(float(np.linalg.norm(v)) / first)
@@ -339,7 +362,7 @@ def _transient(plant: Plant, gain: np.ndarray, ref: np.ndarray, x0: np.ndarray, 
         return dense
     x_first, _ = plant.rollout(x0, u0)
 
-    def lanczos(scale: float) -> tuple[float, float, np.ndarray | None]:
+    def lanczos(scale: float, stop_above: float = math.inf) -> tuple[float, float, np.ndarray | None]:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             report = lifted_analysis(plant, LearningLaw(scale * gain), x_first, u0, max_power=max_power,
@@ -488,3 +511,172 @@ def q_cutoff(plant: Plant, learning_gain: Any, reference: Any, x0: Any, *, lead:
         filter_side = 1.0 / np.abs(_filter_response(q_b, q_a, w)) ** 2
     return FilterDesign(law=law, cutoff=cutoff, criterion=value(cutoff), margin=margin, frequency=w, plant_side=plant_side,
                         filter_side=filter_side, plant=plant, reference=ref, x0=x0)
+
+
+# --------------------------------------------------------------------------- gradient, norm-optimal
+
+#: The largest n r for which the rate designs form the lifted map T densely.
+DENSE_T = 1200
+
+
+def _lifted_map(plant: Plant, x0: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """T = d y(1..n) / d u(0..n-1) along the trial of input u, (n m, n r), both stacked
+    time-major, by central differences of rollouts (exact up to round-off on a linear
+    plant)."""
+    r, n = u.shape
+    m = plant.dims[2]
+    flat = u.T.reshape(-1)
+    h = 1e-4 * max(1.0, float(np.abs(flat).max(initial=0.0)))
+    T = np.empty((n * m, n * r))
+    for j in range(n * r):
+        up, down = flat.copy(), flat.copy()
+        up[j] += h
+        down[j] -= h
+        y_up = plant.rollout(x0, up.reshape(n, r).T)[1][:, 1:]
+        y_down = plant.rollout(x0, down.reshape(n, r).T)[1][:, 1:]
+        T[:, j] = ((y_up - y_down) / (2 * h)).T.reshape(-1)
+    return T
+
+
+@dataclass(frozen=True, eq=False)
+class RateDesign:
+    """A model-based law chosen for a convergence rate: ``law``; ``rate`` the predicted
+    ||e_1|| / ||e_0|| of this run's first trial (e over k = 1..n, the part the inputs move);
+    ``predicted`` ||e_j|| / ||e_0|| for j = 0..trials-1, from the lifted map T of the plant
+    along the first trial (exact on a linear plant that is its own model); ``floor`` the
+    least rate any step of this law reaches."""
+
+    law: Any
+    rate: float
+    floor: float
+    predicted: np.ndarray = field(repr=False)
+    plant: Plant = field(repr=False)
+    reference: np.ndarray = field(repr=False)
+    x0: np.ndarray = field(repr=False)
+
+    def lines(self) -> list[str]:
+        what = (f"gradient law: beta = {self.law.beta:.6g}" if isinstance(self.law, GradientLaw)
+                else f"norm-optimal law: Q = 1, R = {self.law.r_weight:.6g}")
+        return [f"{what}; predicted ||e_1|| / ||e_0|| = {self.rate:.6g} (the least this law reaches: {self.floor:.6g})"]
+
+    def check(self) -> "RateCheck":
+        """Runs the law (no disturbance, u_0 = 0) for as many trials as ``predicted``."""
+        from .run import LearningRun
+
+        trials = len(self.predicted)
+        result = LearningRun(self.plant, self.law, self.reference, self.x0, trials=trials, keep_history=True).run()
+        assert result.e is not None  # keep_history=True
+        e = np.linalg.norm(result.e[:, :, 1:].reshape(trials, -1), axis=1)
+        measured = e / e[0] if e[0] > 0 else np.zeros_like(e)
+        return RateCheck(predicted=self.predicted, measured=measured)
+
+
+@dataclass(frozen=True, eq=False)
+class RateCheck:
+    """||e_j|| / ||e_0|| (k = 1..n) predicted and measured, j = 0..trials-1."""
+
+    predicted: np.ndarray = field(repr=False)
+    measured: np.ndarray = field(repr=False)
+
+    def lines(self) -> list[str]:
+        out = [f"{'trial':>6}{'predicted':>14}{'measured':>14}"]
+        for j in sorted({1, 2, 5, 10, len(self.predicted) - 1} & set(range(len(self.predicted)))):
+            out.append(f"{j:>6}{self.predicted[j]:>14.6g}{self.measured[j]:>14.6g}")
+        return out
+
+
+def _rate_setup(plant: Plant, reference: Any, x0: Any, trials: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, int]:
+    if not isinstance(plant, Plant):
+        raise _validate.ArgumentTypeError(f"plant: expected an ilc plant, got {type(plant).__name__}")
+    p, r, m = plant.dims
+    ref = _validate.array("reference", reference, (m, None), "(m, n+1)")
+    n = ref.shape[1] - 1
+    if n < 1:
+        raise _validate.DimensionError("reference: needs at least 2 samples (k = 0..n, n >= 1)")
+    if n * max(r, m) > DENSE_T:
+        raise _validate.ParameterError(f"reference: the rate designs form T densely, n max(r, m) <= {DENSE_T}; "
+                                       f"this horizon gives {n * max(r, m)}")
+    x0 = _validate.array("x0", x0, (p,), "(p,)")
+    trials = _validate.integer("trials", trials, minimum=2)
+    u0 = np.zeros((r, n))
+    T = _lifted_map(plant, x0, u0)
+    e0 = (ref - plant.rollout(x0, u0)[1])[:, 1:].T.reshape(-1)
+    if not np.any(e0):
+        raise _validate.ParameterError("reference: the first trial has no error to learn (y_d = y_0 over k = 1..n)")
+    return ref, x0, T, e0, trials
+
+
+def _curve(E: np.ndarray, e0: np.ndarray, trials: int) -> np.ndarray:
+    """||E^j e0|| / ||e0|| for j = 0..trials-1."""
+    out, e = [1.0], e0
+    for _ in range(trials - 1):
+        e = E @ e
+        out.append(float(np.linalg.norm(e) / np.linalg.norm(e0)))
+    return np.array(out)
+
+
+def _bisect_log(f: Any, lo: float, hi: float, target: float, increasing: bool) -> float:
+    """x in [lo, hi] (log-bisection) with f(x) = target for monotone f."""
+    a, b = math.log(lo), math.log(hi)
+    for _ in range(80):
+        mid = 0.5 * (a + b)
+        above = f(math.exp(mid)) > target
+        if above == increasing:
+            b = mid
+        else:
+            a = mid
+    return math.exp(0.5 * (a + b))
+
+
+def gradient_step(plant: Plant, reference: Any, x0: Any, rate: float | None = None, trials: int = 20) -> RateDesign:
+    """The gradient law's step beta: without ``rate`` 1/||T||², the largest step that is
+    monotone in every direction (the law's own default); with ``rate``, the beta in
+    (0, 1/||T||²] whose predicted first-trial rate ||e_1|| / ||e_0|| = ||(I - beta T T^T) e_0|| /
+    ||e_0|| is ``rate`` (it falls with beta; a rate below what 1/||T||² gives is refused, naming
+    that floor). T is the plant's lifted map along the first trial (u_0 = 0)."""
+    ref, x0, T, e0, trials = _rate_setup(plant, reference, x0, trials)
+    top = 1.0 / float(np.linalg.norm(T, 2)) ** 2
+    eye = np.eye(T.shape[0])
+
+    def first(beta: float) -> float:
+        return float(np.linalg.norm(e0 - beta * (T @ (T.T @ e0))) / np.linalg.norm(e0))
+
+    floor = first(top)
+    beta = top
+    if rate is not None:
+        rate = _validate.real("rate", rate)
+        if not floor <= rate < 1.0:
+            raise _validate.ParameterError(f"rate: must be in [{floor:.6g}, 1) for this plant and reference "
+                                           f"(the gradient law's step 1/||T||^2 gives {floor:.6g}), got {rate}")
+        beta = _bisect_log(first, top * 1e-12, top, rate, increasing=False)
+    law = GradientLaw(beta=beta)
+    return RateDesign(law=law, rate=first(beta), floor=floor, predicted=_curve(eye - beta * T @ T.T, e0, trials),
+                      plant=plant, reference=ref, x0=x0)
+
+
+def norm_optimal_weights(plant: Plant, reference: Any, x0: Any, rate: float, trials: int = 20) -> RateDesign:
+    """The norm-optimal law's R (Q = 1) whose predicted first-trial rate ||e_1|| / ||e_0|| =
+    ||(I - T (R + T^T T)^-1 T^T) e_0|| / ||e_0|| is ``rate``: it rises with R from the floor
+    ||(I - T T^+) e_0|| / ||e_0|| (R -> 0, the inverse) to 1 (R -> inf). T is the plant's lifted
+    map along the first trial (u_0 = 0); on a linear plant that is its own model each trial
+    then contracts the error as predicted."""
+    ref, x0, T, e0, trials = _rate_setup(plant, reference, x0, trials)
+    rate = _validate.real("rate", rate)
+    gram = T.T @ T
+    eye_u, eye_y = np.eye(T.shape[1]), np.eye(T.shape[0])
+    scale = float(np.linalg.norm(T, 2)) ** 2
+
+    def step(r_weight: float) -> np.ndarray:
+        return eye_y - T @ np.linalg.solve(r_weight * eye_u + gram, T.T)
+
+    def first(r_weight: float) -> float:
+        return float(np.linalg.norm(step(r_weight) @ e0) / np.linalg.norm(e0))
+
+    floor = first(1e-12 * scale)
+    if not floor < rate < 1.0:
+        raise _validate.ParameterError(f"rate: must be in ({floor:.6g}, 1) for this plant and reference "
+                                       f"(R -> 0, the inverse, gives {floor:.6g}), got {rate}")
+    r_weight = _bisect_log(first, 1e-12 * scale, 1e12 * scale, rate, increasing=True)
+    law = NormOptimalLaw(q_weight=1.0, r_weight=r_weight)
+    return RateDesign(law=law, rate=first(r_weight), floor=floor, predicted=_curve(step(r_weight), e0, trials),
+                      plant=plant, reference=ref, x0=x0)
