@@ -201,3 +201,17 @@ def test_the_pd_design_keeps_condition_4_and_predicts_its_own_transient():
     # On the single link the derivative share speeds convergence: 6 trials to 1e-6, not 20.
     fast = design.p_gain(LINK, YD, XD0, derivative_share=0.3).check()
     assert fast.measured_trials_to < design.p_gain(LINK, YD, XD0).check().measured_trials_to
+
+
+def test_the_side_by_side_table_of_the_docs_runs(capfd):
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "examples" / "designs.py"
+    spec = importlib.util.spec_from_file_location("designs", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    module.main()
+    table = capfd.readouterr().out.splitlines()
+    assert len(table) == 7 and table[2].startswith("| single link (paper) | rho-optimal | 0 | 0 | 1 | 1 |")
+    assert "diverged in trial 2" in table[3]

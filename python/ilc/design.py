@@ -181,6 +181,17 @@ def _rho_along(plant: Plant, law: Any, states: np.ndarray) -> float:
     return worst
 
 
+def _late_rate(curve: np.ndarray | None, last: int = 10) -> float | None:
+    """(curve[-1] / curve[-1-last])^(1/last) over the curve's finite, nonzero values above
+    round-off (1e-13 of the first), or None where fewer than last + 1 remain."""
+    if curve is None:
+        return None
+    keep = curve[np.isfinite(curve) & (curve > 1e-13 * curve[0])]
+    if len(keep) < last + 1:
+        return None
+    return float((keep[-1] / keep[-1 - last]) ** (1.0 / last))
+
+
 def _trials_to(curve: np.ndarray | None, level: float = 1e-6) -> int | None:
     """The first trial j with curve[j] <= level, or None."""
     if curve is None:
@@ -206,9 +217,22 @@ class DesignCheck:
     error_norm: np.ndarray = field(repr=False)
     diverged: int | None = None
 
+    @property
+    def predicted_rate(self) -> float | None:
+        """The predicted input error's mean contraction per trial over its last 10 trials."""
+        return _late_rate(self.predicted_input_error)
+
+    @property
+    def measured_rate(self) -> float | None:
+        """The measured input error's mean contraction per trial over its last 10 trials."""
+        return _late_rate(self.measured_input_error)
+
     def lines(self) -> list[str]:
         def peak(curve: np.ndarray | None) -> str:
             return "-" if curve is None else f"{curve.max():.4g}"
+
+        def rate(v: float | None) -> str:
+            return "-" if v is None else f"{v:.4g}"
 
         def count(t: int | None, curve: np.ndarray | None) -> str:
             return "-" if curve is None else (f"> {len(curve) - 1}" if t is None else str(t))
@@ -217,6 +241,7 @@ class DesignCheck:
             f"{'':22}{'predicted':>14}{'measured':>14}",
             f"{'rho of (4)':22}{self.predicted_rho:>14.6g}{self.measured_rho:>14.6g}",
             f"{'transient (peak)':22}{peak(self.predicted_input_error):>14}{peak(self.measured_input_error):>14}",
+            f"{'rate (last 10 trials)':22}{rate(self.predicted_rate):>14}{rate(self.measured_rate):>14}",
             f"{'trials to 1e-6':22}{count(self.predicted_trials_to, self.predicted_input_error):>14}"
             f"{count(self.measured_trials_to, self.measured_input_error):>14}",
         ] + ([f"the run diverged in trial {self.diverged} (the measured columns are over the trials before it)"]
