@@ -151,3 +151,49 @@ def test_bad_bounds_and_weights_are_refused_by_name():
         ilc.ConstrainedLaw(step=1.5)
     with pytest.raises(ilc.ArgumentTypeError, match="y_min"):
         ilc.ConstrainedLaw(y_min="low")
+
+
+def test_sqp_iterations_meet_a_nonlinear_plants_output_bound_from_the_first_trial():
+    """On the paper's single link (its own model), one QP per trial lets the angle overshoot
+    the bound 1.6 rad in trial 1 (the linearisation about the hanging link); with SQP
+    iterations the model's own prediction is bounded, so every trial meets it. The first
+    update is checked against scipy's SLSQP on the same nonlinear problem,
+    min ||y_d - y(u)||² + ||u - u_0||²_R  s.t. |u| <= 2.5, angle(k) <= 1.6."""
+    from scipy.optimize import minimize
+
+    link = ilc.SingleLink()
+    yd, x0 = link.reference(60)
+    bounds = dict(r_weight=1e-3, u_min=-2.5, u_max=2.5, y_max=[1.6, np.inf])
+    one = ilc.LearningRun(link, ilc.ConstrainedLaw(**bounds), yd, x0, trials=4, keep_history=True).run()
+    sqp = ilc.LearningRun(link, ilc.ConstrainedLaw(**bounds, iterations=10), yd, x0, trials=8, keep_history=True).run()
+    assert one.y[1, 0, 1:].max() > 1.67
+    assert sqp.y[1:, 0, 1:].max() <= 1.6 + 1e-9 and np.abs(sqp.u).max() <= 2.5
+    assert sqp.error_norm[-1] < 1e-10
+
+    def outputs(v):
+        return link.rollout(x0, v[None, :])[1]
+
+    def cost(v):
+        e = (yd - outputs(v))[:, 1:]
+        return float(np.sum(e**2) + 1e-3 * np.sum(v**2))  # u_0 = 0
+
+    ref_sol = minimize(cost, np.zeros(60), method="SLSQP", bounds=[(-2.5, 2.5)] * 60,
+                       constraints=[{"type": "ineq", "fun": lambda v: 1.6 - outputs(v)[0, 1:]}],
+                       options={"maxiter": 500, "ftol": 1e-14})
+    assert ref_sol.success
+    assert abs(cost(sqp.u[1, 0]) - ref_sol.fun) < 1e-6 * ref_sol.fun
+    assert np.max(np.abs(sqp.u[1, 0] - ref_sol.x)) < 1e-3
+
+
+def test_sqp_iterations_change_nothing_on_a_linear_plant_and_need_the_full_step():
+    plant = ilc.LinearTimeVarying(A=A2, B=B2, C=C2)
+    ref = reference(2)
+    kwargs = dict(r_weight=1e-3, u_min=-0.5, u_max=0.5, y_max=0.8)
+    one = ilc.LearningRun(plant, ilc.ConstrainedLaw(**kwargs), ref, np.zeros(4), trials=5, keep_history=True).run()
+    many = ilc.LearningRun(plant, ilc.ConstrainedLaw(**kwargs, iterations=5), ref, np.zeros(4), trials=5).run()
+    assert np.abs(one.y[:, :, 1:]).max() > 0.5 and one.y[1:, :, 1:].max() <= 0.8 + 1e-8  # the bounds are active
+    assert np.max(np.abs(one.next_input - many.next_input)) < 1e-7
+    with pytest.raises(ilc.ParameterError, match="iterations"):
+        ilc.LearningRun(plant, ilc.ConstrainedLaw(step=0.5, iterations=2), ref, np.zeros(4), trials=2).run()
+    with pytest.raises(ilc.ParameterError, match="iterations"):
+        ilc.ConstrainedLaw(iterations=0)

@@ -73,6 +73,7 @@ class Law:
         y_max: _F | None = None,
         model: Plant | None = None,
         model_x0: _F | None = None,
+        iterations: int = 1,
     ) -> Law: ...
     @property
     def kind(self) -> str: ...

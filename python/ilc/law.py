@@ -507,7 +507,14 @@ class ConstrainedLaw(_ModelLaw):
     ``-inf``/``inf`` is no bound. The first trial's input must meet the input bounds.
     The QP is solved by Clarabel, sparse in the horizon (time linear in n). Constraints
     that cannot be met raise :class:`~ilc.errors.InfeasibleError` naming the trial, the
-    step and the constraint; a solver failure raises :class:`~ilc.errors.SolverError`."""
+    step and the constraint; a solver failure raises :class:`~ilc.errors.SolverError`.
+
+    ``iterations`` > 1 (with ``step = 1``) solves up to that many QPs per trial, each about
+    the candidate input of the one before (sequential quadratic programming): the outputs
+    of the next trial are predicted as ``y_i + y_model(u) - y_model(u_i)`` with the model
+    itself, not its linearisation about trial i, so that on a nonlinear model the output
+    bounds hold for the model's prediction (on a plant equal to its model: from the first
+    trial)."""
 
     kind: ClassVar[str] = "constrained"
 
@@ -522,8 +529,10 @@ class ConstrainedLaw(_ModelLaw):
     y_max: Any = None
     model: Any = None
     model_x0: Any = None
+    iterations: int = 1
 
     def __post_init__(self) -> None:
+        object.__setattr__(self, "iterations", _validate.integer("iterations", self.iterations, minimum=1, maximum=100))
         for name in ("q_weight", "r_weight", "s_weight"):
             object.__setattr__(self, name, _weight(name, getattr(self, name)))
         step = _validate.real("step", self.step, positive=True)
@@ -549,7 +558,8 @@ class ConstrainedLaw(_ModelLaw):
     def _native_for(self, plant: Any, n: int, u0: np.ndarray, d: int = 1) -> _core.Law:
         bounds = {name: _flat_bound(getattr(self, name), name.startswith("y")) for name in ("u_min", "u_max", "du_max", "y_min", "y_max")}
         model, model_x0 = _model_native(self.model, self.model_x0)
-        return _core.Law.constrained(self.q_weight, self.r_weight, self.s_weight, self.step, **bounds, model=model, model_x0=model_x0)
+        return _core.Law.constrained(self.q_weight, self.r_weight, self.s_weight, self.step, **bounds, model=model, model_x0=model_x0,
+                                     iterations=self.iterations)
 
 
 @dataclass(frozen=True, eq=False)

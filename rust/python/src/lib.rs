@@ -636,7 +636,7 @@ impl PyLaw {
     /// The constrained law: weights Q, R (input change), S (input), step gamma, optional
     /// bounds (flat, per channel or per step and channel) and the model.
     #[staticmethod]
-    #[pyo3(signature = (q_weight, r_weight, s_weight, step, u_min=None, u_max=None, du_max=None, y_min=None, y_max=None, model=None, model_x0=None))]
+    #[pyo3(signature = (q_weight, r_weight, s_weight, step, u_min=None, u_max=None, du_max=None, y_min=None, y_max=None, model=None, model_x0=None, iterations=1))]
     #[allow(clippy::too_many_arguments)]
     fn constrained(
         q_weight: &Bound<'_, PyAny>,
@@ -650,11 +650,12 @@ impl PyLaw {
         y_max: Option<PyReadonlyArrayDyn<'_, f64>>,
         model: Option<PyRef<'_, PyPlant>>,
         model_x0: Option<PyReadonlyArrayDyn<'_, f64>>,
+        iterations: usize,
     ) -> PyResult<Self> {
         let (model, native) = law_model(model.as_deref(), model_x0);
         let bound = |b: &Option<PyReadonlyArrayDyn<'_, f64>>| b.as_ref().map(to_vec);
         let limits = laws::Limits { u_min: bound(&u_min), u_max: bound(&u_max), du_max: bound(&du_max), y_min: bound(&y_min), y_max: bound(&y_max) };
-        let law = laws::Constrained::new(weight(q_weight, "q_weight")?, weight(r_weight, "r_weight")?, weight(s_weight, "s_weight")?, step, limits, model);
+        let law = laws::Constrained::new(weight(q_weight, "q_weight")?, weight(r_weight, "r_weight")?, weight(s_weight, "s_weight")?, step, limits, model).with_iterations(iterations);
         Ok(PyLaw { law: Arc::new(law), model: native })
     }
 

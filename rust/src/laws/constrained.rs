@@ -170,11 +170,24 @@ pub struct Constrained {
     step: f64,
     limits: Limits,
     model: Model,
+    iterations: usize,
 }
 
 impl Constrained {
     pub fn new(q_weight: Weight, r_weight: Weight, s_weight: Weight, step: f64, limits: Limits, model: Model) -> Self {
-        Constrained { q_weight, r_weight, s_weight, step, limits, model }
+        Constrained { q_weight, r_weight, s_weight, step, limits, model, iterations: 1 }
+    }
+
+    /// Up to `iterations` QPs per trial (sequential quadratic programming): each
+    /// re-linearises the model along the candidate input of the one before and predicts
+    /// the next trial's outputs as y_i + y_model(u_c) - y_model(u_i), so that on a
+    /// nonlinear model the output bounds hold for the model's own prediction, not only
+    /// for its linearisation about trial i. Stops early once a QP moves the input by at
+    /// most 1e-10 (1 + max |u|). Needs step = 1. One iteration is the law of the module
+    /// docs.
+    pub fn with_iterations(mut self, iterations: usize) -> Self {
+        self.iterations = iterations;
+        self
     }
 
     /// The limits.
@@ -202,6 +215,15 @@ impl Law for Constrained {
         if !(self.step > 0.0 && self.step <= 1.0) {
             return Err(IlcError::InvalidParameter { what: "step", message: format!("must be in (0, 1], got {}", self.step) });
         }
+        if self.iterations == 0 {
+            return Err(IlcError::InvalidParameter { what: "iterations", message: "must be >= 1".into() });
+        }
+        if self.iterations > 1 && self.step != 1.0 {
+            return Err(IlcError::InvalidParameter {
+                what: "iterations",
+                message: format!("more than one QP per trial needs step = 1 (the relaxed step has no single objective to iterate on), got step = {}", self.step),
+            });
+        }
         self.limits.check(r, m, problem.horizon)?;
         let actuator = problem.plant.and_then(|p| p.input_limits());
         let limits = self.limits.with_plant(actuator, r, problem.horizon);
@@ -218,11 +240,14 @@ impl Law for Constrained {
     fn start(&self, problem: &Problem<'_>) -> Result<Box<dyn LawState>, IlcError> {
         let (_, r, m) = problem.dims;
         let s = self.s_weight.matrix("s_weight", r)?;
+        let rw = self.r_weight.matrix("r_weight", r)?;
         Ok(Box::new(ConstrainedRun {
             run: ModelRun::new(&self.model),
             q: self.q_weight.matrix("q_weight", m)?,
-            penalty: self.r_weight.matrix("r_weight", r)? + &s,
+            penalty: &rw + &s,
+            r: rw,
             s,
+            iterations: self.iterations,
             step: self.step,
             limits: self.limits.with_plant(problem.plant.and_then(|p| p.input_limits()), r, problem.horizon),
         }))
@@ -234,7 +259,9 @@ struct ConstrainedRun {
     q: DMatrix<f64>,
     /// R + S.
     penalty: DMatrix<f64>,
+    r: DMatrix<f64>,
     s: DMatrix<f64>,
+    iterations: usize,
     step: f64,
     limits: Limits,
 }
@@ -242,18 +269,65 @@ struct ConstrainedRun {
 impl LawState for ConstrainedRun {
     fn next_input(&mut self, problem: &Problem<'_>, trial: &Trial<'_>, next: &mut [f64]) -> Result<Next, IlcError> {
         let lin = self.run.linearize(problem, trial.input)?;
-        let qp = Qp::new(lin, trial, &self.q, &self.penalty, &self.s, self.step, &self.limits)?;
+        let qp = Qp::new(lin, trial, &self.q, &self.penalty, &self.s, self.step, &self.limits, None)?;
         let du = qp.solve_or_explain(trial.index)?;
         let (r, p) = (qp.r, qp.p);
+        let mut moved = 0.0_f64;
         for (k, u) in next.chunks_exact_mut(r).enumerate() {
             for (j, u) in u.iter_mut().enumerate() {
                 *u += du[k * (r + p) + j];
+                moved = moved.max(du[k * (r + p) + j].abs());
             }
         }
         self.limits.clip(next, r);
+        if self.iterations > 1 && moved > 0.0 {
+            self.refine(problem, trial, next)?;
+        }
         Ok(Next::Trial)
     }
 }
+
+impl ConstrainedRun {
+    /// The SQP iterations after the first QP ([`Constrained::with_iterations`]): `next`
+    /// holds the candidate u_c and is improved in place.
+    fn refine(&mut self, problem: &Problem<'_>, trial: &Trial<'_>, next: &mut [f64]) -> Result<(), IlcError> {
+        let (_, r, m) = problem.dims;
+        let n = problem.horizon;
+        let y_of_ui = self.run.predict(problem, trial.input)?;
+        let (mut y_hat, mut e_hat) = (vec![0.0; (n + 1) * m], vec![0.0; (n + 1) * m]);
+        for _ in 1..self.iterations {
+            // ŷ = y_i + y_model(u_c) - y_model(u_i): the measured outputs, moved as the model moves.
+            let y_of_uc = self.run.predict(problem, next)?;
+            for i in 0..(n + 1) * m {
+                y_hat[i] = trial.output[i] + y_of_uc[i] - y_of_ui[i];
+                e_hat[i] = problem.reference[i] - y_hat[i];
+            }
+            let candidate = next.to_vec();
+            let offset: Vec<f64> = candidate.iter().zip(trial.input).map(|(c, u)| c - u).collect();
+            let lin = self.run.linearize_at(problem, &candidate)?;
+            let at = Trial { index: trial.index, experiment: trial.experiment, input: &candidate, output: &y_hat, error: &e_hat };
+            let qp = Qp::new(&lin, &at, &self.q, &self.penalty, &self.s, 1.0, &self.limits, Some((&self.r, &offset)))?;
+            let du = qp.solve_or_explain(trial.index)?;
+            let p = qp.p;
+            let (mut moved, mut size) = (0.0_f64, 0.0_f64);
+            for (k, u) in next.chunks_exact_mut(r).enumerate() {
+                for (j, u) in u.iter_mut().enumerate() {
+                    *u += du[k * (r + p) + j];
+                    moved = moved.max(du[k * (r + p) + j].abs());
+                    size = size.max(u.abs());
+                }
+            }
+            self.limits.clip(next, r);
+            if moved <= CONVERGED * (1.0 + size) {
+                break;
+            }
+        }
+        Ok(())
+    }
+}
+
+/// The SQP iterations stop once a QP moves the input by at most this, relative.
+const CONVERGED: f64 = 1e-10;
 
 /// The solver's tolerance on the duality gap (absolute and relative) and on the
 /// residuals; Clarabel's default is 1e-8.
@@ -347,8 +421,20 @@ struct Qp {
 }
 
 impl Qp {
+    /// The QP about `trial` (its input, outputs and errors, maybe predicted ones); with
+    /// `offset` = (R, c) the input-change penalty is ||du + c||²_R, the change counted from
+    /// u_i when the QP is taken about u_c = u_i + c (an SQP iteration).
     #[allow(clippy::too_many_arguments)]
-    fn new(lin: &Linearization, trial: &Trial<'_>, q: &DMatrix<f64>, penalty: &DMatrix<f64>, s: &DMatrix<f64>, step: f64, limits: &Limits) -> Result<Self, IlcError> {
+    fn new(
+        lin: &Linearization,
+        trial: &Trial<'_>,
+        q: &DMatrix<f64>,
+        penalty: &DMatrix<f64>,
+        s: &DMatrix<f64>,
+        step: f64,
+        limits: &Limits,
+        offset: Option<(&DMatrix<f64>, &[f64])>,
+    ) -> Result<Self, IlcError> {
         let (p, r, m) = lin.dims();
         let n = lin.horizon();
         let (f, g, h) = lin.parts();
@@ -381,8 +467,9 @@ impl Qp {
             }
             let su = s * DVectorView::from_slice(&u[k * r..(k + 1) * r], r);
             let hqe = h[k].transpose() * (q * DVectorView::from_slice(&e[k * m..(k + 1) * m], m));
+            let rc = offset.map(|(rw, c)| rw * DVectorView::from_slice(&c[k * r..(k + 1) * r], r));
             for j in 0..r {
-                linear[du(k, j)] = step * su[j];
+                linear[du(k, j)] = step * su[j] + rc.as_ref().map_or(0.0, |v| v[j]);
             }
             for l in 0..p {
                 linear[dx(k + 1, l)] = -step * hqe[l];

@@ -147,6 +147,27 @@ impl ModelRun {
         }
         self.cached.as_ref().ok_or_else(|| IlcError::InvalidParameter { what: "model", message: "no linearisation".into() })
     }
+
+    /// T along the model's prediction of a trial with input `u`, computed afresh (the
+    /// cached one is along the trial's own input).
+    pub(super) fn linearize_at(&self, problem: &Problem<'_>, u: &[f64]) -> Result<Linearization, IlcError> {
+        let (plant, x0) = self.plant(problem)?;
+        Linearization::along_trial(plant, x0, u)
+    }
+
+    /// The model's prediction of the outputs y(0..n) ((n+1) x m, time-major) of a trial
+    /// with input `u`.
+    pub(super) fn predict(&self, problem: &Problem<'_>, u: &[f64]) -> Result<Vec<f64>, IlcError> {
+        let (plant, x0) = self.plant(problem)?;
+        let (p, m) = (plant.state_dim(), plant.output_dim());
+        let n = problem.horizon;
+        let (mut x, mut y) = (vec![0.0; (n + 1) * p], vec![0.0; (n + 1) * m]);
+        crate::rollout(plant, x0, u, None, None, &mut x, &mut y)?;
+        if let Some(i) = y.iter().position(|v| !v.is_finite()) {
+            return Err(IlcError::InvalidParameter { what: "model", message: format!("the model's prediction of the next trial is not finite at k = {}", i / m) });
+        }
+        Ok(y)
+    }
 }
 
 /// e(1..n), the errors the inputs u(0..n-1) can change.
