@@ -247,7 +247,7 @@ def test_cli_sigkill_part_way_then_resume_gives_the_uninterrupted_json(tmp_path)
     resumed = json.loads((tmp_path / "resumed.json").read_text())
     assert resumed == whole
     # One record per trial, in order, none missing or duplicated.
-    size = ilc_log._RECORD.size + 8 * 2 + ilc_log._CRC.size
+    size = ilc_log._RECORD.size + 8 * 3 + ilc_log._CRC.size  # a batch's record: max |e| per output, samples at a limit
     data = (log / "trials.log").read_bytes()
     assert len(data) == 2000 * size
     assert [int.from_bytes(data[i * size + 8:i * size + 16], "little") for i in range(2000)] == list(range(2000))
@@ -269,7 +269,7 @@ def test_cli_sigint_exits_within_a_second_with_the_trials_in_the_log(tmp_path):
     assert took < 1.0, took
     assert "interrupted" in err and "--resume" in err and err.count("\n") == 1, err
     done = int(err.split(";")[1].split()[0])
-    size = ilc_log._RECORD.size + 8 * 2 + ilc_log._CRC.size
+    size = ilc_log._RECORD.size + 8 * 3 + ilc_log._CRC.size  # a batch's record: max |e| per output, samples at a limit
     assert done > 0 and (log / "trials.log").stat().st_size == done * size
 
 

@@ -163,3 +163,61 @@ def test_the_limits_come_from_the_plant_table():
         ilc.config.config_from_dict({"law": {"type": "norm_optimal"}, "model": {"u_max": 1.0}})
     with pytest.raises(ilc.ConfigError, match=r"\[plant\] u_min"):
         ilc.config.config_from_dict({"plant": {"u_min": 2.0, "u_max": 1.0}})
+
+
+def test_trial_by_trial_hands_out_inputs_within_the_actuators_limits(tmp_path):
+    """The same numbers as a LearningRun on the Saturated plant, one trial at a time."""
+    sat = ilc.Saturated(LINK, u_min=-LIMIT, u_max=LIMIT)
+    for law, log in ((ilc.LearningLaw(L), None), (ilc.LearningLaw(L), tmp_path / "p"),
+                     (ilc.ConstrainedLaw(r_weight=1e-3, model=LINK), tmp_path / "c")):
+        whole = ilc.LearningRun(sat, law, YD, XD0, trials=5, keep_history=True).run()
+        learner = ilc.TrialByTrial(law, YD, x0=XD0 if law.kind == "constrained" else None,
+                                   u_min=-LIMIT, u_max=LIMIT, log=log)
+        for i in range(5):
+            assert np.max(np.abs(learner.input - whole.u[i])) < 1e-12
+            _, y = LINK.rollout(XD0, learner.input)
+            learner.record(y)
+        assert np.max(np.abs(learner.input - whole.next_input)) < 1e-12
+        assert learner.saturated.tolist() == whole.saturated.tolist() and whole.saturated.max() > 0
+    with pytest.raises(ilc.ParameterError, match="u_min"):
+        ilc.TrialByTrial(ilc.LearningLaw(L), YD, u_min=2.0, u_max=1.0)
+
+
+def test_a_batch_counts_the_samples_at_a_limit_over_its_realizations(tmp_path):
+    sat = ilc.Saturated(LINK, u_min=-LIMIT, u_max=LIMIT)
+    d = ilc.Disturbance(b_w=1e-3, b_v=1e-4, b_x0=1e-3, seed=3)
+    batch = ilc.BatchRun(sat, ilc.LearningLaw(L), YD, XD0, realizations=4, trials=5, disturbance=d, per_realization=True)
+    result = batch.run()
+    assert result.saturated.shape == (5,) and result.saturated[0] == 0 and result.saturated[1:].min() > 0
+    # Without disturbance every realization is the single run: four times its counts.
+    quiet = dataclasses.replace(batch, disturbance=ilc.Disturbance()).run()
+    single = ilc.LearningRun(sat, ilc.LearningLaw(L), YD, XD0, trials=5, disturbance=ilc.Disturbance()).run()
+    assert np.array_equal(quiet.saturated, 4 * single.saturated)
+    logged = batch.run(log=tmp_path)
+    resumed = batch.run(log=tmp_path, resume=True)
+    assert np.array_equal(logged.saturated, result.saturated) and np.array_equal(resumed.saturated, result.saturated)
+    assert np.array_equal(resumed.max_abs_error, result.max_abs_error)
+    chunks = ilc.BatchResult.concatenate([dataclasses.replace(batch, realizations=2).run(),
+                                          dataclasses.replace(batch, realizations=2, first_realization=2).run()])
+    assert np.array_equal(chunks.saturated, result.saturated)
+    free = ilc.BatchRun(LINK, ilc.LearningLaw(L), YD, XD0, realizations=3, trials=2).run()
+    assert free.saturated.tolist() == [0, 0]
+
+
+def test_ilc_run_reports_when_the_limits_were_active(tmp_path):
+    import subprocess
+    import sys
+
+    cfg = tmp_path / "sat.toml"
+    cfg.write_text('[plant]\nu_min = -1.5\nu_max = 1.5\n[law]\ntype = "constrained"\nr_weight = 1e-3\n'
+                   '[run]\ntrials = 6\n[disturbance]\nb_w = 0.0\nb_v = 0.0\nb_x0 = 0.0\n')
+    done = subprocess.run([sys.executable, "-m", "ilc", "run", str(cfg), "--no-plot", "--quiet", "--json", str(tmp_path / "out.json")],
+                          capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    out = done.stdout
+    expected = ilc.load_config(cfg).learning_run().run().saturated  # the same run from Python
+    assert expected[0] == 0 and expected[1:].min() > 0
+    assert (f"input limits [-1.5] .. [1.5]: active in 5 of 6 trials (at most {expected.max()} of 60 input samples "
+            f"at a limit; in the last trial {expected[-1]})") in out
+    report = __import__("json").loads((tmp_path / "out.json").read_text())
+    assert report["saturated"] == expected.tolist() and report["plant"]["model"] == "saturated"

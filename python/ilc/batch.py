@@ -25,13 +25,16 @@ class BatchResult:
     """``batch_max_abs_error`` (T, m): for each trial, the largest max_k |e(k)| per output
     over the batch. ``max_abs_error`` (B, T, m): per realization, when kept.
     ``next_input`` (B, r, n): each realization's u_T. ``vectorized``: whether the
-    single-link lane kernel ran."""
+    single-link lane kernel ran. ``saturated`` (T,): for :class:`~ilc.Saturated` plants,
+    the samples at an input limit in each trial, summed over the batch (zeros without
+    limits)."""
 
     batch_max_abs_error: np.ndarray
     max_abs_error: np.ndarray | None = field(repr=False)
     next_input: np.ndarray = field(repr=False)
     vectorized: bool
     first_realization: int = 0
+    saturated: np.ndarray = field(default=None, repr=False)  # type: ignore[assignment]
 
     @property
     def realizations(self) -> int:
@@ -62,6 +65,7 @@ class BatchResult:
             next_input=np.concatenate([p.next_input for p in parts]),
             vectorized=all(p.vectorized for p in parts),
             first_realization=parts[0].first_realization,
+            saturated=np.sum([p.saturated for p in parts], axis=0),
         )
 
 
@@ -208,6 +212,7 @@ class BatchRun:
             next_input=out["next_input"].transpose(0, 2, 1),
             vectorized=out["vectorized"],
             first_realization=self.first_realization,
+            saturated=out["saturated"],
         )
 
 

@@ -33,7 +33,7 @@ from .experiment import PAPER_LAWS, paper_experiment
 from .batch import BatchRun
 from . import _validate
 from .law import FilteredLaw, GradientLaw, LearningLaw, NormOptimalLaw, relative_degree_of
-from .plants import SingleLink, single_link_as
+from .plants import Plant, Saturated, SingleLink, single_link_as
 from .theory import ConditionWarning, RegionCondition, analyze, measured_alpha_norms
 
 
@@ -203,7 +203,7 @@ def _plant_dict(plant: Any) -> dict[str, Any]:
     out: dict[str, Any] = {"model": plant.model}
     for f in fields(plant):
         v = getattr(plant, f.name)
-        out[f.name] = np.asarray(v).tolist() if isinstance(v, np.ndarray) else v
+        out[f.name] = np.asarray(v).tolist() if isinstance(v, np.ndarray) else _plant_dict(v) if isinstance(v, Plant) else v
     return out
 
 
@@ -341,7 +341,7 @@ def _experiment(config: ExperimentConfig, args: argparse.Namespace, out=sys.stdo
 
     say = (lambda *a: None) if args.quiet else (lambda *a: print(*a, file=out))
     # The single link's table is in degrees, as in the paper's Fig. 2.
-    angle = isinstance(described, SingleLink)
+    angle = isinstance(described.plant if isinstance(described, Saturated) else described, SingleLink)
     scale = 180.0 / math.pi if angle else 1.0
     names = ("angle (deg)", "rate (deg/s)") if angle else tuple(plant.output_label(j) for j in range(m))
     header = "  ".join(f"max|e| {name}".rjust(20) for name in names)
@@ -355,6 +355,11 @@ def _experiment(config: ExperimentConfig, args: argparse.Namespace, out=sys.stdo
         f" {np.array2string(last, precision=4)}{' (deg, deg/s)' if angle else ''}",
         file=out,
     )
+    if isinstance(plant, Saturated):
+        active = int(np.count_nonzero(result.saturated))
+        print(f"input limits {plant.u_min.tolist()} .. {plant.u_max.tolist()}: active in {active} of {result.trials} trials "
+              f"(at most {int(result.saturated.max())} of {run.horizon * plant.dims[1]} "
+              f"input samples at a limit; in the last trial {int(result.saturated[-1])})", file=out)
     measured = None
     if theory is not None and paper_law:
         if theory.bounds is not None and result.u is not None:
@@ -387,6 +392,7 @@ def _experiment(config: ExperimentConfig, args: argparse.Namespace, out=sys.stdo
         "max_abs_error": result.max_abs_error.tolist(),
         "sup_norm_error": result.sup_norm_error.tolist(),
         "error_norm": result.error_norm.tolist(),
+        "saturated": result.saturated.tolist(),
     }
     if cond is not None:
         report["rho"] = cond.rho

@@ -18,12 +18,13 @@ start.
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Any
 
 import numpy as np
 
 from . import _core, _validate
-from .law import Law
+from .law import ConstrainedLaw, Law
 
 
 class TrialByTrial:
@@ -38,9 +39,15 @@ class TrialByTrial:
     module's docstring and :mod:`ilc.log`). The P-type and PD laws pair u(k) with
     e(k+d) for their given relative degree d (default 1: there is no model to find it
     from).
+
+    ``u_min``, ``u_max`` are the actuator's limits (a number, or one per input; as
+    :class:`~ilc.Saturated`): every input this learner hands out is projected onto them,
+    a :class:`~ilc.ConstrainedLaw` takes them as bounds of its QP, and :attr:`saturated`
+    counts per trial the samples at a limit.
     """
 
-    def __init__(self, law: Law, reference: Any, u0: Any = None, log: Any = None, x0: Any = None):
+    def __init__(self, law: Law, reference: Any, u0: Any = None, log: Any = None, x0: Any = None,
+                 u_min: Any = None, u_max: Any = None):
         if not isinstance(law, Law):
             raise _validate.ArgumentTypeError(f"law: expected an ilc law (ilc.LearningLaw, ilc.FilteredLaw, ...), got {type(law).__name__}")
         self.law = law
@@ -57,6 +64,14 @@ class TrialByTrial:
                 raise _validate.ParameterError("u0: this law does not fix the number of inputs r; give u0 (r, n)")
             r = _validate.array("u0", u0).shape[0]
         self._u = np.zeros((r, n)) if u0 is None else _validate.array("u0", u0, (r, n), "(r, n)")
+        self._limits = _limits(u_min, u_max, r)
+        if self._limits is not None:
+            lo, hi = self._limits
+            self._u = np.clip(self._u, lo[:, None], hi[:, None])
+            if isinstance(law, ConstrainedLaw):  # the actuator's limits as the QP's bounds, the tighter of the two
+                law = dataclasses.replace(law, u_min=_tighter(law.u_min, lo, np.maximum, r, n),
+                                          u_max=_tighter(law.u_max, hi, np.minimum, r, n))
+                self.law = law
         p = model.dims[0] if model is not None else 0
         if x0 is None:
             state = np.zeros(p) if getattr(law, "model_x0", None) is None else np.asarray(law.model_x0, float)
@@ -69,6 +84,7 @@ class TrialByTrial:
         self._experiment = 0
         self._trial_record: np.ndarray | None = None
         self._max_abs_error: list[np.ndarray] = []
+        self._inputs: list[np.ndarray] = []  # each recorded trial's input, without a log
         self._log = None
         if log is not None:
             from .log import TrialLog, describe_value, digest
@@ -99,6 +115,21 @@ class TrialByTrial:
         return self._u.copy()
 
     @property
+    def saturated(self) -> np.ndarray:
+        """(trials recorded,): the samples of each trial's input at an actuator limit
+        (within 1e-9 (1 + |limit|), as :attr:`LearningResult.saturated <ilc.LearningResult>`);
+        zeros without limits."""
+        if self._log is not None:
+            inputs = self.logged_trials()["u"]
+        else:
+            inputs = np.array(self._inputs).reshape(-1, *self._u.shape)
+        if self._limits is None:
+            return np.zeros(len(inputs), dtype=np.int64)
+        lo, hi = (v[None, :, None] for v in self._limits)
+        near = (inputs <= lo + 1e-9 * (1 + np.abs(lo))) | (inputs >= hi - 1e-9 * (1 + np.abs(hi)))
+        return near.reshape(len(inputs), -1).sum(axis=1).astype(np.int64)
+
+    @property
     def max_abs_error(self) -> np.ndarray:
         """(trials recorded, m): max over k of |e_i(k)| per output."""
         m = self.reference.shape[0]
@@ -111,6 +142,8 @@ class TrialByTrial:
         next_u, kind = self._run.next(self.trial, self._experiment, np.ascontiguousarray(self._u.T), np.ascontiguousarray(y.T),
                                       np.ascontiguousarray(e.T))
         next_u = next_u.T
+        if self._limits is not None:
+            next_u = np.clip(next_u, self._limits[0][:, None], self._limits[1][:, None])
         if not np.isfinite(next_u).all():
             from .errors import DivergenceError
 
@@ -126,6 +159,7 @@ class TrialByTrial:
             if self._log is not None:
                 self._log.append(self._trial_record[None], next_u)
             self._max_abs_error.append(self._trial_record[: self.reference.shape[0]])
+            self._inputs.append(self._trial_u.copy())
             self._experiment = 0
             self._trial_u = next_u
         self._u = next_u
@@ -143,6 +177,34 @@ class TrialByTrial:
         return {"max_abs_error": rows[:, :m].copy(), "u": rows[:, m:u_end].reshape(t, r, n),
                 "y": rows[:, u_end:u_end + m * (n + 1)].reshape(t, m, n + 1),
                 "e": rows[:, u_end + m * (n + 1):].reshape(t, m, n + 1)}
+
+
+def _limits(u_min: Any, u_max: Any, r: int) -> tuple[np.ndarray, np.ndarray] | None:
+    """The actuator's limits as (lower, upper), r values each, or None."""
+    if u_min is None and u_max is None:
+        return None
+    out = []
+    for name, value, none in (("u_min", u_min, -np.inf), ("u_max", u_max, np.inf)):
+        given = _validate.bound(name, value)
+        a = np.array(none if given is None else given, dtype=float)
+        a = np.full(r, float(a)) if a.ndim == 0 else a
+        if a.shape != (r,):
+            raise _validate.DimensionError(f"{name}: expected a number or {r} values (one per input), got shape {a.shape}")
+        out.append(a)
+    if np.any(out[0] > out[1]):
+        raise _validate.ParameterError("u_min: must be <= u_max on every input")
+    if np.any(out[0] == np.inf) or np.any(out[1] == -np.inf):
+        raise _validate.ParameterError("u_min, u_max: u_min cannot be +inf nor u_max -inf")
+    return out[0], out[1]
+
+
+def _tighter(own: np.ndarray | None, actuator: np.ndarray, pick: Any, r: int, n: int) -> np.ndarray:
+    """The tighter of a law's bound (a number, (r,) or (r, n)) and the actuator's limit, (r, n)."""
+    full = np.broadcast_to(actuator[:, None], (r, n))
+    if own is None:
+        return full.copy()
+    own_full = np.broadcast_to(own if own.ndim != 1 else own[:, None], (r, n))
+    return pick(own_full, full)
 
 
 class _Dims:

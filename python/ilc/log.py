@@ -338,22 +338,22 @@ def run_logged(run: Any, directory: Any, resume: bool, executor: Any = None, chu
                        lambda t: _single_result(run, log.metrics[:t], log.inputs.reshape(r, n), (p, r, m, n)))
     if isinstance(run, BatchRun):
         b = run.realizations
-        width = m + (b * m if run.per_realization else 0)
+        width = m + 1 + (b * m if run.per_realization else 0)  # max |e| per output, samples at a limit, per realization
         log = _MemoryLog(width) if directory is None else TrialLog(directory, _describe(run), width, resume)
 
         def group(first: int, count: int, inputs: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
             u0 = run.u0 if inputs is None else inputs.reshape(b, r, n)
             res = dataclasses.replace(run, u0=u0, trials=count, first_trial=run.first_trial + first)._run_once(
                 executor, chunk_size)
-            rows = res.batch_max_abs_error
+            rows = np.column_stack([res.batch_max_abs_error, res.saturated])
             if run.per_realization:
                 rows = np.concatenate([rows, res.max_abs_error.transpose(1, 0, 2).reshape(count, b * m)], axis=1)
             return rows, res.next_input
 
         def assemble(trials: int) -> BatchResult:
             rows = log.metrics[:trials]
-            per = rows[:, m:].reshape(trials, b, m).transpose(1, 0, 2) if run.per_realization else None
-            return BatchResult(batch_max_abs_error=rows[:, :m].copy(), max_abs_error=per,
+            per = rows[:, m + 1:].reshape(trials, b, m).transpose(1, 0, 2) if run.per_realization else None
+            return BatchResult(batch_max_abs_error=rows[:, :m].copy(), max_abs_error=per, saturated=rows[:, m].astype(np.int64),
                                next_input=log.inputs.reshape(b, r, n), vectorized=_vectorized(run),
                                first_realization=run.first_realization)
 

@@ -71,6 +71,9 @@ pub struct BatchResult {
     pub next_input: Vec<f64>,
     /// Whether the vectorised single-link kernel ran.
     pub vectorized: bool,
+    /// T: for each trial, the samples of the inputs at an input limit summed over the
+    /// batch ([`crate::LearningResult::saturated`]); zeros for plants without limits.
+    pub saturated: Vec<usize>,
 }
 
 /// Realization b's plant: the only one, or the b-th.
@@ -193,6 +196,7 @@ pub fn learn_batch<P: Plant + Sync>(plants: &[P], setup: &BatchSetup, options: &
     let mut batch_max = vec![0.0_f64; t * m];
     let mut per = per_realization.then(|| Vec::with_capacity(big_b * t * m));
     let mut next_input = Vec::with_capacity(big_b * n * r);
+    let mut saturated = vec![0_usize; t];
     // Groups run a wave at a time and their metrics are folded in before the next wave,
     // so that without per-realization metrics the memory does not grow with B x T.
     for wave in (0..groups).step_by(GROUPS_PER_WAVE) {
@@ -221,7 +225,7 @@ pub fn learn_batch<P: Plant + Sync>(plants: &[P], setup: &BatchSetup, options: &
                     let res = learn_cancellable(plant, &run, &RunOptions { trials: t, keep_history: false, alpha: 1.0 }, cancel)
                         .map_err(|e| tag_realization(e, setup.first_realization + start as u64))?;
                     let per = if per_realization { res.max_abs_error.clone() } else { Vec::new() };
-                    Ok(GroupOutput { max: res.max_abs_error, per, inputs: res.next_input })
+                    Ok(GroupOutput { max: res.max_abs_error, per, inputs: res.next_input, saturated: res.saturated })
                 }
             })
             .collect();
@@ -234,9 +238,12 @@ pub fn learn_batch<P: Plant + Sync>(plants: &[P], setup: &BatchSetup, options: &
                 p.extend_from_slice(&out.per);
             }
             next_input.extend_from_slice(&out.inputs);
+            for (a, b) in saturated.iter_mut().zip(&out.saturated) {
+                *a += b;
+            }
         }
     }
-    Ok(BatchResult { realizations: big_b, trials: t, batch_max_abs_error: batch_max, max_abs_error: per, next_input, vectorized })
+    Ok(BatchResult { realizations: big_b, trials: t, batch_max_abs_error: batch_max, max_abs_error: per, next_input, vectorized, saturated })
 }
 
 /// Groups in flight between two folds of their metrics (enough to keep every core busy).
@@ -249,6 +256,9 @@ struct GroupOutput {
     max: Vec<f64>,
     per: Vec<f64>,
     inputs: Vec<f64>,
+    /// T: samples at an input limit per trial (empty for the lane kernels: their plants
+    /// have none).
+    saturated: Vec<usize>,
 }
 
 /// The metrics of a lane group as its trials complete.
@@ -281,7 +291,7 @@ impl GroupMetrics {
     /// The group's output, with each realization's u_T read lane by lane from `u`.
     fn finish(self, u: &[[f64; LANES]]) -> GroupOutput {
         let inputs = (0..self.count).flat_map(|l| u.iter().map(move |row| row[l])).collect();
-        GroupOutput { max: self.max, per: self.per.unwrap_or_default(), inputs }
+        GroupOutput { max: self.max, per: self.per.unwrap_or_default(), inputs, saturated: Vec::new() }
     }
 }
 

@@ -1294,6 +1294,8 @@ fn batch_dict<'py>(py: Python<'py>, res: BatchResult, (realizations, trials, n, 
     }
     out.set_item("next_input", array(py, res.next_input, &[realizations, n, r])?)?;
     out.set_item("vectorized", res.vectorized)?;
+    let saturated: Vec<i64> = res.saturated.iter().map(|&c| c as i64).collect();
+    out.set_item("saturated", numpy::PyArray1::from_vec(py, saturated))?;
     Ok(out)
 }
 

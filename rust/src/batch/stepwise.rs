@@ -166,6 +166,7 @@ pub fn learn_batch_stepwise(plant: &mut dyn BatchPlant, setup: &BatchSetup, opti
         max_abs_error: metrics.per,
         next_input: u,
         vectorized: false,
+        saturated: vec![0; t],
     })
 }
 
