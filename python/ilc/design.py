@@ -32,6 +32,18 @@ from .plants import Plant
 from .theory import invert_reference, lifted_analysis
 
 
+def _checked(plant: Any, reference: Any, x0: Any) -> tuple[int, int, int, np.ndarray, int, np.ndarray]:
+    """(p, r, m, y_d, n, x0) of a design's arguments, each checked."""
+    if not isinstance(plant, Plant):
+        raise _validate.ArgumentTypeError(f"plant: expected an ilc plant, got {type(plant).__name__}")
+    p, r, m = plant.dims
+    ref = _validate.array("reference", reference, (m, None), "(m, n+1)")
+    n = ref.shape[1] - 1
+    if n < 1:
+        raise _validate.DimensionError("reference: needs at least 2 samples (k = 0..n, n >= 1)")
+    return p, r, m, ref, n, _validate.array("x0", x0, (p,), "(p,)")
+
+
 # --------------------------------------------------------------------------- law (3)
 
 
@@ -268,14 +280,7 @@ def p_gain(plant: Plant, reference: Any, x0: Any, *, lower: Any = None, upper: A
     Γd = s L: condition (4)'s analogue depends on Γp + Γd = L only, the transient on the
     split (measured from the PD law itself; n r <= 400). Needs relative degree 1 (every
     A(k+1) B nonzero)."""
-    if not isinstance(plant, Plant):
-        raise _validate.ArgumentTypeError(f"plant: expected an ilc plant, got {type(plant).__name__}")
-    p, r, m = plant.dims
-    ref = _validate.array("reference", reference, (m, None), "(m, n+1)")
-    n = ref.shape[1] - 1
-    if n < 1:
-        raise _validate.DimensionError("reference: needs at least 2 samples (k = 0..n, n >= 1)")
-    x0 = _validate.array("x0", x0, (p,), "(p,)")
+    p, r, m, ref, n, x0 = _checked(plant, reference, x0)
     samples = _validate.integer("samples", samples, minimum=1)
     max_power = _validate.integer("max_power", max_power, minimum=1)
     if max_transient is not None:
@@ -611,17 +616,10 @@ class RateCheck:
 
 
 def _rate_setup(plant: Plant, reference: Any, x0: Any, trials: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, int]:
-    if not isinstance(plant, Plant):
-        raise _validate.ArgumentTypeError(f"plant: expected an ilc plant, got {type(plant).__name__}")
-    p, r, m = plant.dims
-    ref = _validate.array("reference", reference, (m, None), "(m, n+1)")
-    n = ref.shape[1] - 1
-    if n < 1:
-        raise _validate.DimensionError("reference: needs at least 2 samples (k = 0..n, n >= 1)")
+    p, r, m, ref, n, x0 = _checked(plant, reference, x0)
     if n * max(r, m) > DENSE_T:
         raise _validate.ParameterError(f"reference: the rate designs form T densely, n max(r, m) <= {DENSE_T}; "
                                        f"this horizon gives {n * max(r, m)}")
-    x0 = _validate.array("x0", x0, (p,), "(p,)")
     trials = _validate.integer("trials", trials, minimum=2)
     u0 = np.zeros((r, n))
     T = _lifted_map(plant, x0, u0)

@@ -353,8 +353,23 @@ def from_control(system: Any, params: Any = None) -> Plant:
                                       f"{type(system).__name__}")
 
 
+class _Wrapper(Plant):
+    """A plant around another, ``plant``: its sampling interval and output names."""
+
+    plant: Plant
+
+    @property
+    def dt(self) -> Any:
+        """The wrapped plant's sampling interval, if it has one."""
+        return getattr(self.plant, "dt", None)
+
+    @property
+    def output_names(self) -> tuple[str, ...]:  # type: ignore[override]
+        return self.plant.output_names
+
+
 @dataclass(frozen=True, eq=False)
-class KnownInputs(Plant):
+class KnownInputs(_Wrapper):
     """``plant`` with some inputs known rather than learned: at step k its input is
     ``known[:, k]`` plus the learned input u(k) on the channels ``learned``. ``known`` is
     (r_plant, n), one column per step k = 0..n-1 (the horizon is at most n); the plant
@@ -380,22 +395,13 @@ class KnownInputs(Plant):
         return _core.Plant.known_inputs(self.plant._native(), np.ascontiguousarray(self.known.T), list(self.learned))
 
     @property
-    def dt(self) -> Any:
-        """The wrapped plant's sampling interval, if it has one."""
-        return getattr(self.plant, "dt", None)
-
-    @property
-    def output_names(self) -> tuple[str, ...]:  # type: ignore[override]
-        return self.plant.output_names
-
-    @property
     def input_names(self) -> tuple[str, ...]:  # type: ignore[override]
         names = self.plant.input_names
         return tuple(names[i] if i < len(names) else f"u{i + 1}" for i in self.learned)
 
 
 @dataclass(frozen=True, eq=False)
-class Saturated(Plant):
+class Saturated(_Wrapper):
     """``plant`` behind actuators that saturate: input j gives at least ``u_min[j]`` and at
     most ``u_max[j]`` (a number for every input, or one per input; ``-inf``/``inf`` is no
     limit on that side). The plant clips every input it is given (in :func:`rollout` too);
@@ -429,15 +435,6 @@ class Saturated(Plant):
 
     def _build(self) -> _core.Plant:
         return _core.Plant.saturated(self.plant._native(), list(self.u_min), list(self.u_max))
-
-    @property
-    def dt(self) -> Any:
-        """The wrapped plant's sampling interval, if it has one."""
-        return getattr(self.plant, "dt", None)
-
-    @property
-    def output_names(self) -> tuple[str, ...]:  # type: ignore[override]
-        return self.plant.output_names
 
     @property
     def input_names(self) -> tuple[str, ...]:  # type: ignore[override]
