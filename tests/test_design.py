@@ -130,6 +130,8 @@ def test_the_q_design_needs_an_lti_plant_and_a_sampling_interval():
         design.q_cutoff(lag_plant(), [[1.0]], np.zeros((1, 11)), np.zeros(2))
     with pytest.raises(ilc.ParameterError, match="margin"):
         design.q_cutoff(lag_plant(), [[1.0]], np.zeros((1, 11)), np.zeros(2), dt=0.01, margin=1.0)
+    with pytest.raises(ilc.DimensionError, match="learning_gain"):
+        design.q_cutoff(lag_plant(), [[1.0, 2.0]], np.zeros((1, 11)), np.zeros(2), dt=0.01)
 
 
 def test_ilc_design_prints_the_design_next_to_its_run(tmp_path, capfd):

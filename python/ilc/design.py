@@ -507,6 +507,7 @@ def q_cutoff(plant: Plant, learning_gain: Any, reference: Any, x0: Any, *, lead:
     x0 = _validate.array("x0", x0, (plant.dims[0],), "(p,)")
     nyquist = 0.5 / step
     base = FilteredLaw(learning_gain=learning_gain, lead=lead, q_order=q_order, dt=step)
+    base._check(plant, ref.shape[1] - 1)  # the gain's shape against the plant's (r, m)
     u0 = np.zeros((r, ref.shape[1] - 1))
 
     def value(cutoff: float) -> float:
