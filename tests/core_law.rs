@@ -138,3 +138,42 @@ fn learn_applies_exactly_the_public_law() {
         }
     }
 }
+
+#[test]
+fn a_saturated_plant_gets_the_projected_law_and_counts_the_samples_at_a_limit() {
+    // learn on a Saturated plant: u_{i+1} = clip(update(u_i, e_i)) bit for bit, the
+    // plant's rollout at the clipped input, and saturated[i] = samples of u_i at a limit.
+    use ilc_core::plants::Saturated;
+    use ilc_core::Plant;
+    let link = Arc::new(SingleLink::new(SingleLinkParams::REPRODUCTION).unwrap());
+    let (reference, x0) = single_link_reference(&*link, 30, 1.0).unwrap();
+    let sat = Saturated::new(link.clone(), vec![-1.2], vec![1.2]).unwrap();
+    let gain = LearningGain::Constant(DMatrix::from_row_slice(1, 2, &[2.0, 2.0]));
+    let setup = LearningSetup {
+        reference,
+        x0: x0.to_vec(),
+        u0: vec![3.0; 30], // beyond the limit: clipped before trial 0
+        law: Arc::new(PType::new(gain.clone())),
+        disturbance: Disturbance::uniform(0.0, 0.0, 0.0, 0),
+    };
+    let options = RunOptions { trials: 6, keep_history: true, alpha: 1.0 };
+    let res = learn(&sat, &setup, &options).unwrap();
+    let h = res.history.as_ref().unwrap();
+    let (n, m) = (30, 2);
+    let clip = |u: &mut Vec<f64>| u.iter_mut().for_each(|v| *v = v.clamp(-1.2, 1.2));
+    let mut u = vec![1.2; 30];
+    for i in 0..6 {
+        assert_eq!(&h.u[i * n..(i + 1) * n], &u[..], "trial {i}");
+        let at_limit = u.iter().filter(|v| (v.abs() - 1.2).abs() <= 1e-9 * 2.2).count();
+        assert_eq!(res.saturated[i], at_limit, "trial {i}");
+        // The trial is the unsaturated link's rollout of the (already clipped) input.
+        let (mut x, mut y) = (vec![0.0; (n + 1) * 2], vec![0.0; (n + 1) * m]);
+        ilc_core::rollout(&*link, &setup.x0, &u, None, None, &mut x, &mut y).unwrap();
+        assert_eq!(&h.y[i * (n + 1) * m..(i + 1) * (n + 1) * m], &y[..], "trial {i}");
+        update(&gain, &mut u, &h.e[i * (n + 1) * m..(i + 1) * (n + 1) * m]).unwrap();
+        clip(&mut u);
+    }
+    assert_eq!(res.next_input, u);
+    assert!(res.saturated[0] == 30 && res.saturated[1..].iter().all(|&c| c > 0));
+    assert!(sat.input_limits().is_some() && link.input_limits().is_none());
+}
