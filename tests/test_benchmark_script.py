@@ -123,3 +123,10 @@ def test_the_laws_benchmark_runs_in_quick_mode(tmp_path):
     rows = figures["rows"] + figures["constrained"]
     assert {r["law"] for r in rows} >= {"p (law 3)", "gradient", "norm_optimal", "constrained", "constrained (all bounds)"}
     assert all(math.isfinite(r["us_per_trial"]) and r["us_per_trial"] > 0 for r in rows)
+
+
+def test_the_saturation_benchmark_runs_in_its_quick_mode():
+    script = SCRIPT.parent / "saturation.py"
+    proc = subprocess.run([sys.executable, str(script), "--quick"], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert "saturated / unsaturated: single run" in proc.stdout
