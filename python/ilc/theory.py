@@ -232,10 +232,12 @@ def proof_constants(plant: Plant, law: LearningLaw, reference: Any, x0: Any,
     """The constants of the proof for a plant, law and reference, with the inversion
     that gives u_d (hence b_ud) and the condition (4) evaluation that gives rho.
 
-    For the single-link and linear plants every constant is exact. For a plant whose B
-    depends on x (the two-link arm), c_f, b_B, c_B and rho are estimated over ``region``
-    = (lower, upper) corners of a box of states (default: the box around x_d, widened
-    by 10% of its size plus 0.1 in every coordinate), and ``exact`` is False.
+    For the built-in single-link and linear plants every constant is exact. For every
+    other plant (expression, Python functions, python-control, the two-link arm) c_f,
+    b_B and c_B are estimated over ``region`` = (lower, upper) corners of a box of states
+    (default: the box around x_d, widened by 10% of its size plus 0.1 in every
+    coordinate), and ``exact`` is False; rho too where B depends on x (where it does not,
+    condition (4) is exact along any states).
     """
     _plant_law(plant, law)
     ref, x0 = _checked(plant, reference, x0)
@@ -250,7 +252,9 @@ def proof_constants(plant: Plant, law: LearningLaw, reference: Any, x0: Any,
     inv = invert_reference(plant, ref, x0)
     native = plant._native()
     state_dependent = native.input_matrix_depends_on_state
-    if state_dependent and region is None:
+    # Closed-form constants only for the built-in single link and linear plants; the
+    # others are estimated over a box (the core ignores the box for the closed forms).
+    if region is None:
         lo, hi = inv.x.min(axis=1), inv.x.max(axis=1)
         pad = 0.1 * (hi - lo) + 0.1
         region = (lo - pad, hi + pad)

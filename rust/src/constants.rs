@@ -147,7 +147,7 @@ pub fn plant_constants(
         _ => {
             let region = region.ok_or(IlcError::InvalidParameter {
                 what: "region",
-                message: "this plant's B depends on x: its constants need a region of states".into(),
+                message: "this plant has no closed-form constants: c_f, b_B and c_B are estimated over a region of states; give one".into(),
             })?;
             estimate_constants(plant, horizon, region)
         }

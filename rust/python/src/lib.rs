@@ -945,7 +945,7 @@ fn plant_constants<'py>(
             Some(region) => ilc_core::estimate_constants(&*plant.plant, horizon, region),
             None => Err(IlcError::InvalidParameter {
                 what: "region",
-                message: "this plant has its constants only as estimates over a region of states".into(),
+                message: "this plant has no closed-form constants: c_f, b_B and c_B are estimated over a region of states; give one".into(),
             }),
         },
     });
