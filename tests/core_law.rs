@@ -146,7 +146,7 @@ fn a_saturated_plant_gets_the_projected_law_and_counts_the_samples_at_a_limit() 
     use ilc_core::plants::Saturated;
     use ilc_core::Plant;
     let link = Arc::new(SingleLink::new(SingleLinkParams::REPRODUCTION).unwrap());
-    let (reference, x0) = single_link_reference(&*link, 30, 1.0).unwrap();
+    let (reference, x0) = single_link_reference(&link, 30, 1.0).unwrap();
     let sat = Saturated::new(link.clone(), vec![-1.2], vec![1.2]).unwrap();
     let gain = LearningGain::Constant(DMatrix::from_row_slice(1, 2, &[2.0, 2.0]));
     let setup = LearningSetup {

@@ -303,3 +303,26 @@ def test_cli_sigint_without_a_log_writes_the_completed_trials(tmp_path, batch):
     # The run stops within a trial (or a group of trials); then the JSON of every
     # completed trial (~10^5-10^6 of them here) is written, which takes seconds.
     assert took < 15.0, took
+
+
+def test_a_ctrl_c_during_a_write_is_raised_after_the_records_and_their_checkpoint(tmp_path):
+    """The records of a group and their checkpoint are written together: a SIGINT that
+    arrives between them (here: sent from inside the records' write) is raised after."""
+    import os
+
+    log = ilc.TrialLog(tmp_path, {"kind": "test"}, 2, resume=False)
+    real_fsync = os.fsync
+
+    def fsync_then_sigint(fd):
+        real_fsync(fd)
+        os.kill(os.getpid(), signal.SIGINT)
+
+    os.fsync = fsync_then_sigint
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            log.append(np.ones((3, 2)), np.zeros(4))
+    finally:
+        os.fsync = real_fsync
+    assert log.completed == 3
+    again = ilc.TrialLog(tmp_path, {"kind": "test"}, 2, resume=True)
+    assert again.completed == 3 and not again.notes

@@ -31,8 +31,11 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import contextlib
 import os
+import signal
 import struct
+import threading
 import time
 import warnings
 import zlib
@@ -59,6 +62,25 @@ def _fsync_dir(path: Path) -> None:
         os.fsync(fd)
     finally:
         os.close(fd)
+
+
+@contextlib.contextmanager
+def _ctrl_c_after():
+    """Holds a Ctrl-C (SIGINT) that arrives inside the block and raises it after the
+    block: the records of a group and their checkpoint are written together or not at
+    all. Only in the main thread (where Python delivers signals) and where SIGINT raises
+    KeyboardInterrupt."""
+    if threading.current_thread() is not threading.main_thread() or signal.getsignal(signal.SIGINT) is not signal.default_int_handler:
+        yield
+        return
+    held = []
+    previous = signal.signal(signal.SIGINT, lambda signum, frame: held.append(signum))
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    if held:
+        raise KeyboardInterrupt
 
 
 def _write_atomically(path: Path, data: bytes) -> None:
@@ -210,18 +232,19 @@ class TrialLog(_Trials):
         for j, row in enumerate(rows):
             head = _RECORD.pack(b"ILCR", 8 * self.width, self.completed + j) + row.tobytes()
             chunks.append(head + _CRC.pack(zlib.crc32(head)))
-        try:
-            with open(self._records, "ab") as f:
-                f.write(b"".join(chunks))
-                f.flush()
-                os.fsync(f.fileno())
-            completed = self.completed + len(rows)
-            values = np.ascontiguousarray(inputs, dtype="<f8").ravel()
-            body = _CHECKPOINT.pack(b"ILCC", completed, values.size) + values.tobytes()
-            _write_atomically(self._checkpoint, body + _CRC.pack(zlib.crc32(body)))
-        except OSError as exc:
-            raise LogError(f"log: cannot write to {self.directory}: {exc}") from None
-        self._keep(rows.copy(), values.copy())
+        values = np.ascontiguousarray(inputs, dtype="<f8").ravel()
+        with _ctrl_c_after():
+            try:
+                with open(self._records, "ab") as f:
+                    f.write(b"".join(chunks))
+                    f.flush()
+                    os.fsync(f.fileno())
+                completed = self.completed + len(rows)
+                body = _CHECKPOINT.pack(b"ILCC", completed, values.size) + values.tobytes()
+                _write_atomically(self._checkpoint, body + _CRC.pack(zlib.crc32(body)))
+            except OSError as exc:
+                raise LogError(f"log: cannot write to {self.directory}: {exc}") from None
+            self._keep(rows.copy(), values.copy())
 
 
 def _describe(run: Any) -> dict:
