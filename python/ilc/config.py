@@ -173,14 +173,20 @@ def _take(table: dict[str, Any], cls: type, where: str, defaults: Any = None) ->
         raise ConfigError(f"[{where}] {exc}") from None
 
 
-def _plant(table: Any, where: str) -> Plant:
-    """A plant from a ``[plant]``-schema table (``model`` names the class)."""
+def _named(table: Any, where: str, key: str, default: str, known: dict[str, type], what: str) -> tuple[dict[str, Any], str]:
+    """A table's keys without ``key``, and the name ``key`` gives (one of ``known``)."""
     if not isinstance(table, dict):
         raise ConfigError(f"[{where}]: expected a table of keys, got {type(table).__name__}")
-    plant = dict(table)
-    model = plant.pop("model", "single_link")
-    if not isinstance(model, str) or model not in PLANTS:
-        raise ConfigError(f"[{where}] model: unknown model {model!r}; known: {', '.join(PLANTS)}")
+    rest = dict(table)
+    name = rest.pop(key, default)
+    if not isinstance(name, str) or name not in known:
+        raise ConfigError(f"[{where}] {key}: unknown {what} {name!r}; known: {', '.join(known)}")
+    return rest, name
+
+
+def _plant(table: Any, where: str) -> Plant:
+    """A plant from a ``[plant]``-schema table (``model`` names the class)."""
+    plant, model = _named(table, where, "model", "single_link", PLANTS, "model")
     limits = {name: plant.pop(name) for name in ("u_min", "u_max") if name in plant}
     built = _take(plant, PLANTS[model], where)
     if not limits:
@@ -196,12 +202,7 @@ def _plant(table: Any, where: str) -> Plant:
 def _law(table: Any, model: Plant | None) -> Law:
     """A law from the ``[law]`` table (``type`` names it, default "p": law (3)), with the
     ``[model]`` table's plant as its model."""
-    if not isinstance(table, dict):
-        raise ConfigError(f"[law]: expected a table of keys, got {type(table).__name__}")
-    law = dict(table)
-    kind = law.pop("type", "p")
-    if not isinstance(kind, str) or kind not in LAWS:
-        raise ConfigError(f"[law] type: unknown law {kind!r}; known: {', '.join(LAWS)}")
+    law, kind = _named(table, "law", "type", "p", LAWS, "law")
     cls = LAWS[kind]
     if "model" in law:
         raise ConfigError("[law] model: give the model as a [model] table (in [plant]'s schema)")
