@@ -18,13 +18,13 @@ start.
 
 from __future__ import annotations
 
-import dataclasses
 from typing import Any
 
 import numpy as np
 
 from . import _core, _validate
-from .law import ConstrainedLaw, Law
+from .law import Law
+from .plants import input_limits
 
 
 class TrialByTrial:
@@ -64,22 +64,19 @@ class TrialByTrial:
                 raise _validate.ParameterError("u0: this law does not fix the number of inputs r; give u0 (r, n)")
             r = _validate.array("u0", u0).shape[0]
         self._u = np.zeros((r, n)) if u0 is None else _validate.array("u0", u0, (r, n), "(r, n)")
-        self._limits = _limits(u_min, u_max, r)
-        if self._limits is not None:
-            lo, hi = self._limits
-            self._u = np.clip(self._u, lo[:, None], hi[:, None])
-            if isinstance(law, ConstrainedLaw):  # the actuator's limits as the QP's bounds, the tighter of the two
-                law = dataclasses.replace(law, u_min=_tighter(law.u_min, lo, np.maximum, r, n),
-                                          u_max=_tighter(law.u_max, hi, np.minimum, r, n))
-                self.law = law
+        limits = None if u_min is None and u_max is None else input_limits(u_min, u_max, r)
         p = model.dims[0] if model is not None else 0
         if x0 is None:
             state = np.zeros(p) if getattr(law, "model_x0", None) is None else np.asarray(law.model_x0, float)
         else:
             state = _validate.array("x0", x0, (p,) if model is not None else None)
         law._check(_Dims((max(p, state.size), r, m)), n)
+        # The core's run projects every input it hands out onto the limits (and gives them
+        # to the constrained law as bounds), as a learning run does for a Saturated plant.
         self._run = _core.LawRun(law._native_for(None, n, self._u, getattr(law, "relative_degree", None) or 1),
-                                 np.ascontiguousarray(self.reference.T), np.ascontiguousarray(self._u.T), state)
+                                 np.ascontiguousarray(self.reference.T), np.ascontiguousarray(self._u.T), state,
+                                 None if limits is None else (list(limits[0]), list(limits[1])))
+        self._u = self._run.project(np.ascontiguousarray(self._u.T)).T
         self._trial_u = self._u.copy()
         self._experiment = 0
         self._trial_record: np.ndarray | None = None
@@ -91,6 +88,8 @@ class TrialByTrial:
 
             description = {"kind": "TrialByTrial", "law": describe_value(law), "reference": digest(self.reference),
                            "u0": digest(self._u), "x0": digest(state)}
+            if limits is not None:
+                description["input_limits"] = digest(np.concatenate(limits))
             # A record: max |e| per output, then the trial's u (r, n), y and e (m, n+1).
             self._log = TrialLog(log, description, m + r * n + 2 * m * (n + 1), resume=True)
             if self._log.completed:
@@ -119,15 +118,8 @@ class TrialByTrial:
         """(trials recorded,): the samples of each trial's input at an actuator limit
         (within 1e-9 (1 + |limit|), as :attr:`LearningResult.saturated <ilc.LearningResult>`);
         zeros without limits."""
-        if self._log is not None:
-            inputs = self.logged_trials()["u"]
-        else:
-            inputs = np.array(self._inputs).reshape(-1, *self._u.shape)
-        if self._limits is None:
-            return np.zeros(len(inputs), dtype=np.int64)
-        lo, hi = (v[None, :, None] for v in self._limits)
-        near = (inputs <= lo + 1e-9 * (1 + np.abs(lo))) | (inputs >= hi - 1e-9 * (1 + np.abs(hi)))
-        return near.reshape(len(inputs), -1).sum(axis=1).astype(np.int64)
+        inputs = self.logged_trials()["u"] if self._log is not None else self._inputs
+        return np.array([self._run.at_limits(np.ascontiguousarray(u.T)) for u in inputs], dtype=np.int64)
 
     @property
     def max_abs_error(self) -> np.ndarray:
@@ -142,8 +134,6 @@ class TrialByTrial:
         next_u, kind = self._run.next(self.trial, self._experiment, np.ascontiguousarray(self._u.T), np.ascontiguousarray(y.T),
                                       np.ascontiguousarray(e.T))
         next_u = next_u.T
-        if self._limits is not None:
-            next_u = np.clip(next_u, self._limits[0][:, None], self._limits[1][:, None])
         if not np.isfinite(next_u).all():
             from .errors import DivergenceError
 
@@ -177,34 +167,6 @@ class TrialByTrial:
         return {"max_abs_error": rows[:, :m].copy(), "u": rows[:, m:u_end].reshape(t, r, n),
                 "y": rows[:, u_end:u_end + m * (n + 1)].reshape(t, m, n + 1),
                 "e": rows[:, u_end + m * (n + 1):].reshape(t, m, n + 1)}
-
-
-def _limits(u_min: Any, u_max: Any, r: int) -> tuple[np.ndarray, np.ndarray] | None:
-    """The actuator's limits as (lower, upper), r values each, or None."""
-    if u_min is None and u_max is None:
-        return None
-    out = []
-    for name, value, none in (("u_min", u_min, -np.inf), ("u_max", u_max, np.inf)):
-        given = _validate.bound(name, value)
-        a = np.array(none if given is None else given, dtype=float)
-        a = np.full(r, float(a)) if a.ndim == 0 else a
-        if a.shape != (r,):
-            raise _validate.DimensionError(f"{name}: expected a number or {r} values (one per input), got shape {a.shape}")
-        out.append(a)
-    if np.any(out[0] > out[1]):
-        raise _validate.ParameterError("u_min: must be <= u_max on every input")
-    if np.any(out[0] == np.inf) or np.any(out[1] == -np.inf):
-        raise _validate.ParameterError("u_min, u_max: u_min cannot be +inf nor u_max -inf")
-    return out[0], out[1]
-
-
-def _tighter(own: np.ndarray | None, actuator: np.ndarray, pick: Any, r: int, n: int) -> np.ndarray:
-    """The tighter of a law's bound (a number, (r,) or (r, n)) and the actuator's limit, (r, n)."""
-    full = np.broadcast_to(actuator[:, None], (r, n))
-    if own is None:
-        return full.copy()
-    own_full = np.broadcast_to(own if own.ndim != 1 else own[:, None], (r, n))
-    return pick(own_full, full)
 
 
 class _Dims:

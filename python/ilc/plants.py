@@ -400,6 +400,23 @@ class KnownInputs(_Wrapper):
         return tuple(names[i] if i < len(names) else f"u{i + 1}" for i in self.learned)
 
 
+def input_limits(u_min: Any, u_max: Any, r: int) -> tuple[np.ndarray, np.ndarray]:
+    """An actuator's limits as given (a number for every input or one per input; None or
+    -inf/inf: no limit on that side) as two read-only arrays of r values; their order is
+    checked by the core."""
+    out = []
+    for name, value, none in (("u_min", u_min, -np.inf), ("u_max", u_max, np.inf)):
+        given = _validate.bound(name, value)
+        a = np.array(none if given is None else given)
+        if a.ndim == 0:
+            a = np.full(r, float(a))
+        if a.shape != (r,):
+            raise _validate.DimensionError(f"{name}: expected a number or {r} values (one per input), got shape {a.shape}")
+        a.setflags(write=False)
+        out.append(a)
+    return out[0], out[1]
+
+
 @dataclass(frozen=True, eq=False)
 class Saturated(_Wrapper):
     """``plant`` behind actuators that saturate: input j gives at least ``u_min[j]`` and at
@@ -421,16 +438,9 @@ class Saturated(_Wrapper):
 
     def __post_init__(self) -> None:
         _validate.instance("plant", self.plant, Plant, "an ilc plant")
-        r = self.plant.dims[1]
-        for name, none in (("u_min", -np.inf), ("u_max", np.inf)):
-            given = _validate.bound(name, getattr(self, name))
-            value = np.array(none if given is None else given)
-            if value.ndim == 0:
-                value = np.full(r, float(value))
-            if value.shape != (r,):
-                raise _validate.DimensionError(f"{name}: expected a number or {r} values (one per input), got shape {value.shape}")
-            value.setflags(write=False)
-            object.__setattr__(self, name, value)
+        lower, upper = input_limits(self.u_min, self.u_max, self.plant.dims[1])
+        object.__setattr__(self, "u_min", lower)
+        object.__setattr__(self, "u_max", upper)
         self._native()
 
     def _build(self) -> _core.Plant:

@@ -148,7 +148,7 @@ impl BatchSetup {
             });
         }
         check_finite("u0", &self.u0)?;
-        self.law.check(&Problem { dims, horizon: n, reference: &self.reference, x0: &self.x0, u0: &self.u0[..(n * r).min(self.u0.len())], plant })?;
+        self.law.check(&Problem { dims, horizon: n, reference: &self.reference, x0: &self.x0, u0: &self.u0[..(n * r).min(self.u0.len())], plant, input_limits: plant.and_then(|p| p.input_limits()) })?;
         // Every realization's u_T (and metrics, when kept); the metrics of the groups in
         // flight.
         let per = if options.per_realization { options.trials.checked_mul(m) } else { Some(0) };

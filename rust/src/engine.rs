@@ -544,7 +544,8 @@ pub(crate) fn reference_horizon(reference: &[f64], m: usize) -> Result<usize, Il
 
 /// The problem a run's law sees, with `plant` the plant that runs the trials.
 fn problem<'a>(setup: &'a LearningSetup, dims: (usize, usize, usize), n: usize, plant: Option<&'a dyn Plant>) -> Problem<'a> {
-    Problem { dims, horizon: n, reference: &setup.reference, x0: &setup.x0, u0: &setup.u0, plant }
+    let input_limits = plant.and_then(|p| p.input_limits());
+    Problem { dims, horizon: n, reference: &setup.reference, x0: &setup.x0, u0: &setup.u0, plant, input_limits }
 }
 
 /// Checks a run's arguments against the plant; returns the horizon n.

@@ -688,14 +688,25 @@ struct PyLawRun {
     reference: Vec<f64>,
     x0: Vec<f64>,
     u0: Vec<f64>,
+    /// The machine's actuator limits, if given: every input handed out is projected onto them.
+    limits: Option<ilc_core::plants::InputLimits>,
 }
 
 #[pymethods]
 impl PyLawRun {
     /// A run of `law` towards `reference` (n+1, m) from `u0` (n, r); `x0` is the state
-    /// the model-based laws start their model from (p values, p = `states`).
+    /// the model-based laws start their model from (p values, p = `states`); `limits`
+    /// the actuator's (u_min, u_max), r values each.
     #[new]
-    fn new(py: Python<'_>, law: &PyLaw, reference: PyReadonlyArrayDyn<'_, f64>, u0: PyReadonlyArrayDyn<'_, f64>, x0: PyReadonlyArrayDyn<'_, f64>) -> PyResult<Self> {
+    #[pyo3(signature = (law, reference, u0, x0, limits=None))]
+    fn new(
+        py: Python<'_>,
+        law: &PyLaw,
+        reference: PyReadonlyArrayDyn<'_, f64>,
+        u0: PyReadonlyArrayDyn<'_, f64>,
+        x0: PyReadonlyArrayDyn<'_, f64>,
+        limits: Option<(Vec<f64>, Vec<f64>)>,
+    ) -> PyResult<Self> {
         // (n+1, m) and (n, r), checked by the Python layer
         let (rs, us) = (reference.shape().to_vec(), u0.shape().to_vec());
         if rs.len() != 2 || us.len() != 2 || rs[0] != us[0] + 1 || us[0] == 0 {
@@ -704,10 +715,26 @@ impl PyLawRun {
         let (n, r, m) = (us[0], us[1], rs[1]);
         let (reference, u0, x0) = (to_vec(&reference), to_vec(&u0), to_vec(&x0));
         let dims = (x0.len(), r, m);
-        let problem = laws::Problem { dims, horizon: n, reference: &reference, x0: &x0, u0: &u0, plant: None };
+        let limits = limits.map(|(lo, hi)| core(py, ilc_core::plants::InputLimits::new(lo, hi, r))).transpose()?;
+        let problem = laws::Problem { dims, horizon: n, reference: &reference, x0: &x0, u0: &u0, plant: None, input_limits: limits.as_ref() };
         core(py, law.law.check(&problem))?;
         let state = core(py, law.law.start(&problem))?;
-        Ok(PyLawRun { model: law.model.clone(), state: std::sync::Mutex::new(state), dims, reference, x0, u0 })
+        Ok(PyLawRun { model: law.model.clone(), state: std::sync::Mutex::new(state), dims, reference, x0, u0, limits })
+    }
+
+    /// `u` (n, r) projected onto the actuator's limits (unchanged without limits).
+    fn project<'py>(&self, py: Python<'py>, u: PyReadonlyArrayDyn<'_, f64>) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
+        let shape = u.shape().to_vec();
+        let mut u = to_vec(&u);
+        if let Some(limits) = &self.limits {
+            limits.project(&mut u);
+        }
+        array(py, u, &shape)
+    }
+
+    /// How many samples of `u` (n, r) are at an actuator limit (0 without limits).
+    fn at_limits(&self, u: PyReadonlyArrayDyn<'_, f64>) -> usize {
+        self.limits.as_ref().map_or(0, |l| l.at_limits(&to_vec(&u)))
     }
 
     /// From experiment `experiment` (0: the trial itself) of trial `index`, with its
@@ -729,7 +756,8 @@ impl PyLawRun {
                 return Err(to_py_err(py, IlcError::DimensionMismatch { what: "trial", expected: format!("{what} of {want} values"), got: format!("{got}") }));
             }
         }
-        let problem = laws::Problem { dims: self.dims, horizon: n, reference: &self.reference, x0: &self.x0, u0: &self.u0, plant: None };
+        let problem =
+            laws::Problem { dims: self.dims, horizon: n, reference: &self.reference, x0: &self.x0, u0: &self.u0, plant: None, input_limits: self.limits.as_ref() };
         let mut next = input.clone();
         let trial = laws::Trial { index, experiment, input: &input, output: &output, error: &error };
         // With the GIL held: a model of Python functions needs it, and a law's step on
@@ -743,6 +771,9 @@ impl PyLawRun {
             }
         }
         let kind = core(py, kind)?;
+        if let Some(limits) = &self.limits {
+            limits.project(&mut next);
+        }
         let kind = if kind == laws::Next::Trial { "trial" } else { "experiment" };
         Ok((array(py, next, &[n, self.dims.1])?, kind))
     }

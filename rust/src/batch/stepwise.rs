@@ -35,7 +35,7 @@ pub fn learn_batch_stepwise(plant: &mut dyn BatchPlant, setup: &BatchSetup, opti
     let n = setup.validate_common(options, dims, None)?;
     let causal = setup.law.causal_form();
     // The plant is stepped elsewhere: a model-based law needs a model of its own.
-    let problem = Problem { dims, horizon: n, reference: &setup.reference, x0: &setup.x0, u0: &setup.u0[..n * r], plant: None };
+    let problem = Problem { dims, horizon: n, reference: &setup.reference, x0: &setup.x0, u0: &setup.u0[..n * r], plant: None, input_limits: None };
     // Each realization's run of a law without a per-step form, and its trial's y and e
     // (B x (n+1) x m).
     let mut laws: Vec<Box<dyn LawState + '_>> = match causal {

@@ -134,10 +134,10 @@ impl Limits {
         Ok(())
     }
 
-    /// These limits with the plant's input limits ([`crate::plants::InputLimits`]) as
-    /// further bounds on u: u_min and u_max become the tighter of the two at every step.
-    fn with_plant(&self, plant: Option<&crate::plants::InputLimits>, r: usize, n: usize) -> Limits {
-        let Some(plant) = plant else { return self.clone() };
+    /// These limits with the actuator's ([`crate::plants::InputLimits`]) as further
+    /// bounds on u: u_min and u_max become the tighter of the two at every step.
+    fn with_actuator(&self, actuator: Option<&crate::plants::InputLimits>, r: usize, n: usize) -> Limits {
+        let Some(plant) = actuator else { return self.clone() };
         let merge = |own: Option<&[f64]>, actuator: &[f64], tighter: fn(f64, f64) -> f64| {
             (0..n * r).map(|i| own.map_or(actuator[i % r], |b| tighter(value(b, r, i / r, i % r), actuator[i % r]))).collect::<Vec<f64>>()
         };
@@ -225,10 +225,10 @@ impl Law for Constrained {
             });
         }
         self.limits.check(r, m, problem.horizon)?;
-        let actuator = problem.plant.and_then(|p| p.input_limits());
-        let limits = self.limits.with_plant(actuator, r, problem.horizon);
+        let actuator = problem.input_limits;
+        let limits = self.limits.with_actuator(actuator, r, problem.horizon);
         limits.check(r, m, problem.horizon)?;
-        // The run clips u_0 onto the plant's limits before the first trial.
+        // The run clips u_0 onto the actuator's limits before the first trial.
         let mut u0 = problem.u0.to_vec();
         if let Some(actuator) = actuator {
             actuator.project(&mut u0);
@@ -249,7 +249,7 @@ impl Law for Constrained {
             s,
             iterations: self.iterations,
             step: self.step,
-            limits: self.limits.with_plant(problem.plant.and_then(|p| p.input_limits()), r, problem.horizon),
+            limits: self.limits.with_actuator(problem.input_limits, r, problem.horizon),
         }))
     }
 }

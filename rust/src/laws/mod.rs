@@ -54,6 +54,9 @@ pub struct Problem<'a> {
     /// The plant that runs the trials, when the trials are simulated; `None` on a real
     /// machine (then a model-based law needs its own model).
     pub plant: Option<&'a dyn Plant>,
+    /// The actuator's limits (the plant's [`Plant::input_limits`], or a real machine's):
+    /// the run projects every input onto them; the constrained law takes them as bounds.
+    pub input_limits: Option<&'a crate::plants::InputLimits>,
 }
 
 impl std::fmt::Debug for Problem<'_> {
