@@ -21,7 +21,7 @@ fn reproduction() -> (SingleLink, Vec<f64>, [f64; 2]) {
 }
 
 fn paper_gain() -> LearningGain {
-    // L = [l2, l1] = [2, 2] in the order of y = (angle, rate) (NOTES.md, item 7).
+    // L = [l2, l1] = [2, 2] in the order of y = (angle, rate) (eq. (27) gains in y's order, docs/experiment.md).
     LearningGain::Constant(DMatrix::from_row_slice(1, 2, &[2.0, 2.0]))
 }
 
@@ -123,7 +123,7 @@ fn time_varying_gain_converges() {
 fn two_link_mimo_learning_converges_to_the_generating_input() {
     let params = TwoLinkArmParams::DEFAULT;
     let plant = TwoLinkArm::new(params).unwrap();
-    // 0.2 s at 10 ms. Longer horizons show the learning transient of NOTES.md in full:
+    // 0.2 s at 10 ms. Longer horizons show the learning transient in full:
     // the arm's rates persist (1 - dt d / M ~ 0.95 per step) and law (3) only sees the
     // rate error, so early trials' errors grow roughly like binomial coefficients in k
     // before the contraction wins; with n >= 30 the Euler model's quadratic Coriolis
@@ -321,7 +321,7 @@ fn linearised_worst_case(
     (angle, total)
 }
 
-/// Wang's bound (20) (with NOTES.md's corrections) on limsup ||e_i||_alpha for
+/// Wang's bound (20) (with b_A for c_g, docs/maths.md) on limsup ||e_i||_alpha for
 /// SingleLink with a constant gain; `None` if alpha does not make rho_hat < 1.
 fn theorem_bound_20(
     plant: &SingleLink,

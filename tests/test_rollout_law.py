@@ -115,6 +115,6 @@ def test_condition_single_link_closed_form(link):
     assert report.rho == pytest.approx(7 / 17, rel=1e-14)
     # A(k+1) B = (0, dt/(n J)): its only singular value
     assert report.min_singular_value == pytest.approx(link.dt / (link.n * link.inertia), rel=1e-14)
-    # the position gain does not enter condition (4) (NOTES.md, correction 6)
+    # the position gain does not enter condition (4) (docs/maths.md, condition (4) for the single link)
     assert ilc.condition_rho(link, ilc.LearningLaw([[50.0, 2.0]]), link.n * y).rho == pytest.approx(closed, rel=1e-14)
     assert ilc.condition_rho(link, ilc.LearningLaw([[2.0, 10.0]]), link.n * y).rho > 1

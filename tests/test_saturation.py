@@ -221,3 +221,12 @@ def test_ilc_run_reports_when_the_limits_were_active(tmp_path):
             f"at a limit; in the last trial {expected[-1]})") in out
     report = __import__("json").loads((tmp_path / "out.json").read_text())
     assert report["saturated"] == expected.tolist() and report["plant"]["model"] == "saturated"
+
+
+def test_a_logged_trial_by_trial_run_refuses_to_resume_with_other_limits(tmp_path):
+    first = ilc.TrialByTrial(ilc.LearningLaw(L), YD, u_min=-LIMIT, u_max=LIMIT, log=tmp_path)
+    first.record(LINK.rollout(XD0, first.input)[1])
+    with pytest.raises(ilc.LogError, match="input_limits"):
+        ilc.TrialByTrial(ilc.LearningLaw(L), YD, u_min=-1.0, u_max=1.0, log=tmp_path)
+    again = ilc.TrialByTrial(ilc.LearningLaw(L), YD, u_min=-LIMIT, u_max=LIMIT, log=tmp_path)
+    assert again.trial == 1 and again.saturated.tolist() == first.saturated.tolist()

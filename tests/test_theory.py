@@ -15,7 +15,7 @@ REL = 1e-12
 
 
 def numpy_bounds(c, alpha):
-    """Eqs. (6), (13)-(20) from the constants, in numpy (NOTES.md's list)."""
+    """Eqs. (6), (13)-(20) from the constants, in numpy (docs/maths.md and docs/theory.md)."""
     h1 = c["c_f"] + c["b_ud"] * c["c_B"]
     h2 = c["b_L"] * c["b_A"] * h1
     b1 = c["b_L"] * (c["b_A"] * c["b_w"] + c["b_v"])
@@ -119,7 +119,7 @@ def test_rank_failure_is_an_error():
 
 
 def test_unreachable_reference_floor_is_the_rest_point(link):
-    # the analytic rate of (28) is not reachable by the Euler model (NOTES.md)
+    # the analytic rate of (28) is not reachable by the Euler model (docs/theory.md, Reachability)
     k = np.arange(61)
     t = k * link.dt
     y = np.vstack([np.pi * t**2 / 6 - np.pi * t**3 / 27, np.pi * t / 3 - np.pi * t**2 / 9])

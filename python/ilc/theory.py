@@ -140,9 +140,9 @@ def condition_over_region(plant: Plant, law: LearningLaw, horizon: int, lower: A
 
 @dataclass(frozen=True)
 class ProofConstants:
-    """The constants of the proof (NOTES.md, "Constants of the proof"). ``exact`` is True
-    when every one is a closed form or exact computation valid for all x; False when some
-    are estimates over a region of states."""
+    """The constants of the proof (docs/theory.md, "The constants of the proof").
+    ``exact`` is True when every one is a closed form or exact computation valid for all
+    x; False when some are estimates over a region of states."""
 
     rho: float
     b_L: float

@@ -7,7 +7,7 @@
 //!
 //! [`law_fixed_point`] is where law (3) can come to rest when it is not: the input with
 //! `L(k) e(k+1) = 0` for every k, `u(k) = (L A B)^-1 L (y_d(k+1) - A f)`. Its error is
-//! the floor that no number of trials removes (NOTES.md, "Reachability").
+//! the floor that no number of trials removes (docs/theory.md, "Reachability (A1)").
 
 use nalgebra::{DMatrix, DVector};
 

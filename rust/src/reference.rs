@@ -32,7 +32,7 @@ pub fn link_angle_reference(dt: f64, horizon: usize, final_angle: f64) -> Result
 /// The angle is (28); the rate is its forward difference,
 /// `omega_d(k) = (theta_d(k+1) - theta_d(k)) / dt` for k < n, because the model's angle
 /// obeys `theta(k+1) = theta(k) + dt omega(k)`: the analytic rate of (28) is not
-/// reachable (NOTES.md, "Reachability"). omega_d(n) = 0, the analytic final rate (any
+/// reachable (docs/theory.md, "Reachability (A1)"). omega_d(n) = 0, the analytic final rate (any
 /// value is reachable there). x_d(0) = n y_d(0).
 ///
 /// Returns ((n+1) x 2 time-major reference, x_d(0)).

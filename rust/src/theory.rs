@@ -14,7 +14,7 @@
 //! limsup ||dy||_alpha <= b_A (bound 18) + b_v                                 (20)
 //! ```
 //!
-//! (20) uses b_A for the paper's undefined c_g (NOTES.md, correction 3). Each bound holds
+//! (20) uses b_A for the paper's undefined c_g (docs/maths.md, "The theorem and the bounds"). Each bound holds
 //! in the sup-norm times alpha^n (`||q||_inf <= alpha^n ||q||_alpha`).
 
 use crate::error::IlcError;
