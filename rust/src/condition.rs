@@ -58,16 +58,10 @@ pub fn condition_rho<P: Plant + ?Sized>(
         if report.zero_step.is_none() && markov_is_zero(&ab, a.norm() * b.norm()) {
             report.zero_step = Some(k);
         }
-        let sv = ab.singular_values();
+        let sv = crate::norms::singular_values("plant: A(k+1) B(x, k)", k, &ab)?;
         let smallest = if m >= r { sv.min() } else { 0.0 };
         report.min_singular_value = report.min_singular_value.min(smallest);
-        let contraction = (&identity - gain.at(k) * &ab).singular_values().max();
-        if !contraction.is_finite() {
-            return Err(IlcError::InvalidParameter {
-                what: "plant",
-                message: format!("A(k+1) B(x, k) is not finite at k = {k}"),
-            });
-        }
+        let contraction = crate::norms::spectral_norm("plant: I - L(k) A(k+1) B(x, k)", k, &(&identity - gain.at(k) * &ab))?;
         if contraction > report.rho {
             report.rho = contraction;
             report.worst_step = k;

@@ -9,6 +9,7 @@
 use nalgebra::DMatrix;
 
 use crate::error::{check_finite, check_len, IlcError};
+use crate::norms::{singular_values, spectral_norm};
 use crate::laws::LearningGain;
 use crate::noise::SplitMix64;
 use crate::plant::Plant;
@@ -50,6 +51,12 @@ impl StateBox {
                 message: format!("lower corner exceeds upper corner in coordinate {j}"),
             });
         }
+        if let Some(j) = (0..p).find(|&j| !(self.hi[j] - self.lo[j]).is_finite()) {
+            return Err(IlcError::InvalidParameter {
+                what: "region",
+                message: format!("the box is wider than the floating-point range in coordinate {j} (upper - lower overflows)"),
+            });
+        }
         if self.samples == 0 {
             return Err(IlcError::InvalidParameter { what: "samples", message: "must be >= 1".into() });
         }
@@ -73,17 +80,9 @@ impl StateBox {
     }
 }
 
-fn spectral_norm(m: &DMatrix<f64>) -> f64 {
-    if m.is_empty() {
-        0.0
-    } else {
-        m.singular_values().max()
-    }
-}
-
 /// sup_k ||L(k)|| over k = 0..n-1.
-pub fn gain_bound(gain: &LearningGain, horizon: usize) -> f64 {
-    (0..horizon).map(|k| spectral_norm(gain.at(k))).fold(0.0, f64::max)
+pub fn gain_bound(gain: &LearningGain, horizon: usize) -> Result<f64, IlcError> {
+    (0..horizon).try_fold(0.0_f64, |sup, k| Ok(sup.max(spectral_norm("learning_gain", k, gain.at(k))?)))
 }
 
 /// Closed-form constants of the built-in plants, where they exist.
@@ -104,9 +103,10 @@ impl ExactConstants for crate::plants::SingleLink {
         let damping = p.bm + p.bl / (p.n * p.n);
         let gamma = dt_over_j * p.mass * p.gravity * p.length / (p.n * p.n);
         let a = 1.0 - dt_over_j * damping;
+        // The link's parameters are finite and positive, so these norms are finite.
         let c_f = [-1.0, 1.0]
             .iter()
-            .map(|c| spectral_norm(&DMatrix::from_row_slice(2, 2, &[1.0, p.dt, -gamma * c, a])))
+            .filter_map(|c| spectral_norm("plant jacobian", 0, &DMatrix::from_row_slice(2, 2, &[1.0, p.dt, -gamma * c, a])).ok())
             .fold(0.0, f64::max);
         Some(PlantConstants { b_a: 1.0 / p.n, b_b: dt_over_j, c_f, c_b: 0.0, exact: true })
     }
@@ -135,12 +135,12 @@ pub fn plant_constants(
             for k in 0..horizon {
                 plant.state_jacobian(k, &zeros, &zero_u, &mut a);
                 plant.input_matrix(k, &zeros, &mut b);
-                c_f = c_f.max(spectral_norm(&a));
-                b_b = b_b.max(spectral_norm(&b));
+                c_f = c_f.max(spectral_norm("plant state matrix", k, &a)?);
+                b_b = b_b.max(spectral_norm("plant input matrix B", k, &b)?);
             }
             for k in 0..=horizon {
                 plant.output_matrix(k, &mut c);
-                b_a = b_a.max(spectral_norm(&c));
+                b_a = b_a.max(spectral_norm("plant output matrix A", k, &c)?);
             }
             Ok(PlantConstants { b_a, b_b, c_f, c_b: 0.0, exact: true })
         }
@@ -172,10 +172,11 @@ pub fn estimate_constants<P: Plant + ?Sized>(plant: &P, horizon: usize, region: 
     for x in region.points() {
         let mut xp = x.clone();
         for k in 0..horizon {
+            let at = |e: IlcError| at_state(e, &x);
             plant.state_jacobian(k, &x, &zero_u, &mut jac);
-            c_f = c_f.max(spectral_norm(&jac));
+            c_f = c_f.max(spectral_norm("c_f: the jacobian of f", k, &jac).map_err(at)?);
             plant.input_matrix(k, &x, &mut b);
-            b_b = b_b.max(spectral_norm(&b));
+            b_b = b_b.max(spectral_norm("b_B: the input matrix B", k, &b).map_err(at)?);
             let mut sum = 0.0;
             for j in 0..p {
                 let h = 1e-6 * x[j].abs().max(1.0);
@@ -184,14 +185,14 @@ pub fn estimate_constants<P: Plant + ?Sized>(plant: &P, horizon: usize, region: 
                 xp[j] = x[j] - h;
                 plant.input_matrix(k, &xp, &mut b_minus);
                 xp[j] = x[j];
-                sum += spectral_norm(&((&b_plus - &b_minus) / (2.0 * h))).powi(2);
+                sum += spectral_norm("c_B: the derivative of B", k, &((&b_plus - &b_minus) / (2.0 * h))).map_err(at)?.powi(2);
             }
             c_b = c_b.max(sum.sqrt());
         }
     }
     for k in 0..=horizon {
         plant.output_matrix(k, &mut a);
-        b_a = b_a.max(spectral_norm(&a));
+        b_a = b_a.max(spectral_norm("b_A: the output matrix A", k, &a)?);
     }
     for (what, v) in [("c_f", c_f), ("b_B", b_b), ("c_B", c_b)] {
         if !v.is_finite() {
@@ -199,6 +200,14 @@ pub fn estimate_constants<P: Plant + ?Sized>(plant: &P, horizon: usize, region: 
         }
     }
     Ok(PlantConstants { b_a, b_b, c_f, c_b, exact: false })
+}
+
+/// `error` with the state where it happened appended.
+fn at_state(error: IlcError, x: &[f64]) -> IlcError {
+    match error {
+        IlcError::InvalidParameter { what, message } => IlcError::InvalidParameter { what, message: format!("{message}, at x = {x:?}") },
+        other => other,
+    }
 }
 
 /// Condition (4) sampled over a box of states and all k < n: the largest value found,
@@ -231,13 +240,11 @@ pub fn condition_over_region<P: Plant + ?Sized>(
         for k in 0..horizon {
             plant.output_matrix(k + 1, &mut a);
             plant.input_matrix(k, &x, &mut b);
+            let at = |e: IlcError| at_state(e, &x);
             let ab = &a * &b;
-            let smallest = if m >= r { ab.singular_values().min() } else { 0.0 };
+            let smallest = if m >= r { singular_values("A(k+1) B(x, k)", k, &ab).map_err(at)?.min() } else { 0.0 };
             out.min_singular_value = out.min_singular_value.min(smallest);
-            let value = spectral_norm(&(&identity - gain.at(k) * &ab));
-            if !value.is_finite() {
-                return Err(IlcError::InvalidParameter { what: "plant", message: format!("A(k+1) B(x, k) is not finite at k = {k}") });
-            }
+            let value = spectral_norm("I - L(k) A(k+1) B(x, k)", k, &(&identity - gain.at(k) * &ab)).map_err(at)?;
             if value > out.rho {
                 out.rho = value;
                 out.worst_step = k;

@@ -70,6 +70,14 @@ pub(crate) fn check_finite(what: &'static str, values: &[f64]) -> Result<(), Ilc
     }
 }
 
+/// As [`check_finite`], for values a plant gave at step k.
+pub(crate) fn check_finite_at(what: &'static str, k: usize, values: &[f64]) -> Result<(), IlcError> {
+    match values.iter().find(|v| !v.is_finite()) {
+        None => Ok(()),
+        Some(v) => Err(IlcError::InvalidParameter { what, message: format!("not finite at k = {k} (a value is {v})") }),
+    }
+}
+
 pub(crate) fn check_positive(what: &'static str, value: f64) -> Result<(), IlcError> {
     if value.is_finite() && value > 0.0 {
         Ok(())

@@ -17,7 +17,7 @@
 
 use nalgebra::{DMatrix, DVector, DVectorView};
 
-use crate::error::{check_finite, check_len, IlcError};
+use crate::error::{check_finite, check_finite_at, check_len, IlcError};
 use crate::laws::LearningGain;
 use crate::plant::Plant;
 
@@ -88,9 +88,9 @@ impl Linearization {
             plant.input_matrix(k, xk, &mut gk);
             let mut hk = DMatrix::zeros(m, p);
             plant.output_matrix(k + 1, &mut hk);
-            check_finite("plant jacobian", fk.as_slice())?;
-            check_finite("plant input matrix B", gk.as_slice())?;
-            check_finite("plant output matrix A", hk.as_slice())?;
+            check_finite_at("plant jacobian", k, fk.as_slice())?;
+            check_finite_at("plant input matrix B", k, gk.as_slice())?;
+            check_finite_at("plant output matrix A", k + 1, hk.as_slice())?;
             f.push(fk);
             g.push(gk);
             h.push(hk);
@@ -243,7 +243,11 @@ fn symmetric_pseudo_inverse(w: &DMatrix<f64>) -> Option<DMatrix<f64>> {
     if !w.iter().all(|v| v.is_finite()) {
         return None;
     }
-    let eig = w.clone().symmetric_eigen();
+    // Over a power of two (exact) and with an iteration limit (see norms::symmetric_eigenvalues).
+    let entry = w.amax();
+    let scale = if entry > 0.0 { 2.0_f64.powi((entry.log2().floor() as i32).clamp(-1000, 1023)) } else { 1.0 };
+    let mut eig = nalgebra::SymmetricEigen::try_new(w / scale, f64::EPSILON, 1000 * w.nrows().max(1))?;
+    eig.eigenvalues *= scale;
     let largest = eig.eigenvalues.iter().fold(0.0_f64, |a, &b| a.max(b.abs()));
     let cut = 1e-12 * largest;
     let mut out = DMatrix::zeros(w.nrows(), w.ncols());
@@ -315,15 +319,20 @@ impl LiftedSystem {
         }
     }
 
-    /// max_k spectral radius of the diagonal blocks I - L(k) A(k+1) B.
-    pub fn spectral_radius(&self) -> f64 {
+    /// max_k spectral radius of the diagonal blocks I - L(k) A(k+1) B; an error when a
+    /// block is not finite (its eigenvalues would be NaN, and a maximum would drop them).
+    pub fn spectral_radius(&self) -> Result<f64, IlcError> {
         let identity = DMatrix::<f64>::identity(self.lin.r, self.lin.r);
-        (0..self.lin.n)
-            .map(|k| {
-                let block = &identity - self.gain.at(k) * (&self.lin.h[k] * &self.lin.g[k]);
-                block.complex_eigenvalues().iter().map(|z| z.norm()).fold(0.0, f64::max)
-            })
-            .fold(0.0, f64::max)
+        (0..self.lin.n).try_fold(0.0_f64, |sup, k| {
+            let block = &identity - self.gain.at(k) * (&self.lin.h[k] * &self.lin.g[k]);
+            if !block.iter().all(|v| v.is_finite()) {
+                return Err(IlcError::InvalidParameter {
+                    what: "plant",
+                    message: format!("I - L(k) A(k+1) B(x, k) is not finite at k = {k}"),
+                });
+            }
+            Ok(block.complex_eigenvalues().iter().map(|z| z.norm()).fold(sup, f64::max))
+        })
     }
 
     /// sigma_max(M) and ||M^j|| for j = 1..=max_power: for each j, the largest Ritz
@@ -340,11 +349,17 @@ impl LiftedSystem {
             });
         }
         let d = self.dim();
+        let spectral_radius = self.spectral_radius()?;
         let mut rng = crate::noise::SplitMix64::new(seed);
         let start: Vec<f64> = (0..d).map(|_| rng.next_f64() - 0.5).collect();
         let mut norms = vec![1.0];
         for j in 1..=max_power {
-            norms.push(self.lanczos_norm(j, &start, iterations.min(d)));
+            // Once M^j overflows, every higher power does too.
+            let growth = if j == 1 { 1.0 } else { norms[1] };
+            let lanczos = if norms[j - 1] == f64::INFINITY { f64::INFINITY } else { self.lanczos_norm(j, &start, iterations.min(d), growth) };
+            // ||M^j|| >= rho(M)^j: a Lanczos estimate that has not reached that lower
+            // bound yet is raised to it (both are lower bounds; the larger is closer).
+            norms.push(lanczos.max(spectral_radius.powi(j.min(i32::MAX as usize) as i32)));
         }
         let (peak_power, peak_norm) = norms
             .iter()
@@ -353,28 +368,40 @@ impl LiftedSystem {
             .fold((0, 0.0), |best, (j, s)| if s > best.1 { (j, s) } else { best });
         Ok(LiftedReport {
             sigma_max: norms[1],
-            spectral_radius: self.spectral_radius(),
+            spectral_radius,
             power_norms: norms,
             peak_norm,
             peak_power,
         })
     }
 
-    /// ||M^j||_2 by Lanczos on (M^j)^T M^j with `k` Krylov vectors.
-    fn lanczos_norm(&self, j: usize, start: &[f64], k: usize) -> f64 {
+    /// ||M^j||_2 by Lanczos on (M^j)^T M^j with `k` Krylov vectors, run on M / 2^e
+    /// with 2^e >= `growth` (an estimate of ||M||, 1 when unknown), so that the products
+    /// stay in range however large the transient: exact scaling, the same digits.
+    /// Infinite when they overflow all the same (the norm is then above the
+    /// floating-point range, or above 1e154 for j = 1 with `growth` = 1).
+    fn lanczos_norm(&self, j: usize, start: &[f64], k: usize, growth: f64) -> f64 {
         let d = start.len();
         let mut tmp = vec![0.0; d];
         let mut scratch = vec![0.0; self.lin.n * self.lin.m];
-        // w = (M^j)^T M^j q
+        let e = if growth > 1.0 { growth.log2().ceil().min(1023.0) as i32 } else { 0 };
+        let shrink = 2.0_f64.powi(-e);
+        // w = (M^j)^T M^j q / 2^(2 j e)
         let apply = |q: &[f64], w: &mut Vec<f64>, tmp: &mut Vec<f64>, scratch: &mut Vec<f64>| {
             w.copy_from_slice(q);
             for _ in 0..j {
                 self.apply_m(w, tmp, scratch);
                 std::mem::swap(w, tmp);
+                if e != 0 {
+                    w.iter_mut().for_each(|v| *v *= shrink);
+                }
             }
             for _ in 0..j {
                 self.apply_mt(w, tmp, scratch);
                 std::mem::swap(w, tmp);
+                if e != 0 {
+                    w.iter_mut().for_each(|v| *v *= shrink);
+                }
             }
         };
         let mut basis: Vec<Vec<f64>> = Vec::with_capacity(k);
@@ -387,6 +414,9 @@ impl LiftedSystem {
         for i in 0..k {
             apply(&q, &mut w, &mut tmp, &mut scratch);
             let a = dot(&q, &w);
+            if !a.is_finite() || !w.iter().all(|v| v.is_finite()) {
+                return f64::INFINITY;
+            }
             alphas.push(a);
             basis.push(q.clone());
             // full reorthogonalisation (twice is enough) keeps the Ritz values honest
@@ -415,7 +445,15 @@ impl LiftedSystem {
             }
         }
         let top = tri.symmetric_eigenvalues().max();
-        top.max(0.0).sqrt()
+        // times 2^(j e), in steps that cannot overflow before the result does
+        let mut norm = top.max(0.0).sqrt();
+        let mut left = (j as i64).saturating_mul(e as i64);
+        while left > 0 && norm.is_finite() && norm > 0.0 {
+            let part = left.min(1000);
+            norm *= 2.0_f64.powi(part as i32);
+            left -= part;
+        }
+        norm
     }
 }
 

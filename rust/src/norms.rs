@@ -72,3 +72,104 @@ pub(crate) fn alpha_norm_unchecked(z: &[f64], dim: usize, alpha: f64) -> f64 {
 pub fn sup_norm(z: &[f64], dim: usize) -> Result<f64, IlcError> {
     alpha_norm(z, dim, 1.0)
 }
+
+/// The singular values of `m`, computed on `m` divided by the power of two nearest
+/// below its largest entry and scaled back (exact, so the values are those of an SVD of
+/// `m` itself), so the decomposition cannot overflow (nalgebra panics on a NaN singular
+/// value). An entry that is not finite is an error naming `what` and step `k`: a
+/// maximum over such values would drop the NaN and return a plausible number.
+pub(crate) fn singular_values(what: &'static str, k: usize, m: &nalgebra::DMatrix<f64>) -> Result<nalgebra::DVector<f64>, IlcError> {
+    if let Some(v) = m.iter().find(|v| !v.is_finite()) {
+        return Err(IlcError::InvalidParameter { what, message: format!("not finite at k = {k} (an entry is {v})") });
+    }
+    let largest = m.iter().fold(0.0_f64, |s, v| s.max(v.abs()));
+    if largest == 0.0 {
+        return Ok(nalgebra::DVector::zeros(m.nrows().min(m.ncols())));
+    }
+    let scale = 2.0_f64.powi((largest.log2().floor() as i32).clamp(-1000, 1023));
+    Ok((m / scale).singular_values() * scale)
+}
+
+/// ||m||_2 (0 for an empty matrix), by [`singular_values`]; an error when an entry is
+/// not finite or the norm overflows.
+pub(crate) fn spectral_norm(what: &'static str, k: usize, m: &nalgebra::DMatrix<f64>) -> Result<f64, IlcError> {
+    if m.is_empty() {
+        return Ok(0.0);
+    }
+    let norm = singular_values(what, k, m)?.max();
+    if !norm.is_finite() {
+        return Err(IlcError::InvalidParameter { what, message: format!("its norm at k = {k} overflows") });
+    }
+    Ok(norm)
+}
+
+/// The per-trial error norms sup_k ||e(k)||, sup_k ||e(k)|| alpha^-k and
+/// (sum_k ||e(k)||^2)^(1/2) are accumulated from squares in the trial loops (one sqrt
+/// per trial). A square outside this range has lost digits to underflow or could
+/// overflow the sum; such a step goes to [`WideSteps`] instead.
+pub(crate) const SQUARES: std::ops::RangeInclusive<f64> = 1e-290..=1e290;
+
+/// The steps of a trial whose squared error norm is outside [`SQUARES`], accumulated
+/// with scaling (as [`euclidean`] does), so that no finite error gives an infinite or a
+/// zero norm. Steps with e(k) = 0 need not come here.
+#[derive(Debug, Clone, Copy, Default)]
+pub(crate) struct WideSteps {
+    sup: f64,
+    alpha_sup: f64,
+    // sum of their ||e(k)||^2 = scale^2 ssq
+    scale: f64,
+    ssq: f64,
+}
+
+impl WideSteps {
+    /// Adds step k's error `e` with its weight alpha^-k.
+    #[cold]
+    #[inline(never)]
+    pub(crate) fn add(&mut self, e: &[f64], weight: f64) {
+        let norm = euclidean(e);
+        if !(norm > 0.0) {
+            return; // zero; a NaN stops the run as diverged after the trial
+        }
+        self.sup = self.sup.max(norm);
+        self.alpha_sup = self.alpha_sup.max(norm * weight);
+        if norm > self.scale {
+            self.ssq = 1.0 + self.ssq * (self.scale / norm) * (self.scale / norm);
+            self.scale = norm;
+        } else {
+            self.ssq += (norm / self.scale) * (norm / self.scale);
+        }
+    }
+
+    /// (sup-norm, alpha-norm, 2-norm) of the trial from the in-range steps' sup and sum
+    /// of squares and their alpha-norm, and these steps. Without wide steps: sqrt(sup),
+    /// `alpha_sup` (or sqrt(sup) when alpha = 1) and sqrt(sum), as before.
+    pub(crate) fn finish(&self, sup_square: f64, sum_square: f64, alpha_sup: f64, unit_alpha: bool) -> (f64, f64, f64) {
+        let sup = sup_square.sqrt();
+        if self.scale == 0.0 {
+            return (sup, if unit_alpha { sup } else { alpha_sup }, sum_square.sqrt());
+        }
+        let sup = sup.max(self.sup);
+        let alpha = if unit_alpha { sup } else { alpha_sup.max(self.alpha_sup) };
+        let (plain, wide) = (sum_square.sqrt(), self.scale);
+        let top = plain.max(wide);
+        let total = top * ((plain / top) * (plain / top) + (wide / top) * (wide / top) * self.ssq).sqrt();
+        (sup, alpha, total)
+    }
+}
+
+/// The eigenvalues of the symmetric matrix `m`, on `m` over a power of two (exact) and
+/// with an iteration limit: nalgebra's plain `symmetric_eigen` iterates without end on
+/// a NaN. An entry that is not finite, or no convergence, is an error naming `what`.
+pub(crate) fn symmetric_eigenvalues(what: &'static str, m: &nalgebra::DMatrix<f64>) -> Result<nalgebra::DVector<f64>, IlcError> {
+    if let Some(v) = m.iter().find(|v| !v.is_finite()) {
+        return Err(IlcError::InvalidParameter { what, message: format!("not finite (an entry is {v})") });
+    }
+    let largest = m.iter().fold(0.0_f64, |s, v| s.max(v.abs()));
+    if largest == 0.0 {
+        return Ok(nalgebra::DVector::zeros(m.nrows()));
+    }
+    let scale = 2.0_f64.powi((largest.log2().floor() as i32).clamp(-1000, 1023));
+    nalgebra::SymmetricEigen::try_new(m / scale, f64::EPSILON, 1000 * m.nrows().max(1))
+        .map(|eig| eig.eigenvalues * scale)
+        .ok_or_else(|| IlcError::InvalidParameter { what, message: "its eigenvalues did not converge".into() })
+}

@@ -148,6 +148,16 @@ impl ProofConstants {
         let du = eps / (1.0 - rho_hat);
         let dx = self.b_b * s * du + self.b_w * s + self.b_x0;
         let dy = self.b_a * dx + self.b_v;
+        // Each is >= 0 by construction (and rho_hat >= rho): a value that is not says the
+        // arithmetic left the floating-point range, and is not returned as a bound.
+        for (what, v) in [("s", s), ("rho_hat - rho", rho_hat - self.rho), ("eps", eps), ("bound (15)", du), ("bound (18)", dx), ("bound (20)", dy)] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(IlcError::InvalidParameter {
+                    what: "constants",
+                    message: format!("{what} at alpha = {alpha} is {v}, not a finite number >= 0: the constants are beyond the floating-point range"),
+                });
+            }
+        }
         let scale = alpha.powf(self.horizon as f64);
         Ok(Bounds {
             alpha,

@@ -205,7 +205,7 @@ impl Law for Constrained {
         let (_, r, m) = problem.dims;
         self.q_weight.matrix("q_weight", m)?;
         let penalty = self.r_weight.matrix("r_weight", r)? + self.s_weight.matrix("s_weight", r)?;
-        let lowest = penalty.symmetric_eigen().eigenvalues.min();
+        let lowest = crate::norms::symmetric_eigenvalues("r_weight + s_weight", &penalty)?.min();
         if !(lowest > 0.0) {
             return Err(IlcError::InvalidParameter {
                 what: "r_weight",

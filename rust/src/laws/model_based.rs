@@ -105,7 +105,7 @@ impl Weight {
                 if (w - w.transpose()).iter().any(|v| v.abs() > 1e-12 * scale) {
                     return Err(IlcError::InvalidParameter { what, message: "must be symmetric".into() });
                 }
-                let lowest = w.clone().symmetric_eigen().eigenvalues.min();
+                let lowest = crate::norms::symmetric_eigenvalues(what, w)?.min();
                 if lowest < -1e-12 * scale {
                     return Err(IlcError::InvalidParameter { what, message: format!("must be positive semi-definite (an eigenvalue is {lowest:e})") });
                 }
