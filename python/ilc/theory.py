@@ -36,13 +36,25 @@ class ConditionWarning(UserWarning):
 class Inversion:
     """A trajectory computed from a reference: ``u`` (r, n), ``x`` (p, n+1), and the
     ``residual`` y_d - A(k) x(k) (m, n+1), with its largest norm ``max_residual`` at
-    ``worst_step``."""
+    ``worst_step``. ``amplification``: the largest factor by which the inversion itself
+    magnifies a deviation of the state between two steps (linearised inverse dynamics,
+    estimated along one direction; NaN where a Jacobian was not finite). Far above 1
+    (:attr:`unstable`: unstable inverse or zero dynamics) the computed trajectory
+    drifts from the exact one by round-off magnified this much, so a residual says
+    nothing about reachability."""
 
     u: np.ndarray = field(repr=False)
     x: np.ndarray = field(repr=False)
     residual: np.ndarray = field(repr=False)
     max_residual: float
     worst_step: int
+    amplification: float = 1.0
+
+    @property
+    def unstable(self) -> bool:
+        """The inversion magnifies deviations more than 1e6-fold (round-off of 1e-16
+        then reaches 1e-10 of the state)."""
+        return self.amplification > 1e6
 
     def reachable(self, tol: float = 1e-9) -> bool:
         """Whether the reference is produced by ``u`` from x_d(0) (A1), up to round-off:
@@ -51,7 +63,18 @@ class Inversion:
 
     @classmethod
     def _from(cls, d: dict) -> "Inversion":
-        return cls(u=d["u"].T, x=d["x"].T, residual=d["residual"].T, max_residual=d["max_residual"], worst_step=d["worst_step"])
+        return cls(u=d["u"].T, x=d["x"].T, residual=d["residual"].T, max_residual=d["max_residual"], worst_step=d["worst_step"],
+                   amplification=d["amplification"])
+
+    def summary(self) -> str:
+        """One line on reachability (A1) that keeps "reachable" for what it means."""
+        head = f"inversion residual {self.max_residual:.3g}"
+        if self.reachable():
+            return head + " (reachable)"
+        if self.unstable:
+            return (head + f" at k = {self.worst_step}: undecided, the inversion is unstable (it magnifies a deviation "
+                    f"{self.amplification:.3g}-fold: unstable inverse dynamics), so the residual may be its round-off")
+        return head + f" at k = {self.worst_step}: NOT reachable"
 
 
 def _plant_law(plant: Any, *law: Any) -> None:
@@ -379,10 +402,9 @@ class TheoryReport:
             f"constants of the proof ({kind}): b_L = {c.b_L:.6g}, b_A = {c.b_A:.6g}, b_B = {c.b_B:.6g}, "
             f"c_f = {c.c_f:.6g}, c_B = {c.c_B:.6g}, b_ud = {c.b_ud:.6g}",
             f"  disturbance bounds: b_w = {c.b_w:.6g}, b_v = {c.b_v:.6g}, b_x0 = {c.b_x0:.6g}; horizon n = {c.n}",
-            f"reference (A1): inversion residual {self.inversion.max_residual:.3g}"
-            + (" (reachable)" if self.inversion.reachable() else f" at k = {self.inversion.worst_step}: NOT reachable"),
+            f"reference (A1): {self.inversion.summary()}",
         ]
-        if self.rest_point is not None and not self.inversion.reachable():
+        if self.rest_point is not None and not self.inversion.reachable() and not self.inversion.unstable:
             out.append(f"  law (3) comes to rest with error floor max_k ||e(k)|| = {self.rest_point.max_residual:.3g}")
         b = self.bounds
         if b is None:

@@ -11,7 +11,7 @@
 
 use nalgebra::{DMatrix, DVector};
 
-use crate::error::{check_finite, check_len, IlcError};
+use crate::error::{check_finite, check_finite_at, check_len, IlcError};
 use crate::laws::LearningGain;
 use crate::plant::Plant;
 
@@ -28,6 +28,58 @@ pub struct Inversion {
     pub max_residual: f64,
     /// The step where that maximum is reached.
     pub worst_step: usize,
+    /// The largest factor by which the inversion itself magnifies a deviation of the
+    /// state from one step to a later one: max over j <= k of ||Phi(k, j)|| (estimated
+    /// along one direction) for the linearised inverse dynamics
+    /// dx(k+1) = (I - B K A(k+1)) F_k dx(k), K the matrix that gives u(k). Far above 1
+    /// (unstable inverse or zero dynamics) the computed x_d drifts from the exact one by
+    /// round-off magnified this much, and a residual of that size says nothing about
+    /// reachability. NaN where a Jacobian was not finite.
+    pub amplification: f64,
+}
+
+/// Tracks how the inverse dynamics magnify one deviation direction: the running log
+/// growth and its lowest value so far give max over j <= k of the growth from j to k.
+struct Drift {
+    direction: DVector<f64>,
+    log_growth: f64,
+    lowest: f64,
+    largest: f64,
+}
+
+impl Drift {
+    fn new(p: usize) -> Self {
+        // A fixed pseudo-random direction: one that no structured plant singles out.
+        let mut rng = crate::noise::SplitMix64::new(0x1dc);
+        let mut direction = DVector::from_fn(p, |_, _| rng.next_f64() - 0.5);
+        direction /= direction.norm();
+        Drift { direction, log_growth: 0.0, lowest: 0.0, largest: 0.0 }
+    }
+
+    fn step(&mut self, transition: &DMatrix<f64>) {
+        if self.largest.is_nan() {
+            return;
+        }
+        let moved = transition * &self.direction;
+        let norm = moved.norm();
+        if !norm.is_finite() || !transition.iter().all(|v| v.is_finite()) {
+            self.largest = f64::NAN;
+            return;
+        }
+        if norm == 0.0 {
+            // The deviation is removed entirely: growth from here on starts afresh.
+            self.lowest = f64::INFINITY;
+            return;
+        }
+        self.direction = moved / norm;
+        self.log_growth += norm.ln();
+        self.lowest = self.lowest.min(self.log_growth - norm.ln());
+        self.largest = self.largest.max(self.log_growth - self.lowest);
+    }
+
+    fn amplification(&self) -> f64 {
+        self.largest.exp()
+    }
 }
 
 enum Solve<'a> {
@@ -62,37 +114,48 @@ fn sweep<P: Plant + ?Sized>(plant: &P, reference: &[f64], x0: &[f64], how: Solve
     let mut f = vec![0.0; p];
     let mut a = DMatrix::zeros(m, p);
     let mut b = DMatrix::zeros(p, r);
+    let mut jac = DMatrix::zeros(p, p);
+    let mut drift = Drift::new(p);
     for k in 0..n {
         let xk = x[k * p..(k + 1) * p].to_vec();
-        plant.step(k, &xk, &zero_u, &mut f);
         plant.output_matrix(k + 1, &mut a);
         plant.input_matrix(k, &xk, &mut b);
         let ab = &a * &b;
+        check_finite_at("plant: A(k+1) B(x, k)", k, ab.as_slice())?;
+        // B first: the step with u = 0 is f + B 0, NaN where B is infinite.
+        plant.step(k, &xk, &zero_u, &mut f);
+        check_finite_at("plant: f(x, k)", k, &f)?;
         let target = DVector::from_column_slice(&reference[(k + 1) * m..(k + 2) * m]) - &a * DVector::from_column_slice(&f);
-        let uk: DVector<f64> = match &how {
+        check_finite_at("plant: A(k+1) f(x, k)", k, target.as_slice())?;
+        // u(k) = K target; K also carries a deviation of x(k) into x(k+1) (see Drift).
+        let (uk, gain): (DVector<f64>, DMatrix<f64>) = match &how {
             Solve::LeastSquares => {
-                let svd = ab.clone().svd(true, true);
+                // On A(k+1) B divided by a power of two (exact), so the SVD cannot overflow.
+                let scale = 2.0_f64.powi((ab.amax().log2().floor() as i32).clamp(-1000, 1023));
+                let svd = (&ab / scale).svd(true, true);
                 let (smax, smin) = (svd.singular_values.max(), if m >= r { svd.singular_values.min() } else { 0.0 });
                 if !(smin > RANK_TOL * smax) {
                     return Err(IlcError::InvalidParameter {
                         what: "plant",
                         message: format!(
                             "A(k+1) B(x, k) has no full column rank at k = {k} (singular values {:?}): assumption A3 fails",
-                            svd.singular_values.as_slice()
+                            (&svd.singular_values * scale).as_slice()
                         ),
                     });
                 }
-                svd.solve(&target, RANK_TOL * smax).map_err(|e| IlcError::InvalidParameter {
-                    what: "plant",
-                    message: format!("least-squares inversion failed at k = {k}: {e}"),
-                })?
+                let solve_err = |e: &str| IlcError::InvalidParameter { what: "plant", message: format!("least-squares inversion failed at k = {k}: {e}") };
+                let uk = svd.solve(&target, RANK_TOL * smax).map_err(solve_err)? / scale;
+                (uk, svd.pseudo_inverse(RANK_TOL * smax).map_err(solve_err)? / scale)
             }
             Solve::Law(gain) => {
                 let l = gain.at(k);
-                (l * &ab).lu().solve(&(l * &target)).ok_or_else(|| IlcError::InvalidParameter {
+                let singular = || IlcError::InvalidParameter {
                     what: "learning_gain",
                     message: format!("L(k) A(k+1) B(x, k) is singular at k = {k}: law (3) has no rest point there"),
-                })?
+                };
+                let lab = (l * &ab).lu();
+                let uk = lab.solve(&(l * &target)).ok_or_else(singular)?;
+                (uk, lab.solve(l).ok_or_else(singular)?)
             }
         };
         u[k * r..(k + 1) * r].copy_from_slice(uk.as_slice());
@@ -100,6 +163,8 @@ fn sweep<P: Plant + ?Sized>(plant: &P, reference: &[f64], x0: &[f64], how: Solve
         if !xn.iter().all(|v| v.is_finite()) {
             return Err(IlcError::Divergence { trial: 0, step: k + 1, what: "the inverted state", completed: 0 });
         }
+        plant.state_jacobian(k, &xk, uk.as_slice(), &mut jac);
+        drift.step(&((DMatrix::identity(p, p) - &b * gain * &a) * &jac));
         x[(k + 1) * p..(k + 2) * p].copy_from_slice(xn.as_slice());
     }
     let mut residual = vec![0.0; (n + 1) * m];
@@ -111,12 +176,19 @@ fn sweep<P: Plant + ?Sized>(plant: &P, reference: &[f64], x0: &[f64], how: Solve
             residual[k * m + j] = reference[k * m + j] - y[j];
         }
         let norm = crate::norms::euclidean(&residual[k * m..(k + 1) * m]);
+        if !norm.is_finite() {
+            return Err(IlcError::InvalidParameter {
+                what: "plant",
+                message: format!("the output A(k) x(k) of the inverted trajectory is not finite at k = {k}"),
+            });
+        }
         if norm > max_residual {
             max_residual = norm;
             worst_step = k;
         }
     }
-    Ok(Inversion { u, x, residual, max_residual, worst_step })
+    let amplification = drift.amplification();
+    Ok(Inversion { u, x, residual, max_residual, worst_step, amplification })
 }
 
 /// u_d and x_d from y_d by least-squares inversion of the plant (see the module docs).
@@ -158,7 +230,7 @@ pub fn inverse_gain<P: Plant + ?Sized>(plant: &P, states: &[f64], horizon: usize
         plant.output_matrix(k + 1, &mut a);
         plant.input_matrix(k, &states[k * p..(k + 1) * p], &mut b);
         let ab = &a * &b;
-        let sv = ab.singular_values();
+        let sv = crate::norms::singular_values("plant: A(k+1) B(x, k)", k, &ab)?;
         let (smax, smin) = (sv.max(), if m >= r { sv.min() } else { 0.0 });
         if !(smin > RANK_TOL * smax) {
             return Err(IlcError::InvalidParameter {
@@ -166,10 +238,12 @@ pub fn inverse_gain<P: Plant + ?Sized>(plant: &P, states: &[f64], horizon: usize
                 message: format!("A(k+1) B(x, k) has no full column rank at k = {k}: assumption A3 fails"),
             });
         }
-        let pinv = ab.pseudo_inverse(RANK_TOL * smax).map_err(|e| IlcError::InvalidParameter {
+        // On A(k+1) B over a power of two (exact), so the SVD inside cannot overflow.
+        let scale = 2.0_f64.powi((ab.amax().log2().floor() as i32).clamp(-1000, 1023));
+        let pinv = (&ab / scale).pseudo_inverse(RANK_TOL * smax / scale).map_err(|e| IlcError::InvalidParameter {
             what: "plant",
             message: format!("pseudo-inverse failed at k = {k}: {e}"),
-        })?;
+        })? / scale;
         gains.push(pinv * gamma);
     }
     Ok(LearningGain::TimeVarying(gains))
