@@ -15,8 +15,9 @@ use crate::noise::{Noise, Signal};
 /// the metrics and applies law (3) to u(k-1) as soon as e(k) is known; scalars in
 /// registers, no intermediate arrays unless the history is kept. Each operation is
 /// that of the engine's per-step form, in the same order, so the numbers are the same
-/// bit for bit (a test checks it against the general engine). A non-finite value sends
-/// the run to the engine's loop, which stops at the first one and says where.
+/// bit for bit (a test checks it against the general engine). A non-finite value, or an
+/// error whose square would under- or overflow, sends the run to the engine's loop, which
+/// stops at the first non-finite value and says where, and scales the norms.
 pub(crate) fn learn_single_link(
     link: &SingleLink,
     n: usize,
@@ -52,7 +53,9 @@ struct LinkState {
     sup: f64,
     alpha_sup: f64,
     sum: f64,
-    finite: bool,
+    /// Every value finite and every |e(k)|^2 in [`crate::norms::SQUARES`] (or zero);
+    /// otherwise the general engine runs the whole run again.
+    ordinary: bool,
 }
 
 /// One trial's disturbances.
@@ -103,7 +106,7 @@ impl LinkNoise {
             self.has_w = d.fill(Signal::State, d.seed, i, 2, &mut self.w).is_some();
             self.has_v = d.fill(Signal::Output, d.seed, i, 2, &mut self.v).is_some();
         }
-        LinkState { x, max: [0.0; 2], sup: 0.0, alpha_sup: 0.0, sum: 0.0, finite: true }
+        LinkState { x, max: [0.0; 2], sup: 0.0, alpha_sup: 0.0, sum: 0.0, ordinary: true }
     }
 
     /// Time k of the trial: y(k) and e(k), law (3) for u(k-1), the metrics, and the step
@@ -123,13 +126,13 @@ impl LinkNoise {
         let e1 = run.reference[2 * k + 1] - y[1];
         if k == 0 {
             // e(0) enters no input; the others do, so the inputs' check covers them.
-            s.finite = e0.is_finite() & e1.is_finite();
+            s.ordinary = e0.is_finite() & e1.is_finite();
         } else {
             // Law (3) for u(k-1), used already: in the order of update_unchecked.
             let uk = &mut u[k - 1];
             *uk += run.gains[k - 1][0] * e0;
             *uk += run.gains[k - 1][1] * e1;
-            s.finite &= uk.is_finite();
+            s.ordinary &= uk.is_finite();
         }
         // `a > m` picks what f64::max picks for the values here (no NaN reaches a
         // result: a NaN or inf in e(k+1) makes u(k) non-finite, checked after the
@@ -140,6 +143,7 @@ impl LinkNoise {
         // sup_k sqrt(s_k) = sqrt(sup_k s_k) exactly (sqrt is monotone and correctly
         // rounded): one sqrt per trial, unless alpha > 1 needs one per step.
         let square = e0 * e0 + e1 * e1;
+        s.ordinary &= crate::norms::SQUARES.contains(&square) | ((e0 == 0.0) & (e1 == 0.0));
         s.sup = if square > s.sup { square } else { s.sup };
         s.sum += square;
         if !UNIT_ALPHA {
@@ -167,7 +171,7 @@ impl LinkNoise {
 }
 
 impl LinkState {
-    const IDLE: LinkState = LinkState { x: [0.0; 2], max: [0.0; 2], sup: 0.0, alpha_sup: 0.0, sum: 0.0, finite: true };
+    const IDLE: LinkState = LinkState { x: [0.0; 2], max: [0.0; 2], sup: 0.0, alpha_sup: 0.0, sum: 0.0, ordinary: true };
 
     /// Trial i's metrics into the result's arrays.
     fn finish<const UNIT_ALPHA: bool>(&self, i: usize, m: &mut Metrics) {
@@ -265,9 +269,10 @@ fn single_link_kernel<const NOISY: bool, const KEEP: bool, const UNIT_ALPHA: boo
             }
         }
         for (w, trial) in state.iter().take(group).enumerate() {
-            if !trial.finite {
+            if !trial.ordinary {
                 // The engine's loop stops at the first non-finite value and says where
-                // (the numbers are the same up to there).
+                // (the numbers are the same up to there), and scales norms whose
+                // squares would under- or overflow.
                 return causal_shape::<_, 2, 1, 2>(link, n, setup, CausalForm { gain, relative_degree: 1 }, options, cancel);
             }
             trial.finish::<UNIT_ALPHA>(i + w, &mut metrics);
