@@ -180,19 +180,10 @@ fn builtin_names_k_t_dt_pi_e() {
     assert_eq!(eval("dt"), 0.1);
     assert_eq!(eval("pi"), PI);
     assert_eq!(eval("e"), std::f64::consts::E);
-    // User names shadow the constants.
-    let spec = ExpressionPlantSpec::new(0.1)
-        .states(["pi"])
-        .inputs(["u"])
-        .parameter("e", 5.0)
-        .parameter("dt", 2.0)
-        .f(["pi + e*dt"])
-        .b([["0"]])
-        .a([["e"]]);
-    let plant = ExpressionPlant::new(&spec).unwrap();
-    let mut next = [0.0];
-    plant.step(0, &[1.0], &[0.0], &mut next);
-    assert_eq!(next[0], 11.0);
+    // No user name may take them (a parameter dt used to shadow the expressions' dt
+    // while the plant kept its own time step).
+    let spec = ExpressionPlantSpec::new(0.1).states(["x"]).inputs(["u"]).parameter("dt", 2.0).f(["dt*x"]).b([["0"]]).a([["1"]]);
+    assert!(matches!(ExpressionPlant::new(&spec), Err(IlcError::InvalidParameter { what: "parameters", .. })));
 }
 
 #[test]
@@ -347,6 +338,10 @@ fn bad_names_values_and_shapes_are_rejected() {
     invalid(base().states(["sin"]), "states", "collides with the function sin()");
     invalid(base().parameter("max", 1.0), "parameters", "collides with the function max()");
     invalid(base().inputs(["k"]), "inputs", "'k' is reserved");
+    // The constants too: a parameter dt would change the expressions' dt, not the step.
+    invalid(base().parameter("dt", 0.5), "parameters", "'dt' is reserved (the plant's time step)");
+    invalid(base().parameter("e", 1.0), "parameters", "'e' is reserved");
+    invalid(base().states(["pi"]), "states", "'pi' is reserved");
     invalid(base().parameter("x", 1.0), "parameters", "name 'x' is used twice (state and parameter)");
     invalid(base().inputs(["x"]), "inputs", "used twice");
     invalid(base().states(["2x"]), "states", "not an identifier");

@@ -527,7 +527,9 @@ class ExpressionPlant(Plant):
 
     ``states`` and ``inputs`` name x and u; ``f`` holds p expressions, ``B`` p rows of r,
     ``A`` m rows of p, over the states (not in A), the ``parameters`` (a name -> value
-    mapping), ``k``, ``t = k dt``, ``dt``, ``pi`` and ``e``, with Python's operators and
+    mapping), ``k``, ``t = k dt``, ``dt`` (the plant's time step), ``pi`` and ``e`` (the
+    constants; these five names are reserved, no state, input or parameter may take
+    them), with Python's operators and
     precedence (``**`` is the power; ``-2**2 == -4``) and the functions sin, cos, tan,
     exp, log, sqrt, abs, tanh, atan2, min, max, pow. Jacobians are symbolic, so the
     theory toolkit gets exact derivatives. A malformed expression raises

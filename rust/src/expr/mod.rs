@@ -55,9 +55,8 @@
 //! Names:
 //!
 //! * the user's states (in f and B; not in A) and parameters;
-//! * `k` (the step index, as f64) and `t` (= k dt), reserved: no user name may be `k`
-//!   or `t`;
-//! * `dt`, `pi`, `e`: the constants, unless a user name shadows them;
+//! * `k` (the step index, as f64), `t` (= k dt), `dt` (the plant's time step), `pi` and
+//!   `e` (the constants): reserved, no state, input or parameter may take these names;
 //! * functions, reserved as names: `sin cos tan exp log sqrt abs tanh` (one argument),
 //!   `atan2(y, x)`, `min(a, b)`, `max(a, b)`, `pow(a, b)` (two). `log` is the natural
 //!   logarithm; `min(a, b)` is Python's `b if b < a else a`, `max(a, b)` is
@@ -298,7 +297,18 @@ fn is_identifier(name: &str) -> bool {
         && chars.all(|c| c.is_ascii_alphanumeric() || c == '_')
 }
 
-/// The symbol table: functions, k, t, user names, then the constants not shadowed.
+/// The names every expression has, which no state, input or parameter may take: one
+/// rule for all, so that a name never means two things (a parameter `dt` would change
+/// the expressions' dt but not the plant's time step).
+const RESERVED: [(&str, &str); 5] = [
+    ("k", "k is the time step"),
+    ("t", "t = k dt"),
+    ("dt", "the plant's time step"),
+    ("pi", "the constant 3.14159..."),
+    ("e", "the constant 2.71828..."),
+];
+
+/// The symbol table: functions, k, t, user names, then the constants.
 fn symbols(spec: &ExpressionPlantSpec) -> Result<HashMap<String, Symbol>, IlcError> {
     let mut names: HashMap<String, Symbol> = HashMap::new();
     for (name, f) in FUNCTIONS {
@@ -321,8 +331,10 @@ fn symbols(spec: &ExpressionPlantSpec) -> Result<HashMap<String, Symbol>, IlcErr
                 ));
             }
             match name.as_str() {
-                "k" => return Err(invalid(what, format!("{kind} name 'k' is reserved (k is the time step)"))),
-                "t" => return Err(invalid(what, format!("{kind} name 't' is reserved (t = k dt)"))),
+                n if RESERVED.iter().any(|(r, _)| *r == n) => {
+                    let meaning = RESERVED.iter().find(|(r, _)| *r == n).map_or("", |(_, m)| *m);
+                    return Err(invalid(what, format!("{kind} name '{n}' is reserved ({meaning}); choose another")));
+                }
                 n if FUNCTIONS.iter().any(|(f, _)| *f == n) => {
                     return Err(invalid(what, format!("{kind} name '{n}' collides with the function {n}()")))
                 }
@@ -341,7 +353,7 @@ fn symbols(spec: &ExpressionPlantSpec) -> Result<HashMap<String, Symbol>, IlcErr
         }
     }
     for (name, value) in [("dt", spec.dt), ("pi", std::f64::consts::PI), ("e", std::f64::consts::E)] {
-        names.entry(name.to_string()).or_insert(Symbol::Const(value));
+        names.insert(name.to_string(), Symbol::Const(value));
     }
     Ok(names)
 }
@@ -364,7 +376,7 @@ impl ExpressionPlant {
     ///
     /// [`IlcError::DimensionMismatch`] when f, B or A do not have the shapes the
     /// names imply; [`IlcError::InvalidParameter`] for dt <= 0 or not finite, a
-    /// non-finite parameter, a name that is not an identifier, is reserved (`k`, `t`, a
+    /// non-finite parameter, a name that is not an identifier, is reserved (`k`, `t`, `dt`, `pi`, `e`, a
     /// function) or used twice, and for any expression that does not parse (with
     /// `what = "expression"` and the expression's name and position in the message).
     pub fn new(spec: &ExpressionPlantSpec) -> Result<Self, IlcError> {
