@@ -66,6 +66,17 @@ def _finite(name: str, a: np.ndarray) -> np.ndarray:
     return a
 
 
+def largest_norm(what: str, matrices: Any, index: str = "k") -> float:
+    """max_k ||M(k)||_2 over a sequence of matrices; a matrix that is not finite is a
+    ``ParameterError`` naming ``what`` and its position (a maximum would drop a NaN)."""
+    worst = 0.0
+    for k, m in enumerate(matrices):
+        if not np.all(np.isfinite(m)):
+            raise ParameterError(f"{what}: not finite at {index} = {k}")
+        worst = max(worst, float(np.linalg.norm(m, 2)))
+    return worst
+
+
 def real(name: str, value: Any, *, minimum: float | None = None, positive: bool = False) -> float:
     """A finite real number, optionally >= minimum or > 0."""
     if type(value) is float and math.isfinite(value) and (minimum is None or value >= minimum) and (value > 0 or not positive):

@@ -192,7 +192,7 @@ def _criterion(plant: Plant, law: Law, ref: np.ndarray, x0: np.ndarray, u: np.nd
         x, _ = plant.rollout(x0, u)
         markov = _core.markov(plant._native(), np.ascontiguousarray(x.T), np.ascontiguousarray(u.T), d)
         gains = np.broadcast_to(gain, (n,) + gain.shape[-2:])[: markov.shape[0]]
-        rho = max(float(np.linalg.norm(np.eye(gain.shape[-2]) - g @ mk, 2)) for g, mk in zip(gains, markov))
+        rho = _validate.largest_norm("I - L(k) A(k+d) F..F B", (np.eye(gain.shape[-2]) - g @ mk for g, mk in zip(gains, markov)))
         name = "condition (4): max_k ||I - L(k) A(k+1) B||" if d == 1 else f"condition (4) for d = {d}: max_k ||I - L(k) A(k+{d}) F..F B||"
         if isinstance(law, PDLaw):
             name += " with L = Γp + Γd"

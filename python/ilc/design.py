@@ -188,8 +188,8 @@ def _rho_along(plant: Plant, law: Any, states: np.ndarray) -> float:
     for k in range(n):
         C = plant.output_matrix(k + 1)
         Lk = gain[k] if gain.ndim == 3 else gain
-        for x in states[:, :, k]:
-            worst = max(worst, float(np.linalg.norm(np.eye(r) - Lk @ C @ plant.input_matrix(k, x), 2)))
+        blocks = (np.eye(r) - Lk @ C @ plant.input_matrix(k, x) for x in states[:, :, k])
+        worst = max(worst, _validate.largest_norm(f"I - L(k) A(k+1) B(x, k) at k = {k}", blocks, "state"))
     return worst
 
 

@@ -229,7 +229,7 @@ def _checked_law(plant: Plant, law: Law, x0: np.ndarray, u0: np.ndarray) -> Any:
             x, _ = plant.rollout(x0, u0)
             markov = _core.markov(plant._native(), np.ascontiguousarray(x.T), np.ascontiguousarray(u0.T), d)
             gains = np.broadcast_to(gain, (n,) + gain.shape[-2:])[: markov.shape[0]]
-            rho = max(float(np.linalg.norm(np.eye(gain.shape[-2]) - g @ mk, 2)) for g, mk in zip(gains, markov))
+            rho = _validate.largest_norm("I - L(k) A(k+d) F..F B", (np.eye(gain.shape[-2]) - g @ mk for g, mk in zip(gains, markov)))
         except IlcError:
             pass  # the run itself reports what is wrong
     if rho is not None and not rho < 1.0:

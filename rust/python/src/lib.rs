@@ -985,7 +985,7 @@ fn plant_constants<'py>(
     }
     let c = core(py, c)?;
     let out = PyDict::new(py);
-    out.set_item("b_L", ilc_core::gain_bound(&gain, horizon))?;
+    out.set_item("b_L", core(py, ilc_core::gain_bound(&gain, horizon))?)?;
     out.set_item("b_A", c.b_a)?;
     out.set_item("b_B", c.b_b)?;
     out.set_item("c_f", c.c_f)?;
@@ -1029,6 +1029,7 @@ fn inversion_dict<'py>(py: Python<'py>, inv: ilc_core::Inversion, dims: (usize, 
     out.set_item("x", array(py, inv.x, &[n + 1, p])?)?;
     out.set_item("residual", array(py, inv.residual, &[n + 1, m])?)?;
     out.set_item("max_residual", inv.max_residual)?;
+    out.set_item("amplification", inv.amplification)?;
     out.set_item("worst_step", inv.worst_step)?;
     Ok(out)
 }

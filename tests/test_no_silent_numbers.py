@@ -1,0 +1,232 @@
+"""No silent wrong numbers in the analysis: a quantity computed over values that are not
+finite is an error that names it (or is itself not finite), never a plausible number;
+estimates meet their known bounds; norms do not overflow or underflow for finite errors;
+reserved expression names; an unstable inversion is not called "NOT reachable"."""
+
+import math
+import re
+import warnings
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+import ilc
+from ilc import theory
+
+
+def scalar_plant(f="0.5*x", B="1", A="1", **parameters):
+    return ilc.ExpressionPlant(states=["x"], inputs=["u"], f=[f], B=[[B]], A=[[A]], parameters=parameters)
+
+
+GAIN = ilc.LearningLaw([[0.5]])
+
+
+# --------------------------------------------------------------------------- reductions
+
+
+def test_constants_over_a_region_where_the_jacobian_is_nan_name_it():
+    # sqrt(x) has a NaN derivative for x < 0: a maximum over the box used to drop it.
+    plant = scalar_plant(f="sqrt(x)")
+    with pytest.raises(ilc.ParameterError, match=r"c_f: the jacobian of f: not finite at k = 0 .*at x = \[-"):
+        theory.proof_constants(plant, GAIN, np.ones((1, 6)), [1.0], region=([-1.0], [1.0]))
+
+
+def test_condition_over_a_region_wider_than_the_floating_point_range_is_refused():
+    # hi - lo overflows: the sample points would be infinite (the SVD then panicked).
+    with pytest.raises(ilc.ParameterError, match="wider than the floating-point range"):
+        theory.condition_over_region(scalar_plant(B="1 + x"), GAIN, 5, [-1e308], [1e308])
+
+
+def test_lifted_sigma_max_is_not_below_the_spectral_radius_when_the_products_overflow():
+    plant = ilc.LinearTimeVarying(A=[[1e300, 1e300], [1e300, 1e300]], B=[[1.0], [0.0]], C=[[1.0, 0.0]])
+    rep = theory.lifted_analysis(plant, GAIN, np.zeros((2, 11)), np.zeros((1, 10)))
+    assert rep.spectral_radius == pytest.approx(0.5, abs=1e-15)
+    # M = I - L P holds C F^j B = 2^(j-1) 1e300^j: ||M|| is far beyond 1.8e308 (it was 0.0).
+    assert rep.sigma_max == math.inf and rep.peak_norm == math.inf
+    assert np.all(rep.power_norms[1:] == math.inf)
+
+
+def test_lifted_norms_reach_the_spectral_radius_bound_with_few_iterations():
+    # ||M^j|| >= rho(M)^j; one Lanczos vector need not reach it, the report must.
+    rng = np.random.default_rng(3)
+    n = 40
+    A = rng.normal(size=(n, 2, 2)) * 0.6
+    plant = ilc.LinearTimeVarying(A=A, B=np.tile([[1.0], [0.3]], (n, 1, 1)), C=np.tile([[1.0, 0.0]], (n + 1, 1, 1)))
+    rep = theory.lifted_analysis(plant, ilc.LearningLaw([[0.2]]), np.zeros((2, n + 1)), np.zeros((1, n)), max_power=8, iterations=1)
+    powers = rep.spectral_radius ** np.arange(9)
+    assert np.all(rep.power_norms >= powers * (1 - 1e-15))
+    assert rep.sigma_max >= rep.spectral_radius
+
+
+def test_an_inversion_whose_output_is_not_finite_names_it():
+    # A(0) = inf and x(0) = 0: y(0) = inf * 0 = NaN, so the residual at k = 0 is NaN;
+    # the largest residual used to skip it and come out finite.
+    plant = scalar_plant(A="1 + exp(1000 - 1000*k)")
+    with pytest.raises(ilc.ParameterError, match=r"output A\(k\) x\(k\) of the inverted trajectory is not finite at k = 0"):
+        theory.invert_reference(plant, np.ones((1, 6)), [0.0])
+
+
+def test_an_inversion_through_an_infinite_input_matrix_names_it():
+    plant = scalar_plant(B="exp(200*k)")  # inf from k = 4 (e^800)
+    with pytest.raises(ilc.ParameterError, match=r"A\(k\+1\) B\(x, k\): not finite at k = 4"):
+        theory.invert_reference(plant, np.ones((1, 8)), [0.0])
+
+
+# --------------------------------------------------------------------------- run metrics
+
+
+@pytest.mark.parametrize("scale", [1e200, 1e-289, 1e-160])
+@pytest.mark.parametrize("plant", ["single link", "linear"])
+def test_run_norms_are_scaled(scale, plant):
+    if plant == "single link":  # the fused kernel
+        link = ilc.SingleLink()
+        ref, x0 = link.reference(30)
+        model, ref, x0 = link, ref * scale, x0 * scale
+        law = ilc.LearningLaw([[2.0, 2.0]])
+    else:  # the general engine
+        model, law = ilc.LinearTimeVarying(A=[[0.9]], B=[[1.0]], C=[[1.0]]), GAIN
+        ref, x0 = scale * np.linspace(1.0, 2.0, 31)[None], [0.0]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        res = ilc.LearningRun(plant=model, law=law, reference=ref, x0=x0, trials=2, alpha=1.5).run()
+    for i, e in enumerate(res.e):
+        norms = np.linalg.norm(e / scale, axis=0) * scale  # numpy, scaled by hand
+        assert res.sup_norm_error[i] == pytest.approx(norms.max(), rel=1e-14)
+        assert res.alpha_norm_error[i] == pytest.approx((norms * 1.5 ** -np.arange(e.shape[1])).max(), rel=1e-14)
+        assert res.error_norm[i] == pytest.approx(np.sqrt(np.sum((norms / scale) ** 2)) * scale, rel=1e-14)
+        assert res.sup_norm_error[i] == pytest.approx(ilc.alpha_norm(e, 1.0), rel=1e-14)
+
+
+def test_ordinary_run_norms_are_unchanged_bit_for_bit():
+    link = ilc.SingleLink()
+    ref, x0 = link.reference(60)
+    res = ilc.LearningRun(plant=link, law=ilc.LearningLaw([[2.0, 2.0]]), reference=ref, x0=x0, trials=3).run()
+    for i, e in enumerate(res.e):
+        squares = e[0] * e[0] + e[1] * e[1]
+        assert res.sup_norm_error[i] == math.sqrt(squares.max())
+
+
+# --------------------------------------------------------------------------- expressions
+
+
+@pytest.mark.parametrize("name", ["dt", "e", "pi", "k", "t"])
+def test_reserved_names_are_refused_everywhere(name):
+    with pytest.raises(ilc.ParameterError, match=f"'{name}' is reserved"):
+        ilc.ExpressionPlant(states=["x"], inputs=["u"], f=["x"], B=[["1"]], A=[["1"]], parameters={name: 2.0})
+    with pytest.raises(ilc.ParameterError, match=f"'{name}' is reserved"):
+        ilc.ExpressionPlant(states=[name], inputs=["u"], f=["1"], B=[["1"]], A=[["1"]])
+
+
+def test_dt_in_an_expression_is_the_plants_time_step():
+    plant = ilc.ExpressionPlant(states=["x"], inputs=["u"], f=["x + dt"], B=[["0"]], A=[["1"]], dt=0.25)
+    x, _ = plant.rollout([0.0], np.zeros((1, 4)))
+    np.testing.assert_array_equal(x[0], [0.0, 0.25, 0.5, 0.75, 1.0])
+
+
+# --------------------------------------------------------------------------- inversion
+
+
+def non_minimum_phase(zero):
+    # y = C x of x(k+1) = A x + B u, transfer (z - zero) / ((z - 0.5)(z - 0.3)), CB = 1.
+    return ilc.LinearTimeVarying(A=[[0.8, -0.15], [1.0, 0.0]], B=[[1.0], [0.0]], C=[[1.0, -zero]])
+
+
+@pytest.mark.parametrize("n", [60, 120])
+def test_an_unstable_inversion_is_not_called_unreachable(n):
+    plant = non_minimum_phase(2.0)
+    u = np.sin(0.3 * np.arange(n))[None]
+    _, y = plant.rollout([0.0, 0.0], u)  # reachable by construction
+    inv = theory.invert_reference(plant, y, [0.0, 0.0])
+    # The inverse dynamics (I - B (CB)^-1 C) A = [[2, 0], [1, 0]]: a deviation doubles per step.
+    assert 2.0 ** (n - 2) <= inv.amplification <= 2.0 ** (n + 1)
+    assert inv.unstable
+    if not inv.reachable():
+        assert "undecided, the inversion is unstable" in inv.summary()
+        assert "NOT reachable" not in inv.summary()
+    report = theory.analyze(plant, ilc.LearningLaw([[0.5]]), y, [0.0, 0.0])
+    assert "NOT reachable" not in "\n".join(report.lines())
+
+
+def test_a_stable_inversion_keeps_its_verdicts():
+    plant = non_minimum_phase(0.5)
+    n = 60
+    _, y = plant.rollout([0.0, 0.0], np.sin(0.3 * np.arange(n))[None])
+    inv = theory.invert_reference(plant, y, [0.0, 0.0])
+    assert inv.amplification <= 1.0 and not inv.unstable
+    assert inv.reachable() and inv.summary().endswith("(reachable)")
+    far = theory.invert_reference(ilc.LinearTimeVarying(A=[[0.5, 0.0], [0.0, 0.5]], B=[[1.0], [0.0]], C=np.eye(2)),
+                                  np.ones((2, n + 1)), [1.0, 1.0])
+    assert not far.unstable and far.summary().endswith("NOT reachable")
+
+
+# --------------------------------------------------------------------------- property
+
+
+# Which of f(x, k), B(x, k), A(k) each analysis reads (all of them for steps up to n).
+READS = {
+    "invert_reference": {"f", "B", "A"},
+    "law_rest_point": {"f", "B", "A"},
+    "condition_rho": {"B", "A"},
+    "condition_over_region": {"B", "A"},
+    "lifted_analysis": {"f", "B", "A"},
+    "proof_constants": {"f", "B", "A"},
+}
+
+
+def call(name, plant, ref, x0, n):
+    law = ilc.LearningLaw([[0.5]])
+    states = np.zeros((1, n + 1))
+    if name == "invert_reference":
+        return theory.invert_reference(plant, ref, x0)
+    if name == "law_rest_point":
+        return theory.law_rest_point(plant, law, ref, x0)
+    if name == "condition_rho":
+        return theory.condition_rho(plant, law, states)
+    if name == "condition_over_region":
+        return theory.condition_over_region(plant, law, n, [-1.0], [1.0], samples=4)
+    if name == "lifted_analysis":
+        return theory.lifted_analysis(plant, law, states, np.zeros((1, n)), max_power=3, iterations=4)
+    return theory.proof_constants(plant, law, ref, x0, region=([-1.0], [1.0]), samples=4)[0]
+
+
+def numbers(result):
+    """Every float a result holds (dataclass fields, arrays)."""
+    out = []
+    for value in vars(result).values():
+        if isinstance(value, (float, np.floating)) and not isinstance(value, bool):
+            out.append(float(value))
+        elif isinstance(value, np.ndarray) and value.dtype.kind == "f":
+            out += value.ravel().tolist()
+    return out
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    where=st.sampled_from(["f", "B", "A"]),
+    kind=st.sampled_from(["nan from k0 on", "inf at k0"]),
+    k0=st.integers(1, 6),
+    gain=st.floats(0.2, 2.0),
+    name=st.sampled_from(sorted(READS)),
+)
+def test_a_non_finite_value_at_a_random_step_is_never_hidden(where, kind, k0, gain, name):
+    # The injected term is 0 before step k0; from there NaN (0 * log of <= 0) or, at
+    # k0 only, infinite (1 / 0^2).
+    bad = f"0*log({k0} - k)" if kind == "nan from k0 on" else f"1/(k - {k0})**2"
+    parts = {"f": "0.5*x", "B": f"{gain}", "A": "1"}
+    # In f through x, so that f's Jacobian (what the lifted view reads) has it too.
+    parts[where] = f"{parts[where]} + {'(1 + x)*' if where == 'f' else ''}({bad})"
+    plant = scalar_plant(**parts)
+    n = 8
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        try:
+            out = call(name, plant, np.linspace(0.0, 1.0, n + 1)[None], [0.0], n)
+        except ilc.IlcError as err:
+            assert re.search(r"not finite|diverged|overflows", str(err)), f"{name}: {err}"
+            return
+    values = numbers(out)
+    assert values, f"{name} returned no numbers"
+    if where in READS[name]:
+        assert not all(np.isfinite(values)), f"{name}: finite numbers over a non-finite {where} at k = {k0}: {out}"
