@@ -121,17 +121,17 @@ def test_a_failing_B_stops_the_run_instead_of_a_silently_wrong_step(failure):
 
     plant = ilc.CallablePlant(f, bad_B, A, 2, 1, 2)
     run = ilc.LearningRun(plant, LAW, REF, X0, trials=3, disturbance=ilc.Disturbance())
-    with pytest.raises(RuntimeError if failure == "raise" else ValueError, match="actuator|B\\(x, k\\) at step k = 7"):
+    with pytest.raises(RuntimeError if failure == "raise" else ilc.DimensionError, match="actuator|B\\(x, k\\) at step k = 7"):
         run.run()
 
 
-@pytest.mark.parametrize("bad, message", [
-    (lambda x, k: np.zeros(3), r"f\(x, k\) at step k = 0: expected 2 values, got shape \[3\]"),
-    (lambda x, k: np.array([np.nan, 0.0]), "not finite"),
-    (lambda x, k: "two", "cannot be read as float64"),
+@pytest.mark.parametrize("bad, error, message", [
+    (lambda x, k: np.zeros(3), ilc.DimensionError, r"f\(x, k\) at step k = 0: expected 2 values, got shape \(3,\)"),
+    (lambda x, k: np.array([np.nan, 0.0]), ilc.ParameterError, r"expected finite values, got nan at index \(0,\)"),
+    (lambda x, k: "two", ilc.ArgumentTypeError, r"expected real numbers \(2 values\), got str"),
 ])
-def test_a_function_that_returns_a_bad_value_is_named(bad, message):
-    with pytest.raises(ValueError, match=message):
+def test_a_function_that_returns_a_bad_value_is_named(bad, error, message):
+    with pytest.raises(error, match=message):
         learned(ilc.CallablePlant(bad, B, A, 2, 1, 2), disturbance=ilc.Disturbance())
 
 
@@ -221,32 +221,32 @@ def test_a_vectorized_plant_calls_f_once_per_step_for_the_whole_batch():
     assert shapes == [(2, 50)] * (3 * 60)
 
 
-@pytest.mark.parametrize("bad, message", [
-    (lambda X, k: f_columns(X, k)[:, :1], r"plant f\(x, k\) at step k = 0: expected shape \[2, 7\], got \[2, 1\]"),
-    (lambda X, k: f_columns(X, k) * (np.nan if k == 3 else 1.0), r"plant f\(x, k\) at step k = 3: .*not finite"),
-    (lambda X, k: "x", r"plant f\(x, k\) at step k = 0: cannot be read as float64"),
-    (lambda X, k: None, r"plant f\(x, k\) at step k = 0: expected shape \[2, 7\], got \[\]"),
-    (lambda X, k: f_columns(X, k)[None], r"plant f\(x, k\) at step k = 0: expected shape \[2, 7\], got \[1, 2, 7\]"),
-    (lambda X, k: f_columns(X, k) + (np.inf if k == 1 else 0.0), r"plant f\(x, k\) at step k = 1: .*not finite"),
-    (lambda X, k: [[1.0] * 7, [2.0] * 7], None),  # a list of the right shape is read
+@pytest.mark.parametrize("bad, error, message", [
+    (lambda X, k: f_columns(X, k)[:, :1], ilc.DimensionError, r"plant f\(x, k\) at step k = 0: expected shape \(2, 7\), got shape \(2, 1\)"),
+    (lambda X, k: f_columns(X, k) * (np.nan if k == 3 else 1.0), ilc.ParameterError, r"plant f\(x, k\) at step k = 3: expected finite values, got nan"),
+    (lambda X, k: "x", ilc.ArgumentTypeError, r"plant f\(x, k\) at step k = 0: expected real numbers \(shape \(2, 7\)\), got str"),
+    (lambda X, k: None, ilc.ArgumentTypeError, r"plant f\(x, k\) at step k = 0: expected real numbers \(shape \(2, 7\)\), got None"),
+    (lambda X, k: f_columns(X, k)[None], ilc.DimensionError, r"plant f\(x, k\) at step k = 0: expected shape \(2, 7\), got shape \(1, 2, 7\)"),
+    (lambda X, k: f_columns(X, k) + (np.inf if k == 1 else 0.0), ilc.ParameterError, r"plant f\(x, k\) at step k = 1: expected finite values, got inf"),
+    (lambda X, k: [[1.0] * 7, [2.0] * 7], None, None),  # a list of the right shape is read
 ])
-def test_a_vectorized_function_that_returns_a_bad_value_is_named(bad, message):
+def test_a_vectorized_function_that_returns_a_bad_value_is_named(bad, error, message):
     run = ilc.BatchRun(ilc.VectorizedPlant(bad, B, A, 2, 1, 2), LAW, REF, X0, realizations=7, trials=2)
     if message is None:
         assert run.run().max_abs_error.shape == (7, 2, 2)
         return
-    with pytest.raises(ValueError, match=message):
+    with pytest.raises(error, match=message):
         run.run()
 
 
 @pytest.mark.parametrize("bad_b, message", [
-    (lambda X, k: np.zeros((2, 1, 3)), r"plant B\(x, k\) at step k = 0: expected shape \[2, 1, 7\] or \[2, 1\], got \[2, 1, 3\]"),
-    (lambda X, k: np.zeros((2, 2)), r"expected shape \[2, 1, 7\] or \[2, 1\], got \[2, 2\]"),
+    (lambda X, k: np.zeros((2, 1, 3)), r"plant B\(x, k\) at step k = 0: expected shape \(2, 1, 7\) or \(2, 1\), got shape \(2, 1, 3\)"),
+    (lambda X, k: np.zeros((2, 2)), r"expected shape \(2, 1, 7\) or \(2, 1\), got shape \(2, 2\)"),
 ])
 def test_a_vectorized_B_of_the_wrong_shape_is_named(bad_b, message):
-    with pytest.raises(ValueError, match=message):
+    with pytest.raises(ilc.DimensionError, match=message):
         ilc.BatchRun(ilc.VectorizedPlant(f_columns, bad_b, A, 2, 1, 2), LAW, REF, X0, realizations=7, trials=2).run()
-    with pytest.raises(ValueError, match=r"plant A\(k\) at step k = 0: expected shape \[2, 2\]"):
+    with pytest.raises(ilc.DimensionError, match=r"plant A\(k\) at step k = 0: expected shape \(2, 2\)"):
         ilc.BatchRun(ilc.VectorizedPlant(f_columns, B, lambda k: np.eye(3), 2, 1, 2), LAW, REF, X0, realizations=7, trials=2).run()
 
 

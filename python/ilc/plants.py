@@ -244,8 +244,12 @@ class CallablePlant(Plant):
     array; ``x`` is a float64 array of shape (p,) and ``k`` the step (t = k dt). Every
     step calls into Python, so a step costs microseconds, not nanoseconds
     (docs/performance.md); an expression plant runs the same model at native speed. A
-    function that raises, or returns the wrong shape or a non-finite value, stops the
-    run with its error (a ValueError names the function). For batches, see
+    function that raises stops the run with its own exception (with a note of the
+    function and the step); one that returns something else than what is expected stops
+    it with an :class:`~ilc.IlcError` naming the function, the step and what was
+    expected: :class:`~ilc.DimensionError` for a wrong number of values,
+    :class:`~ilc.ArgumentTypeError` for None, strings, complex numbers or other objects,
+    :class:`~ilc.ParameterError` for NaN or inf. For batches, see
     :class:`VectorizedPlant`.
     """
 
@@ -259,10 +263,12 @@ class CallablePlant(Plant):
     output_dim: int
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "_plant", _core.Plant.callable(*self._functions(), self._dims()))
+        object.__setattr__(self, "_plant", _core.Plant.callable(*self._functions(), self._dims(), columns=self._columns))
+
+    #: Whether f, B and A are a batch's (VectorizedPlant): a single run calls them with X (p, 1).
+    _columns: ClassVar[bool] = False
 
     def _functions(self) -> tuple[Any, Any, Any]:
-        """f, B and A (for one plant)."""
         for name in ("f", "B", "A"):
             if not callable(getattr(self, name)):
                 raise _validate.ArgumentTypeError(f"{name}: expected a function, got {type(getattr(self, name)).__name__}")
@@ -282,26 +288,16 @@ class VectorizedPlant(CallablePlant):
     (p, r) matrix for all, and ``A(k)`` an (m, p) array, where X (p, B) holds the
     states of the B realizations as columns. A :class:`~ilc.BatchRun` calls each once
     per step for the whole batch, so a step costs one call however large B is
-    (docs/performance.md has the figures); a single run calls them with B = 1.
-    Errors are those of :class:`CallablePlant`; Ctrl-C stops a batch between steps.
+    (docs/performance.md has the figures); a single run calls them with B = 1 (X of
+    shape (p, 1); f returns (p, 1), B (p, r, 1) or (p, r)). Any other shape is refused
+    (no axis is ignored); errors are otherwise those of :class:`CallablePlant`. Ctrl-C
+    stops a batch between steps.
     Realization b gets the numbers of its single run when f and B compute each column
     as they compute one.
     """
 
     model: ClassVar[str] = "python_vectorized"
-
-    def _functions(self) -> tuple[Any, Any, Any]:
-        """f and B of one plant, as a single run calls them: the batch functions on one column."""
-        f, b, a = super()._functions()
-
-        def column_f(x: np.ndarray, k: int) -> np.ndarray:
-            return np.asarray(f(x[:, None], k), dtype=float)[:, 0]
-
-        def column_b(x: np.ndarray, k: int) -> np.ndarray:
-            value = np.asarray(b(x[:, None], k), dtype=float)
-            return value[..., 0] if value.ndim == 3 else value
-
-        return column_f, column_b, a
+    _columns: ClassVar[bool] = True
 
 
 @dataclass(frozen=True, eq=False)

@@ -65,9 +65,14 @@ fn to_py_err(py: Python<'_>, err: IlcError) -> PyErr {
         IlcError::Interrupted { .. } => ("IlcError", vec![]),
         _ => ("ParameterError", vec![]),
     };
+    ilc_error(py, class, message, args)
+}
+
+/// The exception `ilc.errors.<class>(message, *args)`.
+pub(crate) fn ilc_error(py: Python<'_>, class: &str, message: String, args: Vec<Py<PyAny>>) -> PyErr {
     let build = || -> PyResult<PyErr> {
         let cls = py.import("ilc.errors")?.getattr(class)?;
-        let mut all: Vec<Py<PyAny>> = vec![message.clone().into_pyobject(py)?.into_any().unbind()];
+        let mut all: Vec<Py<PyAny>> = vec![message.into_pyobject(py)?.into_any().unbind()];
         all.extend(args);
         let tuple = pyo3::types::PyTuple::new(py, all)?;
         Ok(PyErr::from_value(cls.call1(tuple)?))
@@ -434,9 +439,12 @@ impl PyPlant {
     }
 
     /// A plant of Python functions: `f(x, k)` (p,), `b(x, k)` (p, r), `a(k)` (m, p).
+    /// With `columns`, a VectorizedPlant's functions for a batch of one: `f(x, k)` (p, 1),
+    /// `b(x, k)` (p, r, 1) or (p, r), `a(k)` (m, p), with x (p, 1).
     #[staticmethod]
-    fn callable(f: Py<PyAny>, b: Py<PyAny>, a: Py<PyAny>, dims: (usize, usize, usize)) -> Self {
-        PyPlant { plant: Arc::new(NativePlant::Callback(CallbackPlant::new(dims, Form::Affine { f, b, a }))) }
+    #[pyo3(signature = (f, b, a, dims, columns=false))]
+    fn callable(f: Py<PyAny>, b: Py<PyAny>, a: Py<PyAny>, dims: (usize, usize, usize), columns: bool) -> Self {
+        PyPlant { plant: Arc::new(NativePlant::Callback(CallbackPlant::new(dims, Form::Affine { f, b, a, columns }))) }
     }
 
     /// A plant of python-control's functions `update(t, x, u, params)` and
@@ -482,6 +490,7 @@ impl PyPlant {
         let (p, r, _) = self.dims();
         let mut b = DMatrix::zeros(p, r);
         self.plant.input_matrix(k, &to_vec(&x), &mut b);
+        self.checked(py, Ok(()))?;
         array(py, b.transpose().as_slice().to_vec(), &[p, r])
     }
 
@@ -490,6 +499,7 @@ impl PyPlant {
         let (p, _, m) = self.dims();
         let mut a = DMatrix::zeros(m, p);
         self.plant.output_matrix(k, &mut a);
+        self.checked(py, Ok(()))?;
         array(py, a.transpose().as_slice().to_vec(), &[m, p])
     }
 }

@@ -7,6 +7,8 @@ use ilc_core::{BatchPlant, IlcError};
 use numpy::{IntoPyArray, PyArrayMethods};
 use pyo3::prelude::*;
 
+use crate::callback::Want;
+
 pub struct VectorizedCallback<'py> {
     pub py: Python<'py>,
     pub f: Bound<'py, PyAny>,
@@ -26,22 +28,11 @@ fn failed(what: &'static str) -> IlcError {
 impl<'py> VectorizedCallback<'py> {
     /// Calls `func(args)` and returns its values (row-major) and which of `shapes` they
     /// have; otherwise keeps the error.
-    fn call(&mut self, what: &'static str, k: usize, func: &Bound<'py, PyAny>, args: impl pyo3::call::PyCallArgs<'py>, shapes: &[&[usize]]) -> Result<(Vec<f64>, usize), IlcError> {
-        let one_of = |shape: &[usize]| {
-            if shapes.contains(&shape) {
-                Ok(())
-            } else {
-                let want: Vec<String> = shapes.iter().map(|s| format!("{s:?}")).collect();
-                Err(format!("expected shape {}, got {shape:?}", want.join(" or ")))
-            }
-        };
-        match crate::callback::call_plant_function(self.py, what, k, func, args, one_of) {
-            Ok((values, shape)) => Ok((values, shapes.iter().position(|s| *s == shape.as_slice()).unwrap_or(0))),
-            Err(err) => {
-                self.error = Some(err);
-                Err(failed(what))
-            }
-        }
+    fn call(&mut self, what: &'static str, k: usize, func: &Bound<'py, PyAny>, args: impl pyo3::call::PyCallArgs<'py>, shapes: Vec<Vec<usize>>) -> Result<(Vec<f64>, usize), IlcError> {
+        crate::callback::call_plant_function(self.py, what, k, func, args, &Want::Shapes(shapes)).map_err(|err| {
+            self.error = Some(err);
+            failed(what)
+        })
     }
 
     /// The states as a (p, B) array.
@@ -69,8 +60,8 @@ impl BatchPlant for VectorizedCallback<'_> {
         let ((p, r, _), big_b) = (self.dims, self.realizations);
         let xs = self.states(x)?;
         let (f, b) = (self.f.clone(), self.b.clone());
-        let (fv, _) = self.call("f(x, k)", k, &f, (&xs, k), &[&[p, big_b]])?;
-        let (bv, shared) = self.call("B(x, k)", k, &b, (&xs, k), &[&[p, r, big_b], &[p, r]])?;
+        let (fv, _) = self.call("f(x, k)", k, &f, (&xs, k), vec![vec![p, big_b]])?;
+        let (bv, shared) = self.call("B(x, k)", k, &b, (&xs, k), vec![vec![p, r, big_b], vec![p, r]])?;
         // As a single plant's step: f, then B u in the order of a product.
         for bb in 0..big_b {
             for i in 0..p {
@@ -88,7 +79,7 @@ impl BatchPlant for VectorizedCallback<'_> {
     fn output(&mut self, k: usize, x: &[f64], y: &mut [f64]) -> Result<(), IlcError> {
         let (p, _, m) = self.dims;
         let a = self.a.clone();
-        let (am, _) = self.call("A(k)", k, &a, (k,), &[&[m, p]])?;
+        let (am, _) = self.call("A(k)", k, &a, (k,), vec![vec![m, p]])?;
         for (xb, yb) in x.chunks_exact(p).zip(y.chunks_exact_mut(m)) {
             for (i, yi) in yb.iter_mut().enumerate() {
                 *yi = (0..p).fold(0.0, |acc, j| acc + am[i * p + j] * xb[j]);
