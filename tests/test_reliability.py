@@ -201,3 +201,40 @@ def test_a_vectorized_single_run_takes_every_documented_shape(b):
     one = ilc.LearningRun(ilc.CallablePlant(f, B, A, 2, 1, 2), LAW, REF, X0, trials=4).run()
     np.testing.assert_array_equal(ours.max_abs_error, one.max_abs_error)
     np.testing.assert_array_equal(ours.next_input, one.next_input)
+
+
+# ----------------------------------------------------------------- 5. fork-start process pools
+
+FORKED_BATCH = textwrap.dedent("""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+    import numpy as np
+    import ilc
+
+    link = ilc.SingleLink()
+    reference, x0 = link.reference(6)
+    batch = ilc.BatchRun(link, ilc.LearningLaw([[2.0, 2.0]]), reference, x0, realizations=64, trials=3,
+                         disturbance=ilc.Disturbance(b_w=1e-3, seed=1))
+    here = batch.run()  # starts this process's thread pool; a forked worker inherits it without threads
+    with ProcessPoolExecutor(2, mp_context=multiprocessing.get_context("fork")) as pool:
+        split = batch.run(executor=pool, chunk_size=16)
+        again = batch.run(executor=pool, chunk_size=16)  # a worker's second chunk: its own pool again
+    assert np.array_equal(split.max_abs_error, here.max_abs_error)
+    assert np.array_equal(again.next_input, here.next_input)
+    print("SAME")
+""")
+
+
+@pytest.mark.skipif(sys.platform == "win32", reason="no fork on Windows")
+def test_a_fork_start_process_pool_after_a_batch_does_not_hang():
+    # In a subprocess of its own session, so that a hang fails the test (and is killed
+    # with the pool's workers) instead of hanging the suite.
+    proc = subprocess.Popen([sys.executable, "-c", FORKED_BATCH], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, start_new_session=True)
+    try:
+        out, err = proc.communicate(timeout=90)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.communicate()
+        pytest.fail("BatchRun.run(executor=ProcessPoolExecutor(fork)) hung after a batch in the same process")
+    assert proc.returncode == 0 and out.strip() == "SAME", err[-2000:]

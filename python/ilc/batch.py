@@ -1,9 +1,9 @@
 """Batch learning: B independent realizations (each its own disturbance draw, plants
 that may differ) in one call into Rust, on all cores, with the GIL released and Ctrl-C
 honoured. For more than one machine, ``run(executor=...)`` sends chunks of
-realizations to any ``concurrent.futures.Executor`` (a process pool, Dask's
-``Client.get_executor()``, ...): realization b always draws the same disturbances,
-however the batch is split, so the numbers do not depend on the split.
+realizations to any ``concurrent.futures.Executor`` (a process pool of any start
+method, Dask's ``Client.get_executor()``, ...): realization b always draws the same
+disturbances, however the batch is split, so the numbers do not depend on the split.
 """
 
 from __future__ import annotations

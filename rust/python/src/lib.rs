@@ -25,7 +25,8 @@ use numpy::{IntoPyArray, PyArrayDyn, PyReadonlyArrayDyn, PyUntypedArrayMethods};
 use pyo3::exceptions::PyTypeError;
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyFloat, PyInt};
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU32, Ordering};
+use std::sync::Mutex;
 use std::sync::mpsc::{self, RecvTimeoutError};
 use std::time::Duration;
 
@@ -1264,12 +1265,49 @@ fn learn_batch<'py>(
     let setup = batch_setup(law, (realizations, first_realization), (&reference, &x0, &u0), (b_w, b_v, b_x0, seed, first_trial));
     let n = (setup.reference.len() / m.max(1)).saturating_sub(1);
     let options = BatchOptions { trials, per_realization };
-    let res = match interruptible(py, work_estimate(&plants[0], realizations, trials, n), |cancel| ilc_core::learn_batch(&natives, &setup, &options, cancel))? {
+    let res = match interruptible(py, work_estimate(&plants[0], realizations, trials, n), |cancel| on_own_pool(|| ilc_core::learn_batch(&natives, &setup, &options, cancel)).and_then(|r| r))? {
         Outcome::Done(result) => core(py, result)?,
         // A batch completes its trials for all realizations at the end only.
         Outcome::Signalled(signal, _) => return Err(signal),
     };
     batch_dict(py, res, (realizations, trials, n, r, m))
+}
+
+/// The process that started rayon's global pool (0: none yet). A process forked from it
+/// (multiprocessing's "fork" start method, say a ProcessPoolExecutor's worker) inherits
+/// the pool without its threads, and work sent there would wait for ever: such a process
+/// runs batches on a pool of its own, [`FORKED_POOL`].
+static POOL_OWNER: AtomicU32 = AtomicU32::new(0);
+static FORKED_POOL: Mutex<Option<(u32, Arc<rayon::ThreadPool>)>> = Mutex::new(None);
+
+/// `work` on a rayon pool whose threads run in this process.
+fn on_own_pool<T: Send>(work: impl FnOnce() -> T + Send) -> Result<T, IlcError> {
+    let pid = std::process::id();
+    match POOL_OWNER.compare_exchange(0, pid, Ordering::SeqCst, Ordering::SeqCst) {
+        Ok(_) => return Ok(work()),
+        Err(owner) if owner == pid => return Ok(work()),
+        Err(_) => {}
+    }
+    let unavailable = |message: String| IlcError::InvalidParameter { what: "threads", message };
+    let pool = {
+        let mut slot = FORKED_POOL.lock().map_err(|_| unavailable("the thread pool of this forked process panicked before (a bug in ilc)".into()))?;
+        match slot.as_ref() {
+            Some((owner, pool)) if *owner == pid => pool.clone(),
+            _ => {
+                let pool = rayon::ThreadPoolBuilder::new()
+                    .build()
+                    .map_err(|e| unavailable(format!("cannot start a thread pool in this forked process: {e}")))?;
+                let pool = Arc::new(pool);
+                // A pool inherited from a forked parent has no threads here: not dropped
+                // (that would signal them), only forgotten.
+                if let Some(stale) = slot.replace((pid, pool.clone())) {
+                    std::mem::forget(stale);
+                }
+                pool
+            }
+        }
+    };
+    Ok(pool.install(work))
 }
 
 /// The batch of `learn_batch` with a plant of vectorised Python functions (see
