@@ -203,6 +203,81 @@ def test_a_vectorized_single_run_takes_every_documented_shape(b):
     np.testing.assert_array_equal(ours.next_input, one.next_input)
 
 
+# ----------------------------------------------------------------- 4. damaged run.json
+
+SHORT = LINK.reference(horizon=3)
+
+
+def _logged(kind, directory):
+    """A log of a run of ``kind`` in ``directory``, and how to open it again."""
+    ref, x0 = SHORT
+    if kind == "LearningRun":
+        run = ilc.LearningRun(LINK, LAW, ref, x0, trials=2)
+        reopen = lambda: run.run(log=directory, resume=True)  # noqa: E731
+    elif kind == "BatchRun":  # a sequence of plants: a list field
+        run = ilc.BatchRun([LINK, ilc.SingleLink(Jm=0.013)], LAW, ref, x0, trials=2)
+        reopen = lambda: run.run(log=directory, resume=True)  # noqa: E731
+    else:
+        ilc.TrialByTrial(LAW, ref, log=directory).record(LINK.rollout(x0, np.zeros((1, 3)))[1])
+        reopen = lambda: ilc.TrialByTrial(LAW, ref, log=directory)  # noqa: E731
+    if kind != "TrialByTrial":
+        run.run(log=directory)
+    return reopen
+
+
+JSON_VALUES = [None, True, 3, 2.5, "x", ["x"], {"a": "x"}]
+
+
+def _kinds_that_differ(value):
+    """Values of another JSON type than ``value`` (an object and a list, both
+    descriptions of something, stand for each other; an integer for a float)."""
+    def kind(v):
+        return "container" if isinstance(v, (dict, list)) else "number" if type(v) in (int, float) and type(value) is float else type(v)
+    return [v for v in JSON_VALUES if kind(v) != kind(value)]
+
+
+def _damaged_fields(meta):
+    """(field name, path into meta, replacement) for every field and nested field."""
+    for key, value in meta.items():
+        for bad in _kinds_that_differ(value):
+            yield key, (key,), bad
+        if isinstance(value, (dict, list)):
+            for sub, item in (value.items() if isinstance(value, dict) else enumerate(value)):
+                name = f"{key}.{sub}" if isinstance(value, dict) else f"{key}[{sub}]"
+                for bad in _kinds_that_differ(item):
+                    yield name, (key, sub), bad
+
+
+@pytest.mark.parametrize("kind", ["LearningRun", "BatchRun", "TrialByTrial"])
+def test_a_run_json_with_a_field_of_the_wrong_type_is_a_log_error_naming_it(tmp_path, kind):
+    directory = tmp_path / "log"
+    reopen = _logged(kind, directory)
+    path = directory / "run.json"
+    good = path.read_text()
+    meta = json.loads(good)
+    cases = list(_damaged_fields(meta))
+    assert len(cases) > 50  # every field, nested ones too
+    for name, where, bad in cases:
+        damaged = json.loads(good)
+        target = damaged
+        for step in where[:-1]:
+            target = target[step]
+        target[where[-1]] = bad
+        path.write_text(json.dumps(damaged))
+        with pytest.raises(ilc.LogError) as info:
+            reopen()
+        assert str(info.value).startswith(f"{path}: field '{name}': expected "), (name, bad, str(info.value))
+    for top in (list(meta), 1.5, None, "run", 3):
+        path.write_text(json.dumps(top))
+        with pytest.raises(ilc.LogError, match=f"^{path}: expected an object of the run's fields, got "):
+            reopen()
+    path.write_text(good[:-5])
+    with pytest.raises(ilc.LogError, match=f"^{path}: not a run description"):
+        reopen()
+    path.write_text(good)
+    reopen()  # the undamaged log still opens
+
+
 # ----------------------------------------------------------------- 5. fork-start process pools
 
 FORKED_BATCH = textwrap.dedent("""

@@ -4,7 +4,9 @@ a Ctrl-C or a power cut loses none, and a run resumes from its last complete tri
 A log is a directory with three files:
 
 - ``run.json``: what run wrote it (written once, atomically). Resuming with a run that
-  differs in any of these fields is refused, naming the field.
+  differs in any of these fields is refused, naming the field; so is a file that is not
+  such a description or has a field of the wrong type (damaged), naming the file and
+  the field.
 - ``trials.log``: append-only records, one per trial, each
   ``b"ILCR" | payload bytes (u32) | trial (u64) | payload (float64) | crc32 (u32)``,
   little-endian; the crc covers the header and the payload. The payload is the trial's
@@ -127,6 +129,58 @@ class _Trials:
         return self._blocks[0]
 
 
+def _read_json(path: Path) -> Any:
+    try:
+        return json.loads(path.read_text(encoding="utf-8"))
+    except ValueError as exc:  # not JSON, or not UTF-8
+        raise LogError(f"{path}: not a run description (JSON): {exc}") from None
+
+
+def _kind(value: Any) -> str:
+    """The JSON type of a value read from JSON, for messages."""
+    for cls, name in ((bool, "a boolean"), (int, "an integer"), (float, "a number"), (str, "a string"),
+                      (list, "a list"), (dict, "an object")):
+        if isinstance(value, cls):
+            return name
+    return "null"
+
+
+def _got(value: Any) -> str:
+    return "null" if value is None else f"{_kind(value)} {value!r:.80}"
+
+
+def _same_kind(value: Any, want: Any) -> bool:
+    if isinstance(want, bool) or isinstance(value, bool):
+        return isinstance(want, bool) and isinstance(value, bool)
+    if isinstance(want, float):  # a float that is whole reads back as written (1.0), but take 1
+        return isinstance(value, (int, float))
+    return type(value) is type(want)
+
+
+def _check_field_types(path: Path, found: Any, ours: dict) -> None:
+    """That run.json holds the types a run's description has (a damaged file used to
+    raise AttributeError or TypeError): an object whose fields have the types of ours
+    (a plain value's type; an object or a list, the description of a plant, a law or a
+    sequence, for a dict or list) and whose objects and lists hold strings, as
+    :func:`describe_value` writes them. A field of the right type but another value is
+    another run's, which the caller reports."""
+    if not isinstance(found, dict):
+        raise LogError(f"{path}: expected an object of the run's fields, got {_got(found)}")
+    for key, value in found.items():
+        want = ours.get(key)
+        if isinstance(value, (dict, list)) or isinstance(want, (dict, list)):
+            if not isinstance(value, (dict, list)) or (want is not None and not isinstance(want, (dict, list))):
+                expected = "an object or a list" if want is None or isinstance(want, (dict, list)) else _kind(want)
+                raise LogError(f"{path}: field '{key}': expected {expected}, got {_got(value)}")
+            items = value.items() if isinstance(value, dict) else enumerate(value)
+            for sub, item in items:
+                if not isinstance(item, str):
+                    name = f"{key}.{sub}" if isinstance(value, dict) else f"{key}[{sub}]"
+                    raise LogError(f"{path}: field '{name}': expected a string, got {_got(item)}")
+        elif want is not None and not _same_kind(value, want):
+            raise LogError(f"{path}: field '{key}': expected {_kind(want)}, got {_got(value)}")
+
+
 class TrialLog(_Trials):
     """The log in ``directory`` of the run described by ``description`` (a JSON-able
     dict), whose records are ``width`` floats. ``resume=False`` refuses a directory that
@@ -147,7 +201,7 @@ class TrialLog(_Trials):
                 if not resume:
                     raise LogError(f"log: {self.directory} already holds a run's log; resume it (--resume) or choose "
                                    "another directory")
-                self._check_meta(json.loads(meta_path.read_text(encoding="utf-8")))
+                self._check_meta(meta_path, _read_json(meta_path))
                 self.completed, self.inputs = self._read_checkpoint()
                 self._start(self._read_records(), self.inputs)
             else:
@@ -161,7 +215,9 @@ class TrialLog(_Trials):
                 raise
             raise LogError(f"log: {self.directory}: {exc}") from None
 
-    def _check_meta(self, found: dict) -> None:
+    def _check_meta(self, path: Path, found: Any) -> None:
+        # Our description as it reads back from JSON (tuples as lists).
+        _check_field_types(path, found, json.loads(json.dumps(self._meta)))
         for key in sorted(set(found) | set(self._meta)):
             if found.get(key) != self._meta.get(key):
                 raise LogError(f"log: {self.directory} was written by a different run: {key} is {found.get(key)!r} "
