@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import decimal
 import fractions
+import json
 import math
 import reprlib
 from concurrent.futures import ThreadPoolExecutor
@@ -810,6 +811,203 @@ def test_batch_executor_chunk_size(chunk_size, b):
         out = check(run.run, executor=pool, chunk_size=chunk_size)
     if not failed(out):
         np.testing.assert_array_equal(out.max_abs_error, run.run().max_abs_error)
+
+
+# --------------------------------------------------------------------------- what a Python plant's functions return
+# A value that fails the library's check (a wrong type, complex numbers, None, the wrong
+# shape, NaN/inf), at any step, is the IlcError of its kind naming the function and the
+# step: these used to be bare ValueError/TypeError/IndexError, or complex values ran
+# with the imaginary part dropped.
+
+try:
+    import control
+except ImportError:  # pragma: no cover - control is a test dependency
+    control = None
+
+_LINK = ilc.SingleLink()
+_REF, _X0 = _LINK.reference(4)
+_LAW = ilc.LearningLaw([[2.0, 2.0]])
+_DT, _INV_N, _DTJ = _LINK.dt, 1.0 / _LINK.n, _LINK.dt / _LINK.inertia
+
+
+def _f(x, k):  # the single link, for x (2,) or the columns of X (2, B)
+    return np.array([x[0] + _DT * x[1], x[1] + _DTJ * (-0.22 * x[1] - 0.49 * np.sin(x[0] * _INV_N))])
+
+
+def _B(x, k):
+    return np.array([[0.0], [_DTJ]])
+
+
+def _A(k):
+    return np.eye(2) * _INV_N
+
+
+_FUNCTIONS = {  # plant kind -> the functions, their names in messages, and how a call gives its step
+    "callable": {"f": (_f, "f(x, k)", 1), "B": (_B, "B(x, k)", 1), "A": (_A, "A(k)", 0)},
+    "vectorized": {"f": (_f, "f(x, k)", 1), "B": (_B, "B(x, k)", 1), "A": (_A, "A(k)", 0)},
+    "control": {"update": (lambda t, x, u, params: _f(x, 0) + _B(x, 0)[:, 0] * u[0], "update(t, x, u, params)", "t"),
+                "output": (lambda t, x, u, params: x * _INV_N, "output(t, x, u, params)", "t")},
+}
+
+
+def _step_of(args, where):
+    return int(round(args[0] / _DT)) if where == "t" else args[where]
+
+
+def _plant_with(kind, fns):
+    if kind == "callable":
+        return ilc.CallablePlant(fns["f"], fns["B"], fns["A"], 2, 1, 2)
+    if kind == "vectorized":
+        return ilc.VectorizedPlant(fns["f"], fns["B"], fns["A"], 2, 1, 2)
+    return ilc.from_control(control.nlsys(fns["update"], fns["output"], dt=_DT, states=2, inputs=1, outputs=2))
+
+
+def _accepted(kind, which, shape, good_shape):
+    """Whether a CallablePlant's/ControlPlant's (any shape of as many values) or a
+    VectorizedPlant's (the documented shapes) function may return ``shape``."""
+    if kind != "vectorized":
+        return math.prod(shape) == math.prod(good_shape)
+    if which == "B":
+        return shape in (good_shape, good_shape[:2])
+    return shape == good_shape
+
+
+@st.composite
+def bad_return(draw, kind, which, good):
+    """(a function of the good value giving the bad one, the error class, a phrase of its message)."""
+    choice = draw(st.sampled_from(["junk", "generator", "strings", "complex", "non-finite", "shape"]))
+    if choice == "junk":
+        value = draw(st.sampled_from([None, "", "abc", "1.0", b"\x00", {}, {"a": 1}, {1, 2}, object(), Ellipsis,
+                                      slice(1), np.datetime64("2020-01-01"), [None, 1.0], [{}], 10**400]))
+        return (lambda g: value), ilc.ArgumentTypeError, "expected real numbers"
+    if choice == "generator":
+        return (lambda g: (v for v in np.ravel(g))), ilc.ArgumentTypeError, "got generator"
+    if choice == "strings":
+        return (lambda g: np.ravel(g).astype(str).reshape(np.shape(g))), ilc.ArgumentTypeError, "of dtype <U"
+    if choice == "complex":
+        imag = draw(st.sampled_from([0.0, 1e-300, 1.0, -2.5]))
+        as_list = draw(st.booleans())
+        dtype = draw(st.sampled_from([np.complex128, np.complex64]))
+
+        def complex_value(g):
+            c = (np.asarray(g) + 1j * imag).astype(dtype)
+            return c.tolist() if as_list else c
+        return complex_value, ilc.ArgumentTypeError, "complex values"
+    if choice == "non-finite":
+        bad, index = draw(st.sampled_from([math.nan, math.inf, -math.inf])), draw(st.integers(0, 10**6))
+
+        def non_finite(g):
+            g = np.array(g, dtype=float)
+            g.flat[index % g.size] = bad
+            return g
+        return non_finite, ilc.ParameterError, "expected finite values, got " + repr(bad).lower().replace("'", "")
+    shape = draw(st.lists(st.integers(0, 3), max_size=4).map(tuple).filter(lambda s: not _accepted(kind, which, s, good)))
+    return (lambda g: np.zeros(shape)), ilc.DimensionError, f"got shape ({', '.join(map(str, shape))}{',' if len(shape) == 1 else ''})"
+
+
+_ENTRIES = {
+    "LearningRun.run": lambda plant: ilc.LearningRun(plant, _LAW, _REF, _X0, trials=2).run(),
+    "Plant.rollout": lambda plant: plant.rollout(_X0, np.zeros((1, 4))),
+    "theory.invert_reference": lambda plant: theory.invert_reference(plant, _REF, _X0),
+    "theory.analyze": lambda plant: theory.analyze(plant, _LAW, _REF, _X0, lifted_power=1),
+    "BatchRun.run": lambda plant: ilc.BatchRun(plant, _LAW, _REF, _X0, realizations=3, trials=2).run(),
+}
+
+
+@fuzz(400)
+@given(kind=st.sampled_from(["callable", "vectorized", "control"] if control else ["callable", "vectorized"]),
+       data=st.data())
+def test_a_plant_function_returning_a_bad_value(kind, data):
+    which = data.draw(st.sampled_from(sorted(_FUNCTIONS[kind])), label="which")
+    entry = data.draw(st.sampled_from([e for e in _ENTRIES if e != "BatchRun.run" or kind == "vectorized"]), label="entry")
+    realizations = 3 if entry == "BatchRun.run" else 1
+    step = data.draw(st.integers(0, 3), label="step")  # every entry calls every function at k = 0..3
+    good_fn, name, where = _FUNCTIONS[kind][which]
+    x = np.zeros((2, realizations)) if kind == "vectorized" else np.zeros(2)
+    good = np.shape(good_fn(0.0, x, np.zeros(1), {}) if where == "t" else good_fn(x, 0) if where == 1 else good_fn(0))
+    if kind == "vectorized" and which == "B":
+        good = good + (realizations,)
+    bad, error, phrase = data.draw(bad_return(kind, which, good), label="bad")
+
+    def function(*args):
+        value = good_fn(*args)
+        return bad(value) if _step_of(args, where) == step else value
+
+    plant = _plant_with(kind, {w: (function if w == which else f) for w, (f, _, _) in _FUNCTIONS[kind].items()})
+    out = check(_ENTRIES[entry], plant)
+    assert isinstance(out, error), f"{entry}: expected {error.__name__}, got {out!r}"
+    message = str(out)
+    assert message.startswith(f"plant {name} at step k = {step}: expected "), message
+    assert phrase in message, (phrase, message)
+
+
+# --------------------------------------------------------------------------- damaged trial logs
+# Every field of run.json (nested ones too) of another JSON type is a LogError naming the
+# file and the field: these used to be AttributeError/TypeError, or "another run".
+
+JSON_SCALARS = st.one_of(st.none(), st.booleans(), st.integers(-10**20, 10**20), st.floats(allow_nan=False),
+                         st.text(max_size=5))
+JSON_VALUES = st.one_of(JSON_SCALARS, st.lists(JSON_SCALARS, max_size=3), st.dictionaries(st.text(max_size=3), JSON_SCALARS, max_size=3))
+
+
+@pytest.fixture(scope="module")
+def logs(tmp_path_factory):
+    """A log of each kind, and how to open it again."""
+    out = {}
+    ref, x0 = _LINK.reference(3)
+    for kind in ("LearningRun", "BatchRun", "TrialByTrial"):
+        directory = tmp_path_factory.mktemp(kind)
+        if kind == "LearningRun":
+            run = ilc.LearningRun(_LINK, _LAW, ref, x0, trials=2)
+        elif kind == "BatchRun":
+            run = ilc.BatchRun([_LINK, ilc.SingleLink(Jm=0.013)], _LAW, ref, x0, trials=2)
+        if kind == "TrialByTrial":
+            ilc.TrialByTrial(_LAW, ref, log=directory).record(_LINK.rollout(x0, np.zeros((1, 3)))[1])
+            out[kind] = (directory, lambda d=directory: ilc.TrialByTrial(_LAW, ref, log=d))
+        else:
+            run.run(log=directory)
+            out[kind] = (directory, lambda r=run, d=directory: r.run(log=d, resume=True))
+    return {kind: (d, reopen, (d / "run.json").read_text()) for kind, (d, reopen) in out.items()}
+
+
+def _json_kind(v, number_too=False):
+    if isinstance(v, (dict, list)):
+        return "container"
+    if number_too and type(v) in (int, float):
+        return "number"
+    return type(v)
+
+
+@fuzz(300)
+@given(kind=st.sampled_from(["LearningRun", "BatchRun", "TrialByTrial"]), data=st.data())
+def test_damaged_log_metadata(logs, kind, data):
+    directory, reopen, good = logs[kind]
+    meta = json.loads(good)
+    fields = [((key,), key) for key in meta]
+    fields += [((key, sub), f"{key}.{sub}" if isinstance(v, dict) else f"{key}[{sub}]")
+               for key, v in meta.items() if isinstance(v, (dict, list))
+               for sub in (v if isinstance(v, dict) else range(len(v)))]
+    where, name = data.draw(st.sampled_from(fields), label="field")
+    target = meta
+    for step in where[:-1]:
+        target = target[step]
+    original = target[where[-1]]
+    nested = len(where) > 1
+    # Another JSON type: an object and a list stand for each other (a plant or a sequence
+    # of plants), an integer for a float; a nested value must be a string.
+    bad = data.draw(JSON_VALUES.filter(lambda v: not isinstance(v, str) if nested else
+                                       _json_kind(v, type(original) is float) != _json_kind(original, type(original) is float)),
+                    label="bad")
+    target[where[-1]] = bad
+    path = directory / "run.json"
+    path.write_text(json.dumps(meta))
+    try:
+        out = check(reopen)
+    finally:
+        path.write_text(good)
+    assert isinstance(out, ilc.LogError), f"{name} = {bad!r}: {out!r}"
+    assert str(out).startswith(f"{path}: field '{name}': expected "), str(out)
+    assert "expected" in str(out) and "got" in str(out), str(out)
 
 
 # --------------------------------------------------------------------------- regressions found by the fuzzing
