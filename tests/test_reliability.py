@@ -292,8 +292,8 @@ FORKED_BATCH = textwrap.dedent("""
                          disturbance=ilc.Disturbance(b_w=1e-3, seed=1))
     here = batch.run()  # starts this process's thread pool; a forked worker inherits it without threads
     with ProcessPoolExecutor(2, mp_context=multiprocessing.get_context("fork")) as pool:
-        split = batch.run(executor=pool, chunk_size=16)
-        again = batch.run(executor=pool, chunk_size=16)  # a worker's second chunk: its own pool again
+        split = batch.run(executor=pool, chunk_size=32)  # a chunk of more than one lane group: a parallel split
+        again = batch.run(executor=pool, chunk_size=32)  # a worker's second chunk: its own pool again
     assert np.array_equal(split.max_abs_error, here.max_abs_error)
     assert np.array_equal(again.next_input, here.next_input)
     print("SAME")
@@ -307,7 +307,7 @@ def test_a_fork_start_process_pool_after_a_batch_does_not_hang():
     proc = subprocess.Popen([sys.executable, "-c", FORKED_BATCH], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True, start_new_session=True)
     try:
-        out, err = proc.communicate(timeout=90)
+        out, err = proc.communicate(timeout=60)
     except subprocess.TimeoutExpired:
         os.killpg(proc.pid, signal.SIGKILL)
         proc.communicate()
