@@ -33,6 +33,15 @@ def test_constants_over_a_region_where_the_jacobian_is_nan_name_it():
         theory.proof_constants(plant, GAIN, np.ones((1, 6)), [1.0], region=([-1.0], [1.0]))
 
 
+def test_constants_of_a_python_plant_that_overflows_later_name_the_step():
+    # The case found: c_f came back as 9.0, the NaN dropped by a maximum.
+    plant = ilc.CallablePlant(f=lambda x, k: 0.9 * x * (1e308 if k > 1 else 1.0) * 10, B=lambda x, k: np.array([[1.0]]),
+                              A=lambda k: np.array([[1.0]]), state_dim=1, input_dim=1, output_dim=1)
+    for region in (None, ([-1.0], [1.0])):
+        with pytest.raises(ilc.ParameterError, match=r"plant f\(x, k\) at step k = 2: expected finite values"):
+            theory.proof_constants(plant, GAIN, np.linspace(0.0, 1.0, 11)[None], [0.0], region=region)
+
+
 def test_condition_over_a_region_wider_than_the_floating_point_range_is_refused():
     # hi - lo overflows: the sample points would be infinite (the SVD then panicked).
     with pytest.raises(ilc.ParameterError, match="wider than the floating-point range"):

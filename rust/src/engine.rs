@@ -423,7 +423,6 @@ fn run_trials<P: Plant + ?Sized, L: Learner, const P_: usize, const R_: usize, c
         }
         let maxes = &mut max_abs_error[i * m..(i + 1) * m];
         let (mut sup, mut alpha_sup, mut sum) = (0.0_f64, 0.0_f64, 0.0_f64);
-        let mut wide = crate::norms::WideSteps::default();
         for k in 0..=n {
             if k > 0 {
                 // x(k) = f(x(k-1), k-1) + B u(k-1) + w(k-1)
@@ -452,14 +451,10 @@ fn run_trials<P: Plant + ?Sized, L: Learner, const P_: usize, const R_: usize, c
             // sup_k sqrt(s_k) = sqrt(sup_k s_k) exactly (sqrt is monotone and correctly
             // rounded): one sqrt per trial, unless alpha > 1 needs one per step.
             let square: f64 = ek.iter().map(|v| v * v).sum();
-            if crate::norms::SQUARES.contains(&square) {
-                sup = sup.max(square);
-                sum += square;
-                if !unit_alpha {
-                    alpha_sup = alpha_sup.max(square.sqrt() * alpha_weights[k]);
-                }
-            } else if ek.iter().any(|v| *v != 0.0) {
-                wide.add(&ek, alpha_weights[k]);
+            sup = sup.max(square);
+            sum += square;
+            if !unit_alpha {
+                alpha_sup = alpha_sup.max(square.sqrt() * alpha_weights[k]);
             }
             if let Some(h) = history.as_mut() {
                 h.x.extend_from_slice(&xk);
@@ -469,6 +464,18 @@ fn run_trials<P: Plant + ?Sized, L: Learner, const P_: usize, const R_: usize, c
             learner.at_step(k, &yk, &ek, &mut next);
         }
         experiments += 1;
+        sup_norm_error[i] = sup.sqrt();
+        alpha_norm_error[i] = if unit_alpha { sup_norm_error[i] } else { alpha_sup };
+        error_norm[i] = sum.sqrt();
+        if crate::norms::needs_scaling(sup, maxes) {
+            // The squares under- or overflowed: the trial again (the same disturbances,
+            // experiment 0), its norms with scaling.
+            let (mut x, mut y, mut e) = (vec![0.0; (n + 1) * p], vec![0.0; (n + 1) * m], vec![0.0; (n + 1) * m]);
+            if let Err(error) = extra_experiment(plant, setup, (i, 0), &u, &mut x, &mut y, &mut e) {
+                stop!(error);
+            }
+            (sup_norm_error[i], alpha_norm_error[i], error_norm[i]) = crate::norms::trial_norms(&e, m, options.alpha);
+        }
         let mut asked = learner.end(&problem, i, &u, &mut next);
         // Extra experiments, until the law gives the next trial's input.
         let mut j = 0;
@@ -497,7 +504,6 @@ fn run_trials<P: Plant + ?Sized, L: Learner, const P_: usize, const R_: usize, c
             limits.project(&mut next);
         }
         std::mem::swap(&mut u, &mut next);
-        (sup_norm_error[i], alpha_norm_error[i], error_norm[i]) = wide.finish(sup, sum, alpha_sup, unit_alpha);
         completed_experiments = experiments;
     }
     Ok(result(max_abs_error, sup_norm_error, alpha_norm_error, error_norm, experiments, u, saturated, history))

@@ -105,56 +105,23 @@ pub(crate) fn spectral_norm(what: &'static str, k: usize, m: &nalgebra::DMatrix<
 
 /// The per-trial error norms sup_k ||e(k)||, sup_k ||e(k)|| alpha^-k and
 /// (sum_k ||e(k)||^2)^(1/2) are accumulated from squares in the trial loops (one sqrt
-/// per trial). A square outside this range has lost digits to underflow or could
-/// overflow the sum; such a step goes to [`WideSteps`] instead.
+/// per trial, no check per step). Where the largest square is in this range, sqrt of
+/// it is exact and the sum neither overflows nor loses to underflow more than rounding;
+/// outside it (with some error nonzero), [`trial_norms`] computes them with scaling.
 pub(crate) const SQUARES: std::ops::RangeInclusive<f64> = 1e-290..=1e290;
 
-/// The steps of a trial whose squared error norm is outside [`SQUARES`], accumulated
-/// with scaling (as [`euclidean`] does), so that no finite error gives an infinite or a
-/// zero norm. Steps with e(k) = 0 need not come here.
-#[derive(Debug, Clone, Copy, Default)]
-pub(crate) struct WideSteps {
-    sup: f64,
-    alpha_sup: f64,
-    // sum of their ||e(k)||^2 = scale^2 ssq
-    scale: f64,
-    ssq: f64,
+/// Whether a trial whose largest ||e(k)||^2 is `sup_square` and largest |e_j(k)| per
+/// output `max_abs` needs [`trial_norms`].
+#[inline]
+pub(crate) fn needs_scaling(sup_square: f64, max_abs: &[f64]) -> bool {
+    !SQUARES.contains(&sup_square) && max_abs.iter().any(|v| *v != 0.0)
 }
 
-impl WideSteps {
-    /// Adds step k's error `e` with its weight alpha^-k.
-    #[cold]
-    #[inline(never)]
-    pub(crate) fn add(&mut self, e: &[f64], weight: f64) {
-        let norm = euclidean(e);
-        if !(norm > 0.0) {
-            return; // zero; a NaN stops the run as diverged after the trial
-        }
-        self.sup = self.sup.max(norm);
-        self.alpha_sup = self.alpha_sup.max(norm * weight);
-        if norm > self.scale {
-            self.ssq = 1.0 + self.ssq * (self.scale / norm) * (self.scale / norm);
-            self.scale = norm;
-        } else {
-            self.ssq += (norm / self.scale) * (norm / self.scale);
-        }
-    }
-
-    /// (sup-norm, alpha-norm, 2-norm) of the trial from the in-range steps' sup and sum
-    /// of squares and their alpha-norm, and these steps. Without wide steps: sqrt(sup),
-    /// `alpha_sup` (or sqrt(sup) when alpha = 1) and sqrt(sum), as before.
-    pub(crate) fn finish(&self, sup_square: f64, sum_square: f64, alpha_sup: f64, unit_alpha: bool) -> (f64, f64, f64) {
-        let sup = sup_square.sqrt();
-        if self.scale == 0.0 {
-            return (sup, if unit_alpha { sup } else { alpha_sup }, sum_square.sqrt());
-        }
-        let sup = sup.max(self.sup);
-        let alpha = if unit_alpha { sup } else { alpha_sup.max(self.alpha_sup) };
-        let (plain, wide) = (sum_square.sqrt(), self.scale);
-        let top = plain.max(wide);
-        let total = top * ((plain / top) * (plain / top) + (wide / top) * (wide / top) * self.ssq).sqrt();
-        (sup, alpha, total)
-    }
+/// (sup-norm, alpha-norm, 2-norm) of a trial's error e ((n+1) x m, time-major), each
+/// with scaling, as [`euclidean`].
+#[cold]
+pub(crate) fn trial_norms(e: &[f64], m: usize, alpha: f64) -> (f64, f64, f64) {
+    (alpha_norm_unchecked(e, m, 1.0), alpha_norm_unchecked(e, m, alpha), euclidean(e))
 }
 
 /// The eigenvalues of the symmetric matrix `m`, on `m` over a power of two (exact) and

@@ -53,9 +53,8 @@ struct LinkState {
     sup: f64,
     alpha_sup: f64,
     sum: f64,
-    /// Every value finite and every |e(k)|^2 in [`crate::norms::SQUARES`] (or zero);
-    /// otherwise the general engine runs the whole run again.
-    ordinary: bool,
+    /// Every value finite; otherwise the general engine runs the whole run again.
+    finite: bool,
 }
 
 /// One trial's disturbances.
@@ -106,7 +105,7 @@ impl LinkNoise {
             self.has_w = d.fill(Signal::State, d.seed, i, 2, &mut self.w).is_some();
             self.has_v = d.fill(Signal::Output, d.seed, i, 2, &mut self.v).is_some();
         }
-        LinkState { x, max: [0.0; 2], sup: 0.0, alpha_sup: 0.0, sum: 0.0, ordinary: true }
+        LinkState { x, max: [0.0; 2], sup: 0.0, alpha_sup: 0.0, sum: 0.0, finite: true }
     }
 
     /// Time k of the trial: y(k) and e(k), law (3) for u(k-1), the metrics, and the step
@@ -126,13 +125,13 @@ impl LinkNoise {
         let e1 = run.reference[2 * k + 1] - y[1];
         if k == 0 {
             // e(0) enters no input; the others do, so the inputs' check covers them.
-            s.ordinary = e0.is_finite() & e1.is_finite();
+            s.finite = e0.is_finite() & e1.is_finite();
         } else {
             // Law (3) for u(k-1), used already: in the order of update_unchecked.
             let uk = &mut u[k - 1];
             *uk += run.gains[k - 1][0] * e0;
             *uk += run.gains[k - 1][1] * e1;
-            s.ordinary &= uk.is_finite();
+            s.finite &= uk.is_finite();
         }
         // `a > m` picks what f64::max picks for the values here (no NaN reaches a
         // result: a NaN or inf in e(k+1) makes u(k) non-finite, checked after the
@@ -143,7 +142,6 @@ impl LinkNoise {
         // sup_k sqrt(s_k) = sqrt(sup_k s_k) exactly (sqrt is monotone and correctly
         // rounded): one sqrt per trial, unless alpha > 1 needs one per step.
         let square = e0 * e0 + e1 * e1;
-        s.ordinary &= crate::norms::SQUARES.contains(&square) | ((e0 == 0.0) & (e1 == 0.0));
         s.sup = if square > s.sup { square } else { s.sup };
         s.sum += square;
         if !UNIT_ALPHA {
@@ -171,7 +169,7 @@ impl LinkNoise {
 }
 
 impl LinkState {
-    const IDLE: LinkState = LinkState { x: [0.0; 2], max: [0.0; 2], sup: 0.0, alpha_sup: 0.0, sum: 0.0, ordinary: true };
+    const IDLE: LinkState = LinkState { x: [0.0; 2], max: [0.0; 2], sup: 0.0, alpha_sup: 0.0, sum: 0.0, finite: true };
 
     /// Trial i's metrics into the result's arrays.
     fn finish<const UNIT_ALPHA: bool>(&self, i: usize, m: &mut Metrics) {
@@ -269,7 +267,7 @@ fn single_link_kernel<const NOISY: bool, const KEEP: bool, const UNIT_ALPHA: boo
             }
         }
         for (w, trial) in state.iter().take(group).enumerate() {
-            if !trial.ordinary {
+            if !trial.finite || crate::norms::needs_scaling(trial.sup, &trial.max) {
                 // The engine's loop stops at the first non-finite value and says where
                 // (the numbers are the same up to there), and scales norms whose
                 // squares would under- or overflow.
