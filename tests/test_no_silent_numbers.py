@@ -239,3 +239,16 @@ def test_a_non_finite_value_at_a_random_step_is_never_hidden(where, kind, k0, ga
     assert values, f"{name} returned no numbers"
     if where in READS[name]:
         assert not all(np.isfinite(values)), f"{name}: finite numbers over a non-finite {where} at k = {k0}: {out}"
+
+
+def test_a_huge_initial_state_error_gives_finite_norms():
+    # Reliability class 6: Disturbance(b_x0=1e308) returned sup_norm_error = inf; the
+    # states stay finite (about 1e308), so the norms must too.
+    link = ilc.SingleLink()
+    ref, x0 = link.reference(30)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        res = ilc.LearningRun(link, ilc.LearningLaw([[2.0, 2.0]]), ref, x0, trials=3, disturbance=ilc.Disturbance(b_x0=1e308)).run()
+    assert np.all(np.isfinite(res.sup_norm_error)) and np.all(res.sup_norm_error > 1e300)
+    for i, e in enumerate(res.e):
+        assert res.sup_norm_error[i] == pytest.approx(ilc.alpha_norm(e, 1.0), rel=1e-14)
