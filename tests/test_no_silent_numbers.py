@@ -142,7 +142,7 @@ def non_minimum_phase(zero):
     return ilc.LinearTimeVarying(A=[[0.8, -0.15], [1.0, 0.0]], B=[[1.0], [0.0]], C=[[1.0, -zero]])
 
 
-@pytest.mark.parametrize("n", [60, 120])
+@pytest.mark.parametrize("n", [60, 80, 120])
 def test_an_unstable_inversion_is_not_called_unreachable(n):
     plant = non_minimum_phase(2.0)
     u = np.sin(0.3 * np.arange(n))[None]
@@ -154,6 +154,8 @@ def test_an_unstable_inversion_is_not_called_unreachable(n):
     if not inv.reachable():
         assert "undecided, the inversion is unstable" in inv.summary()
         assert "NOT reachable" not in inv.summary()
+    else:  # a tiny residual, but u_d drifted: found at n = 80, u_d reached 8e4 for |u| <= 1
+        assert "reachable; but the inversion is unstable" in inv.summary()
     report = theory.analyze(plant, ilc.LearningLaw([[0.5]]), y, [0.0, 0.0])
     assert "NOT reachable" not in "\n".join(report.lines())
 

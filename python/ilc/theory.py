@@ -69,6 +69,9 @@ class Inversion:
     def summary(self) -> str:
         """One line on reachability (A1) that keeps "reachable" for what it means."""
         head = f"inversion residual {self.max_residual:.3g}"
+        if self.reachable() and self.unstable:
+            return head + (f" (reachable; but the inversion is unstable, it magnifies a deviation {self.amplification:.3g}-fold: "
+                           "u_d, x_d and b_ud may be far from the exact ones)")
         if self.reachable():
             return head + " (reachable)"
         if self.unstable:
