@@ -245,7 +245,7 @@ fn symmetric_pseudo_inverse(w: &DMatrix<f64>) -> Option<DMatrix<f64>> {
     }
     // Over a power of two (exact) and with an iteration limit (see norms::symmetric_eigenvalues).
     let entry = w.amax();
-    let scale = if entry > 0.0 { 2.0_f64.powi((entry.log2().floor() as i32).clamp(-1000, 1023)) } else { 1.0 };
+    let scale = if entry > 0.0 { crate::norms::scale_below(entry) } else { 1.0 };
     let mut eig = nalgebra::SymmetricEigen::try_new(w / scale, f64::EPSILON, 1000 * w.nrows().max(1))?;
     eig.eigenvalues *= scale;
     let largest = eig.eigenvalues.iter().fold(0.0_f64, |a, &b| a.max(b.abs()));

@@ -73,6 +73,13 @@ pub fn sup_norm(z: &[f64], dim: usize) -> Result<f64, IlcError> {
     alpha_norm(z, dim, 1.0)
 }
 
+/// The power of two at or below `largest` (> 0; clamped to 2^-1000..2^1023): dividing a
+/// matrix whose largest entry is `largest` by it is exact and brings the entries to
+/// [1, 2) at most, so a decomposition of the quotient cannot overflow.
+pub(crate) fn scale_below(largest: f64) -> f64 {
+    2.0_f64.powi((largest.log2().floor() as i32).clamp(-1000, 1023))
+}
+
 /// The singular values of `m`, computed on `m` divided by the power of two nearest
 /// below its largest entry and scaled back (exact, so the values are those of an SVD of
 /// `m` itself), so the decomposition cannot overflow (nalgebra panics on a NaN singular
@@ -86,7 +93,7 @@ pub(crate) fn singular_values(what: &'static str, k: usize, m: &nalgebra::DMatri
     if largest == 0.0 {
         return Ok(nalgebra::DVector::zeros(m.nrows().min(m.ncols())));
     }
-    let scale = 2.0_f64.powi((largest.log2().floor() as i32).clamp(-1000, 1023));
+    let scale = scale_below(largest);
     Ok((m / scale).singular_values() * scale)
 }
 
@@ -135,7 +142,7 @@ pub(crate) fn symmetric_eigenvalues(what: &'static str, m: &nalgebra::DMatrix<f6
     if largest == 0.0 {
         return Ok(nalgebra::DVector::zeros(m.nrows()));
     }
-    let scale = 2.0_f64.powi((largest.log2().floor() as i32).clamp(-1000, 1023));
+    let scale = scale_below(largest);
     nalgebra::SymmetricEigen::try_new(m / scale, f64::EPSILON, 1000 * m.nrows().max(1))
         .map(|eig| eig.eigenvalues * scale)
         .ok_or_else(|| IlcError::InvalidParameter { what, message: "its eigenvalues did not converge".into() })
