@@ -254,3 +254,25 @@ def test_a_huge_initial_state_error_gives_finite_norms():
     assert np.all(np.isfinite(res.sup_norm_error)) and np.all(res.sup_norm_error > 1e300)
     for i, e in enumerate(res.e):
         assert res.sup_norm_error[i] == pytest.approx(ilc.alpha_norm(e, 1.0), rel=1e-14)
+
+
+@pytest.mark.parametrize("definition", ["builtin", "expression", "vectorized"])
+def test_a_batch_whose_next_input_overflows_diverges_where_the_single_run_does(definition):
+    # Reliability class 6: with L = 1e150 the single link's lane kernel returned an
+    # infinite next_input from a 3-trial batch (it checked only the errors); every batch
+    # kernel must stop where the single run stops: trial 2, k = 0, the next input.
+    from ilc.plants import single_link_as
+
+    link = ilc.SingleLink()
+    ref, x0 = link.reference(30)
+    plant = single_link_as(link, definition)
+    law = ilc.LearningLaw([[1e150, 1e150]])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        with pytest.raises(ilc.DivergenceError, match="the next input is not finite") as single:
+            ilc.LearningRun(plant, law, ref, x0, trials=3).run()
+        with pytest.raises(ilc.DivergenceError, match="next input") as batch:
+            ilc.BatchRun(plant, law, ref, x0, realizations=11, trials=3).run()
+        assert ilc.BatchRun(plant, law, ref, x0, realizations=11, trials=2).run().next_input.max() < np.inf
+    assert (single.value.trial, single.value.step) == (2, 0)
+    assert (batch.value.realization, batch.value.trial, batch.value.step, batch.value.completed) == (0, 2, 0, 2)

@@ -330,6 +330,21 @@ fn expression_kernel_applies<P: Plant>(plants: &[P]) -> bool {
     })
 }
 
+/// The first (lane, k) among lanes `0..count` with a non-finite `rows[k]`: one pass
+/// that vectorises, the search only after it failed.
+fn first_non_finite(rows: &[[f64; LANES]], count: usize) -> Option<(usize, usize)> {
+    let mut finite = true;
+    for row in rows {
+        for v in row {
+            finite &= v.is_finite();
+        }
+    }
+    if finite {
+        return None;
+    }
+    (0..count).find_map(|l| rows.iter().position(|row| !row[l].is_finite()).map(|k| (l, k)))
+}
+
 /// Step `k` as the first non-finite one of every lane that has a non-finite value in
 /// `rows` and none before.
 fn mark_non_finite(bad: &mut [Option<usize>; LANES], rows: &[[f64; LANES]], k: usize) {
@@ -655,16 +670,24 @@ fn single_link_group<P: Plant>(group: &Lanes<'_, P>, t: usize, n: usize, per_rea
                 }
             }
         }
-        if let Some((l, k)) = dispatch_trial(&lanes, &setup.reference, &gains, &mut u, &mut x1, &mut x2, noisy, &wl, &vl, &mut metrics) {
-            if l < count {
-                return Err(IlcError::RealizationDivergence {
-                    realization: setup.first_realization + (start + l) as u64,
-                    trial: i,
-                    step: k,
-                    what: "the output",
-                    completed: i,
-                });
-            }
+        let bad_output = dispatch_trial(&lanes, &setup.reference, &gains, &mut u, &mut x1, &mut x2, noisy, &wl, &vl, &mut metrics).filter(|&(l, _)| l < count);
+        // The kernel checks the errors; law (3) can overflow the next input on its own
+        // (a huge gain), as the engine reports in a single run.
+        let bad_input = first_non_finite(&u, count);
+        let divergence = match (bad_output, bad_input) {
+            (Some((lo, _)), Some((li, k))) if li < lo => Some((li, k, "the next input")),
+            (Some((l, k)), _) => Some((l, k, "the output")),
+            (None, Some((l, k))) => Some((l, k, "the next input")),
+            (None, None) => None,
+        };
+        if let Some((l, k, what)) = divergence {
+            return Err(IlcError::RealizationDivergence {
+                realization: setup.first_realization + (start + l) as u64,
+                trial: i,
+                step: k,
+                what,
+                completed: i,
+            });
         }
         // metrics are output-major, then lane
         for j in 0..2 {
