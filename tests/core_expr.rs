@@ -279,7 +279,7 @@ fn malformed_expressions_report_name_and_position() {
         ("cos(x1", "f[1]: unclosed '(' of cos(...) at position 0"),
         ("(x1 2)", "f[1]: expected ')' or an operator, found number 2 at position 4"),
         // Positions count characters, not bytes.
-        ("x1 + θ", "f[1]: unexpected character 'θ' at position 5"),
+        ("x1 + θ", "f[1]: unexpected character 'θ' (U+03B8, not ASCII) at position 5"),
         ("\"ü\" + omegax", "f[1]: unexpected character '\"' at position 0"),
     ];
     for &(src, want) in cases {
@@ -833,4 +833,13 @@ fn very_large_plants_fall_back_to_finite_differences() {
     let mut db = vec![DMatrix::zeros(p, 1); p];
     plant.input_matrix_jacobian(0, &x, &mut db);
     assert!(db.iter().all(|m| m.iter().all(|&v| v == 0.0)));
+}
+
+#[test]
+fn whitespace_is_pythons_and_line_breaks_are_allowed() {
+    // Space, tab, form feed and line breaks separate tokens; a Unicode space (what a
+    // copy from a web page or a PDF brings) is refused, as Python refuses it.
+    assert_eq!(eval("x\t*\x0c2\n+\r\n1"), 7.0);
+    assert_eq!(f_error("x1\u{a0}+ 1"), "f[1]: unexpected character '\\u{a0}' (U+00A0, not ASCII) at position 2");
+    assert_eq!(f_error("x1 +\u{2003}1"), "f[1]: unexpected character '\\u{2003}' (U+2003, not ASCII) at position 4");
 }

@@ -276,3 +276,33 @@ def test_a_batch_whose_next_input_overflows_diverges_where_the_single_run_does(d
         assert ilc.BatchRun(plant, law, ref, x0, realizations=11, trials=2).run().next_input.max() < np.inf
     assert (single.value.trial, single.value.step) == (2, 0)
     assert (batch.value.realization, batch.value.trial, batch.value.step, batch.value.completed) == (0, 2, 0, 2)
+
+
+def test_inverting_reachable_references_of_one_input_two_output_plants():
+    # Reliability item 9: a reachable reference of a 3-state, 1-input, 2-output linear
+    # plant gave a u_d 0.079 away from the input that made it. The cause is the
+    # step-by-step inversion's own instability: u_d(k) = (CB)^+ (y_d(k+1) - CA x_d(k))
+    # runs the inverse dynamics (I - B (CB)^+ C) A, which can be unstable although the
+    # plant (1 input, 2 outputs) has no zeros; round-off then grows by `amplification`.
+    # Over 300 random plants: where the inversion is stable, u_d is the input to
+    # round-off (magnified at most `amplification`-fold) and the reference is called reachable (relative to its size: an
+    # open-loop unstable plant's reference of 1e9 was called "NOT reachable" for a
+    # residual of 5e-7); where u_d is off, the inversion says it is unstable.
+    rng = np.random.default_rng(0)
+    stable = unstable = 0
+    for _ in range(300):
+        plant = ilc.LinearTimeVarying(0.6 * rng.normal(size=(3, 3)), rng.normal(size=(3, 1)), rng.normal(size=(2, 3)))
+        u, x0 = rng.normal(size=(1, 20)), rng.normal(size=3)
+        _, y = plant.rollout(x0, u)
+        inv = theory.invert_reference(plant, y, x0)
+        assert inv.reference_scale == np.abs(y).max()
+        gap = np.abs(inv.u - u).max()
+        if inv.unstable:
+            unstable += 1
+            assert "unstable" in inv.summary()
+        else:
+            stable += 1
+            # round-off (1e-16 relative, a few per step) magnified by at most `amplification`
+            assert gap <= 1e-14 * max(1.0, inv.amplification) * max(1.0, inv.reference_scale), (gap, inv)
+            assert inv.reachable() and inv.summary().endswith("(reachable)")
+    assert stable > 200 and unstable > 10  # both kinds were met

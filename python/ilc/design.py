@@ -324,7 +324,7 @@ def p_gain(plant: Plant, reference: Any, x0: Any, *, lower: Any = None, upper: A
 
     u0 = np.zeros((r, n))
     inversion = invert_reference(plant, ref, x0)
-    du0 = inversion.u - u0 if inversion.reachable(1e-9 * max(1.0, float(np.abs(ref).max()))) else None
+    du0 = inversion.u - u0 if inversion.reachable() else None
     if du0 is not None and not np.any(du0):
         du0 = None  # nothing to learn: no transient of this run to predict
     transient = _transient(plant, lambda gain: _law_of(gain, derivative_share), optimal, ref, x0, u0, du0, max_power)

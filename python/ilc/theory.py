@@ -41,7 +41,8 @@ class Inversion:
     estimated along one direction; NaN where a Jacobian was not finite). Far above 1
     (:attr:`unstable`: unstable inverse or zero dynamics) the computed trajectory
     drifts from the exact one by round-off magnified this much, so a residual says
-    nothing about reachability."""
+    nothing about reachability. ``reference_scale``: the largest |y_d| entry, which
+    sets the round-off a residual is compared with."""
 
     u: np.ndarray = field(repr=False)
     x: np.ndarray = field(repr=False)
@@ -49,6 +50,7 @@ class Inversion:
     max_residual: float
     worst_step: int
     amplification: float = 1.0
+    reference_scale: float = 1.0
 
     @property
     def unstable(self) -> bool:
@@ -58,13 +60,15 @@ class Inversion:
 
     def reachable(self, tol: float = 1e-9) -> bool:
         """Whether the reference is produced by ``u`` from x_d(0) (A1), up to round-off:
-        max_residual <= tol (in the units of the outputs)."""
-        return self.max_residual <= _validate.real("tol", tol, minimum=0.0)
+        max_residual <= tol max(1, reference_scale), a tolerance relative to the
+        reference's size (an open-loop unstable plant's reference of 1e9 carries
+        round-off of 1e-7)."""
+        return self.max_residual <= _validate.real("tol", tol, minimum=0.0) * max(1.0, self.reference_scale)
 
     @classmethod
-    def _from(cls, d: dict) -> "Inversion":
+    def _from(cls, d: dict, reference: np.ndarray) -> "Inversion":
         return cls(u=d["u"].T, x=d["x"].T, residual=d["residual"].T, max_residual=d["max_residual"], worst_step=d["worst_step"],
-                   amplification=d["amplification"])
+                   amplification=d["amplification"], reference_scale=float(np.abs(reference).max()))
 
     def summary(self) -> str:
         """One line on reachability (A1) that keeps "reachable" for what it means."""
@@ -102,7 +106,7 @@ def invert_reference(plant: Plant, reference: Any, x0: Any) -> Inversion:
     reference is reachable (A1); otherwise it cannot be tracked exactly. Raises
     ``ParameterError`` when A(k+1) B has no full column rank (A3)."""
     ref, x0 = _checked(plant, reference, x0)
-    return Inversion._from(_core.invert_reference(plant._native(), np.ascontiguousarray(ref.T), x0))
+    return Inversion._from(_core.invert_reference(plant._native(), np.ascontiguousarray(ref.T), x0), ref)
 
 
 def law_rest_point(plant: Plant, law: LearningLaw, reference: Any, x0: Any) -> Inversion:
@@ -113,7 +117,7 @@ def law_rest_point(plant: Plant, law: LearningLaw, reference: Any, x0: Any) -> I
     ref, x0 = _checked(plant, reference, x0)
     n = ref.shape[1] - 1
     out = _core.invert_reference(plant._native(), np.ascontiguousarray(ref.T), x0, law.checked_gain(n))
-    return Inversion._from(out)
+    return Inversion._from(out, ref)
 
 
 # --------------------------------------------------------------------------- gain

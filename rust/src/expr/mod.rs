@@ -50,7 +50,11 @@
 //! Precedence, loosest first: `+ -`, then `* /`, then unary `+ -`, then `**`. As in
 //! Python, `**` binds tighter than a unary minus on its left and looser than one on its
 //! right: `-2**2 == -4`, `2**-1 == 0.5`, `2**3**2 == 512`, `-x**2 == -(x**2)`.
-//! Whitespace is ignored. Positions in error messages are 0-based character indices.
+//! Whitespace between tokens (space, tab, form feed, line breaks) is ignored; a line
+//! break may come anywhere, as inside Python's parentheses (the one place where a string
+//! Python's `eval` would refuse is accepted). Other characters, Unicode spaces such as
+//! U+00A0 included, are refused, as Python refuses them. Positions in error messages
+//! are 0-based character indices.
 //!
 //! Names:
 //!
@@ -66,8 +70,8 @@
 //! Out-of-domain arguments give NaN or infinities (IEEE), not errors; the rollout
 //! reports a non-finite state as a divergence. Anything else that is not in the grammar
 //! (unknown names, wrong argument counts, `^`, `%`, `//`, unbalanced parentheses,
-//! trailing tokens, empty strings, nesting deeper than 200 levels, non-ASCII
-//! characters outside whitespace) is an [`IlcError::InvalidParameter`] with
+//! trailing tokens, empty strings, nesting deeper than 200 levels, any non-ASCII
+//! character) is an [`IlcError::InvalidParameter`] with
 //! `what = "expression"` and a message like `f[1]: unknown name 'omegax' at position 12`
 //! (expressions are named `f[i]`, `B[i][j]`, `A[i][j]`). No input string can panic.
 //!

@@ -100,7 +100,9 @@ fn lex(src: &str) -> Result<(Vec<(Tok, usize)>, usize), ParseError> {
     while let Some(c) = at(i) {
         let start = i;
         let tok = match c {
-            c if c.is_whitespace() => {
+            // Python's whitespace between tokens; a line break anywhere, as inside
+            // Python's parentheses. Unicode spaces (U+00A0, ...) are refused, as Python does.
+            ' ' | '\t' | '\x0c' | '\n' | '\r' => {
                 i += 1;
                 continue;
             }
@@ -160,7 +162,8 @@ fn lex(src: &str) -> Result<(Vec<(Tok, usize)>, usize), ParseError> {
                 toks.push((Tok::Name(chars[start..i].iter().collect()), start));
                 continue;
             }
-            other => return err(format!("unexpected character {other:?}"), i),
+            other if other.is_ascii() => return err(format!("unexpected character {other:?}"), i),
+            other => return err(format!("unexpected character {other:?} (U+{:04X}, not ASCII)", u32::from(other)), i),
         };
         toks.push((tok, start));
         i += 1;
