@@ -261,6 +261,7 @@ fn paper_setup(f: &Fixture) -> LearningSetup {
         u0: vec![0.0; N],
         law: Arc::new(PType::new(LearningGain::Constant(DMatrix::from_row_slice(1, 2, &[2.0, 2.0])))),
         disturbance: Disturbance::default(),
+        region: None,
     }
 }
 

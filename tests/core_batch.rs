@@ -71,7 +71,7 @@ fn single<P: Plant>(plants: &[P], setup: &BatchSetup, b: usize, trials: usize) -
     let plant = if plants.len() == 1 { &plants[0] } else { &plants[b] };
     let mut d = setup.disturbance.clone();
     d.seed = SplitMix64::realization_seed(d.seed, setup.first_realization + b as u64);
-    let run = LearningSetup { reference: setup.reference.clone(), x0: setup.x0.clone(), u0: setup.u0.clone(), law: setup.law.clone(), disturbance: d };
+    let run = LearningSetup { reference: setup.reference.clone(), x0: setup.x0.clone(), u0: setup.u0.clone(), law: setup.law.clone(), disturbance: d, region: None };
     learn(plant, &run, &RunOptions { trials, keep_history: false, alpha: 1.0 }).expect("single run")
 }
 

@@ -10,7 +10,7 @@ use ilc_core::nalgebra::DMatrix;
 use ilc_core::plants::{LinearTimeVarying, MatrixSequence, SingleLink, SingleLinkParams, TwoLinkArm, TwoLinkArmParams};
 use ilc_core::{
     learn, learn_batch, learn_general, learn_until_stopped, rollout, single_link_reference, BatchOptions, BatchSetup, Disturbance,
-    IlcError, Law, LawState, LearningGain, LearningSetup, Noise, PType, Plant, RunOptions, Stopped,
+    IlcError, Law, LawState, LearningGain, LearningResult, LearningSetup, Noise, PType, Plant, Region, RegionExit, RunOptions, Stopped,
 };
 
 /// A plant of a user's own: the single link behind a wrapper that is not built in, so
@@ -47,7 +47,7 @@ fn link() -> SingleLink {
 
 fn link_setup(gain: LearningGain, disturbance: Disturbance) -> LearningSetup {
     let (reference, x0) = single_link_reference(&link(), 60, std::f64::consts::FRAC_PI_2).expect("reference");
-    LearningSetup { reference, x0: x0.to_vec(), u0: (0..60).map(|k| 0.01 * k as f64).collect(), law: Arc::new(PType::new(gain)), disturbance }
+    LearningSetup { reference, x0: x0.to_vec(), u0: (0..60).map(|k| 0.01 * k as f64).collect(), law: Arc::new(PType::new(gain)), disturbance, region: None }
 }
 
 /// The disturbances a run can have: none, drawn, given (per trial or the same each trial).
@@ -104,6 +104,7 @@ fn every_path_gives_the_general_engines_numbers() {
         u0: vec![0.0; n * 2],
         law: Arc::new(PType::new(LearningGain::Constant(DMatrix::from_row_slice(2, 4, &[0.0, 0.0, 0.05, 0.0, 0.0, 0.0, 0.0, 0.05])))),
         disturbance: Disturbance::default(),
+        region: None,
     };
     assert_paths_agree("two-link arm", &arm, &arm_setup, 5);
     let lti = LinearTimeVarying::new(
@@ -118,6 +119,7 @@ fn every_path_gives_the_general_engines_numbers() {
         u0: vec![0.0; 30],
         law: Arc::new(PType::new(LearningGain::Constant(DMatrix::from_row_slice(1, 1, &[5.0])))),
         disturbance: Disturbance::default(),
+        region: None,
     };
     assert_paths_agree("linear plant", &lti, &lti_setup, 9);
 }
@@ -271,4 +273,67 @@ fn known_inputs_add_the_learned_input_to_the_known_one() {
         assert!(KnownInputs::new(Arc::new(inner.clone()), known.clone(), learned).is_err());
     }
     assert!(KnownInputs::new(Arc::new(inner.clone()), vec![0.0; 3], vec![0]).is_err());
+}
+
+/// The first (trial, step, state) of a history's x (T x (n+1) x p) outside lower..upper.
+fn first_exit(x: &[f64], p: usize, n: usize, region: &Region) -> Option<RegionExit> {
+    x.chunks_exact(p).enumerate().find_map(|(at, xk)| {
+        let j = (0..p).find(|&j| xk[j] < region.lower[j] || xk[j] > region.upper[j])?;
+        Some(RegionExit { trial: at / (n + 1), step: at % (n + 1), state: j, value: xk[j], lower: region.lower[j], upper: region.upper[j] })
+    })
+}
+
+#[test]
+fn a_region_records_where_the_state_first_leaves_it_and_changes_no_number() {
+    let arm = TwoLinkArm::new(TwoLinkArmParams { dt: 0.02, ..TwoLinkArmParams::DEFAULT }).expect("arm");
+    let n = 20;
+    let plain = LearningSetup {
+        reference: (0..=n).flat_map(|k| { let a = 0.5 * k as f64 / n as f64; [a, -a, 0.0, 0.0] }).collect(),
+        x0: vec![0.0; 4],
+        u0: vec![0.0; n * 2],
+        law: Arc::new(PType::new(LearningGain::Constant(DMatrix::from_row_slice(2, 4, &[0.0, 0.0, 0.05, 0.0, 0.0, 0.0, 0.0, 0.05])))),
+        disturbance: Disturbance::default(),
+        region: None,
+    };
+    let cancel = AtomicBool::new(false);
+    let options = RunOptions { trials: 6, keep_history: true, alpha: 1.0 };
+    let reference = learn_until_stopped(&arm, &plain, &options, &cancel).expect("run");
+    let h = reference.history.as_ref().expect("history");
+    // A box the run leaves somewhere: half the largest |x_j| it reaches.
+    let reach: Vec<f64> = (0..4).map(|j| h.x.chunks_exact(4).map(|x| x[j].abs()).fold(0.0, f64::max)).collect();
+    let lower: Vec<f64> = reach.iter().map(|r| -0.5 * r).collect();
+    let upper: Vec<f64> = reach.iter().map(|r| 0.5 * r).collect();
+    let region = Region { lower, upper };
+    let expected = first_exit(&h.x, 4, n, &region).expect("the run leaves the box");
+    let watched = LearningSetup { region: Some(region.clone()), ..plain.clone() };
+    for keep_history in [true, false] {
+        let options = RunOptions { keep_history, ..options };
+        let got = learn_until_stopped(&arm, &watched, &options, &cancel).expect("run");
+        assert_eq!(got.left_region, Some(expected), "history {keep_history}");
+        assert_eq!(learn_general(&arm, &watched, &options, &cancel).expect("run"), got, "the general engine agrees");
+        // The numbers are those of the run without a region, bit for bit.
+        let without = learn_until_stopped(&arm, &plain, &options, &cancel).expect("run");
+        assert_eq!(LearningResult { left_region: None, ..got }, without);
+    }
+    // A box around everything: no record.
+    let wide = Region { lower: vec![-1e3; 4], upper: vec![1e3; 4] };
+    let inside = learn_until_stopped(&arm, &LearningSetup { region: Some(wide), ..plain.clone() }, &options, &cancel).expect("run");
+    assert_eq!(inside, reference);
+    // The single link with a region takes the per-step path: the fused kernel's numbers.
+    let setup = link_setup(LearningGain::Constant(DMatrix::from_row_slice(1, 2, &[2.0, 2.0])), Disturbance::uniform(1e-3, 1e-4, 1e-3, 7));
+    let fused = learn_until_stopped(&link(), &setup, &options, &cancel).expect("run");
+    let tight = Region { lower: vec![-1.0, -1.0], upper: vec![1.0, 1.0] };
+    let got = learn_until_stopped(&link(), &LearningSetup { region: Some(tight.clone()), ..setup.clone() }, &options, &cancel).expect("run");
+    assert_eq!(got.left_region, first_exit(&got.history.as_ref().expect("history").x, 2, 60, &tight));
+    assert!(got.left_region.is_some());
+    assert_eq!(LearningResult { left_region: None, ..got }, fused);
+    // A bad region is refused before any trial.
+    for (bad, what) in [
+        (Region { lower: vec![0.0; 3], upper: vec![1.0; 4] }, "region lower corner"),
+        (Region { lower: vec![0.0, 0.0, 2.0, 0.0], upper: vec![1.0; 4] }, "region"),
+        (Region { lower: vec![f64::NAN; 4], upper: vec![1.0; 4] }, "region lower corner"),
+    ] {
+        let err = learn(&arm, &LearningSetup { region: Some(bad), ..plain.clone() }, &options).expect_err("refused");
+        assert!(format!("{err}").starts_with(what), "{err}");
+    }
 }

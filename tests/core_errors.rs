@@ -45,6 +45,7 @@ fn link_setup(n: usize) -> LearningSetup {
         u0: vec![0.0; n],
         law: Arc::new(PType::new(gain_22())),
         disturbance: Disturbance::default(),
+        region: None,
     }
 }
 
@@ -162,6 +163,7 @@ fn horizon_longer_than_a_time_varying_sequence_is_refused() {
         u0: vec![0.0; 2 * n],
         law: Arc::new(PType::new(gain.clone())),
         disturbance: Disturbance::default(),
+        region: None,
     };
     assert!(learn(&plant, &setup(3), &OPTS).is_ok());
     invalid(learn(&plant, &setup(4), &OPTS), "horizon");
@@ -516,6 +518,7 @@ fn plants_with_a_zero_dimension_are_refused() {
             u0: vec![0.0; 3 * r],
             law: Arc::new(PType::new(LearningGain::Constant(DMatrix::zeros(r, m)))),
             disturbance: Disturbance::uniform(1e-3, 1e-3, 1e-3, 0),
+            region: None,
         };
         dimension(learn(&plant, &setup, &OPTS), "plant");
         dimension(condition_rho(&plant, &LearningGain::Constant(DMatrix::zeros(r, m)), &[0.0; 4], 3), "plant");
@@ -551,6 +554,7 @@ fn no_length_combination_panics() {
                 u0: u.clone(),
                 law: Arc::new(PType::new(LearningGain::TimeVarying(vec![DMatrix::zeros(2, 2); lu]))),
                 disturbance: Disturbance::uniform(1e-3, 1e-3, 1e-3, 1),
+                region: None,
             };
             let _ = learn(&lti, &setup, &OPTS);
             let _ = learn(&plant, &setup, &OPTS);

@@ -701,6 +701,7 @@ fn learn_single_link<P: Plant>(plant: &P, builtin: &SingleLink) -> LearningResul
         u0: vec![0.0; 60],
         law: Arc::new(PType::new(LearningGain::Constant(DMatrix::from_row_slice(1, 2, &[2.0, 2.0])))),
         disturbance: Disturbance::default(),
+        region: None,
     };
     learn(plant, &setup, &RunOptions { trials: 50, keep_history: true, alpha: 1.0 }).unwrap()
 }

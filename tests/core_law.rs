@@ -107,6 +107,7 @@ fn learn_applies_exactly_the_public_law() {
         u0: vec![0.1; 30],
         law: Arc::new(PType::new(gain.clone())),
         disturbance: Disturbance::uniform(1e-3, 1e-4, 1e-3, 3),
+        region: None,
     };
     let res = learn(
         &plant,
@@ -155,6 +156,7 @@ fn a_saturated_plant_gets_the_projected_law_and_counts_the_samples_at_a_limit() 
         u0: vec![3.0; 30], // beyond the limit: clipped before trial 0
         law: Arc::new(PType::new(gain.clone())),
         disturbance: Disturbance::uniform(0.0, 0.0, 0.0, 0),
+        region: None,
     };
     let options = RunOptions { trials: 6, keep_history: true, alpha: 1.0 };
     let res = learn(&sat, &setup, &options).unwrap();

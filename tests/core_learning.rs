@@ -46,6 +46,7 @@ fn noise_free_single_link_converges_to_machine_precision() {
         u0: vec![0.0; N],
         law: Arc::new(PType::new(paper_gain())),
         disturbance: Disturbance::default(),
+        region: None,
     };
     let res = learn(&plant, &setup, &options(300)).unwrap();
     assert_eq!((res.trials, res.horizon), (300, N));
@@ -107,6 +108,7 @@ fn time_varying_gain_converges() {
         u0: vec![0.0; N],
         law: Arc::new(PType::new(gain)),
         disturbance: Disturbance::default(),
+        region: None,
     };
     let res = learn(&plant, &setup, &options(200)).unwrap();
     let angle = angle_errors(&res);
@@ -179,6 +181,7 @@ fn two_link_mimo_learning_converges_to_the_generating_input() {
         u0: vec![0.0; 2 * n],
         law: Arc::new(PType::new(gain)),
         disturbance: Disturbance::default(),
+        region: None,
     };
     let trials = 100;
     let res = learn(&plant, &setup, &options(trials)).unwrap();
@@ -373,6 +376,7 @@ fn bounded_disturbances_give_bounded_errors() {
         u0: vec![0.0; N],
         law: Arc::new(PType::new(paper_gain())),
         disturbance: Disturbance::default(),
+        region: None,
     };
     let alpha = 3.0;
     let opts = RunOptions {

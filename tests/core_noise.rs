@@ -156,6 +156,7 @@ fn setup(disturbance: Disturbance) -> (SingleLink, LearningSetup) {
         u0: vec![0.0; N],
         law: Arc::new(PType::new(LearningGain::Constant(DMatrix::from_row_slice(1, 2, &[2.0, 2.0])))),
         disturbance,
+        region: None,
     };
     (plant, setup)
 }

@@ -25,6 +25,7 @@ fn link_setup(gain: f64, disturbance: Disturbance) -> LearningSetup {
         u0: vec![0.0; 60],
         law: Arc::new(PType::new(LearningGain::Constant(DMatrix::from_row_slice(1, 2, &[gain, gain])))),
         disturbance,
+        region: None,
     }
 }
 
@@ -65,6 +66,7 @@ fn a_single_run_continued_from_a_checkpoint_equals_the_whole_run() {
         u0: vec![0.0; 40],
         law: Arc::new(PType::new(LearningGain::Constant(DMatrix::from_row_slice(1, 1, &[5.0])))),
         disturbance: Disturbance::uniform(1e-4, 1e-5, 1e-4, 5),
+        region: None,
     };
     assert_eq!(chunked(&plant, &general, &[12], true), chunked(&plant, &general, &[5, 7], true));
 }

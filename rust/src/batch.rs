@@ -221,6 +221,7 @@ pub fn learn_batch<P: Plant + Sync>(plants: &[P], setup: &BatchSetup, options: &
                         u0: setup.u0_of(start, n * r).to_vec(),
                         law: setup.law.clone(),
                         disturbance: setup.realization_disturbance(start),
+                        region: None,
                     };
                     let res = learn_cancellable(plant, &run, &RunOptions { trials: t, keep_history: false, alpha: 1.0 }, cancel)
                         .map_err(|e| tag_realization(e, setup.first_realization + start as u64))?;

@@ -30,6 +30,57 @@ pub struct LearningSetup {
     pub law: Arc<dyn Law>,
     /// w, v and the initial-state error of every trial.
     pub disturbance: Disturbance,
+    /// The box of states over which the run's guarantees (the constants of the proof,
+    /// condition (4)) were estimated: the run records where its state first leaves it
+    /// ([`LearningResult::left_region`]). `None`: no check (the numbers are the same
+    /// either way).
+    pub region: Option<Region>,
+}
+
+/// A box of states lower <= x <= upper (p values each).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Region {
+    /// The lower corner.
+    pub lower: Vec<f64>,
+    /// The upper corner.
+    pub upper: Vec<f64>,
+}
+
+/// Where a run's state first left its [`Region`]: trial `trial` (of this run, from 0),
+/// time step `step`, state coordinate `state`, whose value `value` is not within
+/// `lower`..`upper` (a non-finite value counts as outside).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RegionExit {
+    pub trial: usize,
+    pub step: usize,
+    pub state: usize,
+    pub value: f64,
+    pub lower: f64,
+    pub upper: f64,
+}
+
+impl Region {
+    /// The first coordinate of `x` outside the box, as a record at (trial, step).
+    #[inline]
+    fn exit(&self, x: &[f64], trial: usize, step: usize) -> Option<RegionExit> {
+        let (lo, hi) = (&self.lower[..x.len()], &self.upper[..x.len()]);
+        let state = (0..x.len()).find(|&j| !(lo[j] <= x[j] && x[j] <= hi[j]))?;
+        Some(RegionExit { trial, step, state, value: x[state], lower: lo[state], upper: hi[state] })
+    }
+
+    fn validate(&self, p: usize) -> Result<(), IlcError> {
+        check_len("region lower corner", self.lower.len(), p)?;
+        check_len("region upper corner", self.upper.len(), p)?;
+        check_finite("region lower corner", &self.lower)?;
+        check_finite("region upper corner", &self.upper)?;
+        match (0..p).find(|&j| self.lower[j] > self.upper[j]) {
+            Some(j) => Err(IlcError::InvalidParameter {
+                what: "region",
+                message: format!("lower corner exceeds upper corner in coordinate {j} ({} > {})", self.lower[j], self.upper[j]),
+            }),
+            None => Ok(()),
+        }
+    }
 }
 
 /// How a learning run is carried out.
@@ -84,6 +135,9 @@ pub struct LearningResult {
     pub saturated: Vec<usize>,
     /// Every trial's signals when [`RunOptions::keep_history`] is set.
     pub history: Option<History>,
+    /// Where the state first left [`LearningSetup::region`], if it did (`None` without
+    /// a region). In a run that stopped early it may name the trial that stopped.
+    pub left_region: Option<RegionExit>,
 }
 
 /// Runs T trials: trial i applies u_i from x_d(0) + initial error, with that trial's
@@ -122,7 +176,8 @@ pub fn learn_until_stopped<P: Plant + ?Sized>(
     let Some(form) = setup.law.causal_form() else {
         return on_builtin!(plant, p => learn_checked(p, n, setup, options, cancel));
     };
-    if let (Some(Builtin::SingleLink(link)), 1) = (plant.builtin(), form.relative_degree) {
+    // The fused kernel does not watch a region; the per-step path gives its numbers.
+    if let (Some(Builtin::SingleLink(link)), 1, None) = (plant.builtin(), form.relative_degree, &setup.region) {
         return crate::plants::learn_single_link(link, n, setup, form.gain, options, cancel);
     }
     on_builtin!(plant, p => causal_run(p, n, setup, form, options, cancel))
@@ -381,7 +436,10 @@ fn run_trials<P: Plant + ?Sized, L: Learner, const P_: usize, const R_: usize, c
         y: Vec::with_capacity(t * (n + 1) * m),
         e: Vec::with_capacity(t * (n + 1) * m),
     });
-    let result = |max_abs_error, sup_norm_error, alpha_norm_error, error_norm, experiments, next_input, saturated, history| LearningResult {
+    // The region to watch, until the state first leaves it.
+    let mut watch = setup.region.as_ref();
+    let mut left_region = None;
+    let result = |max_abs_error, sup_norm_error, alpha_norm_error, error_norm, experiments, next_input, saturated, history, left_region| LearningResult {
         trials: t,
         horizon: n,
         max_abs_error,
@@ -392,6 +450,7 @@ fn run_trials<P: Plant + ?Sized, L: Learner, const P_: usize, const R_: usize, c
         next_input,
         saturated,
         history,
+        left_region,
     };
     for i in 0..t {
         // Stops with the i trials completed and u_i.
@@ -400,7 +459,7 @@ fn run_trials<P: Plant + ?Sized, L: Learner, const P_: usize, const R_: usize, c
                 return Err(Stopped {
                     error: $error,
                     completed: Some(Box::new(
-                        result(max_abs_error, sup_norm_error, alpha_norm_error, error_norm, completed_experiments, Vec::new(), saturated, history).truncated(i, u, (p, r, m)),
+                        result(max_abs_error, sup_norm_error, alpha_norm_error, error_norm, completed_experiments, Vec::new(), saturated, history, left_region).truncated(i, u, (p, r, m)),
                     )),
                 })
             };
@@ -433,6 +492,12 @@ fn run_trials<P: Plant + ?Sized, L: Learner, const P_: usize, const R_: usize, c
                     }
                 }
                 std::mem::swap(&mut xk, &mut x_next);
+            }
+            if let Some(region) = watch {
+                if let Some(exit) = region.exit(&xk, i, k) {
+                    left_region = Some(exit);
+                    watch = None;
+                }
             }
             plant.output(k, &xk, &mut yk);
             if let Some(v) = v {
@@ -506,7 +571,7 @@ fn run_trials<P: Plant + ?Sized, L: Learner, const P_: usize, const R_: usize, c
         std::mem::swap(&mut u, &mut next);
         completed_experiments = experiments;
     }
-    Ok(result(max_abs_error, sup_norm_error, alpha_norm_error, error_norm, experiments, u, saturated, history))
+    Ok(result(max_abs_error, sup_norm_error, alpha_norm_error, error_norm, experiments, u, saturated, history, left_region))
 }
 
 /// Extra experiment j of trial i with input `u`: from x_d(0) plus its initial-state
@@ -568,6 +633,9 @@ pub(crate) fn check_run<P: Plant + ?Sized>(plant: &P, setup: &LearningSetup, opt
     check_finite("x0", &setup.x0)?;
     check_len("u0", setup.u0.len(), n * r)?;
     check_finite("u0", &setup.u0)?;
+    if let Some(region) = &setup.region {
+        region.validate(p)?;
+    }
     setup.law.check(&problem(setup, (p, r, m), n, Some(&plant)))?;
     if options.trials == 0 {
         return Err(IlcError::InvalidParameter {

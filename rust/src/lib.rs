@@ -32,6 +32,7 @@
 //!     // law (3) with L = [l2, l1] = [2, 2], in the order of y = (angle, rate)
 //!     law: Arc::new(PType::new(LearningGain::Constant(DMatrix::from_row_slice(1, 2, &[2.0, 2.0])))),
 //!     disturbance: Disturbance::default(),
+//!     region: None,
 //! };
 //! let result = learn(&plant, &setup, &RunOptions { trials: 100, keep_history: false, alpha: 1.0 })?;
 //! let last_angle_error = result.max_abs_error[2 * 99];
@@ -69,7 +70,9 @@ pub use constants::{
     StateBox,
 };
 pub use error::IlcError;
-pub use engine::{learn, learn_cancellable, learn_general, learn_until_stopped, History, LearningResult, LearningSetup, RunOptions, Stopped};
+pub use engine::{
+    learn, learn_cancellable, learn_general, learn_until_stopped, History, LearningResult, LearningSetup, Region, RegionExit, RunOptions, Stopped,
+};
 pub use laws::{update, Law, LawState, LearningGain, PType};
 pub use noise::{Disturbance, Noise, Signal, SplitMix64};
 pub use norms::{alpha_norm, euclidean, sup_norm};

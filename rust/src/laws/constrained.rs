@@ -660,7 +660,7 @@ mod tests {
 
     fn run(law: Arc<dyn Law>, n: usize, trials: usize) -> Result<crate::LearningResult, IlcError> {
         let reference = (0..=n).map(|k| (std::f64::consts::PI * k as f64 / n as f64).sin()).collect();
-        let setup = LearningSetup { reference, x0: vec![0.0; 2], u0: vec![0.0; n], law, disturbance: Disturbance::default() };
+        let setup = LearningSetup { reference, x0: vec![0.0; 2], u0: vec![0.0; n], law, disturbance: Disturbance::default(), region: None };
         learn_general(&plant(), &setup, &RunOptions { trials, keep_history: true, alpha: 1.0 }, &AtomicBool::new(false)).map_err(|s| s.error)
     }
 

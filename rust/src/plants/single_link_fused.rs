@@ -197,7 +197,7 @@ impl Metrics {
     /// The result of a run of `t` trials and horizon n.
     fn result(self, t: usize, n: usize, next_input: Vec<f64>, history: Option<History>) -> LearningResult {
         let Metrics { max_abs_error, sup_norm_error, alpha_norm_error, error_norm } = self;
-        LearningResult { trials: t, horizon: n, max_abs_error, sup_norm_error, alpha_norm_error, error_norm, experiments: t, next_input, saturated: vec![0; t], history }
+        LearningResult { trials: t, horizon: n, max_abs_error, sup_norm_error, alpha_norm_error, error_norm, experiments: t, next_input, saturated: vec![0; t], history, left_region: None }
     }
 }
 
@@ -294,7 +294,7 @@ mod tests {
         let link = SingleLink::new(SingleLinkParams::REPRODUCTION).unwrap();
         let (reference, x0) = crate::single_link_reference(&link, 60, std::f64::consts::FRAC_PI_2).unwrap();
         let u0 = (0..60).map(|k| 0.01 * k as f64).collect();
-        (link, LearningSetup { reference, x0: x0.to_vec(), u0, law: Arc::new(PType::new(gain)), disturbance })
+        (link, LearningSetup { reference, x0: x0.to_vec(), u0, law: Arc::new(PType::new(gain)), disturbance, region: None })
     }
 
     /// The fused single-link kernel gives the general engine's numbers bit for bit, for
