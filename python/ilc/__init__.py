@@ -59,7 +59,7 @@ from .plants import (
     parallel,
     serial,
 )
-from .run import LearningResult, LearningRun
+from .run import LearningResult, LearningRun, RegionExit
 
 __all__ = [
     "__version__",
@@ -89,6 +89,7 @@ __all__ = [
     "OptimizationLaw",
     "PDLaw",
     "LearningResult",
+    "RegionExit",
     "LearningRun",
     "KnownInputs",
     "Saturated",

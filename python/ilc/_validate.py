@@ -138,3 +138,16 @@ def bound(name: str, value: Any) -> np.ndarray | None:
         raise ParameterError(f"{name}: must not be NaN (use -inf or inf for no bound)")
     a.setflags(write=False)
     return a
+
+
+def region(value: Any, p: int, name: str = "region") -> tuple[np.ndarray, np.ndarray]:
+    """A box of states (lower, upper): two finite (p,) corners with lower <= upper."""
+    if not isinstance(value, (tuple, list)) or len(value) != 2:
+        raise ArgumentTypeError(f"{name}: expected a pair (lower, upper) of corners, got {type(value).__name__}")
+    lo = array(f"{name} lower corner", value[0], (p,), "(p,)")
+    hi = array(f"{name} upper corner", value[1], (p,), "(p,)")
+    bad = np.flatnonzero(lo > hi)
+    if bad.size:
+        j = int(bad[0])
+        raise ParameterError(f"{name}: lower corner exceeds upper corner in coordinate {j} ({lo[j]} > {hi[j]})")
+    return lo, hi

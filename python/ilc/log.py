@@ -307,8 +307,8 @@ def _describe(run: Any) -> dict:
     """The fields of a run that determine its numbers (arrays by digest)."""
     out: dict[str, Any] = {"kind": type(run).__name__}
     for f in dataclasses.fields(run):
-        if f.name in ("first_trial", "first_realization") and getattr(run, f.name) == 0:
-            continue
+        if f.name in ("first_trial", "first_realization") and getattr(run, f.name) == 0 or f.name == "region":
+            continue  # (a region only watches the run: its numbers are the same)
         out[f.name] = describe_value(getattr(run, f.name))
     return out
 
@@ -399,13 +399,14 @@ def run_logged(run: Any, directory: Any, resume: bool, executor: Any = None, chu
     if isinstance(run, LearningRun):
         hist = (n * r + (n + 1) * (p + 2 * m)) if run.keep_history else 0
         log = TrialLog(directory, _describe(run), m + 4 + hist, resume)
+        exits: list = []  # where the state first left run.region (see LearningRun._logged_part)
 
         def group(first: int, count: int, inputs: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
             u0 = run.u0 if inputs is None else inputs.reshape(r, n)
             part = dataclasses.replace(run, u0=u0, trials=count, first_trial=run.first_trial + first,
                                        disturbance=_sliced(run.disturbance, first, count))
             try:
-                res = part.run()
+                res = part._logged_part(first, exits)
             except (IlcError, KeyboardInterrupt) as exc:
                 done = getattr(exc, "result", None)
                 if done is not None and done.trials > 0:
@@ -414,7 +415,7 @@ def run_logged(run: Any, directory: Any, resume: bool, executor: Any = None, chu
             return _single_rows(res), res.next_input
 
         return _groups(log, run.trials, group,
-                       lambda t: _single_result(run, log.metrics[:t], log.inputs.reshape(r, n), (p, r, m, n)))
+                       lambda t: _single_result(run, log.metrics[:t], log.inputs.reshape(r, n), (p, r, m, n), exits))
     if isinstance(run, BatchRun):
         b = run.realizations
         width = m + 1 + (b * m if run.per_realization else 0)  # max |e| per output, samples at a limit, per realization
@@ -456,7 +457,7 @@ def _single_rows(res: Any) -> np.ndarray:
     return np.concatenate(rows, axis=1)
 
 
-def _single_result(run: Any, rows: np.ndarray, next_input: np.ndarray, dims: tuple[int, int, int, int]) -> Any:
+def _single_result(run: Any, rows: np.ndarray, next_input: np.ndarray, dims: tuple[int, int, int, int], exits: list) -> Any:
     from .run import LearningResult
 
     p, r, m, n = dims
@@ -471,4 +472,5 @@ def _single_result(run: Any, rows: np.ndarray, next_input: np.ndarray, dims: tup
     return LearningResult(plant=run.plant, reference=run.reference, alpha=run.alpha,
                           max_abs_error=rows[:, :m].copy(), sup_norm_error=rows[:, m].copy(),
                           alpha_norm_error=rows[:, m + 1].copy(), error_norm=rows[:, m + 2].copy(),
-                          saturated=rows[:, m + 3].astype(np.int64), experiments=t * run.law.experiments_per_trial, next_input=next_input, **hist)
+                          saturated=rows[:, m + 3].astype(np.int64), experiments=t * run.law.experiments_per_trial, next_input=next_input,
+                          left_region=next((e for e in exits if e.trial < t), None), **hist)

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import warnings
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field, fields, replace
 from typing import Any
 
 import numpy as np
@@ -14,6 +14,28 @@ from .disturbance import NO_DISTURBANCE, Disturbance
 from .law import Law, LearningLaw, PDLaw, relative_degree_of
 from .norms import alpha_norm
 from .plants import Plant, SingleLink
+
+
+@dataclass(frozen=True)
+class RegionExit:
+    """Where a run's state first left the region its guarantees were estimated over:
+    in trial ``trial`` (of the run, from 0, as the result's rows), at time step
+    ``step``, state coordinate ``state`` had ``value``, not within ``lower`` ..
+    ``upper`` (a non-finite value counts as outside)."""
+
+    trial: int
+    step: int
+    state: int
+    value: float
+    lower: float
+    upper: float
+
+    def message(self) -> str:
+        """The warning a run issues (:class:`~ilc.theory.RegionWarning`)."""
+        return (f"trial {self.trial}, step k = {self.step}: the state left the region of the guarantees, "
+                f"x[{self.state}] = {self.value:.6g} is outside {self.lower:.6g} .. {self.upper:.6g}; the constants of "
+                "the proof and condition (4) were estimated over that box only, so from there on neither the "
+                "convergence nor the bounds are guaranteed")
 
 
 @dataclass(frozen=True, eq=False)
@@ -27,7 +49,8 @@ class LearningResult:
     the trials took (more than T for a law with extra experiments). ``saturated`` (T,):
     for a :class:`~ilc.Saturated` plant, how many samples of u_i sat at an input limit
     (within 1e-9 (1 + |limit|)): the limits were active in trial i where it is not 0;
-    zeros for a plant without limits. With the history
+    zeros for a plant without limits. ``left_region``: for a run given a ``region``,
+    where its state first left it (a :class:`RegionExit`), else None. With the history
     kept: ``u`` (T, r, n), ``x`` (T, p, n+1), ``y`` and ``e`` (T, m, n+1); otherwise
     these are None.
     """
@@ -46,6 +69,7 @@ class LearningResult:
     x: np.ndarray | None = field(default=None, repr=False)
     y: np.ndarray | None = field(default=None, repr=False)
     e: np.ndarray | None = field(default=None, repr=False)
+    left_region: RegionExit | None = None
 
     @property
     def trials(self) -> int:
@@ -84,7 +108,12 @@ class LearningRun:
     index, in a longer experiment, of this run's first trial: trial i draws the
     disturbances of trial ``first_trial + i``, so a run continued from trial c with
     ``u0`` = u_c (the ``next_input`` after c trials) and ``first_trial=c`` gives what the
-    uninterrupted run gave, bit for bit.
+    uninterrupted run gave, bit for bit. ``region`` = (lower, upper), two (p,) corners:
+    the box of states over which the guarantees were estimated (``analyze(...).region``
+    or ``proof_constants(...)[0].region``); the run records the first trial, step and
+    state coordinate at which x_i(k) leaves it as the result's ``left_region`` and
+    warns (:class:`~ilc.theory.RegionWarning`). None (default): no check; the numbers
+    are the same either way.
     """
 
     plant: Plant
@@ -97,6 +126,7 @@ class LearningRun:
     keep_history: bool = True
     alpha: float = 1.0
     first_trial: int = 0
+    region: Any = field(default=None, repr=False)
 
     def __post_init__(self) -> None:
         if not isinstance(self.plant, Plant):
@@ -123,6 +153,8 @@ class LearningRun:
             raise _validate.ArgumentTypeError(f"keep_history: expected a bool, got {type(self.keep_history).__name__}")
         native_law = _checked_law(self.plant, self.law, self.x0, u0)
         object.__setattr__(self, "first_trial", _validate.integer("first_trial", self.first_trial))
+        if self.region is not None:
+            object.__setattr__(self, "region", _validate.region(self.region, p))
         # The arguments of the native call, converted once and positional (keywords
         # cost a measurable part of a short call): run() only calls it.
         noise = self.disturbance._core_args(p, m, n, self.trials)
@@ -143,6 +175,7 @@ class LearningRun:
                 noise["x0_error"],
                 noise["seed"],
                 self.first_trial,
+                self.region,
             ),
         )
 
@@ -170,16 +203,38 @@ class LearningRun:
             from .log import run_logged
 
             return run_logged(self, log, resume)
+        return self._run_native(warn=True)
+
+    def _run_native(self, warn: bool) -> LearningResult:
         try:
             out = _core.learn(*self._native_args)
         except (IlcError, KeyboardInterrupt) as exc:
             partial = getattr(exc, "partial", None)
             if partial is not None:
-                exc.result = self._result(partial)
+                exc.result = self._result(partial, warn)
             raise
-        return self._result(out)
+        return self._result(out, warn)
 
-    def _result(self, out: dict) -> LearningResult:
+    def _logged_part(self, offset: int, exits: list) -> LearningResult:
+        """``run()`` of the trials of a logged run from trial ``offset`` on (this run is
+        that part): the first :class:`RegionExit` of the whole run is appended to
+        ``exits`` with its trial counted from the whole run's first, and warned once."""
+        def keep(part: Any) -> None:
+            if part is not None and part.left_region is not None and not exits:
+                exits.append(replace(part.left_region, trial=part.left_region.trial + offset))
+                from .theory import RegionWarning
+
+                warnings.warn(exits[0].message(), RegionWarning, stacklevel=6)
+
+        try:
+            result = self._run_native(warn=False)
+        except (IlcError, KeyboardInterrupt) as exc:
+            keep(getattr(exc, "result", None))
+            raise
+        keep(result)
+        return result
+
+    def _result(self, out: dict, warn: bool = True) -> LearningResult:
         # Filled directly: the frozen dataclass's __init__ (one object.__setattr__ per
         # field) costs more than a short run's arithmetic, and these values need no check.
         result = object.__new__(LearningResult)
@@ -191,6 +246,12 @@ class LearningRun:
         for name in ("u", "x", "y", "e"):
             value = out.get(name)
             fields[name] = None if value is None else value.transpose(0, 2, 1)
+        left = out.get("left_region")
+        fields["left_region"] = None if left is None else RegionExit(*left)
+        if left is not None and warn:
+            from .theory import RegionWarning
+
+            warnings.warn(fields["left_region"].message(), RegionWarning, stacklevel=4)
         return result
 
 

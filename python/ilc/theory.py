@@ -29,6 +29,11 @@ class ConditionWarning(UserWarning):
     """Condition (4) or assumption A3 fails, or the theorem gives no bound."""
 
 
+class RegionWarning(ConditionWarning):
+    """A run's state left the region over which the constants of the proof and
+    condition (4) were estimated (see :class:`~ilc.run.RegionExit`)."""
+
+
 # --------------------------------------------------------------------------- A1
 
 

@@ -18,7 +18,7 @@ use ilc_core::plants::{
 use ilc_core::laws;
 use ilc_core::{
     BatchOptions, BatchResult, BatchSetup, Builtin, Disturbance, IlcError, Law, LearningGain, LearningResult, LearningSetup, Noise, PType,
-    Plant, ProofConstants, RunOptions, StateBox,
+    Plant, ProofConstants, Region, RunOptions, StateBox,
 };
 use std::sync::Arc;
 use numpy::{IntoPyArray, PyArrayDyn, PyReadonlyArrayDyn, PyUntypedArrayMethods};
@@ -180,6 +180,9 @@ fn learning_dict<'py>(py: Python<'py>, result: LearningResult, (p, r, m): (usize
         out.set_item("x", array(py, h.x, &[t, n + 1, p])?)?;
         out.set_item("y", array(py, h.y, &[t, n + 1, m])?)?;
         out.set_item("e", array(py, h.e, &[t, n + 1, m])?)?;
+    }
+    if let Some(exit) = result.left_region {
+        out.set_item("left_region", (exit.trial, exit.step, exit.state, exit.value, exit.lower, exit.upper))?;
     }
     Ok(out)
 }
@@ -866,7 +869,7 @@ fn update<'py>(
 
 /// T trials of rollout and the law. Returns a dict of arrays (time-major).
 #[pyfunction]
-#[pyo3(signature = (plant, law, reference, x0, u0, trials, keep_history, alpha, w=None, v=None, x0_error=None, seed=0, first_trial=0))]
+#[pyo3(signature = (plant, law, reference, x0, u0, trials, keep_history, alpha, w=None, v=None, x0_error=None, seed=0, first_trial=0, region=None))]
 #[allow(clippy::too_many_arguments)]
 fn learn<'py>(
     py: Python<'py>,
@@ -883,6 +886,7 @@ fn learn<'py>(
     x0_error: Option<&Bound<'py, PyAny>>,
     seed: u64,
     first_trial: u64,
+    region: Option<(PyReadonlyArrayDyn<'_, f64>, PyReadonlyArrayDyn<'_, f64>)>,
 ) -> PyResult<Bound<'py, PyDict>> {
     let (p, r, m) = plant.dims();
     let setup = LearningSetup {
@@ -891,6 +895,7 @@ fn learn<'py>(
         u0: to_vec(&u0),
         law: law.law.clone(),
         disturbance: Disturbance { w: noise(w, 3)?, v: noise(v, 3)?, x0: noise(x0_error, 2)?, seed, first_trial },
+        region: region.map(|(lower, upper)| Region { lower: to_vec(&lower), upper: to_vec(&upper) }),
     };
     let options = RunOptions { trials, keep_history, alpha };
     let dims = (p, r, m);
