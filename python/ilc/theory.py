@@ -173,7 +173,11 @@ def condition_over_region(plant: Plant, law: LearningLaw, horizon: int, lower: A
 class ProofConstants:
     """The constants of the proof (docs/theory.md, "The constants of the proof").
     ``exact`` is True when every one is a closed form or exact computation valid for all
-    x; False when some are estimates over a region of states."""
+    x; False when some are estimates over a region of states. ``region``: that box
+    (lower, upper), the one given or the default around x_d, also where only rho is
+    estimated over it (B depends on x); None when nothing is (the guarantees then hold
+    for every x). Pass it on to a run (``LearningRun(..., region=...)``) to learn
+    whether the run's states stay where the guarantees were estimated."""
 
     rho: float
     b_L: float
@@ -187,13 +191,14 @@ class ProofConstants:
     b_x0: float
     n: int
     exact: bool
+    region: tuple[np.ndarray, np.ndarray] | None = field(default=None, compare=False, repr=False)
 
     def bounds(self, alpha: float | None = None) -> "Bounds":
         """The bounds at ``alpha``; by default at the alpha that minimises the sup-norm
         form of bound (20). Raises ``ParameterError`` when rho_hat(alpha) >= 1 or
         alpha <= max(1, h1)."""
         d = {f.name: (_validate.integer("n", self.n, minimum=1) if f.name == "n" else _validate.real(f.name, getattr(self, f.name)))
-             for f in fields(self) if f.name != "exact"}
+             for f in fields(self) if f.name not in ("exact", "region")}
         if alpha is not None:
             alpha = _validate.real("alpha", alpha)
         out = _core.theory_bounds(d, alpha)
@@ -278,8 +283,9 @@ def proof_constants(plant: Plant, law: LearningLaw, reference: Any, x0: Any,
     seed = _validate.integer("seed", seed)
     disturbance = Disturbance() if disturbance is None else disturbance
     _check_given_disturbance(disturbance, *plant.dims, n)
-    if region is not None and (not isinstance(region, (tuple, list)) or len(region) != 2):
-        raise _validate.ArgumentTypeError("region: expected a pair (lower, upper) of corners")
+    p = plant.dims[0]
+    if region is not None:
+        region = _validate.region(region, p)
     inv = invert_reference(plant, ref, x0)
     native = plant._native()
     state_dependent = native.input_matrix_depends_on_state
@@ -288,17 +294,13 @@ def proof_constants(plant: Plant, law: LearningLaw, reference: Any, x0: Any,
     if region is None:
         lo, hi = inv.x.min(axis=1), inv.x.max(axis=1)
         pad = 0.1 * (hi - lo) + 0.1
-        region = (lo - pad, hi + pad)
-    lo = hi = None
-    if region is not None:
-        p = plant.dims[0]
-        lo = _validate.array("region lower corner", region[0], (p,), "(p,)")
-        hi = _validate.array("region upper corner", region[1], (p,), "(p,)")
+        region = _validate.region((lo - pad, hi + pad), p, "region (around x_d)")
+    lo, hi = region
     pc = _core.plant_constants(native, gain, n, lo, hi, samples, seed)
     along = condition_rho(plant, law, inv.x)
     cond: ConditionReport | RegionCondition = along
     rho = along.rho
-    if state_dependent and lo is not None:
+    if state_dependent:
         over = condition_over_region(plant, law, n, lo, hi, samples, seed)
         if over.rho > rho:
             cond, rho = over, over.rho
@@ -307,6 +309,7 @@ def proof_constants(plant: Plant, law: LearningLaw, reference: Any, x0: Any,
     constants = ProofConstants(
         rho=rho, b_L=pc["b_L"], b_A=pc["b_A"], b_B=pc["b_B"], c_f=pc["c_f"], c_B=pc["c_B"], b_ud=b_ud,
         b_w=b_w, b_v=b_v, b_x0=b_x0, n=n, exact=bool(pc["exact"] and along.exact),
+        region=region if state_dependent or not pc["exact"] else None,
     )
     if rho >= 1.0:
         warnings.warn(f"condition (4) fails: rho = {rho:.6g} >= 1", ConditionWarning, stacklevel=2)
@@ -401,6 +404,12 @@ class TheoryReport:
     bounds: Bounds | None
     lifted: LiftedReport | None
 
+    @property
+    def region(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """The box of states the estimates hold over (``constants.region``), for a run's
+        ``region``; None when every constant is exact for all x."""
+        return self.constants.region
+
     def lines(self, measured: dict[str, np.ndarray] | None = None) -> list[str]:
         """A human-readable summary; with ``measured`` (from :func:`measured_alpha_norms`)
         the bounds stand next to the measured values of the last trial."""
@@ -412,6 +421,10 @@ class TheoryReport:
             f"  disturbance bounds: b_w = {c.b_w:.6g}, b_v = {c.b_v:.6g}, b_x0 = {c.b_x0:.6g}; horizon n = {c.n}",
             f"reference (A1): {self.inversion.summary()}",
         ]
+        if c.region is not None:
+            fmt = lambda a: np.array2string(a, precision=4, separator=", ")  # noqa: E731
+            out.insert(2, f"  estimated over the box of states {fmt(c.region[0])} <= x <= {fmt(c.region[1])} "
+                          "(a run given region= says if its states leave it)")
         if self.rest_point is not None and not self.inversion.reachable() and not self.inversion.unstable:
             out.append(f"  law (3) comes to rest with error floor max_k ||e(k)|| = {self.rest_point.max_residual:.3g}")
         b = self.bounds
