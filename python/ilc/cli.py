@@ -34,7 +34,7 @@ from .batch import BatchRun
 from . import _validate
 from .law import FilteredLaw, GradientLaw, LearningLaw, NormOptimalLaw, relative_degree_of
 from .plants import Plant, Saturated, SingleLink, single_link_as
-from .theory import ConditionWarning, RegionCondition, analyze, measured_alpha_norms
+from .theory import ConditionWarning, RegionCondition, RegionWarning, analyze, measured_alpha_norms
 
 
 class _Parser(argparse.ArgumentParser):
@@ -299,6 +299,7 @@ def _theory_json(theory: Any, measured: dict[str, np.ndarray] | None) -> dict[st
         "reference_residual": theory.inversion.max_residual,
         "u_d": theory.inversion.u.tolist(),
         "x_d": theory.inversion.x.tolist(),
+        "region": None if theory.region is None else [a.tolist() for a in theory.region],
     }
     b = theory.bounds
     if b is not None:
@@ -321,9 +322,23 @@ def _experiment(config: ExperimentConfig, args: argparse.Namespace, out=sys.stdo
     m = plant.dims[2]
     _print_header(config, out)
     theory, _ = _theory(theory_config or config, out)
+    region = getattr(theory, "region", None) if theory_config is None else None
+    if region is not None:
+        # The run watches the box its theory was estimated over (the law's condition
+        # warning, if any, was issued when the run was first built).
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", ConditionWarning)
+            run = replace(run, region=region)
     start = time.perf_counter()
-    result, interrupted = _run(run, args)
+    with warnings.catch_warnings(record=True) as left:
+        warnings.simplefilter("always", RegionWarning)
+        result, interrupted = _run(run, args)
     seconds = time.perf_counter() - start
+    for w in left:
+        if issubclass(w.category, RegionWarning):
+            print(f"warning: {w.message}", file=out)
+        else:
+            warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
     described = (theory_config or config).plant
     if described is not plant:
         steps = result.trials * run.horizon
@@ -394,6 +409,8 @@ def _experiment(config: ExperimentConfig, args: argparse.Namespace, out=sys.stdo
         "error_norm": result.error_norm.tolist(),
         "saturated": result.saturated.tolist(),
     }
+    if region is not None:
+        report["left_region"] = None if result.left_region is None else vars(result.left_region)
     if cond is not None:
         report["rho"] = cond.rho
         report["condition"] = {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in vars(cond).items()} | {"evaluated_along": where}
