@@ -1,0 +1,77 @@
+"""A deterministic slice of the adversarial run (fuzz/adversarial.py, issue 16): the
+first 2,000 cases of seed 0, each in a forked worker with its timeout, must show no
+defect (a PanicException or other BaseException, a bare non-ilc exception, a
+non-finite result, a timeout, a crash) beyond the known ones listed below.
+
+Each known defect is its own strict xfail: when the library is fixed, it passes, the
+xfail fails, and it is to be removed from ``KNOWN``. A new defect in the slice fails
+``test_the_slice_has_no_new_defects`` with its replay command
+(``python fuzz/adversarial.py --seed 0 --replay INDEX``).
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "fuzz"))
+
+import adversarial  # noqa: E402
+
+SEED, CASES = 0, 2000
+
+#: Known defects in the slice (index -> what goes wrong), reported in issue 16.
+KNOWN: dict[int, str] = {
+    136: 'BatchResult.concatenate of things that are not results: bare AttributeError',
+    253: 'TrialByTrial(log=<not a path>): bare TypeError from pathlib',
+    325: 'a CallablePlant/VectorizedPlant/ControlPlant cannot be pickled: bare TypeError',
+    352: 'from_control(system, params=<not a mapping>): bare ValueError/TypeError from dict()',
+    390: "PDLaw.condition_gain(n) with n unlike the time-varying gain's: bare ValueError",
+    410: 'a bound (u_min/u_max) given as a huge broadcast view: bare MemoryError',
+    424: 'a CallablePlant/VectorizedPlant/ControlPlant cannot be pickled (protocol 0/1): bare TypeError',
+    447: 'BatchResult.concatenate of things that are not results: bare AttributeError',
+    581: 'from_control(system, params=<not a mapping>): bare ValueError/TypeError from dict()',
+    603: 'from_control(system, params=<not a mapping>): bare ValueError/TypeError from dict()',
+    754: 'a CallablePlant/VectorizedPlant/ControlPlant cannot be pickled (protocol 0/1): bare TypeError',
+    844: 'BatchResult.concatenate([]): bare ValueError',
+    938: "PDLaw.condition_gain(n) with n unlike the time-varying gain's: bare ValueError",
+    1063: 'from_control(system, params=<not a mapping>): bare ValueError/TypeError from dict()',
+    1294: 'a bound (u_min/u_max) given as an int beyond float (10**400): bare OverflowError',
+    1328: 'a CallablePlant/VectorizedPlant/ControlPlant cannot be pickled (protocol 0/1): bare TypeError',
+    1371: 'design.q_cutoff on a 3-state LTI plant runs for more than 20 s (31 criterion evaluations of 2049 frequencies)',
+    1391: "PDLaw.condition_gain(n) with n unlike the time-varying gain's: bare ValueError",
+    1430: 'from_control(system, params=<not a mapping>): bare ValueError/TypeError from dict()',
+    1576: 'a CallablePlant/VectorizedPlant/ControlPlant cannot be pickled: bare TypeError',
+    1608: 'from_control(system, params=<not a mapping>): bare ValueError/TypeError from dict()',
+    1622: 'a CallablePlant/VectorizedPlant/ControlPlant cannot be pickled (protocol 0/1): bare TypeError',
+    1907: 'LearningResult.error_norm = inf for a finite error whose norm exceeds the float range',
+    1936: 'TrialByTrial(log=<not a path>): bare TypeError from pathlib',
+    1956: "PDLaw.condition_gain(n) with n unlike the time-varying gain's: bare ValueError",
+}
+
+
+@pytest.fixture(scope="module")
+def records():
+    return adversarial.run_range(SEED, 0, CASES)
+
+
+def test_the_slice_ran_every_case(records):
+    assert [r["i"] for r in records] == list(range(CASES))
+    outcomes = {r["outcome"] for r in records}
+    assert "ok" in outcomes and any(o.startswith("IlcError:") for o in outcomes)
+
+
+def test_the_slice_has_no_new_defects(records):
+    new = [r for r in records if r["outcome"].startswith("DEFECT") and r["i"] not in KNOWN]
+    lines = [f"case {r['i']} ({r['family']}): {r['outcome']} {r.get('exception', '')}: {r.get('message', r.get('where', ''))[:200]}"
+             f"\n    replay: python fuzz/adversarial.py --seed {SEED} --replay {r['i']}" for r in new]
+    assert not new, f"{len(new)} new defect(s):\n" + "\n".join(lines)
+
+
+@pytest.mark.parametrize("index", [pytest.param(i, marks=pytest.mark.xfail(strict=True, reason=why), id=f"case-{i}")
+                                   for i, why in sorted(KNOWN.items())])
+def test_known_defect(index):
+    (rec,) = adversarial.run_range(SEED, index, index + 1)
+    assert not rec["outcome"].startswith("DEFECT"), rec
