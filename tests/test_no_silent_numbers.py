@@ -306,3 +306,26 @@ def test_inverting_reachable_references_of_one_input_two_output_plants():
             assert gap <= 1e-14 * max(1.0, inv.amplification) * max(1.0, inv.reference_scale), (gap, inv)
             assert inv.reachable() and inv.summary().endswith("(reachable)")
     assert stable > 200 and unstable > 10  # both kinds were met
+
+
+def test_lifted_analysis_of_a_block_near_the_identity_returns():
+    # Adversarial run: I - L A B within 1e-10 of the identity made nalgebra's Schur
+    # iteration loop for good (no limit, no Ctrl-C). The limited iteration falls back
+    # to exact rearrangements; the radius is numpy's to round-off.
+    import threading
+
+    plant = ilc.LinearTimeVarying(
+        A=[[-0.0794856, -0.062967, -0.0646062], [-0.0502158, 0.1737072, -0.2861046], [0.4456086, -0.130122, -0.3834144]],
+        B=[[0.4743276, -0.397314, -0.5661216], [-0.3535074, -0.4366992, 0.0648348], [0.4334394, 0.0442656, -0.5129802]],
+        C=[[-0.439998, -0.970802, 0.800291], [-0.056842, -0.243357, -0.561861], [-0.056447, 0.541641, 0.998243]])
+    law = ilc.LearningLaw([[5.16985e-11, 6.61817e-11, 9.6602e-12], [-2.44695e-11, 7.9502e-11, -8.70487e-11],
+                           [-1.27753e-11, 1.7482e-11, -7.30502e-11]])
+    inv = theory.invert_reference(plant, [[-0.3403, -0.7945], [-0.8382, 0.7605], [0.1, 0.2]], [-0.255428, -0.190409, 0.4213185])
+    out = []
+    worker = threading.Thread(target=lambda: out.append(theory.lifted_analysis(plant, law, inv.x, inv.u, max_power=5)), daemon=True)
+    worker.start()
+    worker.join(60)
+    assert not worker.is_alive(), "lifted_analysis did not return"
+    block = np.eye(3) - np.asarray(law.learning_gain) @ np.asarray(plant.C) @ np.asarray(plant.B)
+    assert out[0].spectral_radius == pytest.approx(np.abs(np.linalg.eigvals(block)).max(), abs=1e-14)
+    assert out[0].sigma_max >= out[0].spectral_radius

@@ -325,13 +325,7 @@ impl LiftedSystem {
         let identity = DMatrix::<f64>::identity(self.lin.r, self.lin.r);
         (0..self.lin.n).try_fold(0.0_f64, |sup, k| {
             let block = &identity - self.gain.at(k) * (&self.lin.h[k] * &self.lin.g[k]);
-            if !block.iter().all(|v| v.is_finite()) {
-                return Err(IlcError::InvalidParameter {
-                    what: "plant",
-                    message: format!("I - L(k) A(k+1) B(x, k) is not finite at k = {k}"),
-                });
-            }
-            Ok(block.complex_eigenvalues().iter().map(|z| z.norm()).fold(sup, f64::max))
+            Ok(sup.max(crate::norms::spectral_radius("I - L(k) A(k+1) B(x, k)", k, &block)?))
         })
     }
 
@@ -356,7 +350,7 @@ impl LiftedSystem {
         for j in 1..=max_power {
             // Once M^j overflows, every higher power does too.
             let growth = if j == 1 { 1.0 } else { norms[1] };
-            let lanczos = if norms[j - 1] == f64::INFINITY { f64::INFINITY } else { self.lanczos_norm(j, &start, iterations.min(d), growth) };
+            let lanczos = if norms[j - 1] == f64::INFINITY { f64::INFINITY } else { self.lanczos_norm(j, &start, iterations.min(d), growth)? };
             // ||M^j|| >= rho(M)^j: a Lanczos estimate that has not reached that lower
             // bound yet is raised to it (both are lower bounds; the larger is closer).
             norms.push(lanczos.max(spectral_radius.powi(j.min(i32::MAX as usize) as i32)));
@@ -380,7 +374,7 @@ impl LiftedSystem {
     /// stay in range however large the transient: exact scaling, the same digits.
     /// Infinite when they overflow all the same (the norm is then above the
     /// floating-point range, or above 1e154 for j = 1 with `growth` = 1).
-    fn lanczos_norm(&self, j: usize, start: &[f64], k: usize, growth: f64) -> f64 {
+    fn lanczos_norm(&self, j: usize, start: &[f64], k: usize, growth: f64) -> Result<f64, IlcError> {
         let d = start.len();
         let mut tmp = vec![0.0; d];
         let mut scratch = vec![0.0; self.lin.n * self.lin.m];
@@ -407,7 +401,7 @@ impl LiftedSystem {
         let mut basis: Vec<Vec<f64>> = Vec::with_capacity(k);
         let mut q = start.to_vec();
         if normalize(&mut q) == 0.0 {
-            return 0.0;
+            return Ok(0.0);
         }
         let (mut alphas, mut betas) = (Vec::with_capacity(k), Vec::with_capacity(k));
         let mut w = vec![0.0; d];
@@ -415,7 +409,7 @@ impl LiftedSystem {
             apply(&q, &mut w, &mut tmp, &mut scratch);
             let a = dot(&q, &w);
             if !a.is_finite() || !w.iter().all(|v| v.is_finite()) {
-                return f64::INFINITY;
+                return Ok(f64::INFINITY);
             }
             alphas.push(a);
             basis.push(q.clone());
@@ -444,7 +438,7 @@ impl LiftedSystem {
                 tri[(i + 1, i)] = betas[i];
             }
         }
-        let top = tri.symmetric_eigenvalues().max();
+        let top = crate::norms::symmetric_eigenvalues("lifted view: the Lanczos tridiagonal matrix", &tri)?.max();
         // times 2^(j e), in steps that cannot overflow before the result does
         let mut norm = top.max(0.0).sqrt();
         let mut left = (j as i64).saturating_mul(e as i64);
@@ -453,7 +447,7 @@ impl LiftedSystem {
             norm *= 2.0_f64.powi(part as i32);
             left -= part;
         }
-        norm
+        Ok(norm)
     }
 }
 

@@ -147,3 +147,26 @@ pub(crate) fn symmetric_eigenvalues(what: &'static str, m: &nalgebra::DMatrix<f6
         .map(|eig| eig.eigenvalues * scale)
         .ok_or_else(|| IlcError::InvalidParameter { what, message: "its eigenvalues did not converge".into() })
 }
+
+/// The spectral radius of the square matrix `m` (block `k` of `what`). nalgebra's
+/// Schur iteration has no limit and loops for good on some matrices (a block within
+/// 1e-10 of the identity did); here it is limited, and on no convergence it runs again
+/// on two exact rearrangements that change the QR iteration's path but not the
+/// eigenvalues: m - I (shifted back) and the reversed order of rows and columns. An
+/// entry that is not finite, or no convergence, is an error naming `what` and `k`.
+pub(crate) fn spectral_radius(what: &'static str, k: usize, m: &nalgebra::DMatrix<f64>) -> Result<f64, IlcError> {
+    if let Some(v) = m.iter().find(|v| !v.is_finite()) {
+        return Err(IlcError::InvalidParameter { what, message: format!("not finite at k = {k} (an entry is {v})") });
+    }
+    let d = m.nrows();
+    let radius = |a: nalgebra::DMatrix<f64>, shift: f64| {
+        nalgebra::Schur::try_new(a, f64::EPSILON, 100 * d.max(1))
+            .map(|s| s.complex_eigenvalues().iter().map(|z| (z + shift).norm()).fold(0.0, f64::max))
+    };
+    let identity = nalgebra::DMatrix::<f64>::identity(d, d);
+    let reversed = nalgebra::DMatrix::from_fn(d, d, |i, j| m[(d - 1 - i, d - 1 - j)]);
+    radius(m.clone(), 0.0)
+        .or_else(|| radius(m - &identity, 1.0))
+        .or_else(|| radius(reversed, 0.0))
+        .ok_or_else(|| IlcError::InvalidParameter { what, message: format!("the eigenvalues at k = {k} did not converge") })
+}
