@@ -49,7 +49,10 @@ class LearningResult:
     the trials took (more than T for a law with extra experiments). ``saturated`` (T,):
     for a :class:`~ilc.Saturated` plant, how many samples of u_i sat at an input limit
     (within 1e-9 (1 + |limit|)): the limits were active in trial i where it is not 0;
-    zeros for a plant without limits. ``left_region``: for a run given a ``region``,
+    zeros for a plant without limits. The norms are computed with scaling where an
+    error is near the ends of the floating-point range, so they are exact to rounding
+    for any finite error whose norm is below 1.8e308, and inf above it (the true value
+    is beyond f64). ``left_region``: for a run given a ``region``,
     where its state first left it (a :class:`RegionExit`), else None. With the history
     kept: ``u`` (T, r, n), ``x`` (T, p, n+1), ``y`` and ``e`` (T, m, n+1); otherwise
     these are None.

@@ -159,6 +159,9 @@ impl ProofConstants {
             }
         }
         let scale = alpha.powf(self.horizon as f64);
+        // A zero bound stays zero in the sup-norm (0 * inf would be NaN); a positive one
+        // times an overflowing alpha^n is honestly infinite.
+        let sup = |bound: f64| if bound == 0.0 { 0.0 } else { bound * scale };
         Ok(Bounds {
             alpha,
             s,
@@ -167,9 +170,9 @@ impl ProofConstants {
             du_alpha: du,
             dx_alpha: dx,
             dy_alpha: dy,
-            du_sup: du * scale,
-            dx_sup: dx * scale,
-            dy_sup: dy * scale,
+            du_sup: sup(du),
+            dx_sup: sup(dx),
+            dy_sup: sup(dy),
         })
     }
 
