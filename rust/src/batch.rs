@@ -185,6 +185,9 @@ impl BatchSetup {
 pub fn learn_batch<P: Plant + Sync>(plants: &[P], setup: &BatchSetup, options: &BatchOptions, cancel: &AtomicBool) -> Result<BatchResult, IlcError> {
     use rayon::prelude::*;
     let (p, r, m, n) = setup.validate(plants, options)?;
+    // The working buffers of the groups running at once (a lane group's draws, states
+    // and inputs: LANES x (n+1) x (p + 2m + r) at most).
+    crate::error::check_memory("horizon", product(&[rayon::current_num_threads(), LANES, n + 1, p + 2 * m + r]))?;
     let (big_b, t) = (setup.realizations, options.trials);
     // Law (3) of relative degree 1 is what the lane kernels run.
     let gain = setup.law.causal_form().filter(|form| form.relative_degree == 1).map(|form| form.gain);

@@ -162,6 +162,8 @@ pub fn estimate_constants<P: Plant + ?Sized>(plant: &P, horizon: usize, region: 
     let (p, r, m) = (plant.state_dim(), plant.input_dim(), plant.output_dim());
     region.validate(p)?;
     crate::rollout::check_horizon(plant, horizon)?;
+    crate::rollout::check_dims(plant)?;
+    crate::rollout::check_jacobian(plant)?;
     let zero_u = vec![0.0; r];
     let mut jac = DMatrix::zeros(p, p);
     let mut b = DMatrix::zeros(p, r);
@@ -232,6 +234,7 @@ pub fn condition_over_region<P: Plant + ?Sized>(
     region.validate(p)?;
     crate::rollout::check_horizon(plant, horizon)?;
     gain.validate(r, m, horizon)?;
+    crate::rollout::check_dims(plant)?;
     let mut a = DMatrix::zeros(m, p);
     let mut b = DMatrix::zeros(p, r);
     let identity = DMatrix::<f64>::identity(r, r);

@@ -589,6 +589,8 @@ pub(crate) fn check_run<P: Plant + ?Sized>(plant: &P, setup: &LearningSetup, opt
     // The metrics of every trial, and the history when kept.
     let per_trial = if options.keep_history { n * r + (n + 1) * (p + 2 * m) + m + 2 } else { m + 2 };
     crate::error::check_memory("trials", product(&[t, per_trial]))?;
+    // A trial's buffers: its draws (n x p, (n+1) x m), y and e, the next input.
+    crate::error::check_memory("horizon", product(&[n + 1, p + 3 * m + r]))?;
     Ok(n)
 }
 

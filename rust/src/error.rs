@@ -102,18 +102,37 @@ pub(crate) fn check_nonnegative(what: &'static str, value: f64) -> Result<(), Il
 
 /// Refuses work whose buffers would hold `values` f64 (`None`: more than a `usize`)
 /// before anything is allocated: an allocation that fails aborts the process, so the
-/// memory is asked for (and given back) first.
-pub(crate) fn check_memory(what: &'static str, values: Option<usize>) -> Result<(), IlcError> {
+/// memory is asked for (and given back untouched) first. The message gives the size in
+/// numbers and bytes.
+pub fn check_memory(what: &'static str, values: Option<usize>) -> Result<(), IlcError> {
     let refuse = |needed: String| IlcError::InvalidParameter {
         what,
-        message: format!("too large: the run would need {needed} numbers of memory, more than can be allocated"),
+        message: format!("too large: the run would need {needed} of memory, more than can be allocated"),
     };
-    let values = values.ok_or_else(|| refuse("more than 2^64".into()))?;
+    let values = values.ok_or_else(|| refuse("more than 2^64 numbers".into()))?;
+    if values <= SMALL {
+        return Ok(()); // not worth a probe (and a hot path need not allocate)
+    }
     let mut probe: Vec<f64> = Vec::new();
-    probe.try_reserve_exact(values).map_err(|_| refuse(values.to_string()))
+    probe.try_reserve_exact(values).map_err(|_| refuse(format!("{values} numbers ({})", bytes_text(values as f64 * 8.0))))
+}
+
+/// Sizes (in f64) that [`check_memory`] does not probe: 512 kB.
+const SMALL: usize = 1 << 16;
+
+/// A size in bytes for messages: "160 GB".
+fn bytes_text(bytes: f64) -> String {
+    for (unit, scale) in [("EB", 1e18), ("PB", 1e15), ("TB", 1e12), ("GB", 1e9), ("MB", 1e6), ("kB", 1e3)] {
+        if bytes >= scale {
+            let v = bytes / scale;
+            let digits = if v >= 100.0 { 0 } else if v >= 10.0 { 1 } else { 2 };
+            return format!("{v:.digits$} {unit}");
+        }
+    }
+    format!("{bytes} bytes")
 }
 
 /// `a * b * ...`, or `None` when it overflows.
-pub(crate) fn product(factors: &[usize]) -> Option<usize> {
+pub fn product(factors: &[usize]) -> Option<usize> {
     factors.iter().try_fold(1usize, |acc, &f| acc.checked_mul(f))
 }

@@ -68,7 +68,7 @@ pub use constants::{
     condition_over_region, estimate_constants, gain_bound, plant_constants, ExactConstants, PlantConstants, RegionCondition,
     StateBox,
 };
-pub use error::IlcError;
+pub use error::{check_memory, product, IlcError};
 pub use engine::{learn, learn_cancellable, learn_general, learn_until_stopped, History, LearningResult, LearningSetup, RunOptions, Stopped};
 pub use laws::{update, Law, LawState, LearningGain, PType};
 pub use noise::{Disturbance, Noise, Signal, SplitMix64};

@@ -77,6 +77,10 @@ impl Linearization {
         check_len("states", x_bar.len(), (n + 1) * p)?;
         check_finite("states", x_bar)?;
         check_finite("inputs", u_bar)?;
+        // F_k, G_k and H_k of every step.
+        let per_step = crate::error::product(&[p, p]).zip(crate::error::product(&[p, r])).zip(crate::error::product(&[m, p]))
+            .and_then(|((a, b), c)| a.checked_add(b)?.checked_add(c));
+        crate::error::check_memory("horizon", per_step.and_then(|s| s.checked_mul(n)))?;
         let mut f = Vec::with_capacity(n);
         let mut g = Vec::with_capacity(n);
         let mut h = Vec::with_capacity(n);

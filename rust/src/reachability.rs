@@ -107,6 +107,9 @@ fn sweep<P: Plant + ?Sized>(plant: &P, reference: &[f64], x0: &[f64], how: Solve
     if let Solve::Law(gain) = &how {
         gain.validate(r, m, n)?;
     }
+    crate::rollout::check_dims(plant)?;
+    crate::rollout::check_jacobian(plant)?;
+    crate::error::check_memory("horizon", crate::error::product(&[n + 1, p + r + m]))?;
     let mut x = vec![0.0; (n + 1) * p];
     let mut u = vec![0.0; n * r];
     x[..p].copy_from_slice(x0);
@@ -223,6 +226,8 @@ pub fn inverse_gain<P: Plant + ?Sized>(plant: &P, states: &[f64], horizon: usize
     if !gamma.is_finite() {
         return Err(IlcError::InvalidParameter { what: "gamma", message: format!("must be finite, got {gamma}") });
     }
+    crate::rollout::check_dims(plant)?;
+    crate::error::check_memory("horizon", crate::error::product(&[horizon, r, m]))?;
     let mut a = DMatrix::zeros(m, p);
     let mut b = DMatrix::zeros(p, r);
     let mut gains = Vec::with_capacity(horizon);

@@ -18,7 +18,16 @@ pub(crate) fn check_dims<P: Plant + ?Sized>(plant: &P) -> Result<(), IlcError> {
             got: format!("p = {p}, r = {r}, m = {m}"),
         });
     }
-    Ok(())
+    // Its B(x, k) (p x r) and A(k) (m x p), formed at every step: dimensions are the
+    // user's (a callable plant's up to 10^6 each), and a failed allocation aborts.
+    crate::error::check_memory("plant", crate::error::product(&[p, r]).zip(crate::error::product(&[m, p])).and_then(|(a, b)| a.checked_add(b)))
+}
+
+/// Refuses a plant whose p x p Jacobian (formed by the analyses: the proof constants,
+/// reference inversion, the lifted system) cannot be allocated.
+pub(crate) fn check_jacobian<P: Plant + ?Sized>(plant: &P) -> Result<(), IlcError> {
+    let p = plant.state_dim();
+    crate::error::check_memory("plant", crate::error::product(&[p, p]))
 }
 
 /// Checks that a plant can run a horizon of `n` steps.

@@ -34,6 +34,13 @@ pub fn learn_batch_stepwise(plant: &mut dyn BatchPlant, setup: &BatchSetup, opti
     }
     let n = setup.validate_common(options, dims, None)?;
     let causal = setup.law.causal_form();
+    // Every realization's state, input and draws of a trial (and y and e, for a law
+    // applied after the trial), besides what validate_common counted.
+    // (Saturating: a plant of the user's may declare any dimensions; a sum that
+    // saturates is refused as too large.)
+    let width = p.saturating_add(m.saturating_mul(4)).saturating_add(r);
+    let per_b = (n + 2).saturating_mul(width).saturating_add(p.saturating_add(m));
+    crate::error::check_memory("realizations", setup.realizations.checked_mul(per_b))?;
     // The plant is stepped elsewhere: a model-based law needs a model of its own.
     let problem = Problem { dims, horizon: n, reference: &setup.reference, x0: &setup.x0, u0: &setup.u0[..n * r], plant: None, input_limits: None };
     // Each realization's run of a law without a per-step form, and its trial's y and e
