@@ -489,6 +489,7 @@ impl PyPlant {
     /// B(x, k), p x r. `x` has length p (checked by the caller).
     fn input_matrix<'py>(&self, py: Python<'py>, k: usize, x: PyReadonlyArrayDyn<'_, f64>) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
         let (p, r, _) = self.dims();
+        core(py, ilc_core::check_memory("plant", ilc_core::product(&[p, r])))?;
         let mut b = DMatrix::zeros(p, r);
         self.plant.input_matrix(k, &to_vec(&x), &mut b);
         self.checked(py, Ok(()))?;
@@ -498,6 +499,7 @@ impl PyPlant {
     /// A(k), m x p.
     fn output_matrix<'py>(&self, py: Python<'py>, k: usize) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
         let (p, _, m) = self.dims();
+        core(py, ilc_core::check_memory("plant", ilc_core::product(&[m, p])))?;
         let mut a = DMatrix::zeros(m, p);
         self.plant.output_matrix(k, &mut a);
         self.checked(py, Ok(()))?;
@@ -840,6 +842,7 @@ fn rollout<'py>(
     let (x0, u) = (to_vec(&x0), to_vec(&u));
     let (w, v) = (w.as_ref().map(to_vec), v.as_ref().map(to_vec));
     let n = u.len() / r.max(1);
+    core(py, ilc_core::check_memory("u", ilc_core::product(&[n + 1, p + m])))?;
     let mut x = vec![0.0; (n + 1) * p];
     let mut y = vec![0.0; (n + 1) * m];
     let res = py.detach(|| {
