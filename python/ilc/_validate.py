@@ -3,7 +3,9 @@ argument's name, before it reaches the Rust core."""
 
 from __future__ import annotations
 
+import functools
 import math
+import os
 import numbers
 from typing import Any
 
@@ -138,3 +140,70 @@ def bound(name: str, value: Any) -> np.ndarray | None:
         raise ParameterError(f"{name}: must not be NaN (use -inf or inf for no bound)")
     a.setflags(write=False)
     return a
+
+
+@functools.lru_cache(maxsize=1)
+def _memory_limit() -> int | None:
+    """The bytes this machine could give one process at most: its RAM and swap, or the
+    memory limit of its cgroup when smaller (None where they cannot be read)."""
+    try:
+        limit = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (AttributeError, ValueError, OSError):
+        return None
+    try:
+        with open("/proc/meminfo", encoding="ascii") as f:
+            for line in f:
+                if line.startswith("SwapTotal:"):
+                    limit += int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    try:
+        with open("/sys/fs/cgroup/memory.max", encoding="ascii") as f:
+            text = f.read().strip()
+        if text.isdigit():
+            limit = min(limit, int(text))
+    except OSError:
+        pass
+    return limit
+
+
+def _bytes(size: int) -> str:
+    for unit, scale in (("EB", 10**18), ("PB", 10**15), ("TB", 10**12), ("GB", 10**9), ("MB", 10**6), ("kB", 10**3)):
+        if size >= scale:
+            return f"{size / scale:.3g} {unit}"
+    return f"{size} bytes"
+
+
+def size_text(numbers: int) -> str:
+    """``numbers`` float64 values and their bytes, for messages: "2e+10 numbers (160 GB)"."""
+    count = f"{float(numbers):.2g}" if numbers >= 10**6 else str(numbers)
+    return f"{count} numbers ({_bytes(8 * numbers)})"
+
+
+#: Sizes (in float64) that check_memory does not probe: 512 kB (as the core's check_memory).
+_SMALL = 1 << 16
+
+
+def check_memory(what: str, holds: str, numbers: int, peak: int | None = None, advice: str = "") -> None:
+    """Refuses, before any work, a run that would hold ``numbers`` float64 values in
+    ``holds`` (and ``peak`` at its peak, when more) when that is more than can be
+    allocated: ``ParameterError`` naming ``what`` (the arguments that size it) with
+    the size. The limit is the machine's RAM and swap (or its cgroup's limit) and a
+    probe (one allocation of that size, given back untouched), so that what fits is
+    not refused."""
+    peak = max(numbers, peak or 0)
+    if peak <= _SMALL:
+        return  # the common case: not worth a probe
+    limit = _memory_limit()
+    fits = limit is None or 8 * peak <= limit
+    if fits and peak > 0:
+        try:
+            np.empty(peak, dtype=np.float64)  # not written: only asks for the address space
+        except (MemoryError, ValueError, OverflowError):
+            fits = False
+    if fits:
+        return
+    more = f", {size_text(peak)} at its peak" if peak > numbers else ""
+    machine = f" ({_bytes(limit)})" if limit is not None else ""
+    raise ParameterError(f"{what}: too large: {holds} would hold {size_text(numbers)}{more}, more than this machine "
+                         f"can allocate{machine}" + (f"; {advice}" if advice else ""))

@@ -168,7 +168,9 @@ class BatchRun:
         ``result`` (a :class:`BatchResult`)."""
         if resume and log is None:
             raise _validate.ParameterError("resume: needs log, the directory of the run to continue")
-        if log is not None or self._long():
+        grouped = log is not None or self._long()
+        self._check_memory(grouped, executor is not None)
+        if grouped:
             # In groups of trials, each recorded (on disk, or in memory for a long batch
             # so that Ctrl-C keeps the completed trials as the exception's `result`).
             from .log import run_logged
@@ -187,6 +189,31 @@ class BatchRun:
         futures = [executor.submit(_run_chunk, self.chunk(s, min(size, self.realizations - s)))
                    for s in range(0, self.realizations, size)]
         return BatchResult.concatenate([f.result() for f in futures])
+
+    def _check_memory(self, grouped: bool, chunked: bool) -> None:
+        """Refuses a batch whose results (and, in groups of trials, the rows of its
+        trials; on an executor, the chunks' results) cannot fit in memory, before any
+        work: ``ParameterError`` naming the arguments and giving the size."""
+        b, t = self.realizations, self.trials
+        _, r, m = self.plants[0].dims
+        n = self.reference.shape[1] - 1
+        per = b * t * m if self.per_realization else 0
+        result = per + t * (m + 1) + b * r * n
+        if grouped:  # the trials' rows (joined once when read) and the result made from them
+            peak = 2 * t * (m + 1 + (b * m if self.per_realization else 0)) + result
+        elif chunked:  # the chunks' results and their concatenation
+            peak = 2 * result
+        else:  # the core's buffers, handed over as the result, and its groups' maxima in flight
+            peak = result + t * m * _GROUPS_PER_WAVE
+        if self.per_realization and per >= b * r * n:
+            _validate.check_memory("realizations, trials", f"the batch's per-realization metrics (B x T x m = {b} x {t} x {m})",
+                                   per, peak, "run with per_realization=False, or fewer realizations or trials")
+        elif b * r * n > t * (m + 1):
+            _validate.check_memory("realizations", f"the realizations' next inputs (B x r x n = {b} x {r} x {n})", b * r * n,
+                                   peak, "run fewer realizations at a time (first_realization numbers a chunk)")
+        else:
+            _validate.check_memory("trials", f"the batch's per-trial maxima (T x (m + 1) = {t} x {m + 1})", t * (m + 1), peak,
+                                   "run fewer trials (a batch continues from next_input with first_trial)")
 
     def _long(self) -> bool:
         # More plant-steps than about half a second of the fastest kernel: a single call
@@ -239,6 +266,8 @@ def _first_markov_nonzero(plant: Plant, x0: np.ndarray, u0: np.ndarray) -> bool:
 
 #: Batches of more plant-steps than this run in groups of trials (see BatchRun.run).
 _GROUPED_STEPS = 2 * 10**8
+#: The core's groups of realizations whose T x m maxima are in flight at once (GROUPS_PER_WAVE + 1 in rust/src/batch.rs).
+_GROUPS_PER_WAVE = 257
 
 
 def _run_chunk(run: BatchRun) -> BatchResult:

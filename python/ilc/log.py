@@ -398,6 +398,12 @@ def run_logged(run: Any, directory: Any, resume: bool, executor: Any = None, chu
     n = run.reference.shape[1] - 1
     if isinstance(run, LearningRun):
         hist = (n * r + (n + 1) * (p + 2 * m)) if run.keep_history else 0
+        # Before the log is written: the rows of every trial, joined once when read, and
+        # the result's copies of them.
+        rows = run.trials * (m + 4 + hist)
+        _validate.check_memory("trials", f"the run's per-trial records (T x {m + 4 + hist} = {run.trials} x {m + 4 + hist})",
+                               rows, 3 * rows, "run fewer trials" + (", or with keep_history=False" if hist else "")
+                               + " (a run continues from next_input with first_trial)")
         log = TrialLog(directory, _describe(run), m + 4 + hist, resume)
 
         def group(first: int, count: int, inputs: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
