@@ -214,7 +214,8 @@ def _checked_law(plant: Plant, law: Law, x0: np.ndarray, u0: np.ndarray) -> Any:
             # ||1 - L A B|| with A = I/n, B = (0, dt/J): the rate gain alone counts.
             rho = abs(1.0 - gain.item(0, 1) * plant.dt / (plant.n * plant.inertia))
     else:
-        _, r, m = plant.dims
+        p, r, m = plant.dims
+        _validate.check_memory("reference", f"the states of condition (4) ((n+1) x p = {n + 1} x {p})", (n + 1) * p)
         states = np.ascontiguousarray(np.repeat(x0[None, :], n + 1, axis=0))
         try:
             report = _core.condition_rho(plant._native(), np.ascontiguousarray(gain if gain is not None else np.zeros((r, m))), states, n)
