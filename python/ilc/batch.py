@@ -79,7 +79,11 @@ class BatchRun:
     its own disturbances from ``disturbance``'s bounds and seed (given arrays are for
     single runs). ``per_realization=False`` keeps only the batch maximum per trial, so
     memory does not grow with B x T. ``first_realization`` numbers the realizations of
-    a chunk within a larger batch. ``u0`` is (r, n) for all realizations or (B, r, n),
+    a chunk within a larger batch. ``run`` refuses, before any work and with a
+    ``ParameterError`` giving the size, a batch whose results (and the rows of its
+    trials, when it runs in groups) cannot fit in memory: B x T x m per-realization
+    metrics of 10^5 x 10^5 trials, 2**63 trials even without them.
+    ``u0`` is (r, n) for all realizations or (B, r, n),
     one each; with ``first_trial`` = c and ``u0`` the ``next_input`` after c trials, a
     batch continues where it stopped (as :class:`~ilc.LearningRun` documents).
     """
