@@ -329,3 +329,25 @@ def test_lifted_analysis_of_a_block_near_the_identity_returns():
     block = np.eye(3) - np.asarray(law.learning_gain) @ np.asarray(plant.C) @ np.asarray(plant.B)
     assert out[0].spectral_radius == pytest.approx(np.abs(np.linalg.eigvals(block)).max(), abs=1e-14)
     assert out[0].sigma_max >= out[0].spectral_radius
+
+
+def test_the_predicted_transient_of_a_huge_gain_is_inf_past_the_range_never_nan():
+    # Adversarial run: with L = 1e150, ||M^j du0|| overflowed at j = 3 and the next
+    # product gave NaN. The iterate is now kept in range by exact powers of two: the
+    # norms are numpy's (M / 1e150 to stay in range, scaled back), inf only beyond f64.
+    plant = ilc.LinearTimeVarying([[0.5]], [[1.0]], [[1.0]])
+    n, gain = 4, 1e150
+    law = ilc.LearningLaw([[gain]])
+    x, u = np.zeros((1, n + 1)), np.zeros((1, n))
+    du0 = np.array([[1.0, -0.5, 0.25, 2.0]])
+    rep = theory.lifted_analysis(plant, law, x, u, max_power=6, initial_input_error=du0)
+    lifted = np.array([[0.5 ** (k - i) if i <= k else 0.0 for i in range(n)] for k in range(n)])  # y(k+1) from u(i)
+    scaled = (np.eye(n) - gain * lifted) / gain
+    v, expected = du0[0].copy(), [np.linalg.norm(du0)]
+    for j in range(1, 7):
+        v = scaled @ v
+        log10 = np.log10(np.linalg.norm(v)) + 150 * j
+        expected.append(10.0 ** log10 if log10 < 308 else np.inf)
+    assert not np.isnan(rep.predicted_input_error).any()
+    np.testing.assert_allclose(rep.predicted_input_error[:3], expected[:3], rtol=1e-13)
+    assert np.all(np.isinf(rep.predicted_input_error[3:])) and np.all(np.isinf(expected[3:]))

@@ -313,6 +313,50 @@ impl LiftedSystem {
         }
     }
 
+    /// ||M^j du0|| for j = 0..=max_power: the transient law (3) follows from the initial
+    /// input error du0 (length n r), one product with M per power, so linear in
+    /// max_power. The iterate is kept at a norm in [1, 2) by exact powers of two and the
+    /// norms scaled back, so a large transient neither overflows (its norm is inf only
+    /// beyond the floating-point range) nor turns into NaN; the digits are those of the
+    /// unscaled products.
+    pub fn input_error_norms(&self, du0: &[f64], max_power: usize) -> Result<Vec<f64>, IlcError> {
+        if du0.len() != self.dim() {
+            return Err(IlcError::DimensionMismatch {
+                what: "initial_error",
+                expected: format!("{} values (n x r)", self.dim()),
+                got: format!("{}", du0.len()),
+            });
+        }
+        let mut v = du0.to_vec();
+        let (mut tmp, mut scratch) = (vec![0.0; v.len()], vec![0.0; self.lin.n * self.lin.m]);
+        let mut norms = Vec::with_capacity(max_power + 1);
+        let mut exponent: i64 = 0; // v = M^j du0 / 2^exponent
+        for j in 0..=max_power {
+            if j > 0 {
+                self.apply_m(&v, &mut tmp, &mut scratch);
+                std::mem::swap(&mut v, &mut tmp);
+            }
+            let norm = crate::norms::euclidean(&v);
+            if !norm.is_finite() {
+                // M itself is beyond the range: so is every later power's product
+                norms.resize(max_power + 1, f64::INFINITY);
+                break;
+            }
+            norms.push(times_power_of_two(norm, exponent));
+            if norm == 0.0 {
+                norms.resize(max_power + 1, 0.0);
+                break;
+            }
+            let e = norm.log2().floor() as i32;
+            if e != 0 {
+                let scale = 2.0_f64.powi(-e);
+                v.iter_mut().for_each(|x| *x *= scale);
+                exponent += i64::from(e);
+            }
+        }
+        Ok(norms)
+    }
+
     /// `v <- M^j v`.
     pub fn apply_m_power(&self, j: usize, v: &mut Vec<f64>) {
         let mut tmp = vec![0.0; v.len()];
@@ -443,16 +487,18 @@ impl LiftedSystem {
             }
         }
         let top = crate::norms::symmetric_eigenvalues("lifted view: the Lanczos tridiagonal matrix", &tri)?.max();
-        // times 2^(j e), in steps that cannot overflow before the result does
-        let mut norm = top.max(0.0).sqrt();
-        let mut left = (j as i64).saturating_mul(e as i64);
-        while left > 0 && norm.is_finite() && norm > 0.0 {
-            let part = left.min(1000);
-            norm *= 2.0_f64.powi(part as i32);
-            left -= part;
-        }
-        Ok(norm)
+        Ok(times_power_of_two(top.max(0.0).sqrt(), (j as i64).saturating_mul(e as i64)))
     }
+}
+
+/// x 2^e, in steps that cannot overflow or underflow before the result does.
+fn times_power_of_two(mut x: f64, mut e: i64) -> f64 {
+    while e != 0 && x.is_finite() && x != 0.0 {
+        let part = e.clamp(-1000, 1000);
+        x *= 2.0_f64.powi(part as i32);
+        e -= part;
+    }
+    x
 }
 
 fn dot(a: &[f64], b: &[f64]) -> f64 {

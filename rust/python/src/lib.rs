@@ -1149,24 +1149,7 @@ fn lifted_analysis<'py>(
     let res = py.detach(|| -> Result<_, IlcError> {
         let sys = ilc_core::LiftedSystem::new(&*plant.plant, &x, &u, &gain)?;
         let report = sys.analyze(max_power, iterations, seed)?;
-        let predicted = match du0 {
-            None => None,
-            Some(mut v) => {
-                if v.len() != sys.dim() {
-                    return Err(IlcError::DimensionMismatch {
-                        what: "initial_error",
-                        expected: format!("{} values (n x r)", sys.dim()),
-                        got: format!("{}", v.len()),
-                    });
-                }
-                let mut norms = vec![ilc_core::euclidean(&v)];
-                for _ in 0..max_power {
-                    sys.apply_m_power(1, &mut v);
-                    norms.push(ilc_core::euclidean(&v));
-                }
-                Some(norms)
-            }
-        };
+        let predicted = du0.map(|v| sys.input_error_norms(&v, max_power)).transpose()?;
         Ok((report, predicted))
     });
     let (report, predicted) = plant.checked(py, res)?;
