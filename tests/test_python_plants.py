@@ -278,3 +278,46 @@ def test_ctrl_c_stops_a_vectorized_batch():
     with pytest.raises(KeyboardInterrupt):
         ilc.BatchRun(plant, LAW, REF, X0, realizations=100, trials=1000).run()
     assert time.perf_counter() - start < 0.5
+
+
+def _f(x, k):
+    return np.array([0.9 * x[0] + 0.1 * np.sin(x[1]), 0.8 * x[1]])
+
+
+def _b(x, k):
+    return np.array([[0.0], [0.5]])
+
+
+def _a(k):
+    return np.array([[1.0, 1.0]])
+
+
+def _f_columns(x, k):
+    return np.vstack([0.9 * x[0] + 0.1 * np.sin(x[1]), 0.8 * x[1]])
+
+
+def _update(t, x, u, params):
+    return np.array([0.9 * x[0] + 0.1 * np.sin(x[1]), 0.8 * x[1] + 0.5 * u[0]])
+
+
+def _output(t, x, u, params):
+    return np.array([x[0] + x[1]])
+
+
+@pytest.mark.parametrize("kind", ["callable", "vectorized", "control"])
+def test_plants_of_python_functions_pickle_and_run_the_same(kind):
+    # Adversarial run: pickle.dumps of any plant of Python functions raised "cannot
+    # pickle 'ilc._core.Plant' object" (the Rust plant was kept in the object's state);
+    # it is now rebuilt after unpickling, as for the built-in plants.
+    import pickle
+
+    if kind == "control":
+        control = pytest.importorskip("control")
+        plant = ilc.from_control(control.nlsys(_update, _output, dt=0.1, states=2, inputs=1, outputs=1))
+    else:
+        plant = (ilc.CallablePlant(_f, _b, _a, 2, 1, 1) if kind == "callable"
+                 else ilc.VectorizedPlant(_f_columns, _b, _a, 2, 1, 1))
+    run = ilc.LearningRun(plant, ilc.LearningLaw([[1.0]]), np.linspace(0.0, 1.0, 11)[None, :], np.zeros(2), trials=3)
+    copy = pickle.loads(pickle.dumps(run))
+    assert type(copy.plant) is type(plant) and copy.plant.dims == plant.dims
+    np.testing.assert_array_equal(copy.run().sup_norm_error, run.run().sup_norm_error)

@@ -263,7 +263,10 @@ class CallablePlant(Plant):
     output_dim: int
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "_plant", _core.Plant.callable(*self._functions(), self._dims(), columns=self._columns))
+        self._native()  # checks the functions and dimensions now
+
+    def _build(self) -> _core.Plant:
+        return _core.Plant.callable(*self._functions(), self._dims(), columns=self._columns)
 
     #: Whether f, B and A are a batch's (VectorizedPlant): a single run calls them with X (p, 1).
     _columns: ClassVar[bool] = False
@@ -276,9 +279,6 @@ class CallablePlant(Plant):
 
     def _dims(self) -> tuple[int, int, int]:
         return tuple(_dimension(n, getattr(self, n)) for n in ("state_dim", "input_dim", "output_dim"))
-
-    def _native(self) -> _core.Plant:
-        return self._plant
 
 
 @dataclass(frozen=True, eq=False)
@@ -314,6 +314,9 @@ class ControlPlant(Plant):
     params: Any = None
 
     def __post_init__(self) -> None:
+        self._native()  # checks the system now
+
+    def _build(self) -> _core.Plant:
         sys = self.system
         dt = getattr(sys, "dt", None)
         if dt is None or dt is False or dt == 0:
@@ -324,10 +327,7 @@ class ControlPlant(Plant):
         output = sys.outfcn if sys.outfcn is not None else (lambda t, x, u, params: x)
         dims = (_dimension("system.nstates", sys.nstates), _dimension("system.ninputs", sys.ninputs),
                 _dimension("system.noutputs", sys.noutputs))
-        object.__setattr__(self, "_plant", _core.Plant.control_update(update, output, params, dt, dims))
-
-    def _native(self) -> _core.Plant:
-        return self._plant
+        return _core.Plant.control_update(update, output, params, dt, dims)
 
 
 def from_control(system: Any, params: Any = None) -> Plant:

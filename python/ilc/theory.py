@@ -43,7 +43,8 @@ class Inversion:
     ``residual`` y_d - A(k) x(k) (m, n+1), with its largest norm ``max_residual`` at
     ``worst_step``. ``amplification``: the largest factor by which the inversion itself
     magnifies a deviation of the state between two steps (linearised inverse dynamics,
-    estimated along one direction; NaN where a Jacobian was not finite). Far above 1
+    estimated along one direction; inf where the inverse dynamics overflow, NaN where a
+    Jacobian was NaN: unknown). Far above 1
     (:attr:`unstable`: unstable inverse or zero dynamics) the computed trajectory
     drifts from the exact one by round-off magnified this much, so a residual says
     nothing about reachability. ``reference_scale``: the largest |y_d| entry, which

@@ -34,7 +34,8 @@ pub struct Inversion {
     /// dx(k+1) = (I - B K A(k+1)) F_k dx(k), K the matrix that gives u(k). Far above 1
     /// (unstable inverse or zero dynamics) the computed x_d drifts from the exact one by
     /// round-off magnified this much, and a residual of that size says nothing about
-    /// reachability. NaN where a Jacobian was not finite.
+    /// reachability. Infinite where the inverse dynamics overflow; NaN where a
+    /// Jacobian was NaN (the growth is then unknown).
     pub amplification: f64,
 }
 
@@ -57,13 +58,18 @@ impl Drift {
     }
 
     fn step(&mut self, transition: &DMatrix<f64>) {
-        if self.largest.is_nan() {
+        if !self.largest.is_finite() {
+            return;
+        }
+        if transition.iter().any(|v| v.is_nan()) {
+            self.largest = f64::NAN;
             return;
         }
         let moved = transition * &self.direction;
         let norm = moved.norm();
-        if !norm.is_finite() || !transition.iter().all(|v| v.is_finite()) {
-            self.largest = f64::NAN;
+        if !norm.is_finite() {
+            // finite Jacobians whose product overflows: a growth beyond the f64 range
+            self.largest = f64::INFINITY;
             return;
         }
         if norm == 0.0 {
