@@ -326,3 +326,35 @@ def test_a_ctrl_c_during_a_write_is_raised_after_the_records_and_their_checkpoin
     assert log.completed == 3
     again = ilc.TrialLog(tmp_path, {"kind": "test"}, 2, resume=True)
     assert again.completed == 3 and not again.notes
+
+
+@pytest.mark.parametrize("kind", ["single", "batch", "trial_by_trial"])
+def test_a_checkpoint_of_another_run_is_named_not_reshaped(tmp_path, kind):
+    # Adversarial run: a checkpoint copied from another run (valid crc, another size)
+    # raised numpy's "cannot reshape array of size 3 into shape (3,1,3)" on resume.
+    import shutil
+
+    link = ilc.SingleLink()
+    law = ilc.LearningLaw([[2.0, 2.0]])
+
+    def make(horizon, directory):
+        ref, x0 = link.reference(horizon=horizon)
+        if kind == "single":
+            ilc.LearningRun(link, law, ref, x0, trials=2).run(log=directory)
+        elif kind == "batch":
+            ilc.BatchRun(link, law, ref, x0, realizations=3, trials=2).run(log=directory)
+        else:
+            learner = ilc.TrialByTrial(law, ref, log=directory)
+            learner.record(link.rollout(x0, learner.input)[1])
+        return ref, x0
+
+    ref, x0 = make(10, tmp_path / "this")
+    make(12, tmp_path / "other")
+    shutil.copy(tmp_path / "other" / "checkpoint.bin", tmp_path / "this" / "checkpoint.bin")
+    with pytest.raises(ilc.LogError, match="checkpoint.bin holds an input of .* values, this run's has .*another run's"):
+        if kind == "single":
+            ilc.LearningRun(link, law, ref, x0, trials=2).run(log=tmp_path / "this", resume=True)
+        elif kind == "batch":
+            ilc.BatchRun(link, law, ref, x0, realizations=3, trials=2).run(log=tmp_path / "this", resume=True)
+        else:
+            ilc.TrialByTrial(law, ref, log=tmp_path / "this")

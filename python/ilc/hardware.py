@@ -91,7 +91,7 @@ class TrialByTrial:
             if limits is not None:
                 description["input_limits"] = digest(np.concatenate(limits))
             # A record: max |e| per output, then the trial's u (r, n), y and e (m, n+1).
-            self._log = TrialLog(log, description, m + r * n + 2 * m * (n + 1), resume=True)
+            self._log = TrialLog(log, description, m + r * n + 2 * m * (n + 1), resume=True, inputs=r * n)
             if self._log.completed:
                 self._u = self._log.inputs.reshape(r, n).copy()
                 self._trial_u = self._u.copy()

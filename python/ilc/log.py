@@ -183,11 +183,12 @@ def _check_field_types(path: Path, found: Any, ours: dict) -> None:
 
 class TrialLog(_Trials):
     """The log in ``directory`` of the run described by ``description`` (a JSON-able
-    dict), whose records are ``width`` floats. ``resume=False`` refuses a directory that
+    dict), whose records are ``width`` floats and whose checkpoint holds ``inputs``
+    floats, the input of the next trial (None: any number). ``resume=False`` refuses a directory that
     already holds a log; ``resume=True`` opens it (or starts one), checks the records
     and truncates what follows the checkpoint."""
 
-    def __init__(self, directory: Any, description: dict, width: int, resume: bool):
+    def __init__(self, directory: Any, description: dict, width: int, resume: bool, inputs: int | None = None):
         self.directory = Path(directory)
         self.width = width
         self.notes: list[str] = []
@@ -203,6 +204,9 @@ class TrialLog(_Trials):
                                    "another directory")
                 self._check_meta(meta_path, _read_json(meta_path))
                 self.completed, self.inputs = self._read_checkpoint()
+                if inputs is not None and self.inputs is not None and self.inputs.size != inputs:
+                    raise LogError(f"log: {self._checkpoint} holds an input of {self.inputs.size} values, this run's has "
+                                   f"{inputs}: the checkpoint is another run's")
                 self._start(self._read_records(), self.inputs)
             else:
                 if any(self.directory.iterdir()):
@@ -404,7 +408,7 @@ def run_logged(run: Any, directory: Any, resume: bool, executor: Any = None, chu
         _validate.check_memory("trials", f"the run's per-trial records (T x {m + 4 + hist} = {run.trials} x {m + 4 + hist})",
                                rows, 3 * rows, "run fewer trials" + (", or with keep_history=False" if hist else "")
                                + " (a run continues from next_input with first_trial)")
-        log = TrialLog(directory, _describe(run), m + 4 + hist, resume)
+        log = TrialLog(directory, _describe(run), m + 4 + hist, resume, r * n)
         exits: list = []  # where the state first left run.region (see LearningRun._logged_part)
 
         def group(first: int, count: int, inputs: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
@@ -425,7 +429,7 @@ def run_logged(run: Any, directory: Any, resume: bool, executor: Any = None, chu
     if isinstance(run, BatchRun):
         b = run.realizations
         width = m + 1 + (b * m if run.per_realization else 0)  # max |e| per output, samples at a limit, per realization
-        log = _MemoryLog(width) if directory is None else TrialLog(directory, _describe(run), width, resume)
+        log = _MemoryLog(width) if directory is None else TrialLog(directory, _describe(run), width, resume, b * r * n)
 
         def group(first: int, count: int, inputs: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
             u0 = run.u0 if inputs is None else inputs.reshape(b, r, n)
