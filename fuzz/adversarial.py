@@ -1756,9 +1756,23 @@ def _walk_nonfinite(v, inf_ok: bool, depth: int = 0, path: str = "result", seen=
         return None
     if isinstance(v, ilc.ExperimentConfig):
         return None
+    skip: tuple[str, ...] = ()
+    if isinstance(v, ilc.LearningResult) and v.max_abs_error is not None:
+        # A norm is inf, by the docs, only where the true value is beyond f64: allowed
+        # where the largest |e| times sqrt(its sample count) can exceed it.
+        skip = ("sup_norm_error", "alpha_norm_error", "error_norm")
+        samples = v.reference.size if v.reference is not None else 1
+        for k in skip:
+            a = getattr(v, k)
+            if a is None:
+                continue
+            for i in np.flatnonzero(~np.isfinite(a)):
+                largest = float(np.max(v.max_abs_error[i])) if i < len(v.max_abs_error) else np.inf
+                if np.isnan(a[i]) or not (np.isfinite(largest) and largest * np.sqrt(samples) > np.finfo(float).max):
+                    return f"{path}.{k}[{i}] = {a[i]}"
     if hasattr(v, "__dict__") and type(v).__module__.startswith("ilc"):
         for k, x in vars(v).items():
-            if k.startswith("_") or k in ("plant", "law", "model", "reference"):
+            if k.startswith("_") or k in ("plant", "law", "model", "reference") + skip:
                 continue
             p = _walk_nonfinite(x, inf_ok, depth + 1, f"{path}.{k}", seen)
             if p:

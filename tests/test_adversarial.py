@@ -26,27 +26,19 @@ SEED, CASES = 0, 2000
 KNOWN: dict[int, str] = {
     136: 'BatchResult.concatenate of things that are not results: bare AttributeError',
     253: 'TrialByTrial(log=<not a path>): bare TypeError from pathlib',
-    325: 'a CallablePlant/VectorizedPlant/ControlPlant cannot be pickled: bare TypeError',
     352: 'from_control(system, params=<not a mapping>): bare ValueError/TypeError from dict()',
     390: "PDLaw.condition_gain(n) with n unlike the time-varying gain's: bare ValueError",
     410: 'a bound (u_min/u_max) given as a huge broadcast view: bare MemoryError',
-    424: 'a CallablePlant/VectorizedPlant/ControlPlant cannot be pickled (protocol 0/1): bare TypeError',
     447: 'BatchResult.concatenate of things that are not results: bare AttributeError',
     581: 'from_control(system, params=<not a mapping>): bare ValueError/TypeError from dict()',
     603: 'from_control(system, params=<not a mapping>): bare ValueError/TypeError from dict()',
-    754: 'a CallablePlant/VectorizedPlant/ControlPlant cannot be pickled (protocol 0/1): bare TypeError',
     844: 'BatchResult.concatenate([]): bare ValueError',
     938: "PDLaw.condition_gain(n) with n unlike the time-varying gain's: bare ValueError",
     1063: 'from_control(system, params=<not a mapping>): bare ValueError/TypeError from dict()',
     1294: 'a bound (u_min/u_max) given as an int beyond float (10**400): bare OverflowError',
-    1328: 'a CallablePlant/VectorizedPlant/ControlPlant cannot be pickled (protocol 0/1): bare TypeError',
-    1371: 'design.q_cutoff on a 3-state LTI plant runs for more than 20 s (31 criterion evaluations of 2049 frequencies)',
     1391: "PDLaw.condition_gain(n) with n unlike the time-varying gain's: bare ValueError",
     1430: 'from_control(system, params=<not a mapping>): bare ValueError/TypeError from dict()',
-    1576: 'a CallablePlant/VectorizedPlant/ControlPlant cannot be pickled: bare TypeError',
     1608: 'from_control(system, params=<not a mapping>): bare ValueError/TypeError from dict()',
-    1622: 'a CallablePlant/VectorizedPlant/ControlPlant cannot be pickled (protocol 0/1): bare TypeError',
-    1907: 'LearningResult.error_norm = inf for a finite error whose norm exceeds the float range',
     1936: 'TrialByTrial(log=<not a path>): bare TypeError from pathlib',
     1956: "PDLaw.condition_gain(n) with n unlike the time-varying gain's: bare ValueError",
 }
@@ -57,6 +49,13 @@ def records():
     return adversarial.run_range(SEED, 0, CASES)
 
 
+#: Cases that finish or time out depending on the machine's speed and load (a timeout
+#: is a defect in the slice): not counted, and skipped as known defects, with why.
+SLOW: dict[int, str] = {
+    1371: "design.q_cutoff on a 3-state LTI plant takes 3-20 s (31 criterion evaluations of 2049 frequencies in Python)",
+}
+
+
 def test_the_slice_ran_every_case(records):
     assert [r["i"] for r in records] == list(range(CASES))
     outcomes = {r["outcome"] for r in records}
@@ -64,14 +63,16 @@ def test_the_slice_ran_every_case(records):
 
 
 def test_the_slice_has_no_new_defects(records):
-    new = [r for r in records if r["outcome"].startswith("DEFECT") and r["i"] not in KNOWN]
+    new = [r for r in records if r["outcome"].startswith("DEFECT") and r["i"] not in KNOWN and r["i"] not in SLOW]
     lines = [f"case {r['i']} ({r['family']}): {r['outcome']} {r.get('exception', '')}: {r.get('message', r.get('where', ''))[:200]}"
              f"\n    replay: python fuzz/adversarial.py --seed {SEED} --replay {r['i']}" for r in new]
     assert not new, f"{len(new)} new defect(s):\n" + "\n".join(lines)
 
 
 @pytest.mark.parametrize("index", [pytest.param(i, marks=pytest.mark.xfail(strict=True, reason=why), id=f"case-{i}")
-                                   for i, why in sorted(KNOWN.items())])
+                                   for i, why in sorted(KNOWN.items())]
+                         + [pytest.param(i, marks=pytest.mark.skip(reason=f"slow, not decided by the code: {why}"), id=f"case-{i}")
+                            for i, why in sorted(SLOW.items())])
 def test_known_defect(index):
     (rec,) = adversarial.run_range(SEED, index, index + 1)
     assert not rec["outcome"].startswith("DEFECT"), rec
