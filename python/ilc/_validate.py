@@ -34,12 +34,25 @@ def array(name: str, value: Any, shape: tuple[int | None, ...] | None = None, la
         raise ArgumentTypeError(f"{name}: expected real numbers, got dtype {a.dtype}")
     if shape is not None:  # before the conversion: a wrong shape is refused without copying
         check_shape(name, a, shape, labels)
-    try:
-        if a.dtype != _FLOAT64 or not a.flags.c_contiguous:
-            a = np.ascontiguousarray(a, dtype=np.float64)
-    except MemoryError:  # e.g. a broadcast view of 10**12 elements
-        raise ParameterError(f"{name}: too large: shape {a.shape} does not fit in memory as float64") from None
+    if a.dtype != _FLOAT64 or not a.flags.c_contiguous:
+        a = floats(name, a)
     return _finite(name, a)
+
+
+def floats(name: str, value: Any, dtype: Any = np.float64) -> np.ndarray:
+    """``value`` converted to a new C-contiguous array of ``dtype`` (float64, or object to
+    keep Python numbers as they are), with the conversion's failures as ilc errors naming
+    ``name``: what is not numbers, an integer beyond the float range and what does not fit
+    in memory (a broadcast view of 10**12 elements, say). Values are not checked."""
+    try:
+        return np.array(value, dtype=dtype, order="C")
+    except MemoryError:
+        shape = getattr(value, "shape", None)
+        raise ParameterError(f"{name}: too large: {f'shape {shape}' if shape is not None else 'it'} does not fit in memory as {np.dtype(dtype)}") from None
+    except OverflowError:  # an int beyond the float range (10**400)
+        raise ParameterError(f"{name}: must be finite, got an integer beyond the float range") from None
+    except (TypeError, ValueError) as exc:
+        raise ArgumentTypeError(f"{name}: cannot be read as an array of numbers ({exc})") from None
 
 
 _FLOAT64 = np.dtype(np.float64)
@@ -128,10 +141,7 @@ def bound(name: str, value: Any) -> np.ndarray | None:
         return None
     if isinstance(value, (str, bytes, bool)):
         raise ArgumentTypeError(f"{name}: expected a number or an array of numbers, got {type(value).__name__}")
-    try:
-        a = np.array(value, dtype=np.float64)
-    except (TypeError, ValueError) as exc:
-        raise ArgumentTypeError(f"{name}: cannot be read as an array of numbers ({exc})") from None
+    a = floats(name, value)
     if a.ndim > 2:
         raise DimensionError(f"{name}: expected a number, (channels,) or (channels, steps), got shape {a.shape}")
     if np.isnan(a).any():

@@ -599,9 +599,11 @@ def filter_coefficients(system: Any) -> tuple[np.ndarray, np.ndarray]:
     padded with leading zeros to the denominator's length, so that a strictly proper
     filter keeps its delay."""
     try:
-        num = np.atleast_1d(np.squeeze(np.asarray(system.num, dtype=object)).tolist())
-        den = np.atleast_1d(np.squeeze(np.asarray(system.den, dtype=object)).tolist())
-        b, a = np.asarray(num, dtype=float).ravel(), np.asarray(den, dtype=float).ravel()
+        num = np.atleast_1d(np.squeeze(_validate.floats("system numerator", system.num, object)).tolist())
+        den = np.atleast_1d(np.squeeze(_validate.floats("system denominator", system.den, object)).tolist())
+        b, a = _validate.floats("system numerator", num).ravel(), _validate.floats("system denominator", den).ravel()
+    except _validate.ParameterError:  # too large, or an integer beyond the float range
+        raise
     except (AttributeError, TypeError, ValueError) as exc:
         raise _validate.ArgumentTypeError(f"system: expected a SISO transfer function with num and den, got {type(system).__name__} ({exc})") from None
     if getattr(system, "dt", 1) in (None, 0, False):
