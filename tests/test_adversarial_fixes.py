@@ -31,6 +31,18 @@ def lti(a=0.5, b=1.0, c=1.0) -> ilc.LinearTimeVarying:
     return ilc.LinearTimeVarying(A=[[a]], B=[[b]], C=[[c]])
 
 
+# 6: from_control(nlsys, params=<not a mapping>)
+
+
+@pytest.mark.parametrize("params", ["junk", [1], 3])
+def test_from_control_params_not_a_mapping(params):
+    control = pytest.importorskip("control")
+    sys_ = control.nlsys(lambda t, x, u, p: 0.5 * x + u, lambda t, x, u, p: x, inputs=1, outputs=1, states=1, dt=0.1)
+    with pytest.raises(ilc.ArgumentTypeError, match="^params: expected a mapping"):
+        ilc.from_control(sys_, params=params)
+    assert isinstance(ilc.from_control(sys_, params={"a": 1.0}), ilc.ControlPlant)  # a mapping still works
+
+
 # 8: bounds (u_min/u_max)
 
 
@@ -44,6 +56,15 @@ def test_bound_int_beyond_float():
 def test_bound_huge_broadcast_view():
     with pytest.raises(ilc.ParameterError, match="^u_max: too large"):
         ilc.ConstrainedLaw(u_max=np.broadcast_to(0.5, (3, 10**12)))
+
+
+# 9: TrialByTrial(log=<not a path>)
+
+
+@pytest.mark.parametrize("log", [3, object(), 1.5])
+def test_trial_by_trial_log_not_a_path(log):
+    with pytest.raises(ilc.ArgumentTypeError, match="^log: expected a directory path"):
+        ilc.TrialByTrial(ilc.LearningLaw([[1.0]]), [[0.0, 1.0]], log=log)
 
 
 # 16: filter_coefficients
@@ -66,3 +87,34 @@ def test_filter_coefficients_huge_object_array():
         ilc.filter_coefficients(_TF(range(3), np.broadcast_to(0.0, (3, 10**12)), "x"))  # replay 24253
     b, a = ilc.filter_coefficients(_TF([1.0], [1.0, -0.5]))
     assert b.tolist() == [0.0, 1.0] and a.tolist() == [1.0, -0.5]
+
+
+# 17: LearningResult.plot(path=...)
+
+
+@pytest.fixture(scope="module")
+def result():
+    pytest.importorskip("matplotlib")
+    link = ilc.SingleLink()
+    ref, x0 = link.reference(horizon=4)
+    return ilc.LearningRun(link, ilc.LearningLaw([[2.0, 2.0]]), ref, x0, trials=3).run()
+
+
+def test_plot_path_not_a_path(result):
+    import matplotlib.pyplot as plt
+
+    with pytest.raises(ilc.ArgumentTypeError, match="^path: expected a file path"):
+        result.plot(path=3)
+    plt.close("all")
+
+
+def test_plot_path_that_cannot_be_written(result):
+    import matplotlib.pyplot as plt
+
+    with pytest.raises(ilc.ParameterError, match="^path: cannot save the figure") as info:
+        result.plot(path="/proc/nope/f.png")
+    assert isinstance(info.value.__cause__, OSError)
+    buf = io.BytesIO()  # a binary file object is still what savefig takes
+    result.plot(path=buf)
+    assert buf.getvalue()[:4] == b"\x89PNG"
+    plt.close("all")

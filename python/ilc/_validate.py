@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import math
 import numbers
+import os
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
@@ -125,6 +127,22 @@ def integer(name: str, value: Any, *, minimum: int = 0, maximum: int = MAX_INTEG
     if v > maximum:
         raise ParameterError(f"{name}: must be <= {maximum}, got {v if v.bit_length() <= 64 else '2**%d or more' % (v.bit_length() - 1)}")
     return v
+
+
+def mapping(name: str, value: Any) -> dict:
+    """A mapping (None: empty) as a new dict."""
+    if value is None:
+        return {}
+    if not isinstance(value, Mapping):
+        raise ArgumentTypeError(f"{name}: expected a mapping (a dict of names to values), got {type(value).__name__}")
+    return dict(value)
+
+
+def path(name: str, value: Any, what: str = "a file path") -> Any:
+    """A file system path: a str or an os.PathLike (bytes and other types are refused)."""
+    if not isinstance(value, (str, os.PathLike)):
+        raise ArgumentTypeError(f"{name}: expected {what}, got {type(value).__name__}")
+    return value
 
 
 def instance(name: str, value: Any, cls: type, what: str) -> Any:

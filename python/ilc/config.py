@@ -35,7 +35,6 @@ unknown tables or keys are refused, so a misspelt key cannot pass silently.
 from __future__ import annotations
 
 import math
-import os
 import tomllib
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
@@ -45,7 +44,7 @@ import numpy as np
 
 from .disturbance import Disturbance
 from . import _validate
-from .errors import ArgumentTypeError, ConfigError, IlcError
+from .errors import ConfigError, IlcError
 from .law import LAWS, Law, LearningLaw
 from .plants import PLANTS, Plant, Saturated, SingleLink
 from .run import LearningRun
@@ -247,8 +246,7 @@ def config_from_dict(data: dict[str, Any]) -> ExperimentConfig:
 
 def load_config(path: str | Path) -> ExperimentConfig:
     """Reads a TOML experiment file (see the module docstring for its keys)."""
-    if not isinstance(path, (str, os.PathLike)):
-        raise ArgumentTypeError(f"path: expected a file path, got {type(path).__name__}")
+    _validate.path("path", path)
     p = Path(path)
     try:
         text = p.read_text(encoding="utf-8")

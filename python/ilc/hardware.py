@@ -84,6 +84,7 @@ class TrialByTrial:
         self._inputs: list[np.ndarray] = []  # each recorded trial's input, without a log
         self._log = None
         if log is not None:
+            _validate.path("log", log, "a directory path")
             from .log import TrialLog, describe_value, digest
 
             description = {"kind": "TrialByTrial", "law": describe_value(law), "reference": digest(self.reference),

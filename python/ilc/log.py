@@ -392,8 +392,8 @@ def run_logged(run: Any, directory: Any, resume: bool, executor: Any = None, chu
 
     if not isinstance(resume, bool):
         raise _validate.ArgumentTypeError(f"resume: expected a bool, got {type(resume).__name__}")
-    if directory is not None and not isinstance(directory, (str, os.PathLike)):
-        raise _validate.ArgumentTypeError(f"log: expected a directory path, got {type(directory).__name__}")
+    if directory is not None:
+        _validate.path("log", directory, "a directory path")
     p, r, m = (run.plants[0] if isinstance(run, BatchRun) else run.plant).dims
     n = run.reference.shape[1] - 1
     if isinstance(run, LearningRun):

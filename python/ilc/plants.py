@@ -319,7 +319,7 @@ class ControlPlant(Plant):
         if dt is None or dt is False or dt == 0:
             raise _validate.ParameterError(f"system: expected a discrete-time system (dt > 0), got dt = {dt!r}")
         dt = 1.0 if dt is True else _validate.real("system.dt", dt, positive=True)
-        params = dict(getattr(sys, "params", {}) or {}) | dict(self.params or {})
+        params = _validate.mapping("system.params", getattr(sys, "params", None) or None) | _validate.mapping("params", self.params)
         update = sys.updfcn
         output = sys.outfcn if sys.outfcn is not None else (lambda t, x, u, params: x)
         dims = (_dimension("system.nstates", sys.nstates), _dimension("system.ninputs", sys.ninputs),

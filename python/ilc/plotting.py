@@ -6,6 +6,7 @@ from typing import Any
 
 import numpy as np
 
+from . import _validate
 from ._validate import MAX_INTEGER, integer
 from .errors import ArgumentTypeError, ParameterError
 
@@ -20,6 +21,8 @@ def _pyplot():
 
 def plot_result(result: Any, trials: Any = None, path: Any = None):
     """See :meth:`ilc.LearningResult.plot`."""
+    if path is not None and not isinstance(path, bytes) and not hasattr(path, "write"):  # what savefig takes
+        _validate.path("path", path, "a file path or a binary file object")
     plt = _pyplot()
     T = result.trials
     m = result.max_abs_error.shape[1]
@@ -66,5 +69,9 @@ def plot_result(result: Any, trials: Any = None, path: Any = None):
             ax.set_title(result.plant.input_label(j))
             ax.legend(fontsize="small")
     if path is not None:
-        fig.savefig(path, dpi=110)
+        try:
+            fig.savefig(path, dpi=110)
+        except OSError as exc:  # a directory that does not exist, no permission, a full disk
+            plt.close(fig)
+            raise ParameterError(f"path: cannot save the figure to {str(path)!r}: {exc.strerror or exc}") from exc
     return fig

@@ -90,7 +90,8 @@ class LearningResult:
         """Fig. 2-style max error per trial (log scale), outputs against the reference for
         the chosen trials (default: first, a middle one, last) and the input over trials.
         Needs matplotlib (``pip install ilc[plot]``). Returns the figure; with ``path``
-        also saves it."""
+        (a file path or a binary file object) also saves it, and a file that cannot be
+        written is a :class:`~ilc.ParameterError` naming ``path``."""
         from .plotting import plot_result
 
         return plot_result(self, trials=trials, path=path)
