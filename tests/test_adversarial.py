@@ -26,19 +26,15 @@ SEED, CASES = 0, 2000
 KNOWN: dict[int, str] = {
     136: 'BatchResult.concatenate of things that are not results: bare AttributeError',
     325: 'a CallablePlant/VectorizedPlant/ControlPlant cannot be pickled: bare TypeError',
-    390: "PDLaw.condition_gain(n) with n unlike the time-varying gain's: bare ValueError",
     424: 'a CallablePlant/VectorizedPlant/ControlPlant cannot be pickled (protocol 0/1): bare TypeError',
     447: 'BatchResult.concatenate of things that are not results: bare AttributeError',
     754: 'a CallablePlant/VectorizedPlant/ControlPlant cannot be pickled (protocol 0/1): bare TypeError',
     844: 'BatchResult.concatenate([]): bare ValueError',
-    938: "PDLaw.condition_gain(n) with n unlike the time-varying gain's: bare ValueError",
     1328: 'a CallablePlant/VectorizedPlant/ControlPlant cannot be pickled (protocol 0/1): bare TypeError',
     1371: 'design.q_cutoff on a 3-state LTI plant runs for more than 20 s (31 criterion evaluations of 2049 frequencies)',
-    1391: "PDLaw.condition_gain(n) with n unlike the time-varying gain's: bare ValueError",
     1576: 'a CallablePlant/VectorizedPlant/ControlPlant cannot be pickled: bare TypeError',
     1622: 'a CallablePlant/VectorizedPlant/ControlPlant cannot be pickled (protocol 0/1): bare TypeError',
     1907: 'LearningResult.error_norm = inf for a finite error whose norm exceeds the float range',
-    1956: "PDLaw.condition_gain(n) with n unlike the time-varying gain's: bare ValueError",
 }
 
 

@@ -43,6 +43,27 @@ def test_from_control_params_not_a_mapping(params):
     assert isinstance(ilc.from_control(sys_, params={"a": 1.0}), ilc.ControlPlant)  # a mapping still works
 
 
+# 7: PDLaw.condition_gain(n)
+
+
+def test_condition_gain_of_gains_of_other_lengths():
+    law = ilc.PDLaw(np.ones((3, 1, 2)), [[1.0, 1.0]])
+    with pytest.raises(ilc.DimensionError, match=r"^gain_p: .*n = 2.*got \(3, 1, 2\)"):
+        law.condition_gain(2)
+    assert law.condition_gain(3).shape == (3, 1, 2)
+    with pytest.raises(ilc.DimensionError, match="^gain_d: "):
+        ilc.PDLaw([[1.0, 1.0]], np.ones((4, 1, 2))).condition_gain(3)
+    with pytest.raises(ilc.DimensionError, match="^gain_p, gain_d: expected the same"):
+        ilc.PDLaw([[1.0, 1.0]], [[1.0], [1.0]]).condition_gain(2)
+
+
+@pytest.mark.parametrize("n, error", [(1j, ilc.ArgumentTypeError), (2.0, ilc.ArgumentTypeError), ("2", ilc.ArgumentTypeError),
+                                      (-1, ilc.ParameterError), (0, ilc.ParameterError)])
+def test_condition_gain_n_is_an_integer(n, error):
+    with pytest.raises(error, match="^n: "):
+        ilc.PDLaw([[1.0, 1.0]], [[0.5, 0.5]]).condition_gain(n)
+
+
 # 8: bounds (u_min/u_max)
 
 

@@ -214,7 +214,13 @@ class PDLaw(Law):
 
     def condition_gain(self, n: int) -> np.ndarray:
         """Γp + Γd, the gain of condition (4)'s analogue, (n, r, m) or (r, m)."""
+        n = _validate.integer("n", n, minimum=1)
         p, d = self.gain_p, self.gain_d
+        if p.shape[-2:] != d.shape[-2:]:
+            raise _validate.DimensionError(f"gain_p, gain_d: expected the same (r, m), got {p.shape[-2:]} and {d.shape[-2:]}")
+        for name, g in (("gain_p", p), ("gain_d", d)):
+            if g.ndim == 3:  # a time-varying gain: one per step of the horizon
+                _validate.check_shape(name, g, (n,) + g.shape[1:], f"(n, r, m) for a time-varying gain, n = {n}")
         if p.ndim != d.ndim:
             p, d = np.broadcast_to(p, (n,) + p.shape[-2:]), np.broadcast_to(d, (n,) + d.shape[-2:])
         return np.ascontiguousarray(p + d)
