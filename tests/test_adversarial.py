@@ -24,12 +24,9 @@ SEED, CASES = 0, 2000
 
 #: Known defects in the slice (index -> what goes wrong), reported in issue 16.
 KNOWN: dict[int, str] = {
-    136: 'BatchResult.concatenate of things that are not results: bare AttributeError',
     325: 'a CallablePlant/VectorizedPlant/ControlPlant cannot be pickled: bare TypeError',
     424: 'a CallablePlant/VectorizedPlant/ControlPlant cannot be pickled (protocol 0/1): bare TypeError',
-    447: 'BatchResult.concatenate of things that are not results: bare AttributeError',
     754: 'a CallablePlant/VectorizedPlant/ControlPlant cannot be pickled (protocol 0/1): bare TypeError',
-    844: 'BatchResult.concatenate([]): bare ValueError',
     1328: 'a CallablePlant/VectorizedPlant/ControlPlant cannot be pickled (protocol 0/1): bare TypeError',
     1371: 'design.q_cutoff on a 3-state LTI plant runs for more than 20 s (31 criterion evaluations of 2049 frequencies)',
     1576: 'a CallablePlant/VectorizedPlant/ControlPlant cannot be pickled: bare TypeError',

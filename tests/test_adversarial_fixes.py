@@ -88,6 +88,18 @@ def test_trial_by_trial_log_not_a_path(log):
         ilc.TrialByTrial(ilc.LearningLaw([[1.0]]), [[0.0, 1.0]], log=log)
 
 
+# 10: BatchResult.concatenate
+
+
+def test_concatenate_nothing_or_not_results():
+    with pytest.raises(ilc.ParameterError, match="^parts: expected at least one"):
+        ilc.BatchResult.concatenate([])
+    with pytest.raises(ilc.ArgumentTypeError, match="^parts: expected a sequence"):
+        ilc.BatchResult.concatenate("ab")
+    with pytest.raises(ilc.ArgumentTypeError, match=r"^parts\[0\]: expected an ilc.BatchResult"):
+        ilc.BatchResult.concatenate([None])
+
+
 # 16: filter_coefficients
 
 

@@ -57,6 +57,13 @@ class BatchResult:
     @staticmethod
     def concatenate(parts: Sequence["BatchResult"]) -> "BatchResult":
         """The result of consecutive chunks of one batch, in order."""
+        if isinstance(parts, (str, bytes)) or not hasattr(parts, "__iter__"):
+            raise _validate.ArgumentTypeError(f"parts: expected a sequence of ilc.BatchResult, got {type(parts).__name__}")
+        parts = list(parts)
+        if not parts:
+            raise _validate.ParameterError("parts: expected at least one ilc.BatchResult, got none")
+        for i, part in enumerate(parts):
+            _validate.instance(f"parts[{i}]", part, BatchResult, "an ilc.BatchResult")
         parts = sorted(parts, key=lambda p: p.first_realization)
         per = None if any(p.max_abs_error is None for p in parts) else np.concatenate([p.max_abs_error for p in parts])
         return BatchResult(
