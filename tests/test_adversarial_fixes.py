@@ -100,6 +100,15 @@ def test_concatenate_nothing_or_not_results():
         ilc.BatchResult.concatenate([None])
 
 
+# 12: TrialByTrial(u0=<wrong ndim>) for a law that does not fix r
+
+
+@pytest.mark.parametrize("u0", [0.5, np.float64(0.5)])
+def test_trial_by_trial_u0_of_wrong_ndim(u0):
+    with pytest.raises(ilc.DimensionError, match="^u0: expected shape"):
+        ilc.TrialByTrial(ilc.InverseModelLaw(), [[0.0, 1.0, 0.5]], u0=u0)
+
+
 # 16: filter_coefficients
 
 

@@ -62,7 +62,7 @@ class TrialByTrial:
         if r is None:
             if u0 is None:
                 raise _validate.ParameterError("u0: this law does not fix the number of inputs r; give u0 (r, n)")
-            r = _validate.array("u0", u0).shape[0]
+            r = _validate.array("u0", u0, (None, n), "(r, n)").shape[0]
         self._u = np.zeros((r, n)) if u0 is None else _validate.array("u0", u0, (r, n), "(r, n)")
         limits = None if u_min is None and u_max is None else input_limits(u_min, u_max, r)
         p = model.dims[0] if model is not None else 0
