@@ -109,6 +109,21 @@ def test_trial_by_trial_u0_of_wrong_ndim(u0):
         ilc.TrialByTrial(ilc.InverseModelLaw(), [[0.0, 1.0, 0.5]], u0=u0)
 
 
+# 13: design.gradient_step
+
+
+def test_gradient_step_of_a_plant_whose_input_does_nothing():
+    with pytest.raises(ilc.ParameterError, match="^plant: its input has no effect on the output"):
+        design.gradient_step(ilc.LinearTimeVarying(A=[[0.185]], B=[[0.0]], C=[[1.3]]), [[0.8483, 0.6159]], [-0.0542])
+
+
+def test_gradient_step_of_a_gain_beyond_the_float_range():
+    # replay 14678: ||T|| = 1.3e308, whose square overflows
+    with pytest.raises(ilc.ParameterError, match=r"^plant: the squared norm .*\|\|T\|\|\^2"):
+        design.gradient_step(ilc.LinearTimeVarying(A=[[0.0571]], B=[[-1e308]], C=[[1.3]]), [[0.0, 0.0, 0.0]], [-0.2197], trials=3)
+    assert replay(14678)["outcome"] == "IlcError:ParameterError"
+
+
 # 16: filter_coefficients
 
 

@@ -624,10 +624,28 @@ def _rate_setup(plant: Plant, reference: Any, x0: Any, trials: int) -> tuple[np.
     trials = _validate.integer("trials", trials, minimum=2)
     u0 = np.zeros((r, n))
     T = _lifted_map(plant, x0, u0)
+    if not np.isfinite(T).all():
+        raise _validate.ParameterError("plant: its lifted map T along the first trial is not finite (the outputs' response to the inputs overflows)")
+    if not T.any():
+        raise _validate.ParameterError("plant: its input has no effect on the output within the horizon (the lifted map T along "
+                                       "the first trial is zero): no law can learn")
     e0 = (ref - plant.rollout(x0, u0)[1])[:, 1:].T.reshape(-1)
     if not np.any(e0):
         raise _validate.ParameterError("reference: the first trial has no error to learn (y_d = y_0 over k = 1..n)")
     return ref, x0, T, e0, trials
+
+
+def _norm_squared(T: np.ndarray) -> float:
+    """||T||², refused (ParameterError naming the plant) where it or its inverse leaves the float range."""
+    norm = float(np.linalg.norm(T, 2))
+    try:
+        squared = norm**2
+    except OverflowError:
+        squared = math.inf
+    if not 0.0 < squared < math.inf or not 1.0 / squared < math.inf:
+        raise _validate.ParameterError(f"plant: the squared norm of its lifted map T along the first trial, ||T||^2 = ({norm:.6g})^2, "
+                                       f"is outside the float range (the plant's gain is too {'large' if norm > 1 else 'small'})")
+    return squared
 
 
 def _curve(E: np.ndarray, e0: np.ndarray, trials: int) -> np.ndarray:
@@ -659,7 +677,7 @@ def gradient_step(plant: Plant, reference: Any, x0: Any, rate: float | None = No
     ||e_0|| is ``rate`` (it falls with beta; a rate below what 1/||T||² gives is refused, naming
     that floor). T is the plant's lifted map along the first trial (u_0 = 0)."""
     ref, x0, T, e0, trials = _rate_setup(plant, reference, x0, trials)
-    top = 1.0 / float(np.linalg.norm(T, 2)) ** 2
+    top = 1.0 / _norm_squared(T)
     eye = np.eye(T.shape[0])
 
     def first(beta: float) -> float:
@@ -688,7 +706,7 @@ def norm_optimal_weights(plant: Plant, reference: Any, x0: Any, rate: float, tri
     rate = _validate.real("rate", rate)
     gram = T.T @ T
     eye_u, eye_y = np.eye(T.shape[1]), np.eye(T.shape[0])
-    scale = float(np.linalg.norm(T, 2)) ** 2
+    scale = _norm_squared(T)
 
     def step(r_weight: float) -> np.ndarray:
         return eye_y - T @ np.linalg.solve(r_weight * eye_u + gram, T.T)
