@@ -124,6 +124,41 @@ def test_gradient_step_of_a_gain_beyond_the_float_range():
     assert replay(14678)["outcome"] == "IlcError:ParameterError"
 
 
+# 14: checks.check_law
+
+
+@pytest.mark.parametrize("kw", [{"max_power": None}, {"max_power": 2.0}, {"max_power": "2"}, {"max_dim": None}, {"max_dim": -1}])
+def test_check_law_counts(kw):
+    link = ilc.SingleLink()
+    ref, x0 = link.reference(horizon=3)
+    (name,) = kw
+    with pytest.raises((ilc.ArgumentTypeError, ilc.ParameterError), match=f"^{name}: "):
+        checks.check_law(link, ilc.LearningLaw([[1.0, 1.0]]), ref, x0, **kw)
+
+
+@pytest.mark.parametrize("index", [24014, 48682, 64425, 75189])
+def test_check_law_count_replays(index):
+    assert replay(index)["outcome"] == "IlcError:ArgumentTypeError"
+
+
+def test_check_law_powers_beyond_the_float_range():
+    # M with entries ~1e148 (a 1e150 reference on a nonlinear plant): M^3 overflows,
+    # and the peak of ||M^j|| is inf (documented), not an SVD failure.
+    rec = replay(5198)
+    assert rec["outcome"] == "ok", rec
+    M = np.array([[1e148, 0.0], [0.0, 0.5]])
+    fields = checks._map_fields(M, [0, 1], 4)
+    assert fields["peak_norm"] == np.inf and fields["peak_power"] == 3 and fields["norm"] == 1e148
+
+
+def test_check_law_when_no_input_moves_an_output():
+    # replay 11889: a tiny reference and a huge A; here a plant with B = 0
+    chk = checks.check_law(lti(b=0.0), ilc.NormOptimalLaw(), [[0.0, 1.0]], [0.0])
+    assert chk.spectral_radius is None and chk.iteration_map is None
+    assert "no input moves an output" in chk.note and "no input moves an output" in chk.lines()[0]
+    assert replay(11889)["outcome"] == "ok"
+
+
 # 16: filter_coefficients
 
 

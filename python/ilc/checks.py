@@ -153,6 +153,8 @@ def check_law(plant: Plant, law: Law, reference: Any, x0: Any, u0: Any = None, m
     module's docs)."""
     _validate.instance("plant", plant, Plant, "an ilc plant")
     _validate.instance("law", law, Law, "an ilc law")
+    max_dim = _validate.integer("max_dim", max_dim)
+    max_power = _validate.integer("max_power", max_power)
     p, r, m = plant.dims
     ref = _validate.array("reference", reference, (m, None), "(m, n+1)")
     n = ref.shape[1] - 1
@@ -167,19 +169,35 @@ def check_law(plant: Plant, law: Law, reference: Any, x0: Any, u0: Any = None, m
         # d) are left as they are by every law: an eigenvalue 1 of M that is no failure
         # to converge. The map is taken on the others.
         live = _live_inputs(plant, x0, u)
-        if len(live) < n * r:
-            M = M[np.ix_(live, live)]
-            dead = n * r - len(live)
-            note = (note + "; " if note else "") + f"the lifted map leaves out the {dead} input{'s' if dead > 1 else ''} that move{'' if dead > 1 else 's'} no output within the trial"
-        powers, peak, peak_j = np.eye(M.shape[0]), 1.0, 0
-        for j in range(1, max_power + 1):
-            powers = M @ powers
-            norm_j = float(np.linalg.norm(powers, 2))
-            if norm_j > peak:
-                peak, peak_j = norm_j, j
-        fields = dict(spectral_radius=float(np.max(np.abs(np.linalg.eigvals(M)))), norm=float(np.linalg.norm(M, 2)),
-                      peak_norm=peak, peak_power=peak_j, iteration_map=M)
+        if not live:
+            note = (note + "; " if note else "") + "no input moves an output within the trial: there is no lifted map to measure"
+        else:
+            fields = _map_fields(M, live, max_power)
+            left_out = fields.pop("note")
+            if left_out:
+                note = (note + "; " if note else "") + left_out
     return LawCheck(law.kind, criterion, value, holds, note, **fields)
+
+
+def _map_fields(M: np.ndarray, live: list[int], max_power: int) -> dict[str, Any]:
+    """The LawCheck fields of the lifted map M on its ``live`` inputs (and a note on those left out)."""
+    note = ""
+    if len(live) < M.shape[0]:
+        dead = M.shape[0] - len(live)
+        M = M[np.ix_(live, live)]
+        note = f"the lifted map leaves out the {dead} input{'s' if dead > 1 else ''} that move{'' if dead > 1 else 's'} no output within the trial"
+    powers, peak, peak_j = np.eye(M.shape[0]), 1.0, 0
+    for j in range(1, max_power + 1):
+        with np.errstate(over="ignore", invalid="ignore"):
+            powers = M @ powers
+        if not np.isfinite(powers).all():  # ||M^j|| beyond the float range: the peak is inf
+            peak, peak_j = np.inf, j
+            break
+        norm_j = float(np.linalg.norm(powers, 2))
+        if norm_j > peak:
+            peak, peak_j = norm_j, j
+    return dict(spectral_radius=float(np.max(np.abs(np.linalg.eigvals(M)))), norm=float(np.linalg.norm(M, 2)),
+                peak_norm=peak, peak_power=peak_j, iteration_map=M, note=note)
 
 
 def _criterion(plant: Plant, law: Law, ref: np.ndarray, x0: np.ndarray, u: np.ndarray) -> tuple[str, float | None, bool | None, str]:
