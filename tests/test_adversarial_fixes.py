@@ -159,6 +159,16 @@ def test_check_law_when_no_input_moves_an_output():
     assert replay(11889)["outcome"] == "ok"
 
 
+# 15: serial with a reference of fewer than 2 steps
+
+
+@pytest.mark.parametrize("shape", [(1, 0), (1, 1)])
+def test_serial_short_reference(shape):
+    with pytest.raises(ilc.DimensionError, match="^reference: needs at least 2 time steps"):
+        ilc.serial(lti(), lti(), np.zeros(shape))
+    assert isinstance(ilc.serial(lti(), lti(), np.zeros((1, 2))), ilc.KnownInputs)
+
+
 # 16: filter_coefficients
 
 

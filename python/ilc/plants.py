@@ -480,6 +480,8 @@ def serial(reference_loop: Any, input_loop: Any, reference: Any) -> KnownInputs:
             raise _validate.ArgumentTypeError(f"{name}: expected a linear loop (a python-control StateSpace or ilc.LinearTimeVarying), "
                                               f"got {type(g).__name__}; for a nonlinear loop build one plant with both inputs and use ilc.KnownInputs")
     ref = _validate.array("reference", reference, (gr.dims[2], None), "(m, n+1)")
+    if ref.shape[1] < 2:
+        raise _validate.DimensionError(f"reference: needs at least 2 time steps (n >= 1), got shape {ref.shape}")
     if gu.dims[2] != gr.dims[2] or gr.dims[1] != ref.shape[0]:
         raise _validate.DimensionError(f"reference_loop, input_loop: expected m inputs of the reference loop and m outputs of both, got "
                                        f"{gr.dims} and {gu.dims} (p, r, m)")
