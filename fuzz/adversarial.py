@@ -331,6 +331,10 @@ class Callback:
     def __init__(self, which: str, kind: str, p: int, r: int, m: int, mode: str, step: int, dt: float = 0.1):
         self.which, self.kind, self.p, self.r, self.m, self.mode, self.step, self.dt = which, kind, p, r, m, mode, step, dt
         self.target = None  # the plant, for "reenter"
+        # The plant declares dimensions other than p, r, m: this function, written for
+        # p, r, m, may fail on the shapes the library gives it, and that exception is the
+        # user's own (it must reach the caller unchanged), not the library's.
+        self.misdeclared = False
 
     def good(self, x, k):
         p, r, m = self.p, self.r, self.m
@@ -359,7 +363,12 @@ class Callback:
             val, x_arg = self.good(None, k), None
         else:
             x_arg, k = args
-            val = self.good(x_arg, k)
+            try:
+                val = self.good(x_arg, k)
+            except Exception as exc:
+                if self.misdeclared:
+                    raise _user(exc)
+                raise
         if self.mode == "ok":
             return val
         if self.mode == "nan_later":
@@ -618,6 +627,8 @@ def callable_plant(c: Case, kind: str):
         v = c.rng.choice([0, -1, p + 1, 2**64, 10**7, 1.5, None, "2", True])
         sd, idim, od = [(v, r, m), (p, v, m), (p, r, v)][which]
         c.draw("dims", (sd, idim, od))
+        for fn in fns.values():
+            fn.misdeclared = True
     f, B, A = fns["f"], fns["B"], fns["A"]
     if c.damaged():
         slot = c.rng.randrange(3)

@@ -220,3 +220,21 @@ def test_plot_path_that_cannot_be_written(result):
     result.plot(path=buf)
     assert buf.getvalue()[:4] == b"\x89PNG"
     plt.close("all")
+
+
+# 18: a VectorizedPlant whose functions do not fit its declared dimensions
+
+
+def test_callback_error_from_misdeclared_dimensions_is_the_users():
+    # The plant declares p = 2 for functions written for p = 1: B's own broadcast error
+    # is the user's and reaches the caller unchanged (replay 43398 is such a case).
+    err = ValueError("operands could not be broadcast")
+
+    def B(X, k):
+        raise err
+
+    plant = ilc.VectorizedPlant(lambda X, k: 0.5 * X, B, lambda k: np.ones((1, 2)), 2, 1, 1)
+    with pytest.raises(ValueError) as info:
+        plant.rollout([0.0, 0.0], [[1.0, 1.0]])
+    assert info.value is err
+    assert replay(43398)["outcome"] == "user-passthrough"
