@@ -22,26 +22,9 @@ import adversarial  # noqa: E402
 
 SEED, CASES = 0, 2000
 
-#: Known defects in the slice (index -> what goes wrong), reported in issue 16.
-KNOWN: dict[int, str] = {
-    136: 'BatchResult.concatenate of things that are not results: bare AttributeError',
-    253: 'TrialByTrial(log=<not a path>): bare TypeError from pathlib',
-    352: 'from_control(system, params=<not a mapping>): bare ValueError/TypeError from dict()',
-    390: "PDLaw.condition_gain(n) with n unlike the time-varying gain's: bare ValueError",
-    410: 'a bound (u_min/u_max) given as a huge broadcast view: bare MemoryError',
-    447: 'BatchResult.concatenate of things that are not results: bare AttributeError',
-    581: 'from_control(system, params=<not a mapping>): bare ValueError/TypeError from dict()',
-    603: 'from_control(system, params=<not a mapping>): bare ValueError/TypeError from dict()',
-    844: 'BatchResult.concatenate([]): bare ValueError',
-    938: "PDLaw.condition_gain(n) with n unlike the time-varying gain's: bare ValueError",
-    1063: 'from_control(system, params=<not a mapping>): bare ValueError/TypeError from dict()',
-    1294: 'a bound (u_min/u_max) given as an int beyond float (10**400): bare OverflowError',
-    1391: "PDLaw.condition_gain(n) with n unlike the time-varying gain's: bare ValueError",
-    1430: 'from_control(system, params=<not a mapping>): bare ValueError/TypeError from dict()',
-    1608: 'from_control(system, params=<not a mapping>): bare ValueError/TypeError from dict()',
-    1936: 'TrialByTrial(log=<not a path>): bare TypeError from pathlib',
-    1956: "PDLaw.condition_gain(n) with n unlike the time-varying gain's: bare ValueError",
-}
+#: Known defects in the slice (index -> what goes wrong): all of those found for
+#: issue 16 are fixed; a new one found and not yet fixed is listed here.
+KNOWN: dict[int, str] = {}
 
 
 @pytest.fixture(scope="module")

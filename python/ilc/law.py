@@ -214,7 +214,13 @@ class PDLaw(Law):
 
     def condition_gain(self, n: int) -> np.ndarray:
         """Γp + Γd, the gain of condition (4)'s analogue, (n, r, m) or (r, m)."""
+        n = _validate.integer("n", n, minimum=1)
         p, d = self.gain_p, self.gain_d
+        if p.shape[-2:] != d.shape[-2:]:
+            raise _validate.DimensionError(f"gain_p, gain_d: expected the same (r, m), got {p.shape[-2:]} and {d.shape[-2:]}")
+        for name, g in (("gain_p", p), ("gain_d", d)):
+            if g.ndim == 3:  # a time-varying gain: one per step of the horizon
+                _validate.check_shape(name, g, (n,) + g.shape[1:], f"(n, r, m) for a time-varying gain, n = {n}")
         if p.ndim != d.ndim:
             p, d = np.broadcast_to(p, (n,) + p.shape[-2:]), np.broadcast_to(d, (n,) + d.shape[-2:])
         return np.ascontiguousarray(p + d)
@@ -599,9 +605,11 @@ def filter_coefficients(system: Any) -> tuple[np.ndarray, np.ndarray]:
     padded with leading zeros to the denominator's length, so that a strictly proper
     filter keeps its delay."""
     try:
-        num = np.atleast_1d(np.squeeze(np.asarray(system.num, dtype=object)).tolist())
-        den = np.atleast_1d(np.squeeze(np.asarray(system.den, dtype=object)).tolist())
-        b, a = np.asarray(num, dtype=float).ravel(), np.asarray(den, dtype=float).ravel()
+        num = np.atleast_1d(np.squeeze(_validate.floats("system numerator", system.num, object)).tolist())
+        den = np.atleast_1d(np.squeeze(_validate.floats("system denominator", system.den, object)).tolist())
+        b, a = _validate.floats("system numerator", num).ravel(), _validate.floats("system denominator", den).ravel()
+    except _validate.ParameterError:  # too large, or an integer beyond the float range
+        raise
     except (AttributeError, TypeError, ValueError) as exc:
         raise _validate.ArgumentTypeError(f"system: expected a SISO transfer function with num and den, got {type(system).__name__} ({exc})") from None
     if getattr(system, "dt", 1) in (None, 0, False):

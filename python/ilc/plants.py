@@ -322,7 +322,7 @@ class ControlPlant(Plant):
         if dt is None or dt is False or dt == 0:
             raise _validate.ParameterError(f"system: expected a discrete-time system (dt > 0), got dt = {dt!r}")
         dt = 1.0 if dt is True else _validate.real("system.dt", dt, positive=True)
-        params = dict(getattr(sys, "params", {}) or {}) | dict(self.params or {})
+        params = _validate.mapping("system.params", getattr(sys, "params", None) or None) | _validate.mapping("params", self.params)
         update = sys.updfcn
         output = sys.outfcn if sys.outfcn is not None else (lambda t, x, u, params: x)
         dims = (_dimension("system.nstates", sys.nstates), _dimension("system.ninputs", sys.ninputs),
@@ -480,6 +480,8 @@ def serial(reference_loop: Any, input_loop: Any, reference: Any) -> KnownInputs:
             raise _validate.ArgumentTypeError(f"{name}: expected a linear loop (a python-control StateSpace or ilc.LinearTimeVarying), "
                                               f"got {type(g).__name__}; for a nonlinear loop build one plant with both inputs and use ilc.KnownInputs")
     ref = _validate.array("reference", reference, (gr.dims[2], None), "(m, n+1)")
+    if ref.shape[1] < 2:
+        raise _validate.DimensionError(f"reference: needs at least 2 time steps (n >= 1), got shape {ref.shape}")
     if gu.dims[2] != gr.dims[2] or gr.dims[1] != ref.shape[0]:
         raise _validate.DimensionError(f"reference_loop, input_loop: expected m inputs of the reference loop and m outputs of both, got "
                                        f"{gr.dims} and {gu.dims} (p, r, m)")
