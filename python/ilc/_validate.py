@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import functools
 import math
-import os
 import numbers
 import os
 from collections.abc import Mapping
