@@ -94,7 +94,15 @@ pub(crate) fn singular_values(what: &'static str, k: usize, m: &nalgebra::DMatri
         return Ok(nalgebra::DVector::zeros(m.nrows().min(m.ncols())));
     }
     let scale = scale_below(largest);
-    Ok((m / scale).singular_values() * scale)
+    Ok(svd(what, k, m / scale, false)?.singular_values * scale)
+}
+
+/// nalgebra's SVD with an iteration limit (its own has none): no convergence is an
+/// error naming `what` and step `k`, not a loop without end.
+pub(crate) fn svd(what: &'static str, k: usize, m: nalgebra::DMatrix<f64>, vectors: bool) -> Result<nalgebra::SVD<f64, nalgebra::Dyn, nalgebra::Dyn>, IlcError> {
+    let limit = 1000 * m.nrows().max(m.ncols()).max(1);
+    nalgebra::SVD::try_new(m, vectors, vectors, f64::EPSILON, limit)
+        .ok_or_else(|| IlcError::InvalidParameter { what, message: format!("its singular value decomposition at k = {k} did not converge") })
 }
 
 /// ||m||_2 (0 for an empty matrix), by [`singular_values`]; an error when an entry is

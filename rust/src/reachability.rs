@@ -141,7 +141,7 @@ fn sweep<P: Plant + ?Sized>(plant: &P, reference: &[f64], x0: &[f64], how: Solve
             Solve::LeastSquares => {
                 // On A(k+1) B divided by a power of two (exact), so the SVD cannot overflow.
                 let scale = crate::norms::scale_below(ab.amax());
-                let svd = (&ab / scale).svd(true, true);
+                let svd = crate::norms::svd("plant: A(k+1) B(x, k)", k, &ab / scale, true)?;
                 let (smax, smin) = (svd.singular_values.max(), if m >= r { svd.singular_values.min() } else { 0.0 });
                 if !(smin > RANK_TOL * smax) {
                     return Err(IlcError::InvalidParameter {
@@ -251,7 +251,7 @@ pub fn inverse_gain<P: Plant + ?Sized>(plant: &P, states: &[f64], horizon: usize
         }
         // On A(k+1) B over a power of two (exact), so the SVD inside cannot overflow.
         let scale = crate::norms::scale_below(ab.amax());
-        let pinv = (&ab / scale).pseudo_inverse(RANK_TOL * smax / scale).map_err(|e| IlcError::InvalidParameter {
+        let pinv = crate::norms::svd("plant: A(k+1) B(x, k)", k, &ab / scale, true)?.pseudo_inverse(RANK_TOL * smax / scale).map_err(|e| IlcError::InvalidParameter {
             what: "plant",
             message: format!("pseudo-inverse failed at k = {k}: {e}"),
         })? / scale;
