@@ -238,3 +238,31 @@ def test_callback_error_from_misdeclared_dimensions_is_the_users():
         plant.rollout([0.0, 0.0], [[1.0, 1.0]])
     assert info.value is err
     assert replay(43398)["outcome"] == "user-passthrough"
+
+
+# ----------------------------------------------------------------- the final run (seed 1)
+
+
+def test_a_max_power_that_cannot_fit_is_refused_not_an_abort():
+    # Seed 1, replays 45066 and 92229: max_power = 2**62 grew the list of norms until
+    # the allocation failed and Rust aborted the process.
+    from ilc import theory
+
+    plant, law = lti(), ilc.LearningLaw([[0.5]])
+    x, u = np.zeros((1, 4)), np.zeros((1, 3))
+    for kw in ({}, {"initial_input_error": np.ones((1, 3))}):
+        with pytest.raises(ilc.ParameterError, match="max_power: too large"):
+            theory.lifted_analysis(plant, law, x, u, max_power=2**62, **kw)
+
+
+def test_iteration_map_of_a_reference_without_steps_is_a_dimension_error():
+    # Seed 1, replay 6856: a reference of one column gave numpy's "negative dimensions".
+    with pytest.raises(ilc.DimensionError, match="reference: needs at least 2 time steps"):
+        checks.iteration_map(lti(), ilc.LearningLaw([[0.5]]), np.zeros((1, 1)), [0.0])
+
+
+def test_p_gain_on_a_plant_whose_input_matrix_is_not_finite_names_it():
+    # Seed 1, replay 43517: numpy's "SVD did not converge" on an A(k+1) B that
+    # overflows (finite A and B of 1e200).
+    with pytest.raises(ilc.ParameterError, match=r"A\(k\+1\) B\(x, k\) is not finite at k = 0"):
+        design.p_gain(lti(b=1e200, c=1e200), np.zeros((1, 4)), [0.0])

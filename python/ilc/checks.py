@@ -107,6 +107,8 @@ def iteration_map(plant: Plant, law: Law, reference: Any, x0: Any, u0: Any = Non
     _, r, m = plant.dims
     ref = _validate.array("reference", reference, (m, None), "(m, n+1)")
     n = ref.shape[1] - 1
+    if n < 1:
+        raise _validate.DimensionError(f"reference: needs at least 2 time steps (n >= 1), got shape {ref.shape}")
     _validate.check_memory("reference", f"the iteration map (n r x n r = {n * r} x {n * r})", (n * r) ** 2,
                            advice="use a shorter reference, or ilc.theory.lifted_analysis (it never forms the map)")
     u0 = np.zeros((r, n)) if u0 is None else _validate.array("u0", u0, (r, n), "(r, n)")

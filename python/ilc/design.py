@@ -298,6 +298,8 @@ def p_gain(plant: Plant, reference: Any, x0: Any, *, lower: Any = None, upper: A
         C = plant.output_matrix(k + 1)
         blocks = [C @ plant.input_matrix(k, x) for x in states]
         for x, b in zip(states, blocks):
+            if not np.isfinite(b).all():
+                raise _validate.ParameterError(f"plant: A(k+1) B(x, k) is not finite at k = {k}, at x = {x}")
             if np.linalg.svd(b, compute_uv=False).min() <= 1e-12 * max(1.0, np.abs(b).max()):
                 raise _validate.ParameterError(
                     f"plant: A(k+1) B(x, k) is singular at k = {k} (relative degree > 1, or an input that moves no output "

@@ -17,7 +17,7 @@
 
 use nalgebra::{DMatrix, DVector, DVectorView};
 
-use crate::error::{check_finite, check_finite_at, check_len, IlcError};
+use crate::error::{check_finite, check_finite_at, check_len, check_memory, IlcError};
 use crate::laws::LearningGain;
 use crate::plant::Plant;
 
@@ -327,6 +327,7 @@ impl LiftedSystem {
                 got: format!("{}", du0.len()),
             });
         }
+        check_memory("max_power", max_power.checked_add(1))?;
         let mut v = du0.to_vec();
         let (mut tmp, mut scratch) = (vec![0.0; v.len()], vec![0.0; self.lin.n * self.lin.m]);
         let mut norms = Vec::with_capacity(max_power + 1);
@@ -390,15 +391,22 @@ impl LiftedSystem {
                 message: "must be >= 1".into(),
             });
         }
+        // One norm per power: sized by the user.
+        check_memory("max_power", max_power.checked_add(1))?;
         let d = self.dim();
         let spectral_radius = self.spectral_radius()?;
         let mut rng = crate::noise::SplitMix64::new(seed);
         let start: Vec<f64> = (0..d).map(|_| rng.next_f64() - 0.5).collect();
-        let mut norms = vec![1.0];
+        let mut norms = Vec::with_capacity(max_power + 1);
+        norms.push(1.0);
         for j in 1..=max_power {
-            // Once M^j overflows, every higher power does too.
+            if norms[j - 1] == f64::INFINITY {
+                // Once M^j overflows, every higher power does too.
+                norms.resize(max_power + 1, f64::INFINITY);
+                break;
+            }
             let growth = if j == 1 { 1.0 } else { norms[1] };
-            let lanczos = if norms[j - 1] == f64::INFINITY { f64::INFINITY } else { self.lanczos_norm(j, &start, iterations.min(d), growth)? };
+            let lanczos = self.lanczos_norm(j, &start, iterations.min(d), growth)?;
             // ||M^j|| >= rho(M)^j: a Lanczos estimate that has not reached that lower
             // bound yet is raised to it (both are lower bounds; the larger is closer).
             norms.push(lanczos.max(spectral_radius.powi(j.min(i32::MAX as usize) as i32)));
