@@ -17,7 +17,7 @@
 
 use nalgebra::{DMatrix, DVector, DVectorView};
 
-use crate::error::{check_finite, check_finite_at, check_len, check_memory, IlcError};
+use crate::error::{check_finite, check_finite_at, check_len, check_memory, product, IlcError};
 use crate::laws::LearningGain;
 use crate::plant::Plant;
 
@@ -78,9 +78,8 @@ impl Linearization {
         check_finite("states", x_bar)?;
         check_finite("inputs", u_bar)?;
         // F_k, G_k and H_k of every step.
-        let per_step = crate::error::product(&[p, p]).zip(crate::error::product(&[p, r])).zip(crate::error::product(&[m, p]))
-            .and_then(|((a, b), c)| a.checked_add(b)?.checked_add(c));
-        crate::error::check_memory("horizon", per_step.and_then(|s| s.checked_mul(n)))?;
+        let per_step = product(&[p, p]).zip(product(&[p, r])).zip(product(&[m, p])).and_then(|((a, b), c)| a.checked_add(b)?.checked_add(c));
+        check_memory("horizon", per_step.and_then(|s| s.checked_mul(n)))?;
         let mut f = Vec::with_capacity(n);
         let mut g = Vec::with_capacity(n);
         let mut h = Vec::with_capacity(n);
@@ -242,16 +241,9 @@ impl Linearization {
 
 /// The pseudo-inverse of a symmetric positive semi-definite matrix, eigenvalues below
 /// 1e-12 of the largest taken as 0 (an all-zero matrix gives zero); `None` when it is not
-/// finite.
+/// finite or its eigendecomposition does not converge (see norms::symmetric_eigen).
 fn symmetric_pseudo_inverse(w: &DMatrix<f64>) -> Option<DMatrix<f64>> {
-    if !w.iter().all(|v| v.is_finite()) {
-        return None;
-    }
-    // Over a power of two (exact) and with an iteration limit (see norms::symmetric_eigenvalues).
-    let entry = w.amax();
-    let scale = if entry > 0.0 { crate::norms::scale_below(entry) } else { 1.0 };
-    let mut eig = nalgebra::SymmetricEigen::try_new(w / scale, f64::EPSILON, 1000 * w.nrows().max(1))?;
-    eig.eigenvalues *= scale;
+    let eig = crate::norms::symmetric_eigen("W", w).ok()?;
     let largest = eig.eigenvalues.iter().fold(0.0_f64, |a, &b| a.max(b.abs()));
     let cut = 1e-12 * largest;
     let mut out = DMatrix::zeros(w.nrows(), w.ncols());

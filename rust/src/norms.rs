@@ -86,10 +86,8 @@ pub(crate) fn scale_below(largest: f64) -> f64 {
 /// value). An entry that is not finite is an error naming `what` and step `k`: a
 /// maximum over such values would drop the NaN and return a plausible number.
 pub(crate) fn singular_values(what: &'static str, k: usize, m: &nalgebra::DMatrix<f64>) -> Result<nalgebra::DVector<f64>, IlcError> {
-    if let Some(v) = m.iter().find(|v| !v.is_finite()) {
-        return Err(IlcError::InvalidParameter { what, message: format!("not finite at k = {k} (an entry is {v})") });
-    }
-    let largest = m.iter().fold(0.0_f64, |s, v| s.max(v.abs()));
+    crate::error::check_finite_at(what, k, m.as_slice())?;
+    let largest = m.amax();
     if largest == 0.0 {
         return Ok(nalgebra::DVector::zeros(m.nrows().min(m.ncols())));
     }
@@ -139,21 +137,25 @@ pub(crate) fn trial_norms(e: &[f64], m: usize, alpha: f64) -> (f64, f64, f64) {
     (alpha_norm_unchecked(e, m, 1.0), alpha_norm_unchecked(e, m, alpha), euclidean(e))
 }
 
-/// The eigenvalues of the symmetric matrix `m`, on `m` over a power of two (exact) and
-/// with an iteration limit: nalgebra's plain `symmetric_eigen` iterates without end on
-/// a NaN. An entry that is not finite, or no convergence, is an error naming `what`.
-pub(crate) fn symmetric_eigenvalues(what: &'static str, m: &nalgebra::DMatrix<f64>) -> Result<nalgebra::DVector<f64>, IlcError> {
+/// The eigendecomposition of the symmetric matrix `m`, on `m` over a power of two
+/// (exact; the eigenvalues scaled back) and with an iteration limit: nalgebra's plain
+/// `symmetric_eigen` iterates without end on a NaN. An entry that is not finite, or no
+/// convergence, is an error naming `what`.
+pub(crate) fn symmetric_eigen(what: &'static str, m: &nalgebra::DMatrix<f64>) -> Result<nalgebra::SymmetricEigen<f64, nalgebra::Dyn>, IlcError> {
     if let Some(v) = m.iter().find(|v| !v.is_finite()) {
         return Err(IlcError::InvalidParameter { what, message: format!("not finite (an entry is {v})") });
     }
-    let largest = m.iter().fold(0.0_f64, |s, v| s.max(v.abs()));
-    if largest == 0.0 {
-        return Ok(nalgebra::DVector::zeros(m.nrows()));
-    }
-    let scale = scale_below(largest);
-    nalgebra::SymmetricEigen::try_new(m / scale, f64::EPSILON, 1000 * m.nrows().max(1))
-        .map(|eig| eig.eigenvalues * scale)
-        .ok_or_else(|| IlcError::InvalidParameter { what, message: "its eigenvalues did not converge".into() })
+    let largest = m.amax();
+    let scale = if largest > 0.0 { scale_below(largest) } else { 1.0 };
+    let mut eig = nalgebra::SymmetricEigen::try_new(m / scale, f64::EPSILON, 1000 * m.nrows().max(1))
+        .ok_or_else(|| IlcError::InvalidParameter { what, message: "its eigenvalues did not converge".into() })?;
+    eig.eigenvalues *= scale;
+    Ok(eig)
+}
+
+/// The eigenvalues of the symmetric matrix `m`, by [`symmetric_eigen`].
+pub(crate) fn symmetric_eigenvalues(what: &'static str, m: &nalgebra::DMatrix<f64>) -> Result<nalgebra::DVector<f64>, IlcError> {
+    Ok(symmetric_eigen(what, m)?.eigenvalues)
 }
 
 /// The spectral radius of the square matrix `m` (block `k` of `what`). nalgebra's
@@ -163,9 +165,7 @@ pub(crate) fn symmetric_eigenvalues(what: &'static str, m: &nalgebra::DMatrix<f6
 /// eigenvalues: m - I (shifted back) and the reversed order of rows and columns. An
 /// entry that is not finite, or no convergence, is an error naming `what` and `k`.
 pub(crate) fn spectral_radius(what: &'static str, k: usize, m: &nalgebra::DMatrix<f64>) -> Result<f64, IlcError> {
-    if let Some(v) = m.iter().find(|v| !v.is_finite()) {
-        return Err(IlcError::InvalidParameter { what, message: format!("not finite at k = {k} (an entry is {v})") });
-    }
+    crate::error::check_finite_at(what, k, m.as_slice())?;
     let d = m.nrows();
     let radius = |a: nalgebra::DMatrix<f64>, shift: f64| {
         nalgebra::Schur::try_new(a, f64::EPSILON, 100 * d.max(1))
