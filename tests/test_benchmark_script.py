@@ -130,3 +130,12 @@ def test_the_saturation_benchmark_runs_in_its_quick_mode():
     proc = subprocess.run([sys.executable, str(script), "--quick"], capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert "saturated / unsaturated: single run" in proc.stdout
+
+
+def test_the_lifted_transient_benchmark_runs_and_reports_the_peak():
+    script = SCRIPT.parent / "lifted_transient.py"
+    proc = subprocess.run([sys.executable, str(script), "--repeat", "1", "--powers", "5", "20", "--horizon", "60"],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    rows = [line.split() for line in proc.stdout.splitlines()[2:]]
+    assert [int(r[0]) for r in rows] == [5, 20] and all(float(r[3]) >= 1.0 for r in rows)

@@ -307,12 +307,59 @@ def test_lifted_products_match_dense_matrix(link, link_params):
 def test_lifted_analysis_matches_dense_norms(link, link_params):
     inv, law, (P, M) = _link_lifted(link, link_params)
     rep = theory.lifted_analysis(link, law, inv.x, inv.u, max_power=12, iterations=400)
-    dense = [np.linalg.norm(np.linalg.matrix_power(M, j), 2) for j in range(13)]
-    np.testing.assert_allclose(rep.power_norms, dense, rtol=1e-6)
+    dense = np.array([np.linalg.norm(np.linalg.matrix_power(M, j), 2) for j in range(13)])
+    # lower bounds at every power, the Lanczos estimate (exact here) where they peak
+    assert np.all(rep.power_norms <= dense * (1 + 1e-9))
+    assert rep.peak_power == np.argmax(dense) == 0 and rep.peak_norm == 1.0   # monotone: no transient
+    assert np.all(rep.power_norms >= 0.7 * dense)   # 0.74 at j = 12 (eight directions, no Lanczos past j = 1)
     assert rep.sigma_max == pytest.approx(dense[1], rel=1e-6)
     assert rep.spectral_radius == pytest.approx(np.abs(np.linalg.eigvals(M)).max(), rel=1e-9)
     assert rep.spectral_radius == pytest.approx(7 / 17, rel=1e-12)  # the diagonal blocks: condition (4)
     assert rep.peak_norm == pytest.approx(max(dense), rel=1e-6)
+
+
+def _dense_m(plant, law, n):
+    from ilc import _core
+
+    p, r, _ = plant.dims
+    args = (plant._native(), np.zeros((n + 1, p)), np.zeros((n, r)), law.checked_gain(n))
+    return np.column_stack([_core.lifted_apply(*args, "M", e) for e in np.eye(n * r)])
+
+
+def test_lifted_peak_is_the_dense_peak_on_random_plants():
+    # The transient's peak max_j ||M^j||_2 against numpy's norms of the dense powers, on
+    # plants whose transients peak from j = 1 to past 30 (up to 1e18): the bounds never
+    # exceed the dense norms, and at the peak the Lanczos estimate reaches them.
+    rng = np.random.default_rng(0)
+    for _ in range(12):
+        n, p, r = int(rng.integers(10, 50)), int(rng.integers(1, 5)), int(rng.integers(1, 3))
+        A = np.eye(p) * rng.uniform(0.5, 1.05) + 0.3 * rng.normal(size=(p, p)) / np.sqrt(p)
+        B, C = rng.normal(size=(p, r)), rng.normal(size=(r, p))
+        plant, law = ilc.LinearTimeVarying(A, B, C), ilc.LearningLaw(rng.uniform(0.2, 1.5) * np.linalg.pinv(C @ B))
+        M = _dense_m(plant, law, n)
+        dense = np.array([np.linalg.norm(np.linalg.matrix_power(M, j), 2) for j in range(41)])
+        rep = theory.lifted_analysis(plant, law, np.zeros((p, n + 1)), np.zeros((r, n)), max_power=40)
+        assert np.all(rep.power_norms <= dense * (1 + 1e-9))
+        assert rep.peak_norm == pytest.approx(dense.max(), rel=1e-6) and rep.peak_power == np.argmax(dense)
+
+
+def test_lifted_bounds_after_a_huge_peak_stay_below_the_dense_norms():
+    # Past a peak of 1e17, a block re-orthonormalised at every power (QR) reported
+    # ||M^60|| = 3e19 where the dense power (checked in 60-digit arithmetic when this
+    # test was written) has norm below 6e6; the directions followed one by one agree.
+    rng = np.random.default_rng(0)
+    for _ in range(11):   # the 11th plant of the sequence above, peaking at j = 26
+        n, p, r = int(rng.integers(10, 60)), int(rng.integers(1, 5)), int(rng.integers(1, 3))
+        A = np.eye(p) * rng.uniform(0.5, 1.05) + 0.3 * rng.normal(size=(p, p)) / np.sqrt(p)
+        B, C = rng.normal(size=(p, r)), rng.normal(size=(r, p))
+        g = rng.uniform(0.2, 1.5)
+    plant, law = ilc.LinearTimeVarying(A, B, C), ilc.LearningLaw(g * np.linalg.pinv(C @ B))
+    M = _dense_m(plant, law, n)
+    dense = np.array([np.linalg.norm(np.linalg.matrix_power(M, j), 2) for j in range(61)])
+    rep = theory.lifted_analysis(plant, law, np.zeros((p, n + 1)), np.zeros((r, n)), max_power=60)
+    assert dense.max() > 1e16 and dense[60] < 1e-9 * dense.max()
+    assert np.all(rep.power_norms <= dense * (1 + 1e-9))
+    assert rep.peak_power == np.argmax(dense) == 26
 
 
 def test_lifted_prediction_is_exact_for_a_linear_plant():

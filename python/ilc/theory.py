@@ -357,16 +357,21 @@ class LiftedReport:
     ``spectral_radius``: of M, i.e. the largest spectral radius of I - L(k) A(k+1) B
     (the asymptotic rate; the paper's condition (4) bounds the norm of these blocks).
     ``sigma_max``: ||M||_2; below 1 the input error falls monotonically trial by trial.
-    ``power_norms``: ||M^j||_2 for j = 0..max_power; ``peak_norm`` and ``peak_power``
-    their maximum: the worst growth of the input error (the learning transient).
-    ``predicted_input_error``: ||M^j du_0|| for a given initial input error du_0.
-    Norms are Lanczos estimates (from below; exact once ``iterations`` >= n r)."""
+    ``power_norms``: lower bounds of ||M^j||_2 for j = 0..max_power, the worst growth
+    of the input error over all initial errors (the learning transient); ``peak_norm``
+    and ``peak_power`` their maximum. They cost time linear in max_power and in n: eight
+    directions (M's top right singular vector and random ones) are followed through the
+    powers, and at the peak a Lanczos estimate replaces the bound (``refined_powers``,
+    the powers where it ran; exact once ``iterations`` >= n r, and every power's bound
+    is exact when n r <= 8). ``predicted_input_error``: ||M^j du_0|| for a given initial
+    input error du_0 (exact up to rounding for the linearisation)."""
 
     sigma_max: float
     spectral_radius: float
     power_norms: np.ndarray = field(repr=False)
     peak_norm: float
     peak_power: int
+    refined_powers: tuple[int, ...] = ()
     predicted_input_error: np.ndarray | None = field(default=None, repr=False)
 
     @property
@@ -392,6 +397,7 @@ def lifted_analysis(plant: Plant, law: LearningLaw, states: Any, inputs: Any, ma
         _validate.integer("max_power", max_power, minimum=1), _validate.integer("iterations", iterations, minimum=1),
         _validate.integer("seed", seed), du0,
     )
+    out["refined_powers"] = tuple(out["refined_powers"])
     return LiftedReport(**out)
 
 

@@ -54,11 +54,14 @@ pub struct LiftedReport {
     pub sigma_max: f64,
     /// max_k spectral radius of I - L(k) A(k+1) B(x_bar(k), k) = spectral radius of M.
     pub spectral_radius: f64,
-    /// ||M^j||_2 for j = 0..=max_power (Lanczos estimates; 1 at j = 0).
+    /// Lower bounds of ||M^j||_2 for j = 0..=max_power (1 at j = 0), as
+    /// [`LiftedSystem::analyze`] describes.
     pub power_norms: Vec<f64>,
     /// max_j ||M^j||_2 and the j where it is reached.
     pub peak_norm: f64,
     pub peak_power: usize,
+    /// The powers where Lanczos ran (step 3 of [`LiftedSystem::analyze`]).
+    pub refined_powers: Vec<usize>,
 }
 
 impl Linearization {
@@ -350,16 +353,6 @@ impl LiftedSystem {
         Ok(norms)
     }
 
-    /// `v <- M^j v`.
-    pub fn apply_m_power(&self, j: usize, v: &mut Vec<f64>) {
-        let mut tmp = vec![0.0; v.len()];
-        let mut scratch = vec![0.0; self.lin.n * self.lin.m];
-        for _ in 0..j {
-            self.apply_m(v, &mut tmp, &mut scratch);
-            std::mem::swap(v, &mut tmp);
-        }
-    }
-
     /// max_k spectral radius of the diagonal blocks I - L(k) A(k+1) B; an error when a
     /// block is not finite (its eigenvalues would be NaN, and a maximum would drop them).
     pub fn spectral_radius(&self) -> Result<f64, IlcError> {
@@ -370,12 +363,26 @@ impl LiftedSystem {
         })
     }
 
-    /// sigma_max(M) and ||M^j|| for j = 1..=max_power: for each j, the largest Ritz
-    /// value of a Lanczos process with full reorthogonalisation on (M^j)^T M^j, with
-    /// `iterations` Krylov vectors (at most n r), started from a deterministic vector
-    /// derived from `seed`. Ritz values approach the top eigenvalue from below, so the
-    /// norms are lower estimates that converge fast (exact once the Krylov space is the
-    /// whole space). Memory: `iterations` vectors of length n r.
+    /// sigma_max(M) and lower bounds of ||M^j||_2 for j = 1..=max_power, in time linear
+    /// in max_power (and in n):
+    ///
+    /// 1. sigma_max by Lanczos on M^T M (`iterations` Krylov vectors at most, fewer once
+    ///    the top Ritz value has converged), which also gives M's top right singular
+    ///    vector.
+    /// 2. A scan: a block Q_0 of [`SCAN_DIRECTIONS`] orthonormal directions (that
+    ///    singular vector and random ones from `seed`) is followed through the powers,
+    ///    M Q_{j-1} = Q_j R_j, so M^j Q_0 = Q_j S_j with S_j = R_j S_{j-1} and
+    ///    ||M^j Q_0||_2 = ||S_j||_2 <= ||M^j||_2: one product with M per direction and
+    ///    power. It equals ||M^j||_2 when the block spans the input space (n r <= 8).
+    /// 3. At the power where the bounds peak, Lanczos on (M^j)^T M^j started from the
+    ///    scan's best direction there (exact once `iterations` >= n r); its Ritz vector
+    ///    is followed through every power too (one product per power). Repeated at the
+    ///    new peak, or when the peak is refined at its neighbour with the larger bound,
+    ///    [`REFINEMENTS`] times in all.
+    ///
+    /// Every value is raised to rho(M)^j, itself a lower bound. Products are kept in
+    /// range by exact powers of two, so a huge transient neither overflows nor
+    /// underflows before the floating-point range does.
     pub fn analyze(&self, max_power: usize, iterations: usize, seed: u64) -> Result<LiftedReport, IlcError> {
         if max_power == 0 || iterations == 0 {
             return Err(IlcError::InvalidParameter {
@@ -383,82 +390,158 @@ impl LiftedSystem {
                 message: "must be >= 1".into(),
             });
         }
-        // One norm per power: sized by the user.
-        check_memory("max_power", max_power.checked_add(1))?;
+        // One norm and one b x b block per power: sized by the user.
+        check_memory("max_power", max_power.checked_add(1).and_then(|j| j.checked_mul(1 + SCAN_DIRECTIONS * SCAN_DIRECTIONS)))?;
         let d = self.dim();
+        let k = iterations.min(d);
         let spectral_radius = self.spectral_radius()?;
         let mut rng = crate::noise::SplitMix64::new(seed);
-        let start: Vec<f64> = (0..d).map(|_| rng.next_f64() - 0.5).collect();
-        let mut norms = Vec::with_capacity(max_power + 1);
-        norms.push(1.0);
-        for j in 1..=max_power {
-            if norms[j - 1] == f64::INFINITY {
-                // Once M^j overflows, every higher power does too.
-                norms.resize(max_power + 1, f64::INFINITY);
-                break;
+        let random: Vec<f64> = (0..d).map(|_| rng.next_f64() - 0.5).collect();
+        let (sigma, top) = self.lanczos(1, &random, k)?;
+        let mut norms = vec![1.0; max_power + 1];
+        let mut refined = Vec::new();
+        let scan = if sigma.is_finite() { self.scan(&top, &mut rng, max_power)? } else { None };
+        match scan {
+            None => norms[1..].fill(f64::INFINITY),
+            Some(scan) => {
+                norms[1..].copy_from_slice(&scan.bounds[1..]);
+                norms[1] = norms[1].max(sigma);
+                while refined.len() < REFINEMENTS {
+                    let mut j = peak(&norms).0;
+                    if refined.contains(&j) {
+                        // the peak is refined: the bound of a neighbour may be further
+                        // below its norm than the peak's (the true peak may be there)
+                        let neighbours = [j - 1, j + 1].into_iter().filter(|i| (1..=max_power).contains(i) && !refined.contains(i));
+                        match neighbours.max_by(|a, b| norms[*a].total_cmp(&norms[*b])) {
+                            Some(i) => j = i,
+                            None => break,
+                        }
+                    }
+                    if j == 0 || !norms[j].is_finite() {
+                        break;
+                    }
+                    refined.push(j);
+                    let (norm, v) = self.lanczos(j, &scan.direction(j), k)?;
+                    norms[j] = norms[j].max(norm);
+                    for (b, along) in norms.iter_mut().zip(self.input_error_norms(&v, max_power)?) {
+                        *b = b.max(along);
+                    }
+                }
             }
-            let growth = if j == 1 { 1.0 } else { norms[1] };
-            let lanczos = self.lanczos_norm(j, &start, iterations.min(d), growth)?;
-            // ||M^j|| >= rho(M)^j: a Lanczos estimate that has not reached that lower
-            // bound yet is raised to it (both are lower bounds; the larger is closer).
-            norms.push(lanczos.max(spectral_radius.powi(j.min(i32::MAX as usize) as i32)));
         }
-        let (peak_power, peak_norm) = norms
-            .iter()
-            .copied()
-            .enumerate()
-            .fold((0, 0.0), |best, (j, s)| if s > best.1 { (j, s) } else { best });
-        Ok(LiftedReport {
-            sigma_max: norms[1],
-            spectral_radius,
-            power_norms: norms,
-            peak_norm,
-            peak_power,
-        })
+        for (j, b) in norms.iter_mut().enumerate() {
+            // ||M^j|| >= rho(M)^j
+            *b = b.max(spectral_radius.powi(j.min(i32::MAX as usize) as i32));
+        }
+        let (peak_power, peak_norm) = peak(&norms);
+        Ok(LiftedReport { sigma_max: norms[1], spectral_radius, power_norms: norms, peak_norm, peak_power, refined_powers: refined })
     }
 
-    /// ||M^j||_2 by Lanczos on (M^j)^T M^j with `k` Krylov vectors, run on M / 2^e
-    /// with 2^e >= `growth` (an estimate of ||M||, 1 when unknown), so that the products
-    /// stay in range however large the transient: exact scaling, the same digits.
-    /// Infinite when they overflow all the same (the norm is then above the
-    /// floating-point range, or above 1e154 for j = 1 with `growth` = 1).
-    fn lanczos_norm(&self, j: usize, start: &[f64], k: usize, growth: f64) -> Result<f64, IlcError> {
+    /// Step 2 of [`analyze`](Self::analyze): the block of directions followed through
+    /// `max_power` powers. None when a product is not finite (M is beyond the range).
+    /// Each direction is propagated on its own (kept in range by exact powers of two),
+    /// as law (3) itself propagates an input error: re-orthonormalising the block at
+    /// every power (a QR per step) lost all accuracy after a large transient peak.
+    fn scan(&self, top: &[f64], rng: &mut crate::noise::SplitMix64, max_power: usize) -> Result<Option<Scan>, IlcError> {
+        let d = self.dim();
+        let b = SCAN_DIRECTIONS.min(d);
+        let mut start = DMatrix::<f64>::zeros(d, b);
+        start.column_mut(0).copy_from_slice(top);
+        for c in 1..b {
+            start.column_mut(c).iter_mut().for_each(|v| *v = rng.next_f64() - 0.5);
+        }
+        let q0 = start.qr().q();
+        // column c of M^j Q_0 is columns[c] 2^exponents[c]
+        let mut columns: Vec<Vec<f64>> = (0..b).map(|c| q0.column(c).as_slice().to_vec()).collect();
+        let mut exponents = vec![0_i64; b];
+        let (mut tmp, mut scratch) = (vec![0.0; d], vec![0.0; self.lin.n * self.lin.m]);
+        let mut bounds = vec![1.0; max_power + 1];
+        let mut grams = Vec::with_capacity(max_power + 1);
+        grams.push(DMatrix::<f64>::identity(b, b));
+        for j in 1..=max_power {
+            for (column, exponent) in columns.iter_mut().zip(exponents.iter_mut()) {
+                self.apply_m(column, &mut tmp, &mut scratch);
+                std::mem::swap(column, &mut tmp);
+                let norm = crate::norms::euclidean(column);
+                if !norm.is_finite() {
+                    return Ok(None);
+                }
+                if norm > 0.0 {
+                    let e = norm.log2().floor() as i32;
+                    column.iter_mut().for_each(|v| *v *= 2.0_f64.powi(-e));
+                    *exponent += i64::from(e);
+                }
+            }
+            // (M^j Q_0)^T (M^j Q_0) / 4^top: its largest eigenvalue is ||M^j Q_0||^2 / 4^top
+            let live: Vec<bool> = columns.iter().map(|c| c.iter().any(|v| *v != 0.0)).collect();
+            let top = exponents.iter().zip(&live).filter(|(_, l)| **l).map(|(e, _)| *e).max();
+            let Some(top) = top else {
+                // M^j Q_0 = 0: so is every later power's
+                bounds[j..].fill(0.0);
+                grams.resize(max_power + 1, DMatrix::zeros(b, b));
+                break;
+            };
+            let gram = DMatrix::<f64>::from_fn(b, b, |a, c| {
+                if !(live[a] && live[c]) {
+                    return 0.0;
+                }
+                times_power_of_two(dot(&columns[a], &columns[c]), exponents[a] + exponents[c] - 2 * top)
+            });
+            let largest = crate::norms::symmetric_eigenvalues("lifted view: the scan's Gram matrix", &gram)?.max();
+            bounds[j] = times_power_of_two(largest.max(0.0).sqrt(), top);
+            grams.push(gram);
+        }
+        Ok(Some(Scan { q0, grams, bounds }))
+    }
+
+    /// ||M^j||_2 and the top right singular vector of M^j (unit norm), by Lanczos with
+    /// full reorthogonalisation on (M^j)^T M^j from `start`, with at most `k` Krylov
+    /// vectors: fewer once the top Ritz value has settled to 1e-13. The products are
+    /// kept in range by exact powers of two (so the digits are those of the unscaled
+    /// arithmetic); infinite when they overflow all the same.
+    fn lanczos(&self, j: usize, start: &[f64], k: usize) -> Result<(f64, Vec<f64>), IlcError> {
         let d = start.len();
-        let mut tmp = vec![0.0; d];
-        let mut scratch = vec![0.0; self.lin.n * self.lin.m];
-        let e = if growth > 1.0 { growth.log2().ceil().min(1023.0) as i32 } else { 0 };
-        let shrink = 2.0_f64.powi(-e);
-        // w = (M^j)^T M^j q / 2^(2 j e)
-        let apply = |q: &[f64], w: &mut Vec<f64>, tmp: &mut Vec<f64>, scratch: &mut Vec<f64>| {
+        let (mut tmp, mut scratch) = (vec![0.0; d], vec![0.0; self.lin.n * self.lin.m]);
+        // w = (M^j)^T M^j q / 2^reference, with the reference fixed by the first product
+        let mut reference: Option<i64> = None;
+        let mut apply = |q: &[f64], w: &mut Vec<f64>| -> bool {
             w.copy_from_slice(q);
-            for _ in 0..j {
-                self.apply_m(w, tmp, scratch);
-                std::mem::swap(w, tmp);
-                if e != 0 {
-                    w.iter_mut().for_each(|v| *v *= shrink);
+            let mut exponent: i64 = 0;
+            for step in 0..2 * j {
+                if step < j {
+                    self.apply_m(w, &mut tmp, &mut scratch);
+                } else {
+                    self.apply_mt(w, &mut tmp, &mut scratch);
+                }
+                std::mem::swap(w, &mut tmp);
+                let norm = crate::norms::euclidean(w);
+                if !norm.is_finite() {
+                    return false;
+                }
+                if norm > 0.0 {
+                    let e = norm.log2().floor() as i32;
+                    w.iter_mut().for_each(|v| *v *= 2.0_f64.powi(-e));
+                    exponent += i64::from(e);
                 }
             }
-            for _ in 0..j {
-                self.apply_mt(w, tmp, scratch);
-                std::mem::swap(w, tmp);
-                if e != 0 {
-                    w.iter_mut().for_each(|v| *v *= shrink);
-                }
-            }
+            let shift = exponent - *reference.get_or_insert(exponent);
+            w.iter_mut().for_each(|v| *v = times_power_of_two(*v, shift));
+            true
         };
-        let mut basis: Vec<Vec<f64>> = Vec::with_capacity(k);
         let mut q = start.to_vec();
         if normalize(&mut q) == 0.0 {
-            return Ok(0.0);
+            return Ok((0.0, q));
         }
+        let mut basis: Vec<Vec<f64>> = Vec::with_capacity(k);
         let (mut alphas, mut betas) = (Vec::with_capacity(k), Vec::with_capacity(k));
         let mut w = vec![0.0; d];
+        let mut settled = None;
+        let mut next_check = 2;
         for i in 0..k {
-            apply(&q, &mut w, &mut tmp, &mut scratch);
-            let a = dot(&q, &w);
-            if !a.is_finite() || !w.iter().all(|v| v.is_finite()) {
-                return Ok(f64::INFINITY);
+            if !apply(&q, &mut w) {
+                return Ok((f64::INFINITY, q));
             }
+            let a = dot(&q, &w);
             alphas.push(a);
             basis.push(q.clone());
             // full reorthogonalisation (twice is enough) keeps the Ritz values honest
@@ -474,21 +557,84 @@ impl LiftedSystem {
             if i + 1 == k || beta <= 1e-14 * a.abs().max(f64::MIN_POSITIVE) {
                 break;
             }
+            if i + 1 == next_check {
+                // the top Ritz value, checked at geometrically spaced sizes (each check
+                // costs an eigendecomposition of the tridiagonal matrix)
+                next_check += next_check.div_ceil(2);
+                let top = tridiagonal(&alphas, &betas).map(|t| crate::norms::symmetric_eigenvalues("lifted view: the Lanczos tridiagonal matrix", &t).map(|e| e.max()));
+                if let Some(top) = top.transpose()? {
+                    if settled.is_some_and(|before: f64| (top - before).abs() <= 1e-13 * top.abs()) {
+                        break;
+                    }
+                    settled = Some(top);
+                }
+            }
             betas.push(beta);
             q.iter_mut().zip(&w).for_each(|(qi, wi)| *qi = wi / beta);
         }
-        let t = alphas.len();
-        let mut tri = DMatrix::<f64>::zeros(t, t);
-        for i in 0..t {
-            tri[(i, i)] = alphas[i];
-            if i + 1 < t {
-                tri[(i, i + 1)] = betas[i];
-                tri[(i + 1, i)] = betas[i];
-            }
+        betas.truncate(alphas.len() - 1);
+        let tri = tridiagonal(&alphas, &betas).unwrap_or_else(|| DMatrix::zeros(0, 0));
+        let eig = crate::norms::symmetric_eigen("lifted view: the Lanczos tridiagonal matrix", &tri)?;
+        let top = eig.eigenvalues.imax();
+        let mut ritz = vec![0.0; d];
+        for (b, c) in basis.iter().zip(eig.eigenvectors.column(top).iter()) {
+            ritz.iter_mut().zip(b).for_each(|(r, bi)| *r += c * bi);
         }
-        let top = crate::norms::symmetric_eigenvalues("lifted view: the Lanczos tridiagonal matrix", &tri)?.max();
-        Ok(times_power_of_two(top.max(0.0).sqrt(), (j as i64).saturating_mul(e as i64)))
+        normalize(&mut ritz);
+        let squared = eig.eigenvalues[top].max(0.0);
+        let e = reference.unwrap_or(0);
+        // ||M^j|| = sqrt(squared 2^e), e split so that the square root is exact
+        let norm = times_power_of_two((squared * if e.rem_euclid(2) == 1 { 2.0 } else { 1.0 }).sqrt(), e.div_euclid(2));
+        Ok((norm, ritz))
     }
+}
+
+/// How many directions [`LiftedSystem::analyze`]'s scan follows through the powers.
+pub const SCAN_DIRECTIONS: usize = 8;
+/// How many powers [`LiftedSystem::analyze`] runs Lanczos at, beyond sigma_max's.
+pub const REFINEMENTS: usize = 3;
+
+/// The scan of [`LiftedSystem::analyze`]: `grams[j]` is (M^j Q_0)^T (M^j Q_0) over a
+/// power of two and `bounds[j]` = ||M^j Q_0||_2.
+struct Scan {
+    q0: DMatrix<f64>,
+    grams: Vec<DMatrix<f64>>,
+    bounds: Vec<f64>,
+}
+
+impl Scan {
+    /// Q_0 w, w the top eigenvector of the Gram matrix at power j: the direction in the
+    /// block that M^j stretches most.
+    fn direction(&self, j: usize) -> Vec<f64> {
+        let gram = &self.grams[j];
+        let w = crate::norms::symmetric_eigen("lifted view: the scan's Gram matrix", gram)
+            .map(|eig| eig.eigenvectors.column(eig.eigenvalues.imax()).into_owned())
+            .unwrap_or_else(|_| DVector::from_element(gram.ncols(), 1.0));
+        (&self.q0 * w).as_slice().to_vec()
+    }
+}
+
+/// (the index, the value) of the largest entry, the first on ties.
+fn peak(norms: &[f64]) -> (usize, f64) {
+    norms.iter().copied().enumerate().fold((0, 0.0), |best, (j, s)| if s > best.1 { (j, s) } else { best })
+}
+
+/// The symmetric tridiagonal matrix with diagonal `alphas` and off-diagonal `betas`
+/// (one shorter); None when empty.
+fn tridiagonal(alphas: &[f64], betas: &[f64]) -> Option<DMatrix<f64>> {
+    let t = alphas.len();
+    if t == 0 {
+        return None;
+    }
+    let mut tri = DMatrix::<f64>::zeros(t, t);
+    for i in 0..t {
+        tri[(i, i)] = alphas[i];
+        if i + 1 < t {
+            tri[(i, i + 1)] = betas[i];
+            tri[(i + 1, i)] = betas[i];
+        }
+    }
+    Some(tri)
 }
 
 /// x 2^e, in steps that cannot overflow or underflow before the result does.

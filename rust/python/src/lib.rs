@@ -1160,6 +1160,7 @@ fn lifted_analysis<'py>(
     out.set_item("power_norms", array(py, report.power_norms, &[j])?)?;
     out.set_item("peak_norm", report.peak_norm)?;
     out.set_item("peak_power", report.peak_power)?;
+    out.set_item("refined_powers", report.refined_powers)?;
     if let Some(p) = predicted {
         let j = p.len();
         out.set_item("predicted_input_error", array(py, p, &[j])?)?;
