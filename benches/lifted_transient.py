@@ -1,7 +1,11 @@
-"""Time of theory.lifted_analysis against max_power J: linear in J (docs/theory.md, section 6).
+"""Time of theory.lifted_analysis against max_power J: linear in J (docs/theory.md, section 6),
+and the cost of the transient prediction a LearningRun of law (3) makes when it is built.
 
 A 6-state linear plant over 472 steps (the size issue 14 measured), L = 50: median of
 `--repeat` runs per J, and the time per power, which stays flat when the cost is linear.
+Then the paper's single link, 50 trials, `LearningRun(..., keep_history=False)` built and
+run, with the default `transient_warning=10` and with `transient_warning=None`,
+alternated (medians of the best of 5 x 20 calls, `--repeat` rounds each).
 
     python benches/lifted_transient.py [--repeat 3] [--powers 10 30 100 300 1000]
 """
@@ -52,6 +56,25 @@ def main(argv=None):
             times.append(time.perf_counter() - t)
         med = statistics.median(times)
         print(f"{J:<6} {med:8.3f}  {1e3 * med / J:12.3f}  {rep.peak_norm:12.4g}  {rep.peak_power}")
+    short_call(args.repeat)
+
+
+def short_call(repeat):
+    import timeit
+
+    link = ilc.SingleLink()
+    reference, x0 = link.reference()
+    law = ilc.LearningLaw([[2.0, 2.0]])
+    steps = 50 * (reference.shape[1] - 1)
+    times = {10.0: [], None: []}
+    for _ in range(repeat):
+        for factor in times:
+            call = lambda: ilc.LearningRun(link, law, reference, x0, trials=50, keep_history=False,  # noqa: E731
+                                           transient_warning=factor).run()
+            times[factor].append(min(timeit.repeat(call, number=20, repeat=5)) / 20)
+    on, off = (statistics.median(times[f]) for f in (10.0, None))
+    print(f"single link, 50 trials, built and run: {1e9 * on / steps:.1f} ns per plant-step with the transient "
+          f"prediction, {1e9 * off / steps:.1f} without (transient_warning=None); ratio {on / off:.2f}")
 
 
 if __name__ == "__main__":

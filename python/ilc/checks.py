@@ -49,7 +49,9 @@ class LawCheck:
 
     def lines(self) -> list[str]:
         out = []
-        verdict = "holds" if self.holds else "FAILS"
+        # condition (4) governs the limit, not the way there (the lifted map below does)
+        limit = ": converges in the limit" if self.criterion.startswith("condition (4)") else ""
+        verdict = f"holds{limit}" if self.holds else "FAILS"
         if self.holds is None:
             out.append(f"{self.criterion}: not checked ({self.note})")
         elif self.value is None:

@@ -35,8 +35,14 @@ class ConditionReport:
 
     def describe(self) -> str:
         kind = "exact: B does not depend on x" if self.exact else "estimate along the given states"
-        verdict = "holds" if self.rho < 1.0 else "FAILS"
-        return f"condition (4): rho = {self.rho:.6g} ({kind}); rho < 1 {verdict}"
+        return f"condition (4): rho = {self.rho:.6g} ({kind}); {verdict(self.rho)}"
+
+
+def verdict(rho: float) -> str:
+    """What condition (4)'s rho says, in words: it governs the limit, not the way there."""
+    if rho < 1.0:
+        return "rho < 1: converges in the limit (the transient on the way is not bounded by rho)"
+    return "rho >= 1: condition (4) FAILS, convergence is not guaranteed"
 
 
 def condition_rho(plant: Plant, law: LearningLaw, states: Any) -> ConditionReport:

@@ -117,7 +117,13 @@ class LearningRun:
     or ``proof_constants(...)[0].region``); the run records the first trial, step and
     state coordinate at which x_i(k) leaves it as the result's ``left_region`` and
     warns (:class:`~ilc.theory.RegionWarning`). None (default): no check; the numbers
-    are the same either way.
+    are the same either way. ``transient_warning`` (law (3) only): before the run, the
+    learning transient is predicted from the lifted view along the first trial
+    (:func:`~ilc.theory.predicted_transient`) and a
+    :class:`~ilc.theory.TransientWarning` names it when the predicted largest error
+    exceeds this factor (10 by default) times the first trial's, and a
+    :class:`~ilc.theory.ReachabilityWarning` gives the error floor of a reference the
+    plant cannot follow (law (3)'s rest point keeps an error); None: neither.
     """
 
     plant: Plant
@@ -131,6 +137,7 @@ class LearningRun:
     alpha: float = 1.0
     first_trial: int = 0
     region: Any = field(default=None, repr=False)
+    transient_warning: float | None = 10.0
 
     def __post_init__(self) -> None:
         if not isinstance(self.plant, Plant):
@@ -155,7 +162,9 @@ class LearningRun:
         object.__setattr__(self, "alpha", _validate.real("alpha", self.alpha, minimum=1.0))
         if not isinstance(self.keep_history, bool):
             raise _validate.ArgumentTypeError(f"keep_history: expected a bool, got {type(self.keep_history).__name__}")
-        native_law = _checked_law(self.plant, self.law, self.x0, u0)
+        if self.transient_warning is not None:
+            object.__setattr__(self, "transient_warning", _validate.real("transient_warning", self.transient_warning, minimum=1.0))
+        native_law = _checked_law(self.plant, self.law, self.x0, u0, (ref, self.trials, self.transient_warning))
         object.__setattr__(self, "first_trial", _validate.integer("first_trial", self.first_trial))
         if self.region is not None:
             object.__setattr__(self, "region", _validate.region(self.region, p))
@@ -259,20 +268,24 @@ class LearningRun:
         return result
 
 
-def _checked_law(plant: Plant, law: Law, x0: np.ndarray, u0: np.ndarray) -> Any:
+def _checked_law(plant: Plant, law: Law, x0: np.ndarray, u0: np.ndarray,
+                 transient: tuple[np.ndarray, int, float | None]) -> Any:
     """The Rust law of a run, after a warning (ilc.theory.ConditionWarning) when law (3)
     or the PD law fails condition (4), or its analogue ||I - L(k) A(k+d) F..F B|| for
     relative degree d: exactly when B does not depend on x (the single link in closed
     form), else along x0 (d = 1) or the first trial's states (d > 1), where a failure
     means the sup fails too. The relative degree the law needs is found here too: d = 1
     when every A(k+1) B is nonzero (read off the same evaluation), else from the
-    plant's Markov parameters along the first trial."""
+    plant's Markov parameters along the first trial. ``transient`` = (reference, trials,
+    factor): law (3)'s predicted transient is warned (ilc.theory.TransientWarning) when it
+    exceeds factor times the first error (factor None: not predicted)."""
     n = u0.shape[1]
     gain = law.learning_gain if isinstance(law, LearningLaw) else law.condition_gain(n) if isinstance(law, PDLaw) else None
     given = getattr(law, "relative_degree", None)
     if not (gain is not None or law._degree_needed()):
         return law._native_for(plant, n, u0, given or 1)
     rho = None
+    degree_note = ""
     if isinstance(plant, SingleLink):
         d = 1  # A(k+1) B = (0, dt/(n J)) for every x
         if gain is not None and gain.ndim == 2:
@@ -289,6 +302,10 @@ def _checked_law(plant: Plant, law: Law, x0: np.ndarray, u0: np.ndarray) -> Any:
         d = 1 if report["zero_step"] is None else relative_degree_of(plant, x0, u0)
         if gain is not None and (given or d) == 1:
             rho = report["rho"]
+        if given == 1 and d > 1:
+            degree_note = (f"; A(k+1) B = 0 at k = {report['zero_step']}: the plant's relative degree is {d} (u(k) first "
+                           f"moves the output at k + {d}): measure a rate, or pair u(k) with e(k+{d}) "
+                           f"(relative_degree={d}, or None to find it)")
     d = given or d
     if gain is not None and rho is None:
         try:
@@ -302,6 +319,26 @@ def _checked_law(plant: Plant, law: Law, x0: np.ndarray, u0: np.ndarray) -> Any:
         from .theory import ConditionWarning
 
         what = "condition (4)" if d == 1 else f"condition (4) for relative degree {d} (||I - L(k) A(k+{d}) F..F B||)"
-        warnings.warn(f"{what} fails for this plant and law: rho = {rho:.6g} >= 1; the learning may diverge",
+        warnings.warn(f"{what} fails for this plant and law: rho = {rho:.6g} >= 1; the learning may diverge{degree_note}",
                       ConditionWarning, stacklevel=4)
+    reference, trials, factor = transient
+    if factor is not None and isinstance(law, LearningLaw) and trials > 1:
+        from .theory import TransientWarning, _transient
+
+        try:
+            predicted = _transient(plant, gain, reference, x0, u0, d, trials)
+        except IlcError:
+            pass  # the run itself reports what is wrong
+        else:
+            if predicted.growth > factor:
+                warnings.warn(predicted.message(factor), TransientWarning, stacklevel=4)
+            if predicted.floor:
+                from .theory import ReachabilityWarning
+
+                where = (" (at k = 0: y_d(0) - A(0) x0, which no input changes)" if predicted.floor_step == 0
+                         else f" (at k = {predicted.floor_step})")
+                warnings.warn(f"the reference is not reachable by this plant: law (3) comes to rest with the error "
+                              f"floor max_k ||e(k)|| = {predicted.floor:.3g}{where}, whatever the trials; a reference "
+                              f"the model can produce is y(k) = A(k) x_d(k) of theory.invert_reference(plant, reference, x0)",
+                              ReachabilityWarning, stacklevel=4)
     return law._native_for(plant, n, u0, d)

@@ -29,6 +29,16 @@ class ConditionWarning(UserWarning):
     """Condition (4) or assumption A3 fails, or the theorem gives no bound."""
 
 
+class TransientWarning(UserWarning):
+    """Before a run: law (3)'s learning transient, predicted from the lifted view, grows
+    the error beyond the run's factor of the first trial's (see :class:`Transient`)."""
+
+
+class ReachabilityWarning(UserWarning):
+    """Before a run: the reference is not reachable, law (3) comes to rest with an error
+    floor (:attr:`Transient.floor`)."""
+
+
 class RegionWarning(ConditionWarning):
     """A run's state left the region over which the constants of the proof and
     condition (4) were estimated (see :class:`~ilc.run.RegionExit`)."""
@@ -110,9 +120,34 @@ def invert_reference(plant: Plant, reference: Any, x0: Any) -> Inversion:
     """u_d and x_d from y_d, by least-squares inversion of the plant step by step:
     u_d(k) = (A(k+1) B)^+ (y_d(k+1) - A(k+1) f(x_d(k), k)). A zero residual means the
     reference is reachable (A1); otherwise it cannot be tracked exactly. Raises
-    ``ParameterError`` when A(k+1) B has no full column rank (A3)."""
+    ``ParameterError`` when A(k+1) B has no full column rank (A3); where it is zero
+    because the plant's relative degree is above 1, the error says so and what to do."""
     ref, x0 = _checked(plant, reference, x0)
-    return Inversion._from(_core.invert_reference(plant._native(), np.ascontiguousarray(ref.T), x0), ref)
+    try:
+        return Inversion._from(_core.invert_reference(plant._native(), np.ascontiguousarray(ref.T), x0), ref)
+    except ParameterError as err:
+        if "no full column rank" not in str(err):
+            raise
+        raise ParameterError(_relative_degree_advice(plant, x0, ref.shape[1] - 1) or str(err)) from err
+
+
+def _relative_degree_advice(plant: Plant, x0: np.ndarray, n: int) -> str | None:
+    """Where A(k+1) B = 0 along the trial from x0 with u = 0 (relative degree d > 1): what
+    that means and the two fixes, as a message; None when the relative degree is 1."""
+    from .law import relative_degree_of
+
+    r = plant.dims[1]
+    try:
+        d = relative_degree_of(plant, x0, np.zeros((r, n)))
+    except ParameterError:
+        return None
+    if d == 1:
+        return None
+    return (f"plant: relative degree {d}: A(k+1) B(x, k) = 0, so u(k) first moves the output at k + {d}, not k + 1 "
+            f"(the position of a mechanical system measured, not its rate). The paper's theory, condition (4) and "
+            f"assumption A3 need relative degree 1. Measure a rate (an output row of A with A(k+1) B != 0), or "
+            f"pair u(k) with e(k+{d}): ilc.LearningLaw(gain, relative_degree={d}) (found by itself when left None), "
+            f"checked by ilc.checks.check_law")
 
 
 def law_rest_point(plant: Plant, law: LearningLaw, reference: Any, x0: Any) -> Inversion:
@@ -399,6 +434,93 @@ def lifted_analysis(plant: Plant, law: LearningLaw, states: Any, inputs: Any, ma
     )
     out["refined_powers"] = tuple(out["refined_powers"])
     return LiftedReport(**out)
+
+
+@dataclass(frozen=True, eq=False)
+class Transient:
+    """The errors law (3) is predicted to give over a run's trials, before it runs: from
+    this run's actual first error (the plant's first trial from x0 with u0, without
+    disturbance), e_{j+1} = e_j - P z_j with z_j(k) = L(k) e_j(k+d) (d the relative
+    degree) and P the lifted plant linearised along ``along``: "rest point", the
+    trajectory law (3) comes to rest on (x_d for a reachable reference;
+    ``theory.law_rest_point``), or "first trial" where that does not exist (d > 1, or
+    L A B singular) or its inversion is unstable. Exact for a linear plant without
+    disturbance, a linear prediction for a nonlinear one (on the paper's single link:
+    1.57, 1.68, 1.36, 0.56 rad against 1.57, 1.58, 1.40, 0.51 measured for trials 0-3).
+    One product with the lifted P per trial: time linear in the trials and in n.
+
+    ``errors[j]``: the predicted max_k |e_j(k)| over outputs and k = 1..n (e(0) is left
+    out: no input moves it), j = 0..trials-1, as a run counts trials. ``floor``: along
+    the rest point, the error it keeps, max_k ||e(k)|| (reached at ``floor_step``): 0 for
+    a reachable reference (up to the inversion's round-off), the error floor of an
+    unreachable one; None along the first trial (not known).
+    """
+
+    errors: np.ndarray = field(repr=False)
+    relative_degree: int
+    along: str
+    floor: float | None = None
+    floor_step: int | None = None
+
+    @property
+    def first(self) -> float:
+        return float(self.errors[0])
+
+    @property
+    def peak_trial(self) -> int:
+        return int(np.argmax(self.errors))
+
+    @property
+    def peak(self) -> float:
+        return float(self.errors[self.peak_trial])
+
+    @property
+    def growth(self) -> float:
+        """peak / first: how many times the first trial's error the transient reaches
+        (inf when the first error is 0 and a later one is not, 1 for no error at all)."""
+        if self.first > 0.0:
+            return self.peak / self.first
+        return 1.0 if self.peak == 0.0 else math.inf
+
+    def message(self, factor: float) -> str:
+        """The warning a run issues when ``growth`` exceeds ``factor``."""
+        degree = "" if self.relative_degree == 1 else (
+            f"; relative degree {self.relative_degree}: A(k+1) B = 0, so the law pairs u(k) with "
+            f"e(k+{self.relative_degree})")
+        return (f"learning transient: law (3) is predicted to grow the error to {self.growth:.3g} times the first "
+                f"trial's (max |e| {self.peak:.3g} at trial {self.peak_trial}, from {self.first:.3g}), more than "
+                f"transient_warning = {factor:g}; predicted by the lifted view along the {self.along}, without "
+                f"disturbance{degree}. Condition (4) governs the limit, not the way there: try a smaller "
+                f"gain, a filtered law (ilc.FilteredLaw), or a shorter horizon; transient_warning=None silences this")
+
+
+def predicted_transient(plant: Plant, law: LearningLaw, reference: Any, x0: Any, u0: Any = None,
+                        trials: int = 50) -> Transient:
+    """The learning transient of ``law`` over ``trials`` trials towards ``reference``
+    (m, n+1) from ``x0`` with first input ``u0`` ((r, n), zero by default): see
+    :class:`Transient`. The relative degree is the law's, or found from the plant along
+    the first trial when the law leaves it None (as a run finds it)."""
+    from .law import relative_degree_of
+
+    ref, x = _checked(plant, reference, x0)
+    _plant_law(plant, law)
+    p, r, m = plant.dims
+    n = ref.shape[1] - 1
+    u = np.zeros((r, n)) if u0 is None else _validate.array("u0", u0, (r, n), "(r, n)")
+    trials = _validate.integer("trials", trials, minimum=1)
+    d = law.relative_degree or relative_degree_of(plant, x, u)
+    return _transient(plant, law.checked_gain(n), ref, x, u, d, trials)
+
+
+def _transient(plant: Plant, gain: np.ndarray, ref: np.ndarray, x0: np.ndarray, u0: np.ndarray, d: int,
+               trials: int) -> Transient:
+    errors, rest = _core.predicted_transient(plant._native(), x0, np.ascontiguousarray(u0.T),
+                                             np.ascontiguousarray(ref.T), np.ascontiguousarray(gain), d, trials)
+    if rest is None:
+        return Transient(errors=errors, relative_degree=d, along="first trial")
+    # the inversion's round-off relative to the reference (as Inversion.reachable)
+    floor = rest[0] if rest[0] > 1e-9 * max(1.0, float(np.abs(ref).max())) else 0.0
+    return Transient(errors=errors, relative_degree=d, along="rest point", floor=floor, floor_step=rest[1])
 
 
 # --------------------------------------------------------------------------- everything

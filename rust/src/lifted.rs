@@ -15,7 +15,7 @@
 //! P is never formed: products with P and P^T are forward and adjoint sweeps, so memory
 //! and time per product are linear in the horizon n.
 
-use nalgebra::{DMatrix, DVector, DVectorView};
+use nalgebra::{DMatrix, DVector, DVectorView, DVectorViewMut};
 
 use crate::error::{check_finite, check_finite_at, check_len, check_memory, product, IlcError};
 use crate::laws::LearningGain;
@@ -135,28 +135,31 @@ impl Linearization {
         (self.p, self.r, self.m)
     }
 
-    /// `out = T v`: v is du(0..n-1) (n x r), out is dy(1..n) (n x m).
+    /// `out = T v`: v is du(0..n-1) (n x r), out is dy(1..n) (n x m). No allocation per
+    /// step: the products go into buffers (gemv, the arithmetic of `*`).
     pub fn apply_t(&self, v: &[f64], out: &mut [f64]) {
         let (p, r, m) = (self.p, self.r, self.m);
-        let mut dx = DVector::<f64>::zeros(p);
+        let (mut dx, mut fdx, mut gv) = (DVector::<f64>::zeros(p), DVector::<f64>::zeros(p), DVector::<f64>::zeros(p));
         for k in 0..self.n {
-            dx = &self.f[k] * &dx + &self.g[k] * DVectorView::from_slice(&v[k * r..(k + 1) * r], r);
-            let dy = &self.h[k] * &dx;
-            out[k * m..(k + 1) * m].copy_from_slice(dy.as_slice());
+            // dx(k+1) = F_k dx(k) + G_k du(k)
+            fdx.gemv(1.0, &self.f[k], &dx, 0.0);
+            gv.gemv(1.0, &self.g[k], &DVectorView::from_slice(&v[k * r..(k + 1) * r], r), 0.0);
+            dx.iter_mut().zip(fdx.iter().zip(gv.iter())).for_each(|(d, (a, b))| *d = a + b);
+            DVectorViewMut::from_slice(&mut out[k * m..(k + 1) * m], m).gemv(1.0, &self.h[k], &dx, 0.0);
         }
     }
 
     /// `out = T^T w` by the adjoint sweep backwards in time: w is (n x m), out is (n x r).
     pub fn apply_tt(&self, w: &[f64], out: &mut [f64]) {
         let (p, r, m) = (self.p, self.r, self.m);
-        let mut lambda = DVector::<f64>::zeros(p);
+        let (mut lambda, mut hw) = (DVector::<f64>::zeros(p), DVector::<f64>::zeros(p));
         for k in (0..self.n).rev() {
             // lambda(k+1) = H_{k+1}^T w(k+1) + F_{k+1}^T lambda(k+2)
-            let wk = DVectorView::from_slice(&w[k * m..(k + 1) * m], m);
-            lambda = self.h[k].tr_mul(&wk) + lambda;
-            let uk = self.g[k].tr_mul(&lambda);
-            out[k * r..(k + 1) * r].copy_from_slice(uk.as_slice());
-            lambda = self.f[k].tr_mul(&lambda);
+            hw.gemv_tr(1.0, &self.h[k], &DVectorView::from_slice(&w[k * m..(k + 1) * m], m), 0.0);
+            lambda.iter_mut().zip(hw.iter()).for_each(|(l, h)| *l += h);
+            DVectorViewMut::from_slice(&mut out[k * r..(k + 1) * r], r).gemv_tr(1.0, &self.g[k], &lambda, 0.0);
+            hw.gemv_tr(1.0, &self.f[k], &lambda, 0.0);
+            std::mem::swap(&mut lambda, &mut hw);
         }
     }
 
@@ -288,10 +291,9 @@ impl LiftedSystem {
         let (r, m) = (self.lin.r, self.lin.m);
         self.apply_p(v, scratch);
         for k in 0..self.lin.n {
-            let lz = self.gain.at(k) * DVectorView::from_slice(&scratch[k * m..(k + 1) * m], m);
-            for j in 0..r {
-                out[k * r + j] = v[k * r + j] - lz[j];
-            }
+            let lz = &mut out[k * r..(k + 1) * r];
+            DVectorViewMut::from_slice(lz, r).gemv(1.0, self.gain.at(k), &DVectorView::from_slice(&scratch[k * m..(k + 1) * m], m), 0.0);
+            lz.iter_mut().zip(&v[k * r..(k + 1) * r]).for_each(|(o, vi)| *o = vi - *o);
         }
     }
 
@@ -299,8 +301,7 @@ impl LiftedSystem {
     pub fn apply_mt(&self, v: &[f64], out: &mut [f64], scratch: &mut [f64]) {
         let (r, m) = (self.lin.r, self.lin.m);
         for k in 0..self.lin.n {
-            let ltv = self.gain.at(k).tr_mul(&DVectorView::from_slice(&v[k * r..(k + 1) * r], r));
-            scratch[k * m..(k + 1) * m].copy_from_slice(ltv.as_slice());
+            DVectorViewMut::from_slice(&mut scratch[k * m..(k + 1) * m], m).gemv_tr(1.0, self.gain.at(k), &DVectorView::from_slice(&v[k * r..(k + 1) * r], r), 0.0);
         }
         self.apply_pt(scratch, out);
         for (o, vi) in out.iter_mut().zip(v) {
@@ -310,10 +311,7 @@ impl LiftedSystem {
 
     /// ||M^j du0|| for j = 0..=max_power: the transient law (3) follows from the initial
     /// input error du0 (length n r), one product with M per power, so linear in
-    /// max_power. The iterate is kept at a norm in [1, 2) by exact powers of two and the
-    /// norms scaled back, so a large transient neither overflows (its norm is inf only
-    /// beyond the floating-point range) nor turns into NaN; the digits are those of the
-    /// unscaled products.
+    /// max_power (see [`propagated_norms`]).
     pub fn input_error_norms(&self, du0: &[f64], max_power: usize) -> Result<Vec<f64>, IlcError> {
         if du0.len() != self.dim() {
             return Err(IlcError::DimensionMismatch {
@@ -322,35 +320,67 @@ impl LiftedSystem {
                 got: format!("{}", du0.len()),
             });
         }
-        check_memory("max_power", max_power.checked_add(1))?;
-        let mut v = du0.to_vec();
-        let (mut tmp, mut scratch) = (vec![0.0; v.len()], vec![0.0; self.lin.n * self.lin.m]);
-        let mut norms = Vec::with_capacity(max_power + 1);
-        let mut exponent: i64 = 0; // v = M^j du0 / 2^exponent
-        for j in 0..=max_power {
-            if j > 0 {
-                self.apply_m(&v, &mut tmp, &mut scratch);
-                std::mem::swap(&mut v, &mut tmp);
-            }
-            let norm = crate::norms::euclidean(&v);
-            if !norm.is_finite() {
-                // M itself is beyond the range: so is every later power's product
-                norms.resize(max_power + 1, f64::INFINITY);
-                break;
-            }
-            norms.push(times_power_of_two(norm, exponent));
-            if norm == 0.0 {
-                norms.resize(max_power + 1, 0.0);
-                break;
-            }
-            let e = norm.log2().floor() as i32;
-            if e != 0 {
-                let scale = 2.0_f64.powi(-e);
-                v.iter_mut().for_each(|x| *x *= scale);
-                exponent += i64::from(e);
-            }
+        let mut scratch = vec![0.0; self.lin.n * self.lin.m];
+        propagated_norms(du0, max_power, |v, out| self.apply_m(v, out, &mut scratch), crate::norms::euclidean)
+    }
+
+    /// The learning transient of a run predicted before it starts: from the error of the
+    /// plant's first trial from `x0` with input `u0` (n x r, no disturbance) against
+    /// `reference` ((n+1) x m), [`error_transient`](Self::error_transient) in the
+    /// linearisation along the trajectory the run comes to rest on, law (3)'s rest point
+    /// ([`law_fixed_point`](crate::law_fixed_point), x_d itself for a reachable reference),
+    /// or along the first trial where that does not exist (relative degree above 1,
+    /// L A B singular) or is not to be trusted (its inversion amplifies round-off by
+    /// more than 1e6). Returns max_k |e_j(k)| for j = 0..trials-1 (e(0) is left out, no
+    /// input moves it), exact for a linear plant without disturbance, and the rest point
+    /// when it was used (its residual is the error floor of an unreachable reference).
+    pub fn predicted_transient<P: Plant + ?Sized>(plant: &P, x0: &[f64], u0: &[f64], reference: &[f64], gain: &LearningGain, relative_degree: usize, trials: usize) -> Result<(Vec<f64>, Option<crate::Inversion>), IlcError> {
+        let (p, m) = (plant.state_dim(), plant.output_dim());
+        let n = u0.len() / plant.input_dim().max(1);
+        check_len("reference", reference.len(), (n + 1) * m)?;
+        check_memory("horizon", product(&[n + 1, p + m]))?;
+        let (mut x, mut y) = (vec![0.0; (n + 1) * p], vec![0.0; (n + 1) * m]);
+        crate::rollout(plant, x0, u0, None, None, &mut x, &mut y)?;
+        if let Some(i) = x.iter().chain(&y).position(|v| !v.is_finite()) {
+            return Err(IlcError::InvalidParameter {
+                what: "u0",
+                message: format!("the first trial is not finite at k = {}", if i < x.len() { i / p } else { (i - x.len()) / m.max(1) }),
+            });
         }
-        Ok(norms)
+        let e0: Vec<f64> = reference[m..].iter().zip(&y[m..]).map(|(r, y)| r - y).collect();
+        let rest = if relative_degree == 1 { crate::law_fixed_point(plant, reference, x0, gain).ok() } else { None };
+        let rest = rest.filter(|r| r.amplification <= 1e6 && r.x.iter().chain(&r.u).all(|v| v.is_finite()));
+        let errors = match &rest {
+            Some(r) => LiftedSystem::new(plant, &r.x, &r.u, gain)?.error_transient(&e0, 1, trials)?,
+            None => LiftedSystem::new(plant, &x, u0, gain)?.error_transient(&e0, relative_degree, trials)?,
+        };
+        Ok((errors, rest))
+    }
+
+    /// max_k |e_j(k)| (over outputs and k = 1..n) for j = 0..trials-1: the errors law (3)
+    /// gives in the linearisation from the first trial's error e0 (n x m, k = 1..n),
+    /// e_{j+1} = e_j - P z_j with z_j(k) = L(k) e_j(k+d) for k <= n-d and 0 after (the
+    /// last d-1 inputs stay as they are, as in the law). One product with P per trial.
+    pub fn error_transient(&self, e0: &[f64], relative_degree: usize, trials: usize) -> Result<Vec<f64>, IlcError> {
+        let (n, r, m) = (self.lin.n, self.lin.r, self.lin.m);
+        check_len("first error", e0.len(), n * m)?;
+        crate::laws::check_relative_degree(relative_degree, n)?;
+        if trials == 0 {
+            return Ok(Vec::new());
+        }
+        let d = relative_degree;
+        let mut z = vec![0.0; n * r];
+        let gain = &self.gain;
+        let lin = &self.lin;
+        propagated_norms(e0, trials - 1, |e, out| {
+            for k in 0..=n - d {
+                DVectorViewMut::from_slice(&mut z[k * r..(k + 1) * r], r).gemv(1.0, gain.at(k), &DVectorView::from_slice(&e[(k + d - 1) * m..(k + d) * m], m), 0.0);
+            }
+            lin.apply_t(&z, out);
+            for (o, ei) in out.iter_mut().zip(e) {
+                *o = ei - *o;
+            }
+        }, |e| e.iter().fold(0.0_f64, |a, v| a.max(v.abs())))
     }
 
     /// max_k spectral radius of the diagonal blocks I - L(k) A(k+1) B; an error when a
@@ -635,6 +665,43 @@ fn tridiagonal(alphas: &[f64], betas: &[f64]) -> Option<DMatrix<f64>> {
         }
     }
     Some(tri)
+}
+
+/// norm(A^j v) for j = 0..=powers, where `apply(v, out)` is out = A v: the iterate is
+/// kept at a norm in [1, 2) by exact powers of two and the norms scaled back, so a large
+/// transient neither overflows (its norm is inf only beyond the floating-point range)
+/// nor turns into NaN; the digits are those of the unscaled products. `norm` must be
+/// absolutely homogeneous (the Euclidean or the max norm).
+fn propagated_norms(v0: &[f64], powers: usize, mut apply: impl FnMut(&[f64], &mut [f64]), norm: impl Fn(&[f64]) -> f64) -> Result<Vec<f64>, IlcError> {
+    check_memory("max_power", powers.checked_add(1))?;
+    let mut v = v0.to_vec();
+    let mut tmp = vec![0.0; v.len()];
+    let mut norms = Vec::with_capacity(powers + 1);
+    let mut exponent: i64 = 0; // v = A^j v0 / 2^exponent
+    for j in 0..=powers {
+        if j > 0 {
+            apply(&v, &mut tmp);
+            std::mem::swap(&mut v, &mut tmp);
+        }
+        let size = norm(&v);
+        if !size.is_finite() {
+            // A itself is beyond the range: so is every later power's product
+            norms.resize(powers + 1, f64::INFINITY);
+            break;
+        }
+        norms.push(times_power_of_two(size, exponent));
+        if size == 0.0 {
+            norms.resize(powers + 1, 0.0);
+            break;
+        }
+        let e = size.log2().floor() as i32;
+        if e != 0 {
+            let scale = 2.0_f64.powi(-e);
+            v.iter_mut().for_each(|x| *x *= scale);
+            exponent += i64::from(e);
+        }
+    }
+    Ok(norms)
 }
 
 /// x 2^e, in steps that cannot overflow or underflow before the result does.

@@ -1127,6 +1127,31 @@ fn theory_bounds<'py>(py: Python<'py>, constants: &Bound<'py, PyDict>, alpha: Op
     Ok(out)
 }
 
+/// The errors per trial and the rest point's (max residual, worst step), if used.
+type PredictedTransient<'py> = (Bound<'py, PyArrayDyn<f64>>, Option<(f64, usize)>);
+
+/// The predicted learning transient of law (3) (relative degree d): (max_k |e_j(k)| for
+/// j = 0..trials-1, and when it was linearised along law (3)'s rest point rather than the
+/// first trial from x0 with inputs (n, r), that point's (max residual, worst step)).
+#[pyfunction]
+fn predicted_transient<'py>(
+    plant: &PyPlant,
+    x0: PyReadonlyArrayDyn<'_, f64>,
+    inputs: PyReadonlyArrayDyn<'_, f64>,
+    reference: PyReadonlyArrayDyn<'py, f64>,
+    learning_gain: PyReadonlyArrayDyn<'_, f64>,
+    relative_degree: usize,
+    trials: usize,
+) -> PyResult<PredictedTransient<'py>> {
+    let py = reference.py();
+    let gain = gain(&learning_gain)?;
+    let (x0, u, reference) = (to_vec(&x0), to_vec(&inputs), to_vec(&reference));
+    let res = py.detach(|| ilc_core::LiftedSystem::predicted_transient(&*plant.plant, &x0, &u, &reference, &gain, relative_degree, trials));
+    let (errors, rest) = plant.checked(py, res)?;
+    let j = errors.len();
+    Ok((array(py, errors, &[j])?, rest.map(|r| (r.max_residual, r.worst_step))))
+}
+
 /// The lifted analysis of law (3) along (states (n+1, p), inputs (n, r)); with
 /// `initial_error` (n, r), also ||M^j du_0|| for j = 0..=max_power.
 #[pyfunction]
@@ -1392,6 +1417,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(invert_reference, m)?)?;
     m.add_function(wrap_pyfunction!(theory_bounds, m)?)?;
     m.add_function(wrap_pyfunction!(lifted_analysis, m)?)?;
+    m.add_function(wrap_pyfunction!(predicted_transient, m)?)?;
     m.add_function(wrap_pyfunction!(lifted_apply, m)?)?;
     m.add_function(wrap_pyfunction!(inverse_gain, m)?)?;
     m.add_function(wrap_pyfunction!(learn_batch, m)?)?;
