@@ -59,6 +59,7 @@ from .plants import (
     parallel,
     serial,
 )
+from .results import load_result
 from .run import LearningResult, LearningRun, RegionExit
 
 __all__ = [
@@ -111,6 +112,7 @@ __all__ = [
     "filter_coefficients",
     "from_control",
     "load_config",
+    "load_result",
     "paper_experiment",
     "parallel",
     "serial",

@@ -27,7 +27,8 @@ class BatchResult:
     ``next_input`` (B, r, n): each realization's u_T. ``vectorized``: whether the
     single-link lane kernel ran. ``saturated`` (T,): for :class:`~ilc.Saturated` plants,
     the samples at an input limit in each trial, summed over the batch (zeros without
-    limits)."""
+    limits). ``run``: the :class:`BatchRun` that made it, when known (its plant gives
+    ``time``, in seconds from the plant's ``dt``, else in samples, and the plots' names)."""
 
     batch_max_abs_error: np.ndarray
     max_abs_error: np.ndarray | None = field(repr=False)
@@ -35,6 +36,45 @@ class BatchResult:
     vectorized: bool
     first_realization: int = 0
     saturated: np.ndarray = field(default=None, repr=False)  # type: ignore[assignment]
+    run: Any = field(default=None, repr=False, compare=False)
+
+    @property
+    def horizon(self) -> int:
+        """n: time runs k = 0..n."""
+        return self.next_input.shape[2]
+
+    @property
+    def time(self) -> np.ndarray:
+        """(n+1,): t(k) = k dt, seconds (samples when the plant has no dt or the run is
+        not known)."""
+        from .results import time_axis
+
+        return time_axis(None if self.run is None else self.run.plants[0], self.horizon)
+
+    def save(self, path: Any) -> None:
+        """As :meth:`ilc.LearningResult.save`; :func:`ilc.load_result` reads it."""
+        from .results import save
+
+        save(self, path)
+
+    def plot(self, quantiles: Any = (0.1, 0.5, 0.9), path: Any = None):
+        """Max error per trial over the batch, per output: the band between the first and
+        last of ``quantiles`` over the realizations, the middle one as a line, and the
+        batch maximum (the band needs the per-realization metrics); a log trial axis
+        beyond 100 trials. Returns the figure (``path``: as :meth:`LearningResult.plot`)."""
+        from .plotting import plot_batch
+
+        return plot_batch(self, quantiles=quantiles, path=path)
+
+    def __repr__(self) -> str:
+        last = ", ".join(f"{v:.3g}" for v in self.batch_max_abs_error[-1])
+        return (f"BatchResult(realizations={self.realizations}, trials={self.trials}, n={self.horizon}, "
+                f"batch_max_abs_error[-1]=[{last}], per_realization={self.max_abs_error is not None})")
+
+    def _repr_html_(self) -> str:
+        from .results import batch_summary, html_table
+
+        return html_table("ilc.BatchResult", batch_summary(self))
 
     @property
     def realizations(self) -> int:
@@ -66,14 +106,27 @@ class BatchResult:
             _validate.instance(f"parts[{i}]", part, BatchResult, "an ilc.BatchResult")
         parts = sorted(parts, key=lambda p: p.first_realization)
         per = None if any(p.max_abs_error is None for p in parts) else np.concatenate([p.max_abs_error for p in parts])
-        return BatchResult(
+        return _joined_run(parts, BatchResult(
             batch_max_abs_error=np.max([p.batch_max_abs_error for p in parts], axis=0),
             max_abs_error=per,
             next_input=np.concatenate([p.next_input for p in parts]),
             vectorized=all(p.vectorized for p in parts),
             first_realization=parts[0].first_realization,
             saturated=np.sum([p.saturated for p in parts], axis=0),
-        )
+        ))
+
+
+def _joined_run(parts: list[BatchResult], joined: BatchResult) -> BatchResult:
+    """``joined`` with the run of its consecutive chunks' runs, when they are known."""
+    runs = [p.run for p in parts]
+    if any(r is None for r in runs):
+        return joined
+    one = all(len(r.plants) == 1 for r in runs) and all(r.plants[0] is runs[0].plants[0] for r in runs)
+    plant = runs[0].plant if one else tuple(q for r in runs for q in (r.plants * r.realizations if len(r.plants) == 1 else r.plants))
+    u0 = runs[0].u0 if all(r.u0.ndim == 2 for r in runs) else np.concatenate(
+        [np.broadcast_to(r.u0, (r.realizations,) + r.u0.shape[-2:]) for r in runs])
+    object.__setattr__(joined, "run", replace(runs[0], plant=plant, realizations=sum(r.realizations for r in runs), u0=u0))
+    return joined
 
 
 @dataclass(frozen=True, eq=False)
@@ -186,8 +239,11 @@ class BatchRun:
             # so that Ctrl-C keeps the completed trials as the exception's `result`).
             from .log import run_logged
 
-            return run_logged(self, log, resume, executor=executor, chunk_size=chunk_size)
-        return self._run_once(executor, chunk_size)
+            result = run_logged(self, log, resume, executor=executor, chunk_size=chunk_size)
+        else:
+            result = self._run_once(executor, chunk_size)
+        object.__setattr__(result, "run", self)  # the whole batch's, not a chunk's
+        return result
 
     def _run_once(self, executor: Executor | None, chunk_size: int | None) -> BatchResult:
         """All trials in one call (on the executor, as chunks of realizations)."""
@@ -251,6 +307,7 @@ class BatchRun:
             vectorized=out["vectorized"],
             first_realization=self.first_realization,
             saturated=out["saturated"],
+            run=self,
         )
 
 

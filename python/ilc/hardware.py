@@ -44,6 +44,11 @@ class TrialByTrial:
     :class:`~ilc.Saturated`): every input this learner hands out is projected onto them,
     a :class:`~ilc.ConstrainedLaw` takes them as bounds of its QP, and :attr:`saturated`
     counts per trial the samples at a limit.
+
+    :meth:`record` also takes the measurement as a python-control ``TimeResponseData``
+    (``control.input_output_response(...)`` of the machine or its simulation): its
+    outputs, with n+1 time points; its time points and signal names are kept for
+    :meth:`to_timeresponse`.
     """
 
     def __init__(self, law: Law, reference: Any, u0: Any = None, log: Any = None, x0: Any = None,
@@ -82,6 +87,9 @@ class TrialByTrial:
         self._trial_record: np.ndarray | None = None
         self._max_abs_error: list[np.ndarray] = []
         self._inputs: list[np.ndarray] = []  # each recorded trial's input, without a log
+        self._outputs: list[np.ndarray] = []  # and its measured outputs
+        self._time: np.ndarray | None = None  # the time points and labels of a recorded TimeResponseData
+        self._labels: tuple[list[str], list[str]] = ([], [])
         self._log = None
         if log is not None:
             _validate.path("log", log, "a directory path")
@@ -129,7 +137,14 @@ class TrialByTrial:
         return np.array(self._max_abs_error).reshape(-1, m)
 
     def record(self, y: Any) -> np.ndarray:
-        """Takes the measured outputs of the experiment just run, returns the next input."""
+        """Takes the measured outputs of the experiment just run, (m, n+1) or a
+        ``control.TimeResponseData``, and returns the next input."""
+        if hasattr(y, "time") and hasattr(y, "ntraces") and hasattr(y, "outputs"):  # python-control's TimeResponseData
+            from .results import from_timeresponse
+
+            m, n1 = self.reference.shape
+            y, self._time, out_labels, in_labels = from_timeresponse("y", y, m, n1 - 1)
+            self._labels = (out_labels, in_labels)
         y = _validate.array("y", y, self.reference.shape, "(m, n+1), like the reference")
         e = self.reference - y
         next_u, kind = self._run.next(self.trial, self._experiment, np.ascontiguousarray(self._u.T), np.ascontiguousarray(y.T),
@@ -151,10 +166,34 @@ class TrialByTrial:
                 self._log.append(self._trial_record[None], next_u)
             self._max_abs_error.append(self._trial_record[: self.reference.shape[0]])
             self._inputs.append(self._trial_u.copy())
+            self._outputs.append(self._trial_record[self.reference.shape[0] + self._u.size:][: self.reference.size]
+                                 .reshape(self.reference.shape))
             self._experiment = 0
             self._trial_u = next_u
         self._u = next_u
         return self.input
+
+    def to_timeresponse(self, trial: Any = -1) -> Any:
+        """A recorded trial (from 0, -1 the last of this session) as a python-control
+        ``TimeResponseData``: its measured outputs and the input applied, with n+1
+        columns (u(n) holds u(n-1), as :meth:`LearningResult.to_timeresponse
+        <ilc.LearningResult.to_timeresponse>`), no states. Time and signal names are
+        those of the last recorded ``TimeResponseData``, else k (samples) and y1, u1, ..."""
+        from .results import timeresponse, trial_index
+
+        if self._log is not None:
+            logged = self.logged_trials()
+            inputs, outputs = logged["u"], logged["y"]
+        else:
+            inputs, outputs = self._inputs, self._outputs
+        if not len(inputs):
+            raise _validate.ParameterError("trial: no trial has been recorded yet")
+        i = trial_index("trial", trial, len(inputs))
+        (m, n1), r = self.reference.shape, self._u.shape[0]
+        time = self._time if self._time is not None else np.arange(n1, dtype=float)
+        out_labels, in_labels = self._labels
+        return timeresponse(time, outputs[i], inputs[i], None, out_labels if len(out_labels) == m else [f"y{j + 1}" for j in range(m)],
+                            in_labels if len(in_labels) == r else [f"u{j + 1}" for j in range(r)], None, f"trial {i + 1}")
 
     def logged_trials(self) -> dict[str, np.ndarray]:
         """The log's record of every trial: ``u`` (T, r, n), ``y`` and ``e`` (T, m, n+1)

@@ -22,9 +22,15 @@ class Plant:
     """What every built-in plant offers. Subclasses define ``model`` and ``_build()``."""
 
     model: ClassVar[str]
-    #: Labels of the outputs and inputs, for tables and plots.
+    #: Labels of the outputs, inputs and states, for tables, plots and python-control
+    #: (``result.to_timeresponse``); a signal without one is y1, u1, x1, ...
     output_names: ClassVar[tuple[str, ...]] = ()
     input_names: ClassVar[tuple[str, ...]] = ()
+    state_names: ClassVar[tuple[str, ...]] = ()
+    #: How plots show the outputs: one (label with its unit, factor) per output, the
+    #: plotted value being factor * y (the single link: degrees, as ``ilc reproduce``'s
+    #: table). Empty: the output labels, in the plant's own units.
+    output_display: ClassVar[tuple[tuple[str, float], ...]] = ()
 
     def output_label(self, j: int) -> str:
         j = _validate.integer("j", j)
@@ -33,6 +39,15 @@ class Plant:
     def input_label(self, j: int) -> str:
         j = _validate.integer("j", j)
         return self.input_names[j] if j < len(self.input_names) else f"u{j + 1}"
+
+    def state_label(self, j: int) -> str:
+        j = _validate.integer("j", j)
+        return self.state_names[j] if j < len(self.state_names) else f"x{j + 1}"
+
+    def displayed_output(self, j: int) -> tuple[str, float]:
+        """Output j as plots show it: (its label with the unit, the factor applied)."""
+        j = _validate.integer("j", j)
+        return self.output_display[j] if j < len(self.output_display) else (self.output_label(j), 1.0)
 
     def _build(self) -> _core.Plant:  # pragma: no cover - abstract
         raise NotImplementedError
@@ -97,6 +112,9 @@ class SingleLink(Plant):
     model: ClassVar[str] = "single_link"
     output_names: ClassVar[tuple[str, ...]] = ("link angle (rad)", "link rate (rad/s)")
     input_names: ClassVar[tuple[str, ...]] = ("motor torque (N m)",)
+    state_names: ClassVar[tuple[str, ...]] = ("motor angle (rad)", "motor rate (rad/s)")
+    output_display: ClassVar[tuple[tuple[str, float], ...]] = (("link angle (deg)", 180.0 / math.pi),
+                                                                ("link rate (deg/s)", 180.0 / math.pi))
 
     n: float = 10.0
     """Gear ratio."""
@@ -159,7 +177,9 @@ class LinearTimeVarying(Plant):
 
     Each of A, B, C is one matrix (the same at every step) or a sequence of shape
     (steps, rows, cols): A_k and B_k for k = 0..n-1, C_k for k = 0..n. In the paper's
-    notation f(x, k) = A_k x, B(x, k) = B_k and the output matrix A(k) is C_k.
+    notation f(x, k) = A_k x, B(x, k) = B_k and the output matrix A(k) is C_k. ``dt``:
+    the sampling interval in seconds, for the results' ``time`` and plots (None: time
+    in samples; :func:`from_control` takes the system's).
     """
 
     model: ClassVar[str] = "linear_time_varying"
@@ -167,10 +187,13 @@ class LinearTimeVarying(Plant):
     A: np.ndarray = field(repr=False)
     B: np.ndarray = field(repr=False)
     C: np.ndarray = field(repr=False)
+    dt: float | None = None
 
     def __post_init__(self) -> None:
         for name in ("A", "B", "C"):
             object.__setattr__(self, name, _matrix_sequence(name, getattr(self, name)))
+        if self.dt is not None:
+            object.__setattr__(self, "dt", _validate.real("dt", self.dt, positive=True))
         self._native()
 
     def _build(self) -> _core.Plant:
@@ -206,6 +229,7 @@ class TwoLinkArm(Plant):
     model: ClassVar[str] = "two_link_arm"
     output_names: ClassVar[tuple[str, ...]] = ("q1 (rad)", "q2 (rad)", "q1' (rad/s)", "q2' (rad/s)")
     input_names: ClassVar[tuple[str, ...]] = ("tau1 (N m)", "tau2 (N m)")
+    state_names: ClassVar[tuple[str, ...]] = output_names
 
     m1: float = 1.0
     m2: float = 0.8
@@ -264,6 +288,21 @@ class CallablePlant(Plant):
 
     def __post_init__(self) -> None:
         self._native()  # checks the functions and dimensions now
+        self._check_output_dim()
+
+    def _check_output_dim(self) -> None:
+        """A(0) called once: an (m', p) matrix with m' not the declared output_dim is
+        named as such (the core, at the first step, could only say "expected m p
+        values"). Anything else A returns is left to the core's checks in the run."""
+        try:
+            a = np.asarray(self.A(0))
+        except Exception:  # noqa: BLE001 - the run reports the function's own exception
+            return
+        p, _, m = self._dims()
+        if a.ndim == 2 and a.shape[1] == p and a.shape[0] != m:
+            raise _validate.DimensionError(
+                f"output_dim: declared {m}, but A(k) returns {a.shape[0]} rows (A(0) has shape {a.shape}); "
+                f"output_dim must be the number of rows of A(k), the outputs y = A(k) x")
 
     def _build(self) -> _core.Plant:
         return _core.Plant.callable(*self._functions(), self._dims(), columns=self._columns)
@@ -329,6 +368,24 @@ class ControlPlant(Plant):
                 _dimension("system.noutputs", sys.noutputs))
         return _core.Plant.control_update(update, output, params, dt, dims)
 
+    @property
+    def dt(self) -> float | None:
+        """The system's sampling interval (None for python-control's unspecified dt=True)."""
+        dt = getattr(self.system, "dt", None)
+        return None if dt is True or dt is None else float(dt)
+
+    @property
+    def output_names(self) -> tuple[str, ...]:  # type: ignore[override]
+        return tuple(getattr(self.system, "output_labels", ()))
+
+    @property
+    def input_names(self) -> tuple[str, ...]:  # type: ignore[override]
+        return tuple(getattr(self.system, "input_labels", ()))
+
+    @property
+    def state_names(self) -> tuple[str, ...]:  # type: ignore[override]
+        return tuple(getattr(self.system, "state_labels", ()))
+
 
 def from_control(system: Any, params: Any = None) -> Plant:
     """A python-control system as a plant: a discrete ``StateSpace`` (D = 0) becomes the
@@ -342,7 +399,7 @@ def from_control(system: Any, params: Any = None) -> Plant:
         if d.size and np.any(d != 0):
             raise _validate.ParameterError("system: D must be 0 (eq. (2), y = A(k) x, has no feedthrough)")
         return LinearTimeVarying(A=np.asarray(system.A, float), B=np.asarray(system.B, float),
-                                 C=np.asarray(system.C, float))
+                                 C=np.asarray(system.C, float), dt=None if dt is True else dt)
     if hasattr(system, "updfcn") and hasattr(system, "nstates"):
         return ControlPlant(system, params)
     raise _validate.ArgumentTypeError(f"system: expected a python-control StateSpace or NonlinearIOSystem, got "
@@ -362,6 +419,14 @@ class _Wrapper(Plant):
     @property
     def output_names(self) -> tuple[str, ...]:  # type: ignore[override]
         return self.plant.output_names
+
+    @property
+    def state_names(self) -> tuple[str, ...]:  # type: ignore[override]
+        return self.plant.state_names
+
+    @property
+    def output_display(self) -> tuple[tuple[str, float], ...]:  # type: ignore[override]
+        return self.plant.output_display
 
 
 @dataclass(frozen=True, eq=False)
@@ -568,6 +633,25 @@ class ExpressionPlant(Plant):
 
     def __hash__(self) -> int:
         return hash((self.states, self.inputs, self.f, self.B, self.A, tuple(self.parameters.items()), self.dt))
+
+    @property
+    def state_names(self) -> tuple[str, ...]:  # type: ignore[override]
+        return self.states
+
+    @property
+    def input_names(self) -> tuple[str, ...]:  # type: ignore[override]
+        return self.inputs
+
+    @property
+    def output_names(self) -> tuple[str, ...]:  # type: ignore[override]
+        """Output j is named after the state its row of A picks (a single "1", the rest
+        "0"), else y{j+1}."""
+        names = []
+        for j, row in enumerate(self.A):
+            picked = [i for i, a in enumerate(row) if a.strip() not in ("0", "0.0")]
+            one = len(picked) == 1 and row[picked[0]].strip() in ("1", "1.0")
+            names.append(self.states[picked[0]] if one else f"y{j + 1}")
+        return tuple(names)
 
     def _build(self) -> _core.Plant:
         return _core.Plant.expression(list(self.states), list(self.inputs), list(self.parameters.items()), self.dt,

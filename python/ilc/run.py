@@ -55,7 +55,10 @@ class LearningResult:
     is beyond f64). ``left_region``: for a run given a ``region``,
     where its state first left it (a :class:`RegionExit`), else None. With the history
     kept: ``u`` (T, r, n), ``x`` (T, p, n+1), ``y`` and ``e`` (T, m, n+1); otherwise
-    these are None.
+    these are None. ``run``: the :class:`LearningRun` that made it (its law, x0,
+    disturbance, ...), when known. ``time`` (n+1,): t(k) = k dt in seconds, from the
+    plant's ``dt``; a plant without one (a CallablePlant, a LinearTimeVarying without
+    ``dt``) counts time in samples (k, as dt = 1), and plots say so.
     """
 
     plant: Plant
@@ -73,10 +76,52 @@ class LearningResult:
     y: np.ndarray | None = field(default=None, repr=False)
     e: np.ndarray | None = field(default=None, repr=False)
     left_region: RegionExit | None = None
+    run: Any = field(default=None, repr=False, compare=False)
 
     @property
     def trials(self) -> int:
         return self.max_abs_error.shape[0]
+
+    @property
+    def time(self) -> np.ndarray:
+        """(n+1,): t(k) = k dt, seconds (samples when the plant has no dt)."""
+        from .results import time_axis
+
+        return time_axis(self.plant, self.horizon)
+
+    def to_timeresponse(self, trial: Any = -1) -> Any:
+        """Trial ``trial`` (a row of the result, -1 the last) as a python-control
+        ``TimeResponseData``: ``time`` (n+1,), the outputs y (m, n+1), the states x
+        (p, n+1) and the input with python-control's n+1 columns, u(n) holding u(n-1)
+        (u(n) never acts on the plant; a hold draws the zero-order hold it saw), labelled
+        with the plant's signal names. Needs the history."""
+        from .results import timeresponse, trial_index
+
+        if self.y is None:
+            raise _validate.ParameterError("keep_history: the run kept only metrics; run it with keep_history=True")
+        i = trial_index("trial", trial, self.trials)
+        p, r, m = self.plant.dims
+        pl = self.plant
+        return timeresponse(self.time, self.y[i], self.u[i], self.x[i], [pl.output_label(j) for j in range(m)],
+                            [pl.input_label(j) for j in range(r)], [pl.state_label(j) for j in range(p)], f"trial {i + 1}")
+
+    def save(self, path: Any) -> None:
+        """Writes the result to ``path`` (one ``.npz`` file, no pickle; see
+        :func:`ilc.load_result`, which gives it back equal, arrays bit for bit). A file
+        that cannot be written is a :class:`~ilc.ParameterError` naming ``path``."""
+        from .results import save
+
+        save(self, path)
+
+    def __repr__(self) -> str:
+        last = ", ".join(f"{v:.3g}" for v in self.max_abs_error[-1])
+        return (f"LearningResult({self.plant!r}, trials={self.trials}, n={self.horizon}, "
+                f"max_abs_error[-1]=[{last}], history={'kept' if self.y is not None else 'none'})")
+
+    def _repr_html_(self) -> str:
+        from .results import html_table, learning_summary
+
+        return html_table("ilc.LearningResult", learning_summary(self))
 
     @property
     def horizon(self) -> int:
@@ -90,8 +135,11 @@ class LearningResult:
         return np.array([alpha_norm(ei, alpha) for ei in self.e])
 
     def plot(self, trials: Any = None, path: Any = None):
-        """Fig. 2-style max error per trial (log scale), outputs against the reference for
-        the chosen trials (default: first, a middle one, last) and the input over trials.
+        """Fig. 2-style max error per trial (log scale; a log trial axis too beyond 100
+        trials), the outputs against the reference (drawn on top) for the chosen trials
+        (default: first, a middle one, last) and the inputs, over time in seconds (samples
+        for a plant without dt), each signal with the plant's name and unit (the single
+        link in degrees). In Jupyter it shows once, whether returned or assigned.
         Needs matplotlib (``pip install ilc[plot]``). Returns the figure; with ``path``
         (a file path or a binary file object) also saves it, and a file that cannot be
         written is a :class:`~ilc.ParameterError` naming ``path``."""
@@ -206,7 +254,10 @@ class LearningRun:
         if log is not None:
             from .log import run_logged
 
-            return run_logged(self, log, resume)
+            result = run_logged(self, log, resume)
+            if result.run is None:
+                object.__setattr__(result, "run", self)
+            return result
         return self._run_native(warn=True)
 
     def _run_native(self, warn: bool) -> LearningResult:
@@ -244,6 +295,7 @@ class LearningRun:
         result = object.__new__(LearningResult)
         fields = result.__dict__
         fields["plant"], fields["reference"], fields["alpha"] = self.plant, self.reference, self.alpha
+        fields["run"] = self
         for name in ("max_abs_error", "sup_norm_error", "alpha_norm_error", "error_norm", "experiments", "saturated"):
             fields[name] = out[name]
         fields["next_input"] = out["next_input"].T

@@ -415,6 +415,20 @@ class TheoryReport:
         ``region``; None when every constant is exact for all x."""
         return self.constants.region
 
+    def __repr__(self) -> str:
+        c, b = self.constants, self.bounds
+        parts = [f"rho={c.rho:.4g} ({'exact' if c.exact else 'estimated over a region'})", f"n={c.n}",
+                 f"reference {'reachable' if self.inversion.reachable() else 'not reachable'}",
+                 "no bounds (rho >= 1)" if b is None else f"alpha={b.alpha:.4g}, bound dy (20)={b.bound_dy_alpha:.3g}"]
+        if self.lifted is not None:
+            parts.append(f"lifted spectral radius={self.lifted.spectral_radius:.4g}")
+        return f"TheoryReport({', '.join(parts)})"
+
+    def _repr_html_(self) -> str:
+        import html
+
+        return "<pre style='white-space: pre'>" + html.escape("\n".join(self.lines())) + "</pre>"
+
     def lines(self, measured: dict[str, np.ndarray] | None = None) -> list[str]:
         """A human-readable summary; with ``measured`` (from :func:`measured_alpha_norms`)
         the bounds stand next to the measured values of the last trial."""
