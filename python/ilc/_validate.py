@@ -7,6 +7,7 @@ import functools
 import math
 import numbers
 import os
+import re
 from collections.abc import Mapping
 from typing import Any
 
@@ -72,7 +73,20 @@ def check_shape(name: str, a: np.ndarray, shape: tuple[int | None, ...], labels:
                 ok = False
     if not ok:
         want = "(" + ", ".join("any" if s is None else str(s) for s in shape) + ("," if len(shape) == 1 else "") + ")"
-        raise DimensionError(f"{name}: expected shape {want}{' ' + labels if labels else ''}, got {a.shape}")
+        hint = ""
+        if looks_transposed(got, shape, labels):
+            hint = (f": it looks transposed; signals are rows and time steps columns, as in python-control "
+                    f"(pass {name}.T)")
+        raise DimensionError(f"{name}: expected shape {want}{' ' + labels if labels else ''}, got {a.shape}{hint}")
+
+
+def looks_transposed(got: tuple[int, ...], shape: tuple[int | None, ...], labels: str) -> bool:
+    """Whether a signal array (rows: signals, columns: time, as ``labels`` such as
+    "(m, n+1)" say) of the wrong shape has the right shape transposed."""
+    if len(got) != 2 or len(shape) != 2 or shape[0] is None or not re.search(r"\bn\b", labels):
+        return False
+    rows, cols = shape
+    return got[1] == rows and got[0] != rows and (cols is None or got[0] == cols)
 
 
 def _finite(name: str, a: np.ndarray) -> np.ndarray:

@@ -61,6 +61,9 @@ class TrialByTrial:
         if self.reference.ndim != 2:
             raise _validate.DimensionError(f"reference: expected shape (m, n+1), got {self.reference.shape}")
         m, n = self.reference.shape[0], self.reference.shape[1] - 1
+        m_law = _law_outputs(law, model)
+        if m_law is not None and m != m_law:
+            _validate.check_shape("reference", self.reference, (m_law, None), "(m, n+1)")
         if n < 1:
             raise _validate.DimensionError(f"reference: needs at least 2 time steps, got shape {self.reference.shape}")
         r = _law_inputs(law, model)
@@ -214,6 +217,15 @@ class _Dims:
 
     def __init__(self, dims: tuple[int, int, int]):
         self.dims = dims
+
+
+def _law_outputs(law: Law, model: Any) -> int | None:
+    """The number of outputs m the law fixes (from its gain or its model), or None."""
+    for name in ("learning_gain", "gain_p"):
+        gain = getattr(law, name, None)
+        if isinstance(gain, np.ndarray):
+            return gain.shape[-1]
+    return None if model is None else model.dims[2]
 
 
 def _law_inputs(law: Law, model: Any) -> int | None:
