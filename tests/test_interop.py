@@ -78,6 +78,7 @@ def test_learning_result_to_timeresponse_matches_numpy_and_the_learner():
     np.testing.assert_allclose(resp.y, y_np, rtol=0, atol=1e-14)
     assert resp.u.shape == (1, N + 1) and resp.x.shape == (2, N + 1) and resp.y.shape == (1, N + 1)
     np.testing.assert_array_equal(resp.u[:, -1], result.u[5][:, -1])
+    assert resp.state_labels == ["position", "velocity"] and resp.input_labels == ["force"] and resp.output_labels == ["speed"]
     # the run's trial 5 is the same as the learner's on the python-control simulation
     learner = ilc.TrialByTrial(LAW, REFERENCE)
     for _ in range(6):

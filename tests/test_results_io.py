@@ -67,13 +67,16 @@ def test_other_plants_laws_and_region_round_trip(tmp_path):
     assert_same_result(res, back)
     assert back.plant == sat.plant or repr(back.plant) == repr(sat)
     lti = ilc.LinearTimeVarying(A=np.stack([np.eye(2) * (1 + 0.01 * k) for k in range(6)]), B=[[0.0], [0.1]],
-                                C=[[0.0, 1.0]], dt=0.1)
+                                C=[[0.0, 1.0]], dt=0.1, labels={"states": ["p", "v"], "outputs": ["speed"]})
     res = ilc.LearningRun(lti, ilc.NormOptimalLaw(q_weight=1.0, r_weight=1e-3), np.ones((1, 6)) * [0, 1, 1, 1, 1, 1],
                           [0.0, 0.0], trials=3).run()
     res.save(tmp_path / "n.npz")
     back = ilc.load_result(tmp_path / "n.npz")
     assert_same_result(res, back)
     assert np.array_equal(back.plant.A, lti.A) and back.plant.dt == 0.1
+    assert back.plant.labels == {"states": ("p", "v"), "outputs": ("speed",)} and back.plant.input_label(0) == "u1"
+    with pytest.raises(ilc.DimensionError, match=r"^labels\['states'\]: expected 2 entries, got 1"):
+        ilc.LinearTimeVarying(A=np.eye(2), B=[[0.0], [0.1]], C=[[0.0, 1.0]], labels={"states": ["p"]})
 
 
 def test_batch_result_round_trips(tmp_path):

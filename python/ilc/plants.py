@@ -179,7 +179,9 @@ class LinearTimeVarying(Plant):
     (steps, rows, cols): A_k and B_k for k = 0..n-1, C_k for k = 0..n. In the paper's
     notation f(x, k) = A_k x, B(x, k) = B_k and the output matrix A(k) is C_k. ``dt``:
     the sampling interval in seconds, for the results' ``time`` and plots (None: time
-    in samples; :func:`from_control` takes the system's).
+    in samples). ``labels``: the signals' names, a mapping of any of "states",
+    "inputs", "outputs" to one name per signal (None: x1, u1, y1, ...).
+    :func:`from_control` takes both from the system.
     """
 
     model: ClassVar[str] = "linear_time_varying"
@@ -188,13 +190,34 @@ class LinearTimeVarying(Plant):
     B: np.ndarray = field(repr=False)
     C: np.ndarray = field(repr=False)
     dt: float | None = None
+    labels: Any = field(default=None, repr=False)
 
     def __post_init__(self) -> None:
         for name in ("A", "B", "C"):
             object.__setattr__(self, name, _matrix_sequence(name, getattr(self, name)))
         if self.dt is not None:
             object.__setattr__(self, "dt", _validate.real("dt", self.dt, positive=True))
-        self._native()
+        dims = self._native().dims
+        if self.labels is not None:
+            if not isinstance(self.labels, dict) or not set(self.labels) <= {"states", "inputs", "outputs"}:
+                raise _validate.ArgumentTypeError("labels: expected a mapping of 'states', 'inputs', 'outputs' to names")
+            labels = {}
+            for key, size in zip(("states", "inputs", "outputs"), dims):
+                if key in self.labels:
+                    labels[key] = _strings(f"labels[{key!r}]", self.labels[key], (size,))
+            object.__setattr__(self, "labels", labels)
+
+    @property
+    def state_names(self) -> tuple[str, ...]:  # type: ignore[override]
+        return (self.labels or {}).get("states", ())
+
+    @property
+    def input_names(self) -> tuple[str, ...]:  # type: ignore[override]
+        return (self.labels or {}).get("inputs", ())
+
+    @property
+    def output_names(self) -> tuple[str, ...]:  # type: ignore[override]
+        return (self.labels or {}).get("outputs", ())
 
     def _build(self) -> _core.Plant:
         return _core.Plant.linear_time_varying(self.A, self.B, self.C)
@@ -399,7 +422,9 @@ def from_control(system: Any, params: Any = None) -> Plant:
         if d.size and np.any(d != 0):
             raise _validate.ParameterError("system: D must be 0 (eq. (2), y = A(k) x, has no feedthrough)")
         return LinearTimeVarying(A=np.asarray(system.A, float), B=np.asarray(system.B, float),
-                                 C=np.asarray(system.C, float), dt=None if dt is True else dt)
+                                 C=np.asarray(system.C, float), dt=None if dt is True else dt,
+                                 labels={"states": system.state_labels, "inputs": system.input_labels,
+                                         "outputs": system.output_labels})
     if hasattr(system, "updfcn") and hasattr(system, "nstates"):
         return ControlPlant(system, params)
     raise _validate.ArgumentTypeError(f"system: expected a python-control StateSpace or NonlinearIOSystem, got "
