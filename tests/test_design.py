@@ -126,8 +126,10 @@ def test_the_q_cutoff_meets_the_criterion_and_makes_a_diverging_law_converge():
 def test_the_q_design_needs_an_lti_plant_and_a_sampling_interval():
     with pytest.raises(ilc.ParameterError, match="LTI"):
         design.q_cutoff(LINK, [[2.0, 2.0]], YD, XD0, dt=0.05)
+    lag = lag_plant()
+    no_dt = ilc.LinearTimeVarying(A=lag.A, B=lag.B, C=lag.C)  # from_control keeps the system's dt; this plant has none
     with pytest.raises(ilc.ParameterError, match="dt"):
-        design.q_cutoff(lag_plant(), [[1.0]], np.zeros((1, 11)), np.zeros(2))
+        design.q_cutoff(no_dt, [[1.0]], np.zeros((1, 11)), np.zeros(2))
     with pytest.raises(ilc.ParameterError, match="margin"):
         design.q_cutoff(lag_plant(), [[1.0]], np.zeros((1, 11)), np.zeros(2), dt=0.01, margin=1.0)
     with pytest.raises(ilc.DimensionError, match="learning_gain"):
