@@ -108,8 +108,9 @@ def test_a_log_of_another_run_or_an_existing_log_is_refused(tmp_path):
     single(trials=5).run(log=tmp_path)
     with pytest.raises(ilc.LogError, match="already holds"):
         single(trials=5).run(log=tmp_path)
-    with pytest.raises(ilc.LogError, match="different run: trials"):
-        single(trials=6).run(log=tmp_path, resume=True)
+    with pytest.raises(ilc.LogError, match="different run: keep_history"):
+        single(trials=6, keep_history=False).run(log=tmp_path, resume=True)
+    # (more trials than the log holds extend it: tests/test_progress.py)
     with pytest.raises(ilc.ArgumentTypeError, match="resume"):
         single(trials=5).run(log=tmp_path, resume="yes")
 

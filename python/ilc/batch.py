@@ -168,7 +168,7 @@ class BatchRun:
                        first_realization=self.first_realization + start)
 
     def run(self, executor: Executor | None = None, chunk_size: int | None = None, log: Any = None,
-            resume: bool = False) -> BatchResult:
+            resume: bool = False, progress: bool = False) -> BatchResult:
         """Runs the batch here, on all cores; or, with ``executor``, as chunks of
         ``chunk_size`` realizations (default: the batch split in 8) submitted to it. The
         results are the same. With ``log`` (a directory), the batch runs a few trials
@@ -176,17 +176,32 @@ class BatchRun:
         logged batch from its last complete trial (see :mod:`ilc.log`). A long batch
         (over 2e8 plant-steps) runs a few trials at a time even without a log, so that
         the ``KeyboardInterrupt`` of a Ctrl-C carries the completed trials as its
-        ``result`` (a :class:`BatchResult`)."""
+        ``result`` (a :class:`BatchResult`). ``progress=True`` draws a progress bar of
+        the trials on stderr (needs tqdm), the batch then run in such groups too: the
+        same numbers."""
         if resume and log is None:
             raise _validate.ParameterError("resume: needs log, the directory of the run to continue")
-        grouped = log is not None or self._long()
+        if not isinstance(progress, bool):
+            raise _validate.ArgumentTypeError(f"progress: expected a bool, got {type(progress).__name__}")
+        grouped = log is not None or self._long() or progress
         self._check_memory(grouped, executor is not None)
         if grouped:
             # In groups of trials, each recorded (on disk, or in memory for a long batch
             # so that Ctrl-C keeps the completed trials as the exception's `result`).
+            from ._progress import progress_bar
             from .log import run_logged
+            from .run import _splits_exactly
 
-            return run_logged(self, log, resume, executor=executor, chunk_size=chunk_size)
+            with progress_bar(progress, self.trials, "trials") as update:
+                # (a batch's groups build the law from their own u0: a filter of u - u0
+                # would take another baseline)
+                exact = _splits_exactly(self.law) and not getattr(self.law, "filter_deviation", False)
+                if log is None and not self._long() and not exact:
+                    # Its groups would not continue one another exactly: one group.
+                    result = self._run_once(executor, chunk_size)
+                    update(result.trials)
+                    return result
+                return run_logged(self, log, resume, executor=executor, chunk_size=chunk_size, progress=update)
         return self._run_once(executor, chunk_size)
 
     def _run_once(self, executor: Executor | None, chunk_size: int | None) -> BatchResult:

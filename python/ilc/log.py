@@ -223,6 +223,8 @@ class TrialLog(_Trials):
         # Our description as it reads back from JSON (tuples as lists).
         _check_field_types(path, found, json.loads(json.dumps(self._meta)))
         for key in sorted(set(found) | set(self._meta)):
+            if key in _NOT_IDENTITY:
+                continue
             if found.get(key) != self._meta.get(key):
                 raise LogError(f"log: {self.directory} was written by a different run: {key} is {found.get(key)!r} "
                                f"there, {self._meta.get(key)!r} here")
@@ -307,12 +309,18 @@ class TrialLog(_Trials):
             self._keep(rows.copy(), values.copy())
 
 
+#: Fields of a run that are not part of its log's identity: a region only watches the
+#: run, and the number of trials only says where it stops (a finished log resumed with
+#: more trials is extended; ``trials`` in a log written before is ignored).
+_NOT_IDENTITY = ("region", "trials")
+
+
 def _describe(run: Any) -> dict:
     """The fields of a run that determine its numbers (arrays by digest)."""
     out: dict[str, Any] = {"kind": type(run).__name__}
     for f in dataclasses.fields(run):
-        if f.name in ("first_trial", "first_realization") and getattr(run, f.name) == 0 or f.name == "region":
-            continue  # (a region only watches the run: its numbers are the same)
+        if f.name in ("first_trial", "first_realization") and getattr(run, f.name) == 0 or f.name in _NOT_IDENTITY:
+            continue
         out[f.name] = describe_value(getattr(run, f.name))
     return out
 
@@ -336,25 +344,59 @@ class LogNote(UserWarning):
 
 
 def _groups(log: Any, total: int, run_group: Callable[[int, int, np.ndarray | None], tuple[np.ndarray, np.ndarray]],
-            assemble: Callable[[int], Any]):
+            assemble: Callable[[int], Any], progress: Callable[[int], None] | None = None):
     """Runs trials log.completed .. total-1 in groups of about _GROUP_SECONDS, each
-    appended to the log as it completes. On Ctrl-C, the KeyboardInterrupt carries the
-    number of complete trials as ``log_completed`` and those trials as ``result``
-    (``assemble(trials)``; None when there are none)."""
+    appended to the log as it completes (and ``progress(completed)`` called after it).
+    A log that already holds more than ``total`` trials is refused (``LogError``). On
+    Ctrl-C, the KeyboardInterrupt carries the number of complete trials as
+    ``log_completed`` and those trials as ``result`` (``assemble(trials)``; None when
+    there are none); an error that carries the completed trials (a
+    :class:`~ilc.DivergenceError`) carries those of the whole run, its ``trial`` and
+    ``completed`` counted from the run's first trial."""
     for note in log.notes:
         warnings.warn(f"{log.directory}: {note}", LogNote, stacklevel=4)
+    if log.completed > total:
+        raise LogError(f"trials: the log {log.directory} holds {log.completed} complete trials, more than trials = {total}; "
+                       f"resume it with trials >= {log.completed} (a resumed run extends a log, it does not cut it)")
     try:
-        _run_groups(log, total, run_group)
+        _run_groups(log, total, run_group, progress)
     except KeyboardInterrupt as exc:
         exc.log_completed = log.completed
         exc.result = assemble(log.completed) if log.completed else None
         raise
+    except IlcError as exc:
+        done = getattr(exc, "result", None)
+        # The failing group started after the trials the log held before its own.
+        offset = log.completed - (done.trials if done is not None else 0)
+        raise _whole_run(exc, offset, None if done is None else assemble(log.completed))
     return assemble(total)
 
 
+def _whole_run(exc: IlcError, offset: int, result: Any) -> IlcError:
+    """``exc``, raised by the group of trials from ``offset`` on, with ``result`` (the
+    whole run's completed trials) and its trial numbers counted from the run's first
+    trial (in the attributes and in the message)."""
+    import re
+
+    if result is not None:
+        exc.result = result
+    if offset:
+        message = str(exc)
+        for name in ("trial", "completed"):
+            value = getattr(exc, name, -1)
+            if isinstance(value, int) and value >= 0:
+                setattr(exc, name, value + offset)
+        if isinstance(getattr(exc, "trial", None), int):
+            message = re.sub(r"^trial \d+", f"trial {exc.trial}", message)
+        if isinstance(getattr(exc, "completed", None), int):
+            message = re.sub(r"\(\d+ trials completed\)", f"({exc.completed} trials completed)", message)
+        exc.args = (message,) + exc.args[1:]
+    return exc
+
+
 class _MemoryLog(_Trials):
-    """A trial log in memory: the groups of a long batch without a log directory, so
-    that Ctrl-C keeps the completed trials."""
+    """A trial log in memory: the groups of a run without a log directory (a long
+    batch, so that Ctrl-C keeps the completed trials; a run with a progress bar)."""
 
     directory = None
 
@@ -366,13 +408,15 @@ class _MemoryLog(_Trials):
         self._keep(np.asarray(rows, dtype=float).reshape(-1, self.width), np.asarray(inputs, dtype=float).ravel())
 
 
-def _run_groups(log: TrialLog, total: int, run_group) -> None:
+def _run_groups(log: TrialLog, total: int, run_group, progress: Callable[[int], None] | None = None) -> None:
     count = 1
     while log.completed < total:
         count = min(count, total - log.completed)
         start = time.perf_counter()
         rows, inputs = run_group(log.completed, count, log.inputs)
         log.append(rows, inputs)
+        if progress is not None:
+            progress(log.completed)
         elapsed = time.perf_counter() - start
         count = max(1, min(4 * count, int(count * _GROUP_SECONDS / max(elapsed, 1e-6))))
 
@@ -387,10 +431,12 @@ def _sliced(disturbance: Any, start: int, count: int) -> Any:
     return dataclasses.replace(disturbance, **changes) if changes else disturbance
 
 
-def run_logged(run: Any, directory: Any, resume: bool, executor: Any = None, chunk_size: Any = None) -> Any:
-    """``run.run()`` of a :class:`~ilc.LearningRun` or :class:`~ilc.BatchRun`, with
-    every completed trial recorded in the log in ``directory`` (a batch only: None, in
-    memory, so that Ctrl-C keeps the trials completed)."""
+def run_logged(run: Any, directory: Any, resume: bool, executor: Any = None, chunk_size: Any = None,
+               progress: Callable[[int], None] | None = None) -> Any:
+    """``run.run()`` of a :class:`~ilc.LearningRun` or :class:`~ilc.BatchRun` in groups
+    of trials, every completed trial recorded in the log in ``directory`` (None: in
+    memory, so that Ctrl-C keeps the trials completed), ``progress(completed)`` called
+    after each group."""
     from .batch import BatchResult, BatchRun
     from .run import LearningRun
 
@@ -408,13 +454,12 @@ def run_logged(run: Any, directory: Any, resume: bool, executor: Any = None, chu
         _validate.check_memory("trials", f"the run's per-trial records (T x {m + 4 + hist} = {run.trials} x {m + 4 + hist})",
                                rows, 3 * rows, "run fewer trials" + (", or with keep_history=False" if hist else "")
                                + " (a run continues from next_input with first_trial)")
-        log = TrialLog(directory, _describe(run), m + 4 + hist, resume, r * n)
+        log = _MemoryLog(m + 4 + hist) if directory is None else TrialLog(directory, _describe(run), m + 4 + hist, resume, r * n)
         exits: list = []  # where the state first left run.region (see LearningRun._logged_part)
 
         def group(first: int, count: int, inputs: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
             u0 = run.u0 if inputs is None else inputs.reshape(r, n)
-            part = dataclasses.replace(run, u0=u0, trials=count, first_trial=run.first_trial + first,
-                                       disturbance=_sliced(run.disturbance, first, count))
+            part = run._part(first, count, u0, _sliced(run.disturbance, first, count))
             try:
                 res = part._logged_part(first, exits)
             except (IlcError, KeyboardInterrupt) as exc:
@@ -425,7 +470,7 @@ def run_logged(run: Any, directory: Any, resume: bool, executor: Any = None, chu
             return _single_rows(res), res.next_input
 
         return _groups(log, run.trials, group,
-                       lambda t: _single_result(run, log.metrics[:t], log.inputs.reshape(r, n), (p, r, m, n), exits))
+                       lambda t: _single_result(run, log.metrics[:t], log.inputs.reshape(r, n), (p, r, m, n), exits), progress)
     if isinstance(run, BatchRun):
         b = run.realizations
         width = m + 1 + (b * m if run.per_realization else 0)  # max |e| per output, samples at a limit, per realization
@@ -447,7 +492,7 @@ def run_logged(run: Any, directory: Any, resume: bool, executor: Any = None, chu
                                next_input=log.inputs.reshape(b, r, n), vectorized=_vectorized(run),
                                first_realization=run.first_realization)
 
-        return _groups(log, run.trials, group, assemble)
+        return _groups(log, run.trials, group, assemble, progress)
     raise _validate.ArgumentTypeError(f"run: expected an ilc.LearningRun or ilc.BatchRun, got {type(run).__name__}")
 
 

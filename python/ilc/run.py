@@ -191,7 +191,7 @@ class LearningRun:
     def horizon(self) -> int:
         return self.reference.shape[1] - 1
 
-    def run(self, log: Any = None, resume: bool = False) -> LearningResult:
+    def run(self, log: Any = None, resume: bool = False, progress: bool = False) -> LearningResult:
         """Runs the trials in one call into Rust.
 
         A run that stops early (:class:`~ilc.DivergenceError`, or ``KeyboardInterrupt``
@@ -199,15 +199,46 @@ class LearningRun:
         attribute, a :class:`LearningResult` (its ``next_input`` is the input of the
         first trial not completed). With ``log`` (a directory), every completed trial
         is recorded there as it finishes and ``resume=True`` continues a logged run
-        from its last complete trial (see :mod:`ilc.log`); the result is the same.
+        from its last complete trial (see :mod:`ilc.log`); resumed with more
+        ``trials`` than the log holds, it extends the logged run. The result is the
+        same. ``progress=True`` draws a progress bar on stderr (needs tqdm: ``pip
+        install 'ilc[progress]'``), the run then made of groups of trials of about
+        half a second each, continued from one another: the same numbers.
         """
         if resume and log is None:
             raise _validate.ParameterError("resume: needs log, the directory of the run to continue")
-        if log is not None:
+        if not isinstance(progress, bool):
+            raise _validate.ArgumentTypeError(f"progress: expected a bool, got {type(progress).__name__}")
+        if log is not None or progress:
+            from ._progress import progress_bar
             from .log import run_logged
 
-            return run_logged(self, log, resume)
+            with progress_bar(progress, self.trials, "trials") as update:
+                if log is None and not _splits_exactly(self.law):
+                    # Its groups would not continue one another exactly: one group.
+                    result = self._run_native(warn=True)
+                    update(result.trials)
+                    return result
+                return run_logged(self, log, resume, progress=update)
         return self._run_native(warn=True)
+
+    def _part(self, first: int, count: int, u0: np.ndarray, disturbance: Disturbance) -> "LearningRun":
+        """Trials ``first`` .. ``first + count - 1`` of this run as a run of their own,
+        from ``u0`` (the input after ``first`` trials) with ``disturbance`` (that of
+        those trials): with this run's law as it was checked and built (so that its
+        relative degree, its baseline and its warnings are this run's)."""
+        part = object.__new__(type(self))
+        part.__dict__.update(self.__dict__)
+        p, _, m = self.plant.dims
+        n = self.horizon
+        noise = disturbance._core_args(p, m, n, count)
+        args = list(self._native_args)
+        args[4], args[5] = np.ascontiguousarray(u0.T), count
+        args[8], args[9], args[10], args[11] = noise["w"], noise["v"], noise["x0_error"], noise["seed"]
+        args[12] = self.first_trial + first
+        part.__dict__.update(u0=u0, trials=count, disturbance=disturbance, first_trial=self.first_trial + first,
+                             _native_args=tuple(args))
+        return part
 
     def _run_native(self, warn: bool) -> LearningResult:
         try:
@@ -257,6 +288,16 @@ class LearningRun:
 
             warnings.warn(fields["left_region"].message(), RegionWarning, stacklevel=4)
         return result
+
+
+def _splits_exactly(law: Law) -> bool:
+    """Whether a run of ``law`` in groups of trials, each continued from the last
+    (u0 = next_input, first_trial), gives the one run's numbers: not for a gradient law
+    without a given beta (each call into Rust takes its step from its own first
+    trial)."""
+    from .law import GradientLaw
+
+    return not (isinstance(law, GradientLaw) and law.beta is None)
 
 
 def _checked_law(plant: Plant, law: Law, x0: np.ndarray, u0: np.ndarray) -> Any:
