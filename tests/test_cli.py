@@ -94,7 +94,6 @@ def test_run_linear_config_converges(tmp_path):
         (["reproduce", "--seed", "-3"], "--seed"),
         (["run", "does-not-exist.toml"], "does-not-exist.toml"),
         (["frobnicate"], "frobnicate"),
-        ([], "command"),
     ],
 )
 def test_bad_arguments_give_one_line_and_exit_2(args, needle):

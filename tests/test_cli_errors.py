@@ -54,7 +54,7 @@ ARGUMENT_CASES = {
     "unknown option": (["reproduce", "--trails", "3"], ["--trails"]),
     "unknown plant definition": (["reproduce", "--plant", "bogus"], ["--plant", "bogus"]),
     "unknown command": (["frobnicate"], ["frobnicate"]),
-    "no command": ([], ["command"]),
+    # (no command prints the help: tests/test_cli_workflow.py)
     "run without a file": (["run"], ["config"]),
     "analyze without a file": (["analyze"], ["config"]),
     "analyze with a run option": (["analyze", "x.toml", "--no-plot"], ["--no-plot"]),

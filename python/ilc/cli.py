@@ -1,14 +1,19 @@
 """The ``ilc`` command.
 
+    ilc --version | ilc (the help and the list of commands)
     ilc reproduce [--trials N] [--no-disturbance] [--seed S] [--batch B] [--json PATH] [--plot PATH | --no-plot] [--quiet]
-                  [--log DIR [--resume]] [--plant builtin|expression|python] [--law TYPE]
-    ilc run CONFIG.toml [--json PATH] [--plot PATH | --no-plot] [--quiet] [--log DIR [--resume]]
+                  [--every-trial] [--progress] [--log DIR [--resume]] [--plant builtin|expression|python] [--law TYPE]
+    ilc run CONFIG.toml [--trials N] [--json PATH] [--plot PATH | --no-plot] [--quiet] [--every-trial] [--progress]
+                        [--log DIR [--resume]]
     ilc analyze CONFIG.toml [--json PATH]
     ilc design CONFIG.toml [--max-transient F] [--margin M] [--rate R] [--json PATH] [--plot PATH | --no-plot]
     ilc compare [--trials N] [--batch B] [--seed S] [--benchmark paper|two_mass] [--json PATH] [--plot PATH | --no-plot]
 
 Errors are one line on stderr and exit code 2; Ctrl-C exits with code 130 (a run with
---log keeps every completed trial).
+--log keeps every completed trial). A run of more than 20 trials prints a summary table
+(trials 1-5, then 10, 20, .., 90, 100, 200, .. and the last; --every-trial prints all),
+and on a terminal a progress bar when it is long (at least 10^7 plant-steps; --progress
+draws it anyway, on any stderr; needs tqdm).
 """
 
 from __future__ import annotations
@@ -25,6 +30,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from . import __version__, _progress
 from .checks import check_law
 from .condition import condition_rho
 from .config import ExperimentConfig, load_config
@@ -33,7 +39,7 @@ from .experiment import PAPER_LAWS, paper_experiment
 from .batch import BatchRun
 from . import _validate
 from .law import FilteredLaw, GradientLaw, LearningLaw, NormOptimalLaw, relative_degree_of
-from .plants import Plant, Saturated, SingleLink, single_link_as
+from .plants import ExpressionPlant, Plant, Saturated, SingleLink, single_link_as
 from .theory import ConditionWarning, RegionCondition, RegionWarning, analyze, measured_alpha_norms
 
 
@@ -66,14 +72,21 @@ def _outputs(p: argparse.ArgumentParser, plot_default: str) -> None:
     p.add_argument("--json", metavar="PATH", help="write the results as JSON to PATH")
     p.add_argument("--plot", metavar="PATH", default=plot_default, help=f"PNG figure path (default {plot_default})")
     p.add_argument("--no-plot", action="store_true", help="do not draw the figure")
-    p.add_argument("--quiet", action="store_true", help="print no per-trial table")
+    p.add_argument("--quiet", action="store_true", help="print no per-trial table and no progress bar")
+    p.add_argument("--every-trial", action="store_true",
+                   help="print every trial in the table (default: all of up to 20 trials; of more, 1-5, 10, 20, .., 100, 200, .. "
+                        "and the last)")
+    p.add_argument("--progress", action="store_true",
+                   help="draw a progress bar on stderr even when it is no terminal or the run is short (needs tqdm)")
     p.add_argument("--log", metavar="DIR", help="record every completed trial in the trial log DIR (see ilc.log)")
-    p.add_argument("--resume", action="store_true", help="continue the run logged in --log DIR from its last complete trial")
+    p.add_argument("--resume", action="store_true", help="continue the run logged in --log DIR from its last complete trial "
+                                                         "(with more --trials than it holds: extend it)")
 
 
 def _parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="ilc", description="Iterative learning control after Wang (Automatica 1998).")
-    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    parser.add_argument("--version", action="version", version=f"ilc {__version__}")
+    sub = parser.add_subparsers(dest="command", title="commands", metavar="COMMAND", parser_class=_Parser)
     rep = sub.add_parser("reproduce", help="run the paper's single-link experiment on built-in defaults")
     rep.add_argument("--trials", type=_positive_int, default=50, help="number of trials (default 50)")
     rep.add_argument("--no-disturbance", action="store_true", help="set all disturbance bounds to 0")
@@ -88,6 +101,8 @@ def _parser() -> argparse.ArgumentParser:
     _outputs(rep, "ilc-reproduce.png")
     run = sub.add_parser("run", help="run an experiment configured in a TOML file")
     run.add_argument("config", help="the TOML configuration file")
+    run.add_argument("--trials", type=_positive_int, default=None,
+                     help="number of trials (default: the file's [run] trials); with --resume, extends a logged run")
     _outputs(run, "ilc-run.png")
     ana = sub.add_parser("analyze", help="condition (4), the constants and the bounds of a configured experiment, without running it")
     ana.add_argument("config", help="the TOML configuration file")
@@ -290,6 +305,136 @@ def _print_condition(config: ExperimentConfig, cond: Any, where: str, out) -> No
         )
 
 
+def _table_trials(trials: int, every: bool) -> list[int]:
+    """The trials (from 1) of the per-trial table: every one of up to 20 trials (or with
+    ``every``); of more, 1-5, then 10, 20, .., 90, 100, 200, .., 900, 1000, .. (the
+    multiples of each decade's power of ten) and the last: 28 rows for 5000 trials."""
+    if every or trials <= 20:
+        return list(range(1, trials + 1))
+    shown = set(range(1, 6)) | {trials}
+    power = 10
+    while power <= trials:
+        shown.update(range(power, min(10 * power, trials + 1), power))
+        power *= 10
+    return sorted(shown)
+
+
+def _table_note(rows: list[int], trials: int) -> str | None:
+    return None if len(rows) == trials else f"({len(rows)} of {trials} trials shown; --every-trial prints all)"
+
+
+def _paper_link(plant: Plant) -> bool:
+    """Whether ``plant`` is the paper's single link (its outputs the link angle and rate)."""
+    return isinstance(plant.plant if isinstance(plant, Saturated) else plant, SingleLink)
+
+
+def _signal_names(plant: Plant) -> dict[str, list[str]]:
+    """Names (with units where known) of the states, inputs and outputs of ``plant``:
+    the plant's labels; for an expression plant, its names of the states and inputs, and
+    an output that is one state (its row of A a single 1) takes that state's name."""
+    p, r, m = plant.dims
+    inner = plant.plant if isinstance(plant, Saturated) else plant
+    names = {"x": [f"x{i + 1}" for i in range(p)], "u": [plant.input_label(j) for j in range(r)],
+             "y": [plant.output_label(j) for j in range(m)]}
+    if isinstance(inner, SingleLink):
+        names["x"] = ["motor angle (rad)", "motor rate (rad/s)"]
+    elif isinstance(inner, ExpressionPlant):
+        names["x"], names["u"] = list(inner.states), list(inner.inputs)
+        for j, row in enumerate(inner.A):
+            nonzero = [i for i, a in enumerate(row) if a.strip() not in ("0", "0.0")]
+            if len(nonzero) == 1 and row[nonzero[0]].strip() in ("1", "1.0") and names["y"][j] == f"y{j + 1}":
+                names["y"][j] = inner.states[nonzero[0]]
+    return names
+
+
+def _error_columns(described: Plant) -> tuple[list[str], float, str]:
+    """The table's output names, the factor from the run's units to the table's, and the
+    unit of the error norms: degrees for the paper's single link (as in its Fig. 2)."""
+    if _paper_link(described):
+        return ["link angle (deg)", "link rate (deg/s)"], 180.0 / math.pi, "(deg, deg/s)"
+    return _signal_names(described)["y"], 1.0, ""
+
+
+def _units(described: Plant) -> str:
+    if _paper_link(described):
+        return ("SI: y, e, reference and the errors in link rad, rad/s (the printed table is in degrees); x and x0 in "
+                "motor rad, rad/s; u, u0 and next_input in N m of motor torque")
+    return "the plant's own units (labels name the signals)"
+
+
+def _show_progress(run: Any, args: argparse.Namespace) -> bool:
+    """A progress bar: with --progress; else on a terminal, for a run of at least 10^7
+    plant-steps, when tqdm is installed."""
+    if getattr(args, "progress", False):
+        return True
+    if getattr(args, "quiet", False) or not sys.stderr.isatty() or not _progress.available():
+        return False
+    steps = getattr(run, "realizations", 1) * run.trials * (run.reference.shape[1] - 1)
+    return steps >= 10**7
+
+
+def summary(theory: Any, described: Plant | None = None) -> list[str]:
+    """A plain-language summary of a :class:`~ilc.theory.TheoryReport` (law (3)), before
+    any trial: whether the learning converges in the limit (condition (4)), whether it
+    is monotone and its predicted transient (the lifted view), the error floor that
+    reachability leaves (A1), and the floor the disturbances leave (bound (20)).
+    ``described``: the plant, to give the paper's single link's floors in degrees too."""
+    c = theory.constants
+    out = []
+    where = "for every state" if c.region is None and getattr(theory.condition, "exact", True) else (
+        "estimated along x_d" if c.region is None else "estimated over the box of states below")
+    if c.rho < 1.0:
+        out.append(f"convergence: rho = {c.rho:.4g} < 1 in condition (4) ({where}): converges in the limit "
+                   "(to the reference, if it is reachable, up to the disturbance floor)")
+    else:
+        out.append(f"convergence: rho = {c.rho:.4g} >= 1 in condition (4) ({where}): convergence in the limit is NOT "
+                   "guaranteed (the learning may still converge, or diverge)")
+    lf = theory.lifted
+    if lf is None:
+        out.append("transient: not computed ([theory] lifted_power = 0)")
+    elif lf.sigma_max < 1.0:
+        out.append(f"transient: monotone, ||I - L P|| = {lf.sigma_max:.4g} < 1 (linearised along x_d): the input error "
+                   "falls at every trial")
+    else:
+        grows = (f"predicted peak: the input error can grow to {lf.peak_norm:.4g} times its first value, after "
+                 f"{lf.peak_power} trial{'' if lf.peak_power == 1 else 's'}, before it falls" if lf.peak_norm > 1.0 else
+                 f"predicted peak: none within {len(lf.power_norms) - 1} trials (||(I - L P)^j|| <= 1)")
+        out.append(f"transient: not monotone, ||I - L P|| = {lf.sigma_max:.4g} >= 1 (linearised along x_d); {grows}")
+    inv = theory.inversion
+    if inv.reachable() and not inv.unstable:
+        out.append(f"error floor (reachability, A1): none, the reference is reachable (inversion residual {inv.max_residual:.3g})")
+    elif inv.unstable:
+        out.append(f"error floor (reachability, A1): undecided, the inversion is unstable (it magnifies a deviation "
+                   f"{inv.amplification:.3g}-fold)")
+    elif theory.rest_point is not None:
+        out.append(f"error floor (reachability, A1): the reference is NOT reachable; law (3) comes to rest with "
+                   f"max_k ||e(k)|| = {theory.rest_point.max_residual:.4g}, which no number of trials removes")
+    else:
+        out.append(f"error floor (reachability, A1): the reference is NOT reachable (inversion residual {inv.max_residual:.3g})")
+    b = theory.bounds
+    if b is None:
+        out.append("disturbance floor: no bound (rho >= 1: the theorem does not apply)")
+    elif b.eps == 0:
+        out.append("disturbance floor: none (no disturbance)")
+    else:
+        try:
+            scale = b.alpha ** c.n
+        except OverflowError:
+            scale = math.inf
+        sup = b.bound_dy_sup
+        deg = f" = {math.degrees(sup):.4g} (deg, deg/s)" if described is not None and _paper_link(described) else ""
+        loose = (f"; it carries alpha^n = {scale:.3g}, so it is very loose" if c.n * math.log10(b.alpha) > 3 else "")
+        out.append(f"disturbance floor (bound (20)): in the limit sup_k ||y_d(k) - y_i(k)|| <= {sup:.4g}{deg} "
+                   f"(alpha-norm {b.bound_dy_alpha:.4g} at alpha = {b.alpha:.4g}{loose})")
+    return out
+
+
+def _print_summary(theory: Any, described: Plant, out) -> None:
+    print("summary:", file=out)
+    for line in summary(theory, described):
+        print("  " + line, file=out)
+
+
 def _theory_json(theory: Any, measured: dict[str, np.ndarray] | None) -> dict[str, Any]:
     c = theory.constants
     out: dict[str, Any] = {
@@ -322,6 +467,10 @@ def _experiment(config: ExperimentConfig, args: argparse.Namespace, out=sys.stdo
     m = plant.dims[2]
     _print_header(config, out)
     theory, _ = _theory(theory_config or config, out)
+    described = (theory_config or config).plant
+    paper_law = _paper_theory(config)
+    if theory is not None and paper_law:
+        _print_summary(theory, described, out)
     region = getattr(theory, "region", None) if theory_config is None else None
     if region is not None:
         # The run watches the box its theory was estimated over (the law's condition
@@ -339,12 +488,10 @@ def _experiment(config: ExperimentConfig, args: argparse.Namespace, out=sys.stdo
             print(f"warning: {w.message}", file=out)
         else:
             warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
-    described = (theory_config or config).plant
     if described is not plant:
         steps = result.trials * run.horizon
         print(f"plant defined as {getattr(args, 'plant', plant.model)}: {steps} plant-steps in {seconds:.3g} s "
               f"({seconds / steps * 1e9:.0f} ns per step)", file=out)
-    paper_law = _paper_theory(config)
     cond, where = None, ""
     if paper_law and theory is not None:
         cond, where = theory.condition, "the reference states x_d"
@@ -355,19 +502,22 @@ def _experiment(config: ExperimentConfig, args: argparse.Namespace, out=sys.stdo
         _print_condition(config, cond, where, out)
 
     say = (lambda *a: None) if args.quiet else (lambda *a: print(*a, file=out))
-    # The single link's table is in degrees, as in the paper's Fig. 2.
-    angle = isinstance(described.plant if isinstance(described, Saturated) else described, SingleLink)
-    scale = 180.0 / math.pi if angle else 1.0
-    names = ("angle (deg)", "rate (deg/s)") if angle else tuple(plant.output_label(j) for j in range(m))
-    header = "  ".join(f"max|e| {name}".rjust(20) for name in names)
-    say(f"{'trial':>6}  {header}  {'sup_k ||e(k)||':>16}  {'||e|| (all k)':>16}")
-    for i in range(result.trials):
-        row = "  ".join(f"{v * scale:20.6e}" for v in result.max_abs_error[i])
-        say(f"{i + 1:6d}  {row}  {result.sup_norm_error[i]:16.6e}  {result.error_norm[i]:16.6e}")
+    # The single link's table is in degrees, as in the paper's Fig. 2: every column.
+    names, scale, norm_unit = _error_columns(described)
+    heads = [f"max|e| {name}" for name in names] + [f"sup_k ||e(k)|| {norm_unit}".strip(), f"||e|| (all k) {norm_unit}".strip()]
+    widths = [max(16, len(h)) for h in heads]
+    say(f"{'trial':>6}  " + "  ".join(h.rjust(w) for h, w in zip(heads, widths)))
+    rows = _table_trials(result.trials, args.every_trial)
+    for t in rows:
+        values = [*result.max_abs_error[t - 1], result.sup_norm_error[t - 1], result.error_norm[t - 1]]
+        say(f"{t:6d}  " + "  ".join(f"{v * scale:{w}.6e}" for v, w in zip(values, widths)))
+    note = _table_note(rows, result.trials)
+    if note:
+        say(note)
     first, last = result.max_abs_error[0] * scale, result.max_abs_error[-1] * scale
     print(
         f"max |e| per output, trial 1: {np.array2string(first, precision=4)}; trial {result.trials}:"
-        f" {np.array2string(last, precision=4)}{' (deg, deg/s)' if angle else ''}",
+        f" {np.array2string(last, precision=4)}{' ' + norm_unit if norm_unit else ''}",
         file=out,
     )
     if isinstance(plant, Saturated):
@@ -403,11 +553,17 @@ def _experiment(config: ExperimentConfig, args: argparse.Namespace, out=sys.stdo
         "trials": result.trials,
         "experiments": result.experiments,
         "horizon": run.horizon,
-        "units": "SI: radians, rad/s; x0 in the plant's state units (motor side for single_link)",
+        "units": _units(described),
+        "labels": _signal_names(described),
         "max_abs_error": result.max_abs_error.tolist(),
         "sup_norm_error": result.sup_norm_error.tolist(),
         "error_norm": result.error_norm.tolist(),
         "saturated": result.saturated.tolist(),
+        # The learned input u_T (r, n), and the last trial's signals (None without the history).
+        "next_input": result.next_input.tolist(),
+        "last_trial": None if result.u is None else {
+            "trial": result.trials, "u": result.u[-1].tolist(), "x": result.x[-1].tolist(), "y": result.y[-1].tolist(),
+            "e": result.e[-1].tolist()},
     }
     if region is not None:
         report["left_region"] = None if result.left_region is None else vars(result.left_region)
@@ -419,7 +575,8 @@ def _experiment(config: ExperimentConfig, args: argparse.Namespace, out=sys.stdo
     return _finished(report, interrupted)
 
 
-def _batch_experiment(config: ExperimentConfig, args: argparse.Namespace, batch: int, out=sys.stdout) -> dict[str, Any]:
+def _batch_experiment(config: ExperimentConfig, args: argparse.Namespace, batch: int, out=sys.stdout,
+                      theory_config: ExperimentConfig | None = None) -> dict[str, Any]:
     """`ilc reproduce --batch B`: B realizations; the table and the JSON hold, for each
     trial, the largest max_k |e(k)| over the batch."""
     single = config.learning_run()
@@ -427,21 +584,28 @@ def _batch_experiment(config: ExperimentConfig, args: argparse.Namespace, batch:
     run = BatchRun(plant, law, single.reference, single.x0, realizations=batch, trials=single.trials,
                    u0=single.u0, disturbance=config.disturbance, per_realization=False)
     _print_header(config, out)
-    cond = condition_rho(plant, law, plant.n * single.reference) if isinstance(plant, SingleLink) and isinstance(law, LearningLaw) else None
-    if cond is not None:
-        _print_condition(config, cond, "the reference states x_d", out)
+    # The plant the experiment describes (the single link, however it is defined).
+    described = (theory_config or config).plant
+    cond = None
+    if isinstance(described, SingleLink) and isinstance(law, LearningLaw):
+        cond = condition_rho(described, law, described.n * single.reference)
+        _print_condition(theory_config or config, cond, "the reference states x_d", out)
     result, interrupted = _run(run, args)
     say = (lambda *a: None) if args.quiet else (lambda *a: print(*a, file=out))
-    angle = isinstance(plant, SingleLink)
-    scale = 180.0 / math.pi if angle else 1.0
+    names, scale, norm_unit = _error_columns(described)
     m = result.batch_max_abs_error.shape[1]
-    names = ("angle (deg)", "rate (deg/s)") if angle else tuple(plant.output_label(j) for j in range(m))
-    say(f"{'trial':>6}  " + "  ".join(f"max over batch |e| {name}".rjust(30) for name in names))
-    for i in range(result.trials):
-        say(f"{i + 1:6d}  " + "  ".join(f"{v * scale:30.6e}" for v in result.batch_max_abs_error[i]))
+    heads = [f"max over batch |e| {name}" for name in names]
+    widths = [max(30, len(h)) for h in heads]
+    say(f"{'trial':>6}  " + "  ".join(h.rjust(w) for h, w in zip(heads, widths)))
+    rows = _table_trials(result.trials, args.every_trial)
+    for t in rows:
+        say(f"{t:6d}  " + "  ".join(f"{v * scale:{w}.6e}" for v, w in zip(result.batch_max_abs_error[t - 1], widths)))
+    note = _table_note(rows, result.trials)
+    if note:
+        say(note)
     last = result.batch_max_abs_error[-1] * scale
     print(f"{batch} realizations ({'vectorised kernel' if result.vectorized else 'generic kernel'}); largest max |e| per output"
-          f" in trial {result.trials}: {np.array2string(last, precision=4)}{' (deg, deg/s)' if angle else ''}", file=out)
+          f" in trial {result.trials}: {np.array2string(last, precision=4)}{' ' + norm_unit if norm_unit else ''}", file=out)
     if not args.no_plot:
         try:
             import matplotlib.pyplot as plt
@@ -449,7 +613,7 @@ def _batch_experiment(config: ExperimentConfig, args: argparse.Namespace, batch:
             fig, ax = plt.subplots(figsize=(7, 4), layout="constrained")
             for j in range(m):
                 ax.semilogy(np.arange(1, result.trials + 1), np.maximum(result.batch_max_abs_error[:, j], 1e-300),
-                            marker=".", label=plant.output_label(j))
+                            marker=".", label=_signal_names(described)["y"][j])
             ax.set_xlabel("trial")
             ax.set_ylabel("max over the batch of max_k |e_i(k)|")
             ax.set_title(f"{batch} realizations (cf. Fig. 2)")
@@ -473,9 +637,11 @@ def _batch_experiment(config: ExperimentConfig, args: argparse.Namespace, batch:
         "batch": batch,
         "trials": result.trials,
         "horizon": single.horizon,
-        "units": "SI: radians, rad/s; x0 in the plant's state units (motor side for single_link)",
+        "units": _units(described),
+        "labels": _signal_names(described),
         "max_abs_error": result.batch_max_abs_error.tolist(),
         "max_abs_error_is": "for each trial, the largest over the batch of max_k |e(k)| per output",
+        "next_input": result.next_input.tolist(),  # (B, r, n): each realization's learned input
     }
     return _finished(report, interrupted)
 
@@ -492,7 +658,7 @@ def _run(run: Any, args: argparse.Namespace) -> tuple[Any, KeyboardInterrupt | N
     """The run's result; on Ctrl-C, that of the trials completed (if any) and the
     interrupt, so that the report of what was done can still be written."""
     try:
-        return (run.run(log=args.log, resume=args.resume) if args.log else run.run()), None
+        return run.run(log=args.log, resume=args.resume, progress=_show_progress(run, args)), None
     except KeyboardInterrupt as exc:
         done = getattr(exc, "result", None)
         if done is None or done.trials == 0:
@@ -515,15 +681,21 @@ def _analysis(config: ExperimentConfig, out=sys.stdout) -> dict[str, Any]:
         raise ConfigError(f"cannot analyze this experiment: {reason}")
     if not _paper_theory(config):
         return {"plant": _plant_dict(config.plant), "law": _law_json(config.law), "law_check": theory.as_dict()}
+    _print_summary(theory, config.plant, out)
     _print_condition(config, theory.condition, "the reference states x_d", out)
+    print("the proof's constants and bounds (Wang 1998):", file=out)
     for line in theory.lines():
-        print(line, file=out)
+        print("  " + line, file=out)
     return {"plant": _plant_dict(config.plant), "law": _law_json(config.law), "learning_gain": config.law.learning_gain.tolist(),
             "rho": theory.constants.rho, "theory": _theory_json(theory, None)}
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    args = _parser().parse_args(argv)
+    parser = _parser()
+    args = parser.parse_args(argv)
+    if args.command is None:  # bare `ilc`: what it can do
+        parser.print_help()
+        return 0
     if getattr(args, "resume", False) and not args.log:
         print("ilc: error: --resume: needs --log DIR, the log of the run to continue", file=sys.stderr)
         return 2
@@ -548,12 +720,14 @@ def main(argv: Sequence[str] | None = None) -> int:
                                  reference=replace(config.reference, values=values, x0=x0))
         else:
             config = load_config(args.config)
+            if getattr(args, "trials", None) is not None:
+                config = replace(config, run=replace(config.run, trials=args.trials))
         if args.command == "analyze":
             report = _analysis(config)
         elif args.command == "design":
             report = _design(config, args)
         elif getattr(args, "batch", None):
-            report = _batch_experiment(config, args, args.batch)
+            report = _batch_experiment(config, args, args.batch, theory_config=theory_config)
             if theory_config is not None:
                 report["plant"] = _plant_dict(theory_config.plant) | {"definition": args.plant}
         else:

@@ -28,7 +28,9 @@ experiment as this project reproduces it (see :func:`ilc.experiment.paper_experi
     # region_lower = [...], region_upper = [...]   # box of states, for x-dependent B
     lifted_power = 30
 
-Keys a table leaves out take the defaults above (docs/configuration.md lists them all);
+Keys a table leaves out take the defaults above (docs/configuration.md lists them all),
+except that the disturbance bounds above are the single link's: an experiment on any
+other plant has no disturbance unless ``[disturbance]`` gives one;
 unknown tables or keys are refused, so a misspelt key cannot pass silently.
 """
 
@@ -50,8 +52,18 @@ from .plants import PLANTS, Plant, Saturated, SingleLink
 from .run import LearningRun
 
 #: The disturbance bounds of the reproduction: w in motor units (rad, rad/s), v in link
-#: units (rad, rad/s), initial-state error in motor units.
+#: units (rad, rad/s), initial-state error in motor units. The default of an experiment
+#: on the paper's single-link plant (``model = "single_link"``, with or without input
+#: limits, whatever its constants); an experiment on any other plant has no disturbance
+#: unless it gives one (these bounds are in the single link's units).
 DEFAULT_DISTURBANCE = Disturbance(b_w=1e-3, b_v=1e-4, b_x0=1e-3, seed=0)
+
+
+def default_disturbance(plant: Plant) -> Disturbance:
+    """The disturbance an experiment on ``plant`` has unless it gives one: the paper's
+    bounds for the single link, none for any other plant."""
+    link = plant.plant if isinstance(plant, Saturated) else plant
+    return DEFAULT_DISTURBANCE if isinstance(link, SingleLink) else Disturbance()
 
 
 @dataclass(frozen=True, eq=False)
@@ -114,16 +126,20 @@ class TheoryConfig:
 @dataclass(frozen=True, eq=False)
 class ExperimentConfig:
     """A whole experiment: plant, reference, law (3), disturbances and run options.
-    The defaults are the paper's experiment with this project's constants."""
+    The defaults are the paper's experiment with this project's constants; the
+    ``disturbance`` left out (None) is :func:`default_disturbance` of the plant: the
+    paper's bounds for the single link, none for any other plant."""
 
     plant: Plant = field(default_factory=SingleLink)
     reference: ReferenceConfig = field(default_factory=ReferenceConfig)
     law: Law = field(default_factory=lambda: LearningLaw([[2.0, 2.0]]))
-    disturbance: Disturbance = DEFAULT_DISTURBANCE
+    disturbance: Disturbance = None  # type: ignore[assignment]
     run: RunConfig = field(default_factory=RunConfig)
     theory: TheoryConfig = field(default_factory=TheoryConfig)
 
     def __post_init__(self) -> None:
+        if self.disturbance is None and isinstance(self.plant, Plant):
+            object.__setattr__(self, "disturbance", default_disturbance(self.plant))
         for name, cls in (("plant", Plant), ("reference", ReferenceConfig), ("law", Law),
                           ("disturbance", Disturbance), ("run", RunConfig), ("theory", TheoryConfig)):
             what = {Plant: "an ilc plant", Law: "an ilc law"}.get(cls, f"an ilc.{cls.__name__}")
@@ -230,7 +246,10 @@ def config_from_dict(data: dict[str, Any]) -> ExperimentConfig:
         if "law" in data or model is not None:
             kwargs["law"] = _law(data.get("law", {}), model)
         if "disturbance" in data:
-            kwargs["disturbance"] = _take(data["disturbance"], Disturbance, "disturbance", DEFAULT_DISTURBANCE)
+            # Keys left out take the plant's defaults: the paper's bounds for the single
+            # link, 0 for any other plant.
+            base = default_disturbance(kwargs.get("plant", SingleLink()))
+            kwargs["disturbance"] = _take(data["disturbance"], Disturbance, "disturbance", base)
         if "run" in data:
             kwargs["run"] = _take(data["run"], RunConfig, "run")
         if "theory" in data:
