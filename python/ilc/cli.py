@@ -367,10 +367,10 @@ def _show_progress(run: Any, args: argparse.Namespace) -> bool:
     plant-steps, when tqdm is installed."""
     if getattr(args, "progress", False):
         return True
-    if getattr(args, "quiet", False) or not sys.stderr.isatty() or not _progress.available():
+    if getattr(args, "quiet", False) or not sys.stderr.isatty():
         return False
     steps = getattr(run, "realizations", 1) * run.trials * (run.reference.shape[1] - 1)
-    return steps >= 10**7
+    return steps >= 10**7 and _progress.available()  # (importing tqdm takes about 0.1 s: only when it is drawn)
 
 
 def summary(theory: Any, described: Plant | None = None) -> list[str]:

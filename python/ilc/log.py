@@ -454,8 +454,19 @@ def run_logged(run: Any, directory: Any, resume: bool, executor: Any = None, chu
         _validate.check_memory("trials", f"the run's per-trial records (T x {m + 4 + hist} = {run.trials} x {m + 4 + hist})",
                                rows, 3 * rows, "run fewer trials" + (", or with keep_history=False" if hist else "")
                                + " (a run continues from next_input with first_trial)")
-        log = _MemoryLog(m + 4 + hist) if directory is None else TrialLog(directory, _describe(run), m + 4 + hist, resume, r * n)
+        # In memory, the groups' histories are kept as they come (joined once at the end),
+        # not copied into the rows and out again.
+        histories: list | None = [] if directory is None else None
+        width = m + 4 + (hist if histories is None else 0)
+        log = _MemoryLog(width) if directory is None else TrialLog(directory, _describe(run), width, resume, r * n)
         exits: list = []  # where the state first left run.region (see LearningRun._logged_part)
+
+        def rows_of(res: Any) -> np.ndarray:
+            if histories is None:
+                return _single_rows(res)
+            if res.u is not None:
+                histories.append((res.u, res.x, res.y, res.e))
+            return _single_rows(res, history=False)
 
         def group(first: int, count: int, inputs: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
             u0 = run.u0 if inputs is None else inputs.reshape(r, n)
@@ -465,12 +476,13 @@ def run_logged(run: Any, directory: Any, resume: bool, executor: Any = None, chu
             except (IlcError, KeyboardInterrupt) as exc:
                 done = getattr(exc, "result", None)
                 if done is not None and done.trials > 0:
-                    log.append(_single_rows(done), done.next_input)
+                    log.append(rows_of(done), done.next_input)
                 raise
-            return _single_rows(res), res.next_input
+            return rows_of(res), res.next_input
 
         return _groups(log, run.trials, group,
-                       lambda t: _single_result(run, log.metrics[:t], log.inputs.reshape(r, n), (p, r, m, n), exits), progress)
+                       lambda t: _single_result(run, log.metrics[:t], log.inputs.reshape(r, n), (p, r, m, n), exits, histories),
+                       progress)
     if isinstance(run, BatchRun):
         b = run.realizations
         width = m + 1 + (b * m if run.per_realization else 0)  # max |e| per output, samples at a limit, per realization
@@ -504,21 +516,29 @@ def _vectorized(run: Any) -> bool:
     return isinstance(run.law, LearningLaw) and run.law.relative_degree in (None, 1) and all(p.model == "single_link" for p in run.plants)
 
 
-def _single_rows(res: Any) -> np.ndarray:
+def _single_rows(res: Any, history: bool = True) -> np.ndarray:
     rows = [res.max_abs_error, res.sup_norm_error[:, None], res.alpha_norm_error[:, None], res.error_norm[:, None],
             res.saturated[:, None]]
-    if res.u is not None:
+    if history and res.u is not None:
         rows += [a.reshape(res.trials, -1) for a in (res.u, res.x, res.y, res.e)]
     return np.concatenate(rows, axis=1)
 
 
-def _single_result(run: Any, rows: np.ndarray, next_input: np.ndarray, dims: tuple[int, int, int, int], exits: list) -> Any:
+def _single_result(run: Any, rows: np.ndarray, next_input: np.ndarray, dims: tuple[int, int, int, int], exits: list,
+                   histories: list | None = None) -> Any:
+    """The result of the first ``rows.shape[0]`` trials: the history from the rows, or
+    from ``histories`` (the groups' (u, x, y, e), in order) when given."""
     from .run import LearningResult
 
     p, r, m, n = dims
     t = rows.shape[0]
     hist = {}
-    if run.keep_history:
+    if run.keep_history and histories is not None:
+        for i, (name, shape) in enumerate((("u", (r, n)), ("x", (p, n + 1)), ("y", (m, n + 1)), ("e", (m, n + 1)))):
+            # (joined in the core's time-major layout, a plain copy, and viewed as the run's)
+            parts = [np.swapaxes(h[i], 1, 2) for h in histories] or [np.zeros((0, shape[1], shape[0]))]
+            hist[name] = np.swapaxes(parts[0] if len(parts) == 1 else np.concatenate(parts), 1, 2)[:t]
+    elif run.keep_history:
         at = m + 4
         for name, shape in (("u", (r, n)), ("x", (p, n + 1)), ("y", (m, n + 1)), ("e", (m, n + 1))):
             size = shape[0] * shape[1]
