@@ -326,3 +326,34 @@ def test_analyze_and_reproduce_start_with_the_summary():
         assert lines[at + 1].startswith("  convergence: rho = 0.4118 < 1") and "converges in the limit" in lines[at + 1]
         assert at < min(i for i, line in enumerate(lines) if line.startswith("condition (4)"))
         assert at < min(i for i, line in enumerate(lines) if "constants of the proof" in line)
+
+
+def test_a_long_run_draws_a_bar_on_a_terminal_and_a_short_one_does_not():
+    import os
+    import pty
+
+    def stderr_on_a_terminal(*args):
+        import fcntl
+        import struct
+        import termios
+
+        master, slave = pty.openpty()
+        fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", 24, 100, 0, 0))  # a terminal 100 columns wide
+        proc = subprocess.run([sys.executable, "-m", "ilc", *args], stdout=subprocess.PIPE, stderr=slave, timeout=300)
+        os.close(slave)
+        chunks = []
+        while True:
+            try:
+                data = os.read(master, 65536)
+            except OSError:
+                break
+            if not data:
+                break
+            chunks.append(data)
+        os.close(master)
+        assert proc.returncode == 0
+        return b"".join(chunks).decode(errors="replace")
+
+    # 2000 x 100 x 60 = 1.2e7 plant-steps: long; 30 trials of 60 steps: short
+    assert "100/100" in stderr_on_a_terminal("reproduce", "--batch", "2000", "--trials", "100", "--no-plot")
+    assert "30/30" not in stderr_on_a_terminal("reproduce", "--trials", "30", "--no-plot")
