@@ -357,3 +357,25 @@ def test_a_long_run_draws_a_bar_on_a_terminal_and_a_short_one_does_not():
     # 2000 x 100 x 60 = 1.2e7 plant-steps: long; 30 trials of 60 steps: short
     assert "100/100" in stderr_on_a_terminal("reproduce", "--batch", "2000", "--trials", "100", "--no-plot")
     assert "30/30" not in stderr_on_a_terminal("reproduce", "--trials", "30", "--no-plot")
+
+
+def test_the_summary_says_where_rho_is_exact_and_where_it_is_an_estimate():
+    pendulum = ilc.ExpressionPlant(states=["theta", "omega"], inputs=["tau"],
+                                   f=["theta + dt*omega", "omega - dt*(9.81*sin(theta) + 0.5*omega)"],
+                                   B=[["0"], ["dt"]], A=[["0", "1"]], dt=0.02)
+    y_d = np.array([[0.0, 0.1, 0.2, 0.1, 0.0]])
+    report = ilc.theory.analyze(pendulum, ilc.LearningLaw([[25.0]]), y_d, [0.0, 0.0])
+    assert report.region is not None and report.condition.exact  # constants estimated over a box, rho exact (B = (0, dt))
+    assert abs(report.constants.rho - 0.5) < 1e-12  # |1 - 25 * 0.02|
+    assert cli.summary(report)[0].startswith("convergence: rho = 0.5 < 1 in condition (4) (for every state)")
+    arm = ilc.TwoLinkArm()
+    q = np.linspace(0.0, 0.2, 21)
+    reference = np.array([q, q, np.gradient(q, arm.dt), np.gradient(q, arm.dt)])
+    x0 = reference[:, 0]
+    states = np.repeat(x0[:, None], 21, axis=1)
+    law = ilc.theory.inverse_gain(arm, states, 0.5)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ilc.theory.ConditionWarning)
+        report = ilc.theory.analyze(arm, law, reference, x0)
+    assert isinstance(report.condition, ilc.theory.RegionCondition) or not report.condition.exact
+    assert "(estimated" in cli.summary(report)[0]

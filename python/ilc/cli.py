@@ -381,8 +381,9 @@ def summary(theory: Any, described: Plant | None = None) -> list[str]:
     ``described``: the plant, to give the paper's single link's floors in degrees too."""
     c = theory.constants
     out = []
-    where = "for every state" if c.region is None and getattr(theory.condition, "exact", True) else (
-        "estimated along x_d" if c.region is None else "estimated over the box of states below")
+    # (rho is exact where B does not depend on x, even when other constants are estimates)
+    where = ("estimated over the box of states below" if isinstance(theory.condition, RegionCondition)
+             else "for every state" if theory.condition.exact else "estimated along x_d")
     if c.rho < 1.0:
         out.append(f"convergence: rho = {c.rho:.4g} < 1 in condition (4) ({where}): converges in the limit "
                    "(to the reference, if it is reachable, up to the disturbance floor)")
