@@ -379,3 +379,24 @@ def test_the_summary_says_where_rho_is_exact_and_where_it_is_an_estimate():
         report = ilc.theory.analyze(arm, law, reference, x0)
     assert isinstance(report.condition, ilc.theory.RegionCondition) or not report.condition.exact
     assert "(estimated" in cli.summary(report)[0]
+
+
+def test_a_plant_of_python_functions_counts_as_long_sooner():
+    import argparse
+
+    link = ilc.SingleLink()
+    reference, x0 = link.reference()
+    terminal = argparse.Namespace(progress=False, quiet=False)
+    python = ilc.Saturated(ilc.plants.single_link_as(link, "python"), -2.0, 2.0)
+    # 2000 trials x 60 steps = 1.2e5 plant-steps: long for Python functions, short for the built-in plant
+    runs = {name: ilc.LearningRun(plant, ilc.LearningLaw([[2.0, 2.0]]), reference, x0, trials=2000)
+            for name, plant in (("python", python), ("builtin", link))}
+    real = sys.stderr
+    try:
+        sys.stderr = type("Terminal", (), {"isatty": lambda self: True, "write": real.write, "flush": real.flush})()
+        assert cli._show_progress(runs["python"], terminal) and not cli._show_progress(runs["builtin"], terminal)
+        sys.stderr = type("Pipe", (), {"isatty": lambda self: False, "write": real.write, "flush": real.flush})()
+        assert not cli._show_progress(runs["python"], terminal)
+        assert cli._show_progress(runs["builtin"], argparse.Namespace(progress=True, quiet=False))
+    finally:
+        sys.stderr = real

@@ -12,8 +12,8 @@
 Errors are one line on stderr and exit code 2; Ctrl-C exits with code 130 (a run with
 --log keeps every completed trial). A run of more than 20 trials prints a summary table
 (trials 1-5, then 10, 20, .., 90, 100, 200, .. and the last; --every-trial prints all),
-and on a terminal a progress bar when it is long (at least 10^7 plant-steps; --progress
-draws it anyway, on any stderr; needs tqdm).
+and on a terminal a progress bar when it is long (at least 10^7 plant-steps, 10^5 for a
+plant of Python functions; --progress draws it anyway, on any stderr; needs tqdm).
 """
 
 from __future__ import annotations
@@ -39,7 +39,7 @@ from .experiment import PAPER_LAWS, paper_experiment
 from .batch import BatchRun
 from . import _validate
 from .law import FilteredLaw, GradientLaw, LearningLaw, NormOptimalLaw, relative_degree_of
-from .plants import ExpressionPlant, Plant, Saturated, SingleLink, single_link_as
+from .plants import CallablePlant, ExpressionPlant, Plant, Saturated, SingleLink, single_link_as
 from .theory import ConditionWarning, RegionCondition, RegionWarning, analyze, measured_alpha_norms
 
 
@@ -364,13 +364,16 @@ def _units(described: Plant) -> str:
 
 def _show_progress(run: Any, args: argparse.Namespace) -> bool:
     """A progress bar: with --progress; else on a terminal, for a run of at least 10^7
-    plant-steps, when tqdm is installed."""
+    plant-steps (10^5 for a plant of Python functions, a hundred times slower), when
+    tqdm is installed."""
     if getattr(args, "progress", False):
         return True
     if getattr(args, "quiet", False) or not sys.stderr.isatty():
         return False
     steps = getattr(run, "realizations", 1) * run.trials * (run.reference.shape[1] - 1)
-    return steps >= 10**7 and _progress.available()  # (importing tqdm takes about 0.1 s: only when it is drawn)
+    plants = getattr(run, "plants", (run.plant,))
+    python = any(isinstance(p.plant if isinstance(getattr(p, "plant", None), Plant) else p, CallablePlant) for p in plants)
+    return steps >= (10**5 if python else 10**7) and _progress.available()  # (importing tqdm takes 0.1 s: only to draw)
 
 
 def summary(theory: Any, described: Plant | None = None) -> list[str]:
