@@ -155,3 +155,15 @@ def test_a_logged_run_of_a_filter_of_the_deviation_equals_the_plain_run(tmp_path
     reference, x0 = link.reference()
     run = ilc.LearningRun(link, LAWS["filtered_deviation"], reference, x0, trials=30, disturbance=noisy(), u0=np.full((1, 60), 0.1))
     same(run.run(), run.run(log=tmp_path / "log"), SINGLE)
+
+
+def test_the_overhead_script_runs_and_its_pairs_agree():
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "benches" / "progress.py"
+    spec = importlib.util.spec_from_file_location("bench_progress", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    out = module.main(["--quick", "--reps", "1"])  # it asserts that every pair gives the same numbers
+    assert len(out) == 3 and all(v["plain_s"] > 0 and v["progress_s"] > 0 for v in out.values())
