@@ -167,3 +167,20 @@ def test_the_overhead_script_runs_and_its_pairs_agree():
     spec.loader.exec_module(module)
     out = module.main(["--quick", "--reps", "1"])  # it asserts that every pair gives the same numbers
     assert len(out) == 3 and all(v["plain_s"] > 0 and v["progress_s"] > 0 for v in out.values())
+
+
+def test_a_log_of_a_law_whose_groups_would_differ_is_refused_naming_the_parameter(tmp_path):
+    # Before: logged, they silently gave other numbers than the plain run.
+    link = ilc.SingleLink()
+    reference, x0 = link.reference()
+    gradient = ilc.LearningRun(link, ilc.GradientLaw(), reference, x0, trials=10)
+    with pytest.raises(ilc.ParameterError, match=r"^beta: without a given beta"):
+        gradient.run(log=tmp_path / "a")
+    batch = ilc.BatchRun(link, LAWS["filtered_deviation"], reference, x0, realizations=3, trials=10, u0=np.full((1, 60), 0.1))
+    with pytest.raises(ilc.ParameterError, match=r"^filter_deviation: a batch builds its law"):
+        batch.run(log=tmp_path / "b")
+    with pytest.raises(ilc.ParameterError, match=r"^beta: "):
+        ilc.BatchRun(link, ilc.GradientLaw(), reference, x0, realizations=3, trials=10).run(log=tmp_path / "c")
+    # a given beta, and a single run's filter of u - u0, log as they run
+    same(ilc.LearningRun(link, ilc.GradientLaw(beta=0.1), reference, x0, trials=10).run(),
+         ilc.LearningRun(link, ilc.GradientLaw(beta=0.1), reference, x0, trials=10).run(log=tmp_path / "d"), SINGLE)

@@ -183,21 +183,21 @@ class BatchRun:
             raise _validate.ParameterError("resume: needs log, the directory of the run to continue")
         if not isinstance(progress, bool):
             raise _validate.ArgumentTypeError(f"progress: expected a bool, got {type(progress).__name__}")
-        grouped = log is not None or self._long() or progress
+        from .run import _not_in_groups
+
+        why = _not_in_groups(self.law, batch=True)
+        if why and log is not None:
+            raise _validate.ParameterError(why)
+        grouped = log is not None or progress or (self._long() and not why)
         self._check_memory(grouped, executor is not None)
         if grouped:
             # In groups of trials, each recorded (on disk, or in memory for a long batch
             # so that Ctrl-C keeps the completed trials as the exception's `result`).
             from ._progress import progress_bar
             from .log import run_logged
-            from .run import _splits_exactly
 
             with progress_bar(progress, self.trials, "trials") as update:
-                # (a batch's groups build the law from their own u0: a filter of u - u0
-                # would take another baseline)
-                exact = _splits_exactly(self.law) and not getattr(self.law, "filter_deviation", False)
-                if log is None and not self._long() and not exact:
-                    # Its groups would not continue one another exactly: one group.
+                if why:  # its groups would not continue one another exactly: one group
                     result = self._run_once(executor, chunk_size)
                     update(result.trials)
                     return result

@@ -213,9 +213,11 @@ class LearningRun:
             from ._progress import progress_bar
             from .log import run_logged
 
+            why = _not_in_groups(self.law)
+            if why and log is not None:
+                raise _validate.ParameterError(why)
             with progress_bar(progress, self.trials, "trials") as update:
-                if log is None and not _splits_exactly(self.law):
-                    # Its groups would not continue one another exactly: one group.
+                if why:  # its groups would not continue one another exactly: one group
                     result = self._run_native(warn=True)
                     update(result.trials)
                     return result
@@ -290,14 +292,22 @@ class LearningRun:
         return result
 
 
-def _splits_exactly(law: Law) -> bool:
-    """Whether a run of ``law`` in groups of trials, each continued from the last
-    (u0 = next_input, first_trial), gives the one run's numbers: not for a gradient law
-    without a given beta (each call into Rust takes its step from its own first
-    trial)."""
-    from .law import GradientLaw
+def _not_in_groups(law: Law, batch: bool = False) -> str | None:
+    """Why a run of ``law`` in groups of trials, each continued from the last
+    (u0 = next_input, first_trial), would not give the one run's numbers, or None when
+    it does: a gradient law without a given beta takes its step from the first trial
+    of each call into Rust; a batch builds its law for each group, so a filter of
+    u - u0 would take each group's u0 as its baseline (a single run keeps its own)."""
+    from .law import FilteredLaw, GradientLaw
 
-    return not (isinstance(law, GradientLaw) and law.beta is None)
+    if isinstance(law, GradientLaw) and law.beta is None:
+        return ("beta: without a given beta the gradient law takes its step from the first trial of each call into Rust, "
+                "so a run in groups of trials (a log, resumed or not) would not give the run's numbers; give beta "
+                "(ilc.design.gradient_step finds one)")
+    if batch and isinstance(law, FilteredLaw) and law.filter_deviation:
+        return ("filter_deviation: a batch builds its law for each group of trials, so a filter of u - u0 would take each "
+                "group's u0 as its baseline and a batch in groups of trials (a log) would not give the batch's numbers")
+    return None
 
 
 def _checked_law(plant: Plant, law: Law, x0: np.ndarray, u0: np.ndarray) -> Any:
