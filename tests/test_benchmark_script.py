@@ -137,5 +137,6 @@ def test_the_lifted_transient_benchmark_runs_and_reports_the_peak():
     proc = subprocess.run([sys.executable, str(script), "--repeat", "1", "--powers", "5", "20", "--horizon", "60"],
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stdout + proc.stderr
-    rows = [line.split() for line in proc.stdout.splitlines()[2:]]
+    rows = [line.split() for line in proc.stdout.splitlines()[2:] if line[:1].isdigit()]
     assert [int(r[0]) for r in rows] == [5, 20] and all(float(r[3]) >= 1.0 for r in rows)
+    assert "ns per plant-step with the transient prediction" in proc.stdout

@@ -166,8 +166,8 @@ class LearningRun:
     state coordinate at which x_i(k) leaves it as the result's ``left_region`` and
     warns (:class:`~ilc.theory.RegionWarning`). None (default): no check; the numbers
     are the same either way. ``transient_warning`` (law (3) only): before the run, the
-    learning transient is predicted from the lifted view along the first trial
-    (:func:`~ilc.theory.predicted_transient`) and a
+    learning transient is predicted from the lifted view over its first trials (at most
+    1000; :func:`~ilc.theory.predicted_transient`) and a
     :class:`~ilc.theory.TransientWarning` names it when the predicted largest error
     exceeds this factor (10 by default) times the first trial's, and a
     :class:`~ilc.theory.ReachabilityWarning` gives the error floor of a reference the
@@ -352,6 +352,11 @@ class LearningRun:
         return result
 
 
+# The trials over which a run predicts its transient: one linearised sweep each, so the
+# prediction costs at most this many sweeps however long the run.
+TRANSIENT_TRIALS = 1000
+
+
 def _not_in_groups(law: Law, batch: bool = False) -> str | None:
     """Why a run of ``law`` in groups of trials, each continued from the last
     (u0 = next_input, first_trial), would not give the one run's numbers, or None when
@@ -428,7 +433,7 @@ def _checked_law(plant: Plant, law: Law, x0: np.ndarray, u0: np.ndarray,
         from .theory import TransientWarning, _transient
 
         try:
-            predicted = _transient(plant, gain, reference, x0, u0, d, trials)
+            predicted = _transient(plant, gain, reference, x0, u0, d, min(trials, TRANSIENT_TRIALS))
         except IlcError:
             pass  # the run itself reports what is wrong
         else:

@@ -161,6 +161,89 @@ def law_rest_point(plant: Plant, law: LearningLaw, reference: Any, x0: Any) -> I
     return Inversion._from(out, ref)
 
 
+@dataclass(frozen=True, eq=False)
+class ReachableReference:
+    """A reference the plant can produce, from a desired profile of some of its outputs
+    (:func:`reachable_reference`). ``reference`` (m, n+1): every output, A(k) x_d(k), for
+    a run; ``x0`` (p,): its x_d(0); ``states`` (p, n+1) and ``inputs`` (r, n): x_d and
+    u_d; ``residual`` (q, n+1): the desired selected outputs minus those produced (zero
+    from k = d on where they can be followed; before that x_d(0) fixes them);
+    ``relative_degree`` d of the selected outputs."""
+
+    reference: np.ndarray = field(repr=False)
+    x0: np.ndarray = field(repr=False)
+    states: np.ndarray = field(repr=False)
+    inputs: np.ndarray = field(repr=False)
+    residual: np.ndarray = field(repr=False)
+    max_residual: float
+    relative_degree: int
+
+    def reachable(self, tolerance: float = 1e-9) -> bool:
+        """Whether the desired profile is followed exactly (max residual below
+        ``tolerance`` times max(1, its largest value))."""
+        scale = max(1.0, float(np.abs(self.reference).max()))
+        return self.max_residual <= tolerance * scale
+
+
+def reachable_reference(plant: Plant, desired: Any, x0: Any, outputs: Any = None) -> ReachableReference:
+    """Beyond the paper: a reference ``plant`` can produce, from ``desired`` (q, n+1),
+    the profile of the outputs ``outputs`` (q indices into y; None: all m), as
+    ``SingleLink.reference()`` does for the paper's plant, so that a run's error can go to
+    zero (A1). The desired position of a mechanical system is enough: with d the relative
+    degree of the selected outputs (2 for a position driven by a force), u(k) makes them
+    follow desired(k+d), Newton's method on the plant's d-step map, and the other outputs
+    (the rate) are what the model gives. ``x0`` is adjusted to the desired start: the
+    least change that makes A_sel(0) x0 = desired(:, 0). The residual says what cannot be
+    followed (a profile that starts off x0's outputs before k = d, or more selected
+    outputs than inputs: the least-squares closest)."""
+    _plant_law(plant)
+    p, r, m = plant.dims
+    rows = list(range(m)) if outputs is None else [
+        _validate.integer("outputs", j, minimum=0) for j in np.atleast_1d(np.asarray(outputs, dtype=object))]
+    if any(j >= m for j in rows) or len(set(rows)) != len(rows) or not rows:
+        raise ParameterError(f"outputs: expected distinct indices of the plant's {m} outputs, got {outputs!r}")
+    want = _validate.array("desired", desired, (len(rows), None), "(q, n+1) for the q selected outputs")
+    if want.shape[1] < 2:
+        raise _validate.DimensionError(f"desired: needs at least 2 time steps, got shape {want.shape}")
+    x = _validate.array("x0", x0, (p,), "(p,)")
+    a0 = plant.output_matrix(0)[rows]
+    x = x + np.linalg.pinv(a0) @ (want[:, 0] - a0 @ x)
+
+    def build(x: np.ndarray) -> tuple:
+        return _core.reachable_reference(plant._native(), np.ascontiguousarray(want.T), rows, np.ascontiguousarray(x))
+
+    u, states, y, residual, worst, d = build(x)
+    if d > 1:
+        # no input moves the selected outputs before k = d: x_d(0) must give them
+        x = _start_for(plant, rows, want[:, :d], x)
+        u, states, y, residual, worst, d = build(x)
+    return ReachableReference(reference=y.T, x0=x, states=states.T, inputs=u.T, residual=residual.T,
+                              max_residual=float(worst), relative_degree=int(d))
+
+
+def _start_for(plant: Plant, rows: list[int], first: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """The least change of x0 whose unforced outputs ``rows`` at k = 0..d-1 are
+    ``first`` (q, d): Gauss-Newton with a finite-difference Jacobian of that map (linear
+    for a linear plant: one step), min-norm steps."""
+    r = plant.dims[1]
+    d = first.shape[1]
+    target = first.T.ravel()
+
+    def outputs(x: np.ndarray) -> np.ndarray:
+        xs, _ = plant.rollout(x, np.zeros((r, d - 1)))
+        return np.concatenate([plant.output_matrix(k)[rows] @ xs[:, k] for k in range(d)])
+
+    for _ in range(20):
+        miss = target - outputs(x)
+        if np.abs(miss).max() <= 1e-14 * max(1.0, float(np.abs(target).max())):
+            break
+        steps = 1e-7 * np.maximum(1.0, np.abs(x))
+        base = outputs(x)
+        jac = np.column_stack([(outputs(x + h * e) - base) / h for h, e in zip(steps, np.eye(x.size))])
+        x = x + np.linalg.pinv(jac) @ miss
+    return x
+
+
 # --------------------------------------------------------------------------- gain
 
 

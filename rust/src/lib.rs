@@ -78,7 +78,7 @@ pub use noise::{Disturbance, Noise, Signal, SplitMix64};
 pub use norms::{alpha_norm, euclidean, sup_norm};
 pub use lifted::{LiftedReport, LiftedSystem, Linearization};
 pub use plant::{finite_difference_jacobian, Builtin, Plant};
-pub use reachability::{inverse_gain, invert_reference, law_fixed_point, Inversion};
+pub use reachability::{inverse_gain, invert_reference, law_fixed_point, reachable_reference, Inversion, Reachable};
 pub use theory::{Bounds, ProofConstants};
 pub use reference::{link_angle_reference, single_link_reference};
 pub use rollout::rollout;

@@ -259,3 +259,143 @@ pub fn inverse_gain<P: Plant + ?Sized>(plant: &P, states: &[f64], horizon: usize
     }
     Ok(LearningGain::TimeVarying(gains))
 }
+
+/// A reference the plant can produce, built by [`reachable_reference`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct Reachable {
+    /// n x r, time-major: the input that produces it from `x[0]`.
+    pub u: Vec<f64>,
+    /// (n+1) x p: its states.
+    pub x: Vec<f64>,
+    /// (n+1) x m: every output, A(k) x(k): the reachable reference.
+    pub y: Vec<f64>,
+    /// (n+1) x q: the desired selected outputs minus those produced (zero where they can
+    /// be followed: from k = d on, to the Newton tolerance).
+    pub residual: Vec<f64>,
+    /// max over k of ||residual(k)||.
+    pub max_residual: f64,
+    /// d: the first step at which u(k) moves the selected outputs.
+    pub relative_degree: usize,
+}
+
+/// Largest number of Newton steps per k in [`reachable_reference`].
+const NEWTON_STEPS: usize = 50;
+
+/// Beyond the paper: a reference the model can produce from a desired profile of some of
+/// its outputs (`outputs`, q indices into y; `desired` (n+1) x q, time-major), as
+/// `SingleLink.reference()` does for the paper's plant. With d the relative degree of
+/// the selected outputs (the first d with A_sel(d) F..F B(x0, 0) != 0), u(k) makes
+/// A_sel(k+d) x(k+d) = desired(k+d) for k = 0..n-d, solved by Newton steps (at most 50,
+/// to 1e-14 relative) on the d-step map from x(k) with the later inputs at zero (they do
+/// not reach y_sel(k+d)), its Jacobian A_sel(k+d) F_{k+d-1}..F_{k+1} B(x(k), k) in least
+/// squares (more outputs than inputs: the closest in the 2-norm). The last d-1 inputs
+/// move no selected output within the horizon and hold the one before. The outputs up to
+/// k = d-1 are fixed by x(0) = `x0`: a desired value there that x0 does not give stays
+/// in the residual.
+pub fn reachable_reference<P: Plant + ?Sized>(plant: &P, desired: &[f64], outputs: &[usize], x0: &[f64]) -> Result<Reachable, IlcError> {
+    let (p, r, m) = (plant.state_dim(), plant.input_dim(), plant.output_dim());
+    let q = outputs.len();
+    if q == 0 || outputs.iter().any(|&j| j >= m) {
+        return Err(IlcError::InvalidParameter { what: "outputs", message: format!("expected indices of the plant's {m} outputs, got {outputs:?}") });
+    }
+    if desired.len() < 2 * q || !desired.len().is_multiple_of(q) {
+        return Err(IlcError::DimensionMismatch { what: "desired", expected: format!("(n+1) x q values with q = {q} and n >= 1"), got: format!("{} values", desired.len()) });
+    }
+    let n = desired.len() / q - 1;
+    crate::rollout::check_horizon(plant, n)?;
+    check_finite("desired", desired)?;
+    check_len("x0", x0.len(), p)?;
+    check_finite("x0", x0)?;
+    crate::rollout::check_dims(plant)?;
+    crate::rollout::check_jacobian(plant)?;
+    crate::error::check_memory("horizon", crate::error::product(&[n + 1, p + r + m + q]))?;
+    let selected = |k: usize, a: &mut DMatrix<f64>| -> DMatrix<f64> {
+        plant.output_matrix(k, a);
+        a.select_rows(outputs.iter())
+    };
+    let zero_u = vec![0.0; r];
+    // The d-step map from x at step k with input u (later inputs zero): the selected
+    // outputs at k + d and, with `jacobian`, their derivative in u.
+    let ahead = |k: usize, x: &[f64], u: &[f64], d: usize, jacobian: bool| -> (DVector<f64>, Option<DMatrix<f64>>) {
+        let mut b = DMatrix::zeros(p, r);
+        plant.input_matrix(k, x, &mut b);
+        let mut xs = vec![0.0; p];
+        plant.step(k, x, u, &mut xs);
+        let mut chain = b; // d x(k+j) / d u(k)
+        let mut jac = DMatrix::zeros(p, p);
+        let mut next = vec![0.0; p];
+        for j in 1..d {
+            if jacobian {
+                plant.state_jacobian(k + j, &xs, &zero_u, &mut jac);
+                chain = &jac * chain;
+            }
+            plant.step(k + j, &xs, &zero_u, &mut next);
+            std::mem::swap(&mut xs, &mut next);
+        }
+        let mut a = DMatrix::zeros(m, p);
+        let a_sel = selected(k + d, &mut a);
+        let y = &a_sel * DVector::from_column_slice(&xs);
+        (y, jacobian.then(|| a_sel * chain))
+    };
+    // d from x0 at k = 0: the first step the input reaches
+    let mut d = 0;
+    for j in 1..=n {
+        let (_, jac) = ahead(0, x0, &zero_u, j, true);
+        let jac = jac.unwrap_or_else(|| DMatrix::zeros(q, r));
+        check_finite_at("the selected outputs' Markov parameter", j, jac.as_slice())?;
+        if jac.amax() > 0.0 {
+            d = j;
+            break;
+        }
+    }
+    if d == 0 {
+        return Err(IlcError::InvalidParameter { what: "outputs", message: "no input moves the selected outputs within the horizon".into() });
+    }
+    let mut x = vec![0.0; (n + 1) * p];
+    let mut u = vec![0.0; n * r];
+    x[..p].copy_from_slice(x0);
+    for k in 0..n {
+        let xk = x[k * p..(k + 1) * p].to_vec();
+        let mut uk = if k > 0 { u[(k - 1) * r..k * r].to_vec() } else { vec![0.0; r] };
+        if k + d <= n {
+            let target = DVector::from_column_slice(&desired[(k + d) * q..(k + d + 1) * q]);
+            let tolerance = 1e-14 * target.amax().max(1.0);
+            for _ in 0..NEWTON_STEPS {
+                let (y, jac) = ahead(k, &xk, &uk, d, true);
+                let miss = &target - y;
+                check_finite_at("the d-step prediction of the selected outputs", k, miss.as_slice())?;
+                if miss.amax() <= tolerance {
+                    break;
+                }
+                let jac = jac.unwrap_or_else(|| DMatrix::zeros(q, r));
+                check_finite_at("the selected outputs' Markov parameter", k, jac.as_slice())?;
+                let scale = crate::norms::scale_below(jac.amax().max(f64::MIN_POSITIVE));
+                let svd = crate::norms::svd("the selected outputs' Markov parameter", k, &jac / scale, true)?;
+                let tol = RANK_TOL * svd.singular_values.max();
+                let step = svd.solve(&miss, tol).map_err(|e| IlcError::InvalidParameter { what: "outputs", message: format!("the Newton step at k = {k} failed: {e}") })? / scale;
+                if step.iter().all(|s| *s == 0.0) {
+                    break;
+                }
+                uk.iter_mut().zip(step.iter()).for_each(|(ui, si)| *ui += si);
+            }
+        }
+        u[k * r..(k + 1) * r].copy_from_slice(&uk);
+        let mut next = vec![0.0; p];
+        plant.step(k, &xk, &uk, &mut next);
+        if !next.iter().all(|v| v.is_finite()) {
+            return Err(IlcError::Divergence { trial: 0, step: k + 1, what: "the reachable reference's state", completed: 0 });
+        }
+        x[(k + 1) * p..(k + 2) * p].copy_from_slice(&next);
+    }
+    let mut y = vec![0.0; (n + 1) * m];
+    let mut residual = vec![0.0; (n + 1) * q];
+    let mut max_residual = 0.0_f64;
+    for k in 0..=n {
+        plant.output(k, &x[k * p..(k + 1) * p], &mut y[k * m..(k + 1) * m]);
+        for (i, &j) in outputs.iter().enumerate() {
+            residual[k * q + i] = desired[k * q + i] - y[k * m + j];
+        }
+        max_residual = max_residual.max(crate::norms::euclidean(&residual[k * q..(k + 1) * q]));
+    }
+    Ok(Reachable { u, x, y, residual, max_residual, relative_degree: d })
+}

@@ -1075,6 +1075,27 @@ fn invert_reference<'py>(
     inversion_dict(py, plant.checked(py, inv)?, plant.dims())
 }
 
+/// A reachable reference from `desired` ((n+1, q)) of the outputs `outputs` from x0:
+/// (u (n, r), x (n+1, p), y (n+1, m), residual (n+1, q), max residual, relative degree).
+#[pyfunction]
+fn reachable_reference<'py>(
+    plant: &PyPlant,
+    desired: PyReadonlyArrayDyn<'py, f64>,
+    outputs: Vec<usize>,
+    x0: PyReadonlyArrayDyn<'_, f64>,
+) -> PyResult<Bound<'py, pyo3::types::PyTuple>> {
+    let py = desired.py();
+    let (desired, x0) = (to_vec(&desired), to_vec(&x0));
+    let q = outputs.len();
+    let res = py.detach(|| ilc_core::reachable_reference(&*plant.plant, &desired, &outputs, &x0));
+    let out = plant.checked(py, res)?;
+    let (p, r, m) = plant.dims();
+    let n = out.u.len() / r.max(1);
+    (array(py, out.u, &[n, r])?, array(py, out.x, &[n + 1, p])?, array(py, out.y, &[n + 1, m])?,
+     array(py, out.residual, &[n + 1, q])?, out.max_residual, out.relative_degree)
+        .into_pyobject(py)
+}
+
 fn proof_constants_from(c: &Bound<'_, PyDict>) -> PyResult<ProofConstants> {
     let get = |k: &str| -> PyResult<f64> {
         c.get_item(k)?.ok_or_else(|| PyTypeError::new_err(format!("constants: missing {k}")))?.extract()
@@ -1418,6 +1439,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(theory_bounds, m)?)?;
     m.add_function(wrap_pyfunction!(lifted_analysis, m)?)?;
     m.add_function(wrap_pyfunction!(predicted_transient, m)?)?;
+    m.add_function(wrap_pyfunction!(reachable_reference, m)?)?;
     m.add_function(wrap_pyfunction!(lifted_apply, m)?)?;
     m.add_function(wrap_pyfunction!(inverse_gain, m)?)?;
     m.add_function(wrap_pyfunction!(learn_batch, m)?)?;
