@@ -288,7 +288,7 @@ def test_the_summary_of_the_paper_experiment():
                         f"trial{'' if lf.peak_power == 1 else 's'}, before it falls")
     assert lines[2].startswith("error floor (reachability, A1): none, the reference is reachable")
     b = report.bounds
-    assert f"<= {b.bound_dy_sup:.4g} = {math.degrees(b.bound_dy_sup):.4g} (deg, deg/s)" in lines[3]
+    assert f"<= {b.bound_dy_sup:.4g} ({math.degrees(b.bound_dy_sup):.4g} in deg, deg/s)" in lines[3]
     assert f"alpha-norm {b.bound_dy_alpha:.4g} at alpha = {b.alpha:.4g}" in lines[3] and "very loose" in lines[3]
     assert not any(line.rstrip().endswith("holds") for line in lines)
 

@@ -83,7 +83,7 @@ def test_a_run_that_leaves_the_box_of_its_theory_says_where_once():
     assert (got.trial, got.step, got.state) == first_exit(res.x, *region) == (1, 21, 2)
     assert got.value == res.x[1, 2, 21] and (got.lower, got.upper) == (region[0][2], region[1][2])
     assert not got.lower <= got.value <= got.upper
-    message = str(caught[0].message)
+    message = str(next(w for w in caught if w.category is theory.RegionWarning).message)
     for part in ("trial 1", "step k = 21", "x[2] = ", f"{got.upper:.6g}", "estimated over that box only",
                  "neither the convergence nor the bounds are guaranteed"):
         assert part in message, part

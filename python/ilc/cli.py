@@ -427,7 +427,7 @@ def summary(theory: Any, described: Plant | None = None) -> list[str]:
         except OverflowError:
             scale = math.inf
         sup = b.bound_dy_sup
-        deg = f" = {math.degrees(sup):.4g} (deg, deg/s)" if described is not None and _paper_link(described) else ""
+        deg = f" ({math.degrees(sup):.4g} in deg, deg/s)" if described is not None and _paper_link(described) else ""
         loose = (f"; it carries alpha^n = {scale:.3g}, so it is very loose" if c.n * math.log10(b.alpha) > 3 else "")
         out.append(f"disturbance floor (bound (20)): in the limit sup_k ||y_d(k) - y_i(k)|| <= {sup:.4g}{deg} "
                    f"(alpha-norm {b.bound_dy_alpha:.4g} at alpha = {b.alpha:.4g}{loose})")

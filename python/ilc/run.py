@@ -434,8 +434,8 @@ def _checked_law(plant: Plant, law: Law, x0: np.ndarray, u0: np.ndarray,
 
         try:
             predicted = _transient(plant, gain, reference, x0, u0, d, min(trials, TRANSIENT_TRIALS))
-        except IlcError:
-            pass  # the run itself reports what is wrong
+        except Exception:  # noqa: BLE001 - a plant's own error too: the run reports it, with its trials
+            pass
         else:
             if predicted.growth > factor:
                 warnings.warn(predicted.message(factor), TransientWarning, stacklevel=4)

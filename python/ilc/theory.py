@@ -571,7 +571,7 @@ class Transient:
             f"; relative degree {self.relative_degree}: A(k+1) B = 0, so the law pairs u(k) with "
             f"e(k+{self.relative_degree})")
         return (f"learning transient: law (3) is predicted to grow the error to {self.growth:.3g} times the first "
-                f"trial's (max |e| {self.peak:.3g} at trial {self.peak_trial}, from {self.first:.3g}), more than "
+                f"trial's (max |e| {self.peak:.3g} in trial {self.peak_trial + 1}, counting from 1, from {self.first:.3g}), more than "
                 f"transient_warning = {factor:g}; predicted by the lifted view along the {self.along}, without "
                 f"disturbance{degree}. Condition (4) governs the limit, not the way there: try a smaller "
                 f"gain, a filtered law (ilc.FilteredLaw), or a shorter horizon; transient_warning=None silences this")
