@@ -359,3 +359,13 @@ def test_a_checkpoint_of_another_run_is_named_not_reshaped(tmp_path, kind):
             ilc.BatchRun(link, law, ref, x0, realizations=3, trials=2).run(log=tmp_path / "this", resume=True)
         else:
             ilc.TrialByTrial(law, ref, log=tmp_path / "this")
+
+
+def test_a_logged_run_whose_first_trial_diverges_raises_the_divergence(tmp_path):
+    # no trial reaches the log, so there is no checkpoint to rebuild a result from (the
+    # grouped runs of issue 14 then raised AttributeError; adversarial cases 511, 1654)
+    plant = ilc.LinearTimeVarying([[1e200]], [[1.0]], [[1.0]])
+    run = ilc.LearningRun(plant, ilc.LearningLaw([[0.5]]), np.ones((1, 5)), [1.0], trials=3, transient_warning=None)
+    with pytest.raises(ilc.DivergenceError) as caught:
+        run.run(log=tmp_path / "log")
+    assert caught.value.trial == 0 and caught.value.result.trials == 0

@@ -368,7 +368,9 @@ def _groups(log: Any, total: int, run_group: Callable[[int, int, np.ndarray | No
         done = getattr(exc, "result", None)
         # The failing group started after the trials the log held before its own.
         offset = log.completed - (done.trials if done is not None else 0)
-        raise _whole_run(exc, offset, None if done is None else assemble(log.completed))
+        # no trial logged (the first diverged): the error's own empty result is the run's
+        whole = None if done is None else assemble(log.completed) if log.completed else done
+        raise _whole_run(exc, offset, whole)
     return assemble(total)
 
 
