@@ -30,7 +30,9 @@ def test_one_figure_per_plot_call(tmp_path, monkeypatch):
     nb.cells = [nbformat.v4.new_code_cell(c) for c in cells]
     # Jupyter's default: the inline backend (a CI environment may set Agg for the tests).
     monkeypatch.setenv("MPLBACKEND", "module://matplotlib_inline.backend_inline")
-    monkeypatch.setenv("PYTHONPATH", str(ROOT / "python"))
+    # The kernel imports ilc as this interpreter does (the installed wheel in CI): a
+    # PYTHONPATH to the source tree would import it without its compiled core.
+    monkeypatch.delenv("PYTHONPATH", raising=False)
     client = nbclient.NotebookClient(nb, timeout=600, kernel_name="python3", resources={"metadata": {"path": str(tmp_path)}})
     try:
         client.execute()
