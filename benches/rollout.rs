@@ -18,12 +18,12 @@ use ilc_core::nalgebra::DMatrix;
 use std::sync::atomic::AtomicBool;
 
 use ilc_core::plants::{SingleLink, SingleLinkParams};
+use ilc_core::PType;
 use ilc_core::{
-    learn, learn_batch, learn_general, rollout, single_link_reference, update, BatchOptions, BatchSetup, Disturbance, LearningGain,
-    LearningSetup, Plant, RunOptions,
+    learn, learn_batch, learn_general, rollout, single_link_reference, update, BatchOptions, BatchSetup, Disturbance, LearningGain, LearningSetup,
+    Plant, RunOptions,
 };
 use std::sync::Arc;
-use ilc_core::PType;
 
 const N: usize = 60;
 const TRIALS: usize = 50;
@@ -52,12 +52,7 @@ impl HandLink {
 
     #[inline(always)]
     fn step(&self, x: [f64; 2], u: f64) -> [f64; 2] {
-        [
-            x[0] + self.dt * x[1],
-            x[1] + self.dt_over_j
-                * (-self.damping * x[1] - self.gravity_torque * (x[0] * self.inv_n).sin())
-                + self.dt_over_j * u,
-        ]
+        [x[0] + self.dt * x[1], x[1] + self.dt_over_j * (-self.damping * x[1] - self.gravity_torque * (x[0] * self.inv_n).sin()) + self.dt_over_j * u]
     }
 
     /// One trial: x, y time-major, (N+1) x 2.
@@ -91,14 +86,7 @@ fn hand_update(l: [f64; 2], u: &mut [f64], e: &[f64]) {
 
 /// What `learn` computes with metrics only, by hand: per trial the rollout, e = y_d - y,
 /// max |e| per output, sup_k ||e(k)||, the alpha-norm, and law (3).
-fn hand_learn(
-    link: &HandLink,
-    reference: &[f64],
-    x0: [f64; 2],
-    l: [f64; 2],
-    trials: usize,
-    alpha: f64,
-) -> (Vec<f64>, Vec<f64>, Vec<f64>, Vec<f64>) {
+fn hand_learn(link: &HandLink, reference: &[f64], x0: [f64; 2], l: [f64; 2], trials: usize, alpha: f64) -> (Vec<f64>, Vec<f64>, Vec<f64>, Vec<f64>) {
     let mut u = vec![0.0; N];
     let mut x = vec![0.0; 2 * (N + 1)];
     let mut y = vec![0.0; 2 * (N + 1)];
@@ -129,10 +117,7 @@ fn hand_learn(
 }
 
 fn configure(group: &mut BenchmarkGroup<'_, WallTime>) {
-    group
-        .sample_size(20)
-        .warm_up_time(Duration::from_millis(300))
-        .measurement_time(Duration::from_millis(1500));
+    group.sample_size(20).warm_up_time(Duration::from_millis(300)).measurement_time(Duration::from_millis(1500));
 }
 
 struct Fixture {
@@ -160,9 +145,7 @@ fn fixture() -> Fixture {
     let hand = HandLink::new(&SingleLinkParams::REPRODUCTION);
     let (reference, x0) = single_link_reference(&plant, N, PI / 2.0).unwrap();
     let u: Vec<f64> = (0..N).map(|k| 0.3 * (0.1 * k as f64).sin() + 0.2).collect();
-    let e: Vec<f64> = (0..2 * (N + 1))
-        .map(|i| 1e-2 * (0.7 * i as f64).cos())
-        .collect();
+    let e: Vec<f64> = (0..2 * (N + 1)).map(|i| 1e-2 * (0.7 * i as f64).cos()).collect();
     // The two implementations agree (to rounding), or the comparison means nothing.
     let mut x = vec![0.0; 2 * (N + 1)];
     let mut y = vec![0.0; 2 * (N + 1)];
@@ -171,14 +154,7 @@ fn fixture() -> Fixture {
     hand.rollout(x0, &u, &mut xh, &mut yh);
     assert_close("rollout x", &x, &xh);
     assert_close("rollout y", &y, &yh);
-    Fixture {
-        plant,
-        hand,
-        reference,
-        x0,
-        u,
-        e,
-    }
+    Fixture { plant, hand, reference, x0, u, e }
 }
 
 fn bench_step(c: &mut Criterion, f: &Fixture) {
@@ -187,14 +163,11 @@ fn bench_step(c: &mut Criterion, f: &Fixture) {
     group.bench_function("ilc_core/Plant::step", |b| {
         let mut next = [0.0; 2];
         b.iter(|| {
-            f.plant
-                .step(0, black_box(&[0.3, -1.2]), black_box(&[0.5]), &mut next);
+            f.plant.step(0, black_box(&[0.3, -1.2]), black_box(&[0.5]), &mut next);
             black_box(next)
         })
     });
-    group.bench_function("hand/step", |b| {
-        b.iter(|| black_box(f.hand.step(black_box([0.3, -1.2]), black_box(0.5))))
-    });
+    group.bench_function("hand/step", |b| b.iter(|| black_box(f.hand.step(black_box([0.3, -1.2]), black_box(0.5)))));
     group.finish();
 }
 
@@ -205,23 +178,13 @@ fn bench_rollout(c: &mut Criterion, f: &Fixture) {
     let mut y = vec![0.0; 2 * (N + 1)];
     group.bench_function("ilc_core/rollout", |b| {
         b.iter(|| {
-            rollout(
-                &f.plant,
-                black_box(&f.x0),
-                black_box(&f.u),
-                None,
-                None,
-                &mut x,
-                &mut y,
-            )
-            .unwrap();
+            rollout(&f.plant, black_box(&f.x0), black_box(&f.u), None, None, &mut x, &mut y).unwrap();
             black_box(y[2 * N])
         })
     });
     group.bench_function("hand/rollout", |b| {
         b.iter(|| {
-            f.hand
-                .rollout(black_box(f.x0), black_box(&f.u), &mut x, &mut y);
+            f.hand.rollout(black_box(f.x0), black_box(&f.u), &mut x, &mut y);
             black_box(y[2 * N])
         })
     });
@@ -269,32 +232,15 @@ fn bench_learn(c: &mut Criterion, f: &Fixture) {
     let mut group = c.benchmark_group("learn_50_trials");
     configure(&mut group);
     let setup = paper_setup(f);
-    let options = RunOptions {
-        trials: TRIALS,
-        keep_history: false,
-        alpha: 1.5,
-    };
+    let options = RunOptions { trials: TRIALS, keep_history: false, alpha: 1.5 };
     let ours = learn(&f.plant, &setup, &options).unwrap();
     let hand = hand_learn(&f.hand, &f.reference, f.x0, [2.0, 2.0], TRIALS, 1.5);
     assert_close("learn max_abs_error", &ours.max_abs_error, &hand.0);
     assert_close("learn sup_norm_error", &ours.sup_norm_error, &hand.1);
     assert_close("learn alpha_norm_error", &ours.alpha_norm_error, &hand.2);
     assert_close("learn next_input", &ours.next_input, &hand.3);
-    group.bench_function("ilc_core/learn", |b| {
-        b.iter(|| black_box(learn(&f.plant, black_box(&setup), &options).unwrap()))
-    });
-    group.bench_function("hand/learn", |b| {
-        b.iter(|| {
-            black_box(hand_learn(
-                &f.hand,
-                black_box(&f.reference),
-                f.x0,
-                [2.0, 2.0],
-                TRIALS,
-                1.5,
-            ))
-        })
-    });
+    group.bench_function("ilc_core/learn", |b| b.iter(|| black_box(learn(&f.plant, black_box(&setup), &options).unwrap())));
+    group.bench_function("hand/learn", |b| b.iter(|| black_box(hand_learn(&f.hand, black_box(&f.reference), f.x0, [2.0, 2.0], TRIALS, 1.5))));
     group.finish();
 }
 
@@ -403,12 +349,8 @@ fn bench_batch(c: &mut Criterion, f: &Fixture) {
     let ours = learn_batch(&plants, &setup, &options, &cancel).unwrap();
     let hand = hand_batch(&f.hand, &f.reference, f.x0, [2.0, 2.0], BATCH, TRIALS);
     assert_close("batch max_abs_error", &ours.batch_max_abs_error, &hand);
-    group.bench_function("ilc_core/learn_batch", |b| {
-        b.iter(|| black_box(learn_batch(&plants, black_box(&setup), &options, &cancel).unwrap()))
-    });
-    group.bench_function("hand/two_threads", |b| {
-        b.iter(|| black_box(hand_batch(&f.hand, black_box(&f.reference), f.x0, [2.0, 2.0], BATCH, TRIALS)))
-    });
+    group.bench_function("ilc_core/learn_batch", |b| b.iter(|| black_box(learn_batch(&plants, black_box(&setup), &options, &cancel).unwrap())));
+    group.bench_function("hand/two_threads", |b| b.iter(|| black_box(hand_batch(&f.hand, black_box(&f.reference), f.x0, [2.0, 2.0], BATCH, TRIALS))));
     group.finish();
 }
 

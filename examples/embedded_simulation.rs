@@ -18,9 +18,7 @@ use std::process::ExitCode;
 
 use ilc_core::nalgebra::DMatrix;
 use ilc_core::plants::{SingleLink, SingleLinkParams};
-use ilc_core::{
-    condition_rho, rollout, single_link_reference, update, IlcError, LearningGain, SplitMix64,
-};
+use ilc_core::{condition_rho, rollout, single_link_reference, update, IlcError, LearningGain, SplitMix64};
 
 const STEPS: usize = 60; // 3 s move at 50 ms
 const SHIFTS: usize = 40;
@@ -44,12 +42,7 @@ impl Cell {
     }
 
     /// One shift's disturbances w ((n) x 2) and v ((n+1) x 2).
-    fn disturbances(
-        &mut self,
-        shift: usize,
-        plant: &SingleLink,
-        reference: &[f64],
-    ) -> (Vec<f64>, Vec<f64>) {
+    fn disturbances(&mut self, shift: usize, plant: &SingleLink, reference: &[f64]) -> (Vec<f64>, Vec<f64>) {
         let p = plant.params();
         let dt_over_j = p.dt / plant.inertia();
         let mut w = vec![0.0; 2 * STEPS];
@@ -71,8 +64,7 @@ impl Cell {
     fn heat(&mut self, energy: f64) {
         const RETAINED: f64 = 0.8; // share of the excess temperature left after a shift
         const HEATING: f64 = 1.0; // deg C per N^2 m^2 s
-        self.motor_temp_c =
-            AMBIENT_C + RETAINED * (self.motor_temp_c - AMBIENT_C) + HEATING * energy;
+        self.motor_temp_c = AMBIENT_C + RETAINED * (self.motor_temp_c - AMBIENT_C) + HEATING * energy;
     }
 }
 
@@ -82,18 +74,9 @@ fn run() -> Result<ExitCode, IlcError> {
     let (reference, x0) = single_link_reference(&plant, STEPS, PI / 2.0)?;
     let gain = LearningGain::Constant(DMatrix::from_row_slice(1, 2, &[2.0, 2.0]));
     let report = condition_rho(&plant, &gain, &vec![0.0; 2 * STEPS], STEPS)?;
-    println!(
-        "cell: single link, {STEPS} steps of {dt} s, L = [2, 2], rho = {:.4} (exact: {})",
-        report.rho, report.exact
-    );
+    println!("cell: single link, {STEPS} steps of {dt} s, L = [2, 2], rho = {:.4} (exact: {})", report.rho, report.exact);
 
-    let mut cell = Cell {
-        rng: SplitMix64::new(2024),
-        motor_temp_c: AMBIENT_C,
-        peak_temp_c: AMBIENT_C,
-        total_energy: 0.0,
-        good_parts: 0,
-    };
+    let mut cell = Cell { rng: SplitMix64::new(2024), motor_temp_c: AMBIENT_C, peak_temp_c: AMBIENT_C, total_energy: 0.0, good_parts: 0 };
     let mut u = vec![0.0; STEPS];
     let mut x = vec![0.0; 2 * (STEPS + 1)];
     let mut y = vec![0.0; 2 * (STEPS + 1)];
@@ -107,12 +90,7 @@ fn run() -> Result<ExitCode, IlcError> {
         for (ek, (yd, yk)) in e.iter_mut().zip(reference.iter().zip(&y)) {
             *ek = yd - yk;
         }
-        let max_angle_deg = e
-            .iter()
-            .step_by(2)
-            .map(|a| a.abs())
-            .fold(0.0, f64::max)
-            .to_degrees();
+        let max_angle_deg = e.iter().step_by(2).map(|a| a.abs()).fold(0.0, f64::max).to_degrees();
         let energy: f64 = u.iter().map(|uk| uk * uk * dt).sum();
         cell.total_energy += energy;
         cell.heat(energy);

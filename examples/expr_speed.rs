@@ -22,11 +22,11 @@ use std::sync::atomic::AtomicBool;
 use std::time::Instant;
 
 use ilc_core::expr::{ExpressionPlant, ExpressionPlantSpec};
-use ilc_core::plants::{SingleLink, SingleLinkParams};
 use ilc_core::nalgebra::DMatrix;
+use ilc_core::plants::{SingleLink, SingleLinkParams};
+use ilc_core::PType;
 use ilc_core::{learn_batch, rollout, single_link_reference, BatchOptions, BatchSetup, Disturbance, LearningGain, Plant, LANES};
 use std::sync::Arc;
-use ilc_core::PType;
 
 const N: usize = 60;
 /// Trials per run: 60 x 32768 ~ 2 million steps.

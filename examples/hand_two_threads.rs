@@ -17,9 +17,7 @@ fn main() {
     let dt_over_j = dt / (jm + jl / (gear * gear));
     let damping = bm + bl / (gear * gear);
     let gravity_torque = mass * gravity * length / gear;
-    let step = |x: [f64; 2], u: f64| {
-        [x[0] + dt * x[1], x[1] + dt_over_j * (-damping * x[1] - gravity_torque * (x[0] * inv_n).sin()) + dt_over_j * u]
-    };
+    let step = |x: [f64; 2], u: f64| [x[0] + dt * x[1], x[1] + dt_over_j * (-damping * x[1] - gravity_torque * (x[0] * inv_n).sin()) + dt_over_j * u];
     // Reference (28), made reachable as ilc's single_link_reference does: the angle, its
     // forward difference as the rate, x_d(0) = n y_d(0).
     let final_angle = std::f64::consts::FRAC_PI_2;

@@ -4,14 +4,14 @@
 use std::sync::atomic::AtomicBool;
 
 use ilc_core::nalgebra::DMatrix;
-use ilc_core::trig::{sin, sin_lanes};
 use ilc_core::plants::{SingleLink, SingleLinkParams, TwoLinkArm, TwoLinkArmParams};
+use ilc_core::trig::{sin, sin_lanes};
+use ilc_core::PType;
 use ilc_core::{
-    learn, learn_batch, learn_batch_stepwise, single_link_reference, BatchPlant, BatchOptions, BatchSetup, Disturbance, IlcError, LearningGain,
+    learn, learn_batch, learn_batch_stepwise, single_link_reference, BatchOptions, BatchPlant, BatchSetup, Disturbance, IlcError, LearningGain,
     LearningSetup, Plant, RunOptions, SplitMix64, LANES,
 };
 use std::sync::Arc;
-use ilc_core::PType;
 
 fn link(scale: f64) -> SingleLink {
     let mut p = SingleLinkParams::REPRODUCTION;
@@ -71,7 +71,14 @@ fn single<P: Plant>(plants: &[P], setup: &BatchSetup, b: usize, trials: usize) -
     let plant = if plants.len() == 1 { &plants[0] } else { &plants[b] };
     let mut d = setup.disturbance.clone();
     d.seed = SplitMix64::realization_seed(d.seed, setup.first_realization + b as u64);
-    let run = LearningSetup { reference: setup.reference.clone(), x0: setup.x0.clone(), u0: setup.u0.clone(), law: setup.law.clone(), disturbance: d, region: None };
+    let run = LearningSetup {
+        reference: setup.reference.clone(),
+        x0: setup.x0.clone(),
+        u0: setup.u0.clone(),
+        law: setup.law.clone(),
+        disturbance: d,
+        region: None,
+    };
     learn(plant, &run, &RunOptions { trials, keep_history: false, alpha: 1.0 }).expect("single run")
 }
 
@@ -130,9 +137,11 @@ fn same_numbers_for_any_thread_count_and_split() {
     let whole = link_batch(37, 0, d.clone(), true);
     let opts = BatchOptions { trials: 25, per_realization: true };
     let run_with = |threads: usize, (plants, setup): &(Vec<SingleLink>, BatchSetup)| {
-        rayon::ThreadPoolBuilder::new().num_threads(threads).build().expect("pool").install(|| {
-            learn_batch(plants, setup, &opts, &AtomicBool::new(false)).expect("batch")
-        })
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .expect("pool")
+            .install(|| learn_batch(plants, setup, &opts, &AtomicBool::new(false)).expect("batch"))
     };
     let one = run_with(1, &whole);
     let two = run_with(2, &whole);
@@ -167,11 +176,20 @@ fn cancellation_and_bad_setups_are_errors() {
     assert_eq!(err, IlcError::Interrupted { completed: 0 });
     let mut bad = setup.clone();
     bad.realizations = 0;
-    assert!(matches!(learn_batch(&plants, &bad, &BatchOptions { trials: 5, per_realization: false }, &AtomicBool::new(false)), Err(IlcError::InvalidParameter { what: "realizations", .. })));
+    assert!(matches!(
+        learn_batch(&plants, &bad, &BatchOptions { trials: 5, per_realization: false }, &AtomicBool::new(false)),
+        Err(IlcError::InvalidParameter { what: "realizations", .. })
+    ));
     let two = [plants[0].clone(), plants[0].clone()];
-    assert!(matches!(learn_batch(&two, &setup, &BatchOptions { trials: 5, per_realization: false }, &AtomicBool::new(false)), Err(IlcError::DimensionMismatch { what: "plants", .. })));
+    assert!(matches!(
+        learn_batch(&two, &setup, &BatchOptions { trials: 5, per_realization: false }, &AtomicBool::new(false)),
+        Err(IlcError::DimensionMismatch { what: "plants", .. })
+    ));
     let none: [SingleLink; 0] = [];
-    assert!(matches!(learn_batch(&none, &setup, &BatchOptions { trials: 5, per_realization: false }, &AtomicBool::new(false)), Err(IlcError::DimensionMismatch { what: "plants", .. })));
+    assert!(matches!(
+        learn_batch(&none, &setup, &BatchOptions { trials: 5, per_realization: false }, &AtomicBool::new(false)),
+        Err(IlcError::DimensionMismatch { what: "plants", .. })
+    ));
     let mut bad = setup;
     bad.law = Arc::new(PType::new(LearningGain::Constant(DMatrix::from_row_slice(1, 2, &[2.0, 400.0]))));
     let err = learn_batch(&plants, &bad, &BatchOptions { trials: 400, per_realization: false }, &AtomicBool::new(false))

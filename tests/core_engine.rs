@@ -9,8 +9,8 @@ use ilc_core::expr::ExpressionPlant;
 use ilc_core::nalgebra::DMatrix;
 use ilc_core::plants::{LinearTimeVarying, MatrixSequence, SingleLink, SingleLinkParams, TwoLinkArm, TwoLinkArmParams};
 use ilc_core::{
-    learn, learn_batch, learn_general, learn_until_stopped, rollout, single_link_reference, BatchOptions, BatchSetup, Disturbance,
-    IlcError, Law, LawState, LearningGain, LearningResult, LearningSetup, Noise, PType, Plant, Region, RegionExit, RunOptions, Stopped,
+    learn, learn_batch, learn_general, learn_until_stopped, rollout, single_link_reference, BatchOptions, BatchSetup, Disturbance, IlcError, Law,
+    LawState, LearningGain, LearningResult, LearningSetup, Noise, PType, Plant, Region, RegionExit, RunOptions, Stopped,
 };
 
 /// A plant of a user's own: the single link behind a wrapper that is not built in, so
@@ -47,7 +47,14 @@ fn link() -> SingleLink {
 
 fn link_setup(gain: LearningGain, disturbance: Disturbance) -> LearningSetup {
     let (reference, x0) = single_link_reference(&link(), 60, std::f64::consts::FRAC_PI_2).expect("reference");
-    LearningSetup { reference, x0: x0.to_vec(), u0: (0..60).map(|k| 0.01 * k as f64).collect(), law: Arc::new(PType::new(gain)), disturbance, region: None }
+    LearningSetup {
+        reference,
+        x0: x0.to_vec(),
+        u0: (0..60).map(|k| 0.01 * k as f64).collect(),
+        law: Arc::new(PType::new(gain)),
+        disturbance,
+        region: None,
+    }
 }
 
 /// The disturbances a run can have: none, drawn, given (per trial or the same each trial).
@@ -171,7 +178,12 @@ impl Law for Decaying {
 }
 
 impl LawState for DecayingRun {
-    fn next_input(&mut self, _problem: &ilc_core::laws::Problem<'_>, trial: &ilc_core::laws::Trial<'_>, next: &mut [f64]) -> Result<ilc_core::laws::Next, IlcError> {
+    fn next_input(
+        &mut self,
+        _problem: &ilc_core::laws::Problem<'_>,
+        trial: &ilc_core::laws::Trial<'_>,
+        next: &mut [f64],
+    ) -> Result<ilc_core::laws::Next, IlcError> {
         for (k, u) in next.iter_mut().enumerate() {
             *u += self.gamma * trial.error[2 * (k + 1) + 1];
         }
@@ -288,7 +300,12 @@ fn a_region_records_where_the_state_first_leaves_it_and_changes_no_number() {
     let arm = TwoLinkArm::new(TwoLinkArmParams { dt: 0.02, ..TwoLinkArmParams::DEFAULT }).expect("arm");
     let n = 20;
     let plain = LearningSetup {
-        reference: (0..=n).flat_map(|k| { let a = 0.5 * k as f64 / n as f64; [a, -a, 0.0, 0.0] }).collect(),
+        reference: (0..=n)
+            .flat_map(|k| {
+                let a = 0.5 * k as f64 / n as f64;
+                [a, -a, 0.0, 0.0]
+            })
+            .collect(),
         x0: vec![0.0; 4],
         u0: vec![0.0; n * 2],
         law: Arc::new(PType::new(LearningGain::Constant(DMatrix::from_row_slice(2, 4, &[0.0, 0.0, 0.05, 0.0, 0.0, 0.0, 0.0, 0.05])))),

@@ -2,15 +2,13 @@
 //! never panics (a panic fails the test).
 
 use ilc_core::nalgebra::DMatrix;
-use ilc_core::plants::{
-    LinearTimeVarying, MatrixSequence, SingleLink, SingleLinkParams, TwoLinkArm, TwoLinkArmParams,
-};
+use ilc_core::plants::{LinearTimeVarying, MatrixSequence, SingleLink, SingleLinkParams, TwoLinkArm, TwoLinkArmParams};
+use ilc_core::PType;
 use ilc_core::{
-    alpha_norm, condition_rho, learn, link_angle_reference, rollout, single_link_reference,
-    sup_norm, update, Disturbance, IlcError, LearningGain, LearningSetup, Noise, Plant, RunOptions,
+    alpha_norm, condition_rho, learn, link_angle_reference, rollout, single_link_reference, sup_norm, update, Disturbance, IlcError, LearningGain,
+    LearningSetup, Noise, Plant, RunOptions,
 };
 use std::sync::Arc;
-use ilc_core::PType;
 
 #[track_caller]
 fn dimension<T: std::fmt::Debug>(r: Result<T, IlcError>, name: &str) {
@@ -49,25 +47,14 @@ fn link_setup(n: usize) -> LearningSetup {
     }
 }
 
-const OPTS: RunOptions = RunOptions {
-    trials: 3,
-    keep_history: false,
-    alpha: 1.0,
-};
+const OPTS: RunOptions = RunOptions { trials: 3, keep_history: false, alpha: 1.0 };
 
 /// A three-step linear time-varying plant (p = 3, r = 2, m = 2).
 fn ltv(steps: usize) -> LinearTimeVarying {
     LinearTimeVarying::new(
         MatrixSequence::PerStep(vec![DMatrix::identity(3, 3) * 0.5; steps]),
         MatrixSequence::PerStep(vec![DMatrix::from_element(3, 2, 1.0); steps]),
-        MatrixSequence::PerStep(vec![
-            DMatrix::from_row_slice(
-                2,
-                3,
-                &[1.0, 0.0, 0.0, 0.0, 1.0, 0.0]
-            );
-            steps + 1
-        ]),
+        MatrixSequence::PerStep(vec![DMatrix::from_row_slice(2, 3, &[1.0, 0.0, 0.0, 0.0, 1.0, 0.0]); steps + 1]),
     )
     .unwrap()
 }
@@ -80,59 +67,29 @@ fn rollout_rejects_wrong_lengths_and_non_finite_values() {
     let (mut x, mut y) = (vec![0.0; 2 * (n + 1)], vec![0.0; 2 * (n + 1)]);
     let (w, v) = (vec![0.0; 2 * n], vec![0.0; 2 * (n + 1)]);
     assert!(rollout(&plant, &x0, &u, Some(&w), Some(&v), &mut x, &mut y).is_ok());
-    dimension(
-        rollout(&plant, &[0.0], &u, None, None, &mut x, &mut y),
-        "x0",
-    );
-    dimension(
-        rollout(&plant, &x0, &u, None, None, &mut x[1..], &mut y),
-        "x",
-    );
-    dimension(
-        rollout(&plant, &x0, &u, None, None, &mut x, &mut [0.0; 3]),
-        "y",
-    );
-    dimension(
-        rollout(&plant, &x0, &u, Some(&w[1..]), None, &mut x, &mut y),
-        "w",
-    );
-    dimension(
-        rollout(&plant, &x0, &u, None, Some(&v[..2 * n]), &mut x, &mut y),
-        "v",
-    );
+    dimension(rollout(&plant, &[0.0], &u, None, None, &mut x, &mut y), "x0");
+    dimension(rollout(&plant, &x0, &u, None, None, &mut x[1..], &mut y), "x");
+    dimension(rollout(&plant, &x0, &u, None, None, &mut x, &mut [0.0; 3]), "y");
+    dimension(rollout(&plant, &x0, &u, Some(&w[1..]), None, &mut x, &mut y), "w");
+    dimension(rollout(&plant, &x0, &u, None, Some(&v[..2 * n]), &mut x, &mut y), "v");
     // An input that is not a whole number of r-vectors.
     let arm = TwoLinkArm::new(TwoLinkArmParams::DEFAULT).unwrap();
     let (mut xa, mut ya) = (vec![0.0; 4 * 3], vec![0.0; 4 * 3]);
-    dimension(
-        rollout(&arm, &[0.0; 4], &[1.0; 5], None, None, &mut xa, &mut ya),
-        "u",
-    );
+    dimension(rollout(&arm, &[0.0; 4], &[1.0; 5], None, None, &mut xa, &mut ya), "u");
     // No steps at all.
-    invalid(
-        rollout(&plant, &x0, &[], None, None, &mut x[..2], &mut y[..2]),
-        "horizon",
-    );
+    invalid(rollout(&plant, &x0, &[], None, None, &mut x[..2], &mut y[..2]), "horizon");
 
     for bad in [f64::NAN, f64::INFINITY, f64::NEG_INFINITY] {
-        invalid(
-            rollout(&plant, &[bad, 0.0], &u, None, None, &mut x, &mut y),
-            "x0",
-        );
+        invalid(rollout(&plant, &[bad, 0.0], &u, None, None, &mut x, &mut y), "x0");
         let mut ub = u.clone();
         ub[3] = bad;
         invalid(rollout(&plant, &x0, &ub, None, None, &mut x, &mut y), "u");
         let mut wb = w.clone();
         wb[7] = bad;
-        invalid(
-            rollout(&plant, &x0, &u, Some(&wb), None, &mut x, &mut y),
-            "w",
-        );
+        invalid(rollout(&plant, &x0, &u, Some(&wb), None, &mut x, &mut y), "w");
         let mut vb = v.clone();
         vb[0] = bad;
-        invalid(
-            rollout(&plant, &x0, &u, None, Some(&vb), &mut x, &mut y),
-            "v",
-        );
+        invalid(rollout(&plant, &x0, &u, None, Some(&vb), &mut x, &mut y), "v");
     }
 }
 
@@ -141,20 +98,8 @@ fn horizon_longer_than_a_time_varying_sequence_is_refused() {
     let plant = ltv(3);
     assert_eq!(plant.max_horizon(), Some(3));
     let (mut x, mut y) = (vec![0.0; 3 * 5], vec![0.0; 2 * 5]);
-    assert!(rollout(
-        &plant,
-        &[1.0; 3],
-        &[0.0; 6],
-        None,
-        None,
-        &mut x[..12],
-        &mut y[..8]
-    )
-    .is_ok());
-    invalid(
-        rollout(&plant, &[1.0; 3], &[0.0; 8], None, None, &mut x, &mut y),
-        "horizon",
-    );
+    assert!(rollout(&plant, &[1.0; 3], &[0.0; 6], None, None, &mut x[..12], &mut y[..8]).is_ok());
+    invalid(rollout(&plant, &[1.0; 3], &[0.0; 8], None, None, &mut x, &mut y), "horizon");
 
     let gain = LearningGain::Constant(DMatrix::from_element(2, 2, 0.1));
     let setup = |n: usize| LearningSetup {
@@ -180,41 +125,17 @@ fn update_rejects_bad_gains_lengths_and_values() {
     dimension(update(&gain_22(), &mut u, &e[..9]), "e");
     let arm_gain = LearningGain::Constant(DMatrix::zeros(2, 4));
     dimension(update(&arm_gain, &mut [0.0; 3], &[0.0; 8]), "u");
-    dimension(
-        update(&LearningGain::Constant(DMatrix::zeros(0, 2)), &mut u, &e),
-        "u",
-    );
+    dimension(update(&LearningGain::Constant(DMatrix::zeros(0, 2)), &mut u, &e), "u");
     // A time-varying gain needs exactly n matrices of one shape.
     let tv = |k: usize| LearningGain::TimeVarying(vec![DMatrix::from_element(1, 2, 1.0); k]);
     assert!(update(&tv(4), &mut u, &e).is_ok());
-    dimension(
-        update(&tv(3), &mut u, &e),
-        "learning_gain (number of steps)",
-    );
-    dimension(
-        update(&tv(5), &mut u, &e),
-        "learning_gain (number of steps)",
-    );
-    let mixed = LearningGain::TimeVarying(vec![
-        DMatrix::zeros(1, 2),
-        DMatrix::zeros(1, 2),
-        DMatrix::zeros(2, 2),
-        DMatrix::zeros(1, 2),
-    ]);
+    dimension(update(&tv(3), &mut u, &e), "learning_gain (number of steps)");
+    dimension(update(&tv(5), &mut u, &e), "learning_gain (number of steps)");
+    let mixed = LearningGain::TimeVarying(vec![DMatrix::zeros(1, 2), DMatrix::zeros(1, 2), DMatrix::zeros(2, 2), DMatrix::zeros(1, 2)]);
     dimension(update(&mixed, &mut u, &e), "learning_gain");
     // An empty time-varying gain (a Python (0, r, m) array): this used to panic.
-    invalid(
-        update(&LearningGain::TimeVarying(vec![]), &mut u, &e),
-        "learning_gain",
-    );
-    invalid(
-        update(
-            &LearningGain::Constant(DMatrix::from_row_slice(1, 2, &[f64::NAN, 1.0])),
-            &mut u,
-            &e,
-        ),
-        "learning_gain",
-    );
+    invalid(update(&LearningGain::TimeVarying(vec![]), &mut u, &e), "learning_gain");
+    invalid(update(&LearningGain::Constant(DMatrix::from_row_slice(1, 2, &[f64::NAN, 1.0])), &mut u, &e), "learning_gain");
     let mut ub = u.clone();
     ub[2] = f64::NAN;
     invalid(update(&gain_22(), &mut ub, &e), "u");
@@ -231,10 +152,7 @@ fn learn_rejects_bad_setups_and_options() {
     let good = link_setup(n);
     assert!(learn(&plant, &good, &OPTS).is_ok());
 
-    invalid(
-        learn(&plant, &good, &RunOptions { trials: 0, ..OPTS }),
-        "trials",
-    );
+    invalid(learn(&plant, &good, &RunOptions { trials: 0, ..OPTS }), "trials");
     for alpha in [0.5, 0.999_999, -1.0, f64::NAN, f64::INFINITY] {
         invalid(learn(&plant, &good, &RunOptions { alpha, ..OPTS }), "alpha");
     }
@@ -247,10 +165,7 @@ fn learn_rejects_bad_setups_and_options() {
     dimension(with(&|s| s.reference.truncate(2)), "reference");
     dimension(with(&|s| s.x0.push(0.0)), "x0");
     dimension(with(&|s| s.u0.pop().map(|_| ()).unwrap()), "u0");
-    dimension(
-        with(&|s| s.law = Arc::new(PType::new(LearningGain::Constant(DMatrix::zeros(2, 1))))),
-        "learning_gain",
-    );
+    dimension(with(&|s| s.law = Arc::new(PType::new(LearningGain::Constant(DMatrix::zeros(2, 1))))), "learning_gain");
     dimension(
         with(&|s| s.law = Arc::new(PType::new(LearningGain::TimeVarying(vec![DMatrix::zeros(1, 2); n - 1])))),
         "learning_gain (number of steps)",
@@ -258,45 +173,18 @@ fn learn_rejects_bad_setups_and_options() {
     invalid(with(&|s| s.reference[5] = f64::NAN), "reference");
     invalid(with(&|s| s.x0[1] = f64::INFINITY), "x0");
     invalid(with(&|s| s.u0[0] = f64::NAN), "u0");
-    invalid(
-        with(&|s| s.law = Arc::new(PType::new(LearningGain::Constant(DMatrix::from_row_slice(1, 2, &[2.0, f64::NAN]))))),
-        "learning_gain",
-    );
+    invalid(with(&|s| s.law = Arc::new(PType::new(LearningGain::Constant(DMatrix::from_row_slice(1, 2, &[2.0, f64::NAN]))))), "learning_gain");
     // Disturbances: bad radii, given values of the wrong size or not finite.
-    invalid(
-        with(&|s| s.disturbance = Disturbance::uniform(-1e-3, 0.0, 0.0, 0)),
-        "w",
-    );
-    invalid(
-        with(&|s| s.disturbance = Disturbance::uniform(0.0, f64::NAN, 0.0, 0)),
-        "v",
-    );
-    invalid(
-        with(&|s| s.disturbance = Disturbance::uniform(0.0, 0.0, f64::INFINITY, 0)),
-        "x0_error",
-    );
+    invalid(with(&|s| s.disturbance = Disturbance::uniform(-1e-3, 0.0, 0.0, 0)), "w");
+    invalid(with(&|s| s.disturbance = Disturbance::uniform(0.0, f64::NAN, 0.0, 0)), "v");
+    invalid(with(&|s| s.disturbance = Disturbance::uniform(0.0, 0.0, f64::INFINITY, 0)), "x0_error");
     let given = |values: Vec<f64>, per_trial: bool| Noise::Given { values, per_trial };
-    dimension(
-        with(&|s| s.disturbance.w = given(vec![0.0; 2 * n + 1], false)),
-        "w",
-    );
-    dimension(
-        with(&|s| s.disturbance.w = given(vec![0.0; 2 * n], true)),
-        "w",
-    );
+    dimension(with(&|s| s.disturbance.w = given(vec![0.0; 2 * n + 1], false)), "w");
+    dimension(with(&|s| s.disturbance.w = given(vec![0.0; 2 * n], true)), "w");
     assert!(with(&|s| s.disturbance.w = given(vec![0.0; 3 * 2 * n], true)).is_ok());
-    dimension(
-        with(&|s| s.disturbance.v = given(vec![0.0; 2 * n], false)),
-        "v",
-    );
-    dimension(
-        with(&|s| s.disturbance.x0 = given(vec![0.0; 3], false)),
-        "x0_error",
-    );
-    invalid(
-        with(&|s| s.disturbance.v = given(vec![f64::NAN; 2 * (n + 1)], false)),
-        "v",
-    );
+    dimension(with(&|s| s.disturbance.v = given(vec![0.0; 2 * n], false)), "v");
+    dimension(with(&|s| s.disturbance.x0 = given(vec![0.0; 3], false)), "x0_error");
+    invalid(with(&|s| s.disturbance.v = given(vec![f64::NAN; 2 * (n + 1)], false)), "v");
 }
 
 #[test]
@@ -305,17 +193,8 @@ fn divergence_is_an_error_not_a_panic() {
     let plant = link();
     let mut setup = link_setup(20);
     setup.law = Arc::new(PType::new(LearningGain::Constant(DMatrix::from_row_slice(1, 2, &[0.0, 1000.0]))));
-    match learn(
-        &plant,
-        &setup,
-        &RunOptions {
-            trials: 1000,
-            ..OPTS
-        },
-    ) {
-        Err(IlcError::Divergence {
-            trial, completed, ..
-        }) => {
+    match learn(&plant, &setup, &RunOptions { trials: 1000, ..OPTS }) {
+        Err(IlcError::Divergence { trial, completed, .. }) => {
             assert_eq!(trial, completed);
             assert!(trial > 1 && trial < 1000, "diverged at trial {trial}");
         }
@@ -337,36 +216,11 @@ fn norms_and_condition_reject_bad_arguments() {
     let n = 4;
     assert!(condition_rho(&plant, &gain_22(), &[0.0; 2 * 4], n).is_ok());
     assert!(condition_rho(&plant, &gain_22(), &[0.0; 2 * 5], n).is_ok());
-    dimension(
-        condition_rho(&plant, &gain_22(), &[0.0; 2 * 3], n),
-        "states",
-    );
-    dimension(
-        condition_rho(&plant, &gain_22(), &[0.0; 2 * 6], n),
-        "states",
-    );
-    invalid(
-        condition_rho(
-            &plant,
-            &gain_22(),
-            &[0.0, f64::NAN, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
-            n,
-        ),
-        "states",
-    );
-    dimension(
-        condition_rho(
-            &plant,
-            &LearningGain::Constant(DMatrix::zeros(1, 3)),
-            &[0.0; 8],
-            n,
-        ),
-        "learning_gain",
-    );
-    dimension(
-        condition_rho(&plant, &LearningGain::TimeVarying(vec![]), &[0.0; 8], n),
-        "learning_gain (number of steps)",
-    );
+    dimension(condition_rho(&plant, &gain_22(), &[0.0; 2 * 3], n), "states");
+    dimension(condition_rho(&plant, &gain_22(), &[0.0; 2 * 6], n), "states");
+    invalid(condition_rho(&plant, &gain_22(), &[0.0, f64::NAN, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0], n), "states");
+    dimension(condition_rho(&plant, &LearningGain::Constant(DMatrix::zeros(1, 3)), &[0.0; 8], n), "learning_gain");
+    dimension(condition_rho(&plant, &LearningGain::TimeVarying(vec![]), &[0.0; 8], n), "learning_gain (number of steps)");
 }
 
 #[test]
@@ -404,64 +258,23 @@ fn bad_plant_parameters_are_refused() {
     invalid(arm(&|p| p.gravity = f64::INFINITY), "g");
     // A point mass at the tip of link 2 with no inertia of its own: M(q) is singular
     // (a1 a3 - a3^2 - a2^2 = 0 at q2 = 0).
-    invalid(
-        arm(&|p| (p.inertia1, p.inertia2, p.m1, p.lc1) = (0.0, 0.0, 0.0, 0.0)),
-        "inertia matrix determinant (min over q2)",
-    );
+    invalid(arm(&|p| (p.inertia1, p.inertia2, p.m1, p.lc1) = (0.0, 0.0, 0.0, 0.0)), "inertia matrix determinant (min over q2)");
 
     // Linear time-varying: shapes, emptiness, finiteness.
     let m = |r: usize, c: usize| DMatrix::<f64>::from_element(r, c, 0.5);
     let c = MatrixSequence::Constant;
-    dimension(
-        LinearTimeVarying::new(c(m(3, 2)), c(m(3, 1)), c(m(1, 3))),
-        "A",
-    );
-    dimension(
-        LinearTimeVarying::new(c(m(0, 0)), c(m(0, 1)), c(m(1, 0))),
-        "A",
-    );
-    dimension(
-        LinearTimeVarying::new(c(m(3, 3)), c(m(2, 1)), c(m(1, 3))),
-        "B",
-    );
-    dimension(
-        LinearTimeVarying::new(c(m(3, 3)), c(m(3, 0)), c(m(1, 3))),
-        "B",
-    );
-    dimension(
-        LinearTimeVarying::new(c(m(3, 3)), c(m(3, 1)), c(m(1, 2))),
-        "C",
-    );
-    dimension(
-        LinearTimeVarying::new(c(m(3, 3)), c(m(3, 1)), c(m(0, 3))),
-        "C",
-    );
-    dimension(
-        LinearTimeVarying::new(
-            MatrixSequence::PerStep(vec![m(3, 3), m(3, 3), m(3, 2)]),
-            c(m(3, 1)),
-            c(m(1, 3)),
-        ),
-        "A",
-    );
-    invalid(
-        LinearTimeVarying::new(MatrixSequence::PerStep(vec![]), c(m(3, 1)), c(m(1, 3))),
-        "A",
-    );
-    invalid(
-        LinearTimeVarying::new(c(m(3, 3)), c(m(3, 1)), MatrixSequence::PerStep(vec![])),
-        "C",
-    );
+    dimension(LinearTimeVarying::new(c(m(3, 2)), c(m(3, 1)), c(m(1, 3))), "A");
+    dimension(LinearTimeVarying::new(c(m(0, 0)), c(m(0, 1)), c(m(1, 0))), "A");
+    dimension(LinearTimeVarying::new(c(m(3, 3)), c(m(2, 1)), c(m(1, 3))), "B");
+    dimension(LinearTimeVarying::new(c(m(3, 3)), c(m(3, 0)), c(m(1, 3))), "B");
+    dimension(LinearTimeVarying::new(c(m(3, 3)), c(m(3, 1)), c(m(1, 2))), "C");
+    dimension(LinearTimeVarying::new(c(m(3, 3)), c(m(3, 1)), c(m(0, 3))), "C");
+    dimension(LinearTimeVarying::new(MatrixSequence::PerStep(vec![m(3, 3), m(3, 3), m(3, 2)]), c(m(3, 1)), c(m(1, 3))), "A");
+    invalid(LinearTimeVarying::new(MatrixSequence::PerStep(vec![]), c(m(3, 1)), c(m(1, 3))), "A");
+    invalid(LinearTimeVarying::new(c(m(3, 3)), c(m(3, 1)), MatrixSequence::PerStep(vec![])), "C");
     let mut nan = m(3, 1);
     nan[(2, 0)] = f64::NAN;
-    invalid(
-        LinearTimeVarying::new(
-            c(m(3, 3)),
-            MatrixSequence::PerStep(vec![m(3, 1), nan]),
-            c(m(1, 3)),
-        ),
-        "B",
-    );
+    invalid(LinearTimeVarying::new(c(m(3, 3)), MatrixSequence::PerStep(vec![m(3, 1), nan]), c(m(1, 3))), "B");
 
     // References.
     invalid(link_angle_reference(-0.05, 60, 1.0), "dt");
@@ -508,10 +321,7 @@ fn plants_with_a_zero_dimension_are_refused() {
     for (p, r, m) in [(1, 0, 1), (1, 1, 0), (0, 1, 1)] {
         let plant = Degenerate { p, r, m };
         let (mut x, mut y) = (vec![0.0; 4], vec![0.0; 4]);
-        dimension(
-            rollout(&plant, &vec![0.0; p], &[0.0; 3], None, None, &mut x, &mut y),
-            "plant",
-        );
+        dimension(rollout(&plant, &vec![0.0; p], &[0.0; 3], None, None, &mut x, &mut y), "plant");
         let setup = LearningSetup {
             reference: vec![0.0; 4],
             x0: vec![0.0; p],
@@ -541,11 +351,7 @@ fn no_length_combination_panics() {
             let _ = rollout(&lti, &x0, &u, None, Some(&x), &mut x.clone(), &mut y);
             let mut uu = u.clone();
             let _ = update(&gain_22(), &mut uu, &x);
-            let _ = update(
-                &LearningGain::TimeVarying(vec![DMatrix::zeros(2, 4); lx]),
-                &mut uu,
-                &x,
-            );
+            let _ = update(&LearningGain::TimeVarying(vec![DMatrix::zeros(2, 4); lx]), &mut uu, &x);
             let _ = alpha_norm(&u, lx, 1.5);
             let _ = condition_rho(&arm, &LearningGain::Constant(DMatrix::zeros(2, 4)), &x, lu);
             let setup = LearningSetup {

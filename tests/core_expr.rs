@@ -7,12 +7,9 @@ use std::f64::consts::PI;
 use ilc_core::expr::{ExpressionPlant, ExpressionPlantSpec};
 use ilc_core::nalgebra::DMatrix;
 use ilc_core::plants::{SingleLink, SingleLinkParams};
-use ilc_core::{
-    learn, single_link_reference, Disturbance, IlcError, LearningGain, LearningResult, LearningSetup, Plant,
-    RunOptions, LANES,
-};
-use std::sync::Arc;
 use ilc_core::PType;
+use ilc_core::{learn, single_link_reference, Disturbance, IlcError, LearningGain, LearningResult, LearningSetup, Plant, RunOptions, LANES};
+use std::sync::Arc;
 
 // ---------------------------------------------------------------------------------------
 // Helpers
@@ -68,13 +65,7 @@ fn message(result: Result<ExpressionPlant, IlcError>) -> String {
 }
 
 fn f_error(src: &str) -> String {
-    let spec = ExpressionPlantSpec::new(0.1)
-        .states(["x1", "x2"])
-        .inputs(["u"])
-        .parameter("w", 2.0)
-        .f(["x2", src])
-        .b([["0"], ["1"]])
-        .a([["1", "0"]]);
+    let spec = ExpressionPlantSpec::new(0.1).states(["x1", "x2"]).inputs(["u"]).parameter("w", 2.0).f(["x2", src]).b([["0"], ["1"]]).a([["1", "0"]]);
     let result = ExpressionPlant::new(&spec);
     if let Err(IlcError::InvalidParameter { what, .. }) = &result {
         assert_eq!(*what, "expression", "{src:?}");
@@ -216,9 +207,7 @@ fn every_function_matches_its_definition_bit_for_bit() {
     let python_min: F2 = |a, b| if b < a { b } else { a };
     let python_max: F2 = |a, b| if b > a { b } else { a };
     let binary: &[(&str, F2)] = &[("atan2", f64::atan2), ("pow", f64::powf), ("min", python_min), ("max", python_max)];
-    let spec = |src: &str| {
-        ExpressionPlantSpec::new(0.1).states(["x", "y"]).inputs(["u"]).f([src, "y"]).b([["0"], ["0"]]).a([["1", "0"]])
-    };
+    let spec = |src: &str| ExpressionPlantSpec::new(0.1).states(["x", "y"]).inputs(["u"]).f([src, "y"]).b([["0"], ["0"]]).a([["1", "0"]]);
     let ys = [-2.0, -0.5, 0.0, 0.5, 3.0, 7.25];
     for &(name, f) in binary {
         let plant = ExpressionPlant::new(&spec(&format!("{name}(x, y)"))).unwrap();
@@ -303,14 +292,7 @@ fn malformed_expressions_report_name_and_position() {
 
 #[test]
 fn errors_name_b_and_a_entries() {
-    let base = || {
-        ExpressionPlantSpec::new(0.1)
-            .states(["x1", "x2"])
-            .inputs(["u"])
-            .f(["x2", "x1"])
-            .b([["0"], ["1"]])
-            .a([["1", "0"]])
-    };
+    let base = || ExpressionPlantSpec::new(0.1).states(["x1", "x2"]).inputs(["u"]).f(["x2", "x1"]).b([["0"], ["1"]]).a([["1", "0"]]);
     let spec = base().b([["0"], ["1 +"]]);
     assert_eq!(message(ExpressionPlant::new(&spec)), "B[1][0]: unexpected end of expression at position 3");
     let spec = base().a([["1", "x1"]]);
@@ -371,13 +353,7 @@ fn bad_names_values_and_shapes_are_rejected() {
 /// Builds, and when it compiles evaluates everything on a few points; checks lanes
 /// against the scalar step. Must never panic.
 fn exercise(src: &str, rng: &mut Rng) -> bool {
-    let spec = ExpressionPlantSpec::new(0.1)
-        .states(["x1", "x2"])
-        .inputs(["u"])
-        .parameter("w", 1.5)
-        .f([src, "x1"])
-        .b([["0"], [src]])
-        .a([["1", "0"]]);
+    let spec = ExpressionPlantSpec::new(0.1).states(["x1", "x2"]).inputs(["u"]).parameter("w", 1.5).f([src, "x1"]).b([["0"], [src]]).a([["1", "0"]]);
     let Ok(plant) = ExpressionPlant::new(&spec) else {
         return false;
     };
@@ -410,11 +386,8 @@ fn random_bytes_never_panic() {
     let mut compiled = 0;
     for i in 0..4000 {
         let len = rng.below(24);
-        let bytes: Vec<u8> = if i % 2 == 0 {
-            (0..len).map(|_| rng.next() as u8).collect()
-        } else {
-            (0..len).map(|_| alphabet[rng.below(alphabet.len())]).collect()
-        };
+        let bytes: Vec<u8> =
+            if i % 2 == 0 { (0..len).map(|_| rng.next() as u8).collect() } else { (0..len).map(|_| alphabet[rng.below(alphabet.len())]).collect() };
         let src = String::from_utf8_lossy(&bytes);
         if exercise(&src, &mut rng) {
             compiled += 1;
@@ -428,9 +401,8 @@ fn random_bytes_never_panic() {
 fn random_token_sequences_never_panic() {
     let mut rng = Rng(0xD1B5_4A32_D192_ED03);
     let tokens = [
-        "x1", "x2", "w", "k", "t", "dt", "pi", "e", "u", "nope", "1", "2.5", "1e-3", ".5", "3.", "+", "-", "*", "/",
-        "**", "(", ")", ",", "sin", "cos", "tan", "exp", "log", "sqrt", "abs", "tanh", "atan2", "min", "max", "pow",
-        "(", ")",
+        "x1", "x2", "w", "k", "t", "dt", "pi", "e", "u", "nope", "1", "2.5", "1e-3", ".5", "3.", "+", "-", "*", "/", "**", "(", ")", ",", "sin",
+        "cos", "tan", "exp", "log", "sqrt", "abs", "tanh", "atan2", "min", "max", "pow", "(", ")",
     ];
     let mut compiled = 0;
     for _ in 0..4000 {
@@ -536,14 +508,7 @@ fn input_matrix_and_output_matrix_are_the_strings() {
     let want_b = DMatrix::from_row_slice(
         3,
         2,
-        &[
-            0.05 * (1.0 + 0.1 * 0.3f64.sin()),
-            0.0,
-            0.0,
-            0.05 * (-0.5 * 0.9 * 0.9f64).exp(),
-            0.01 * t.cos(),
-            0.05 * -0.4 * -0.2,
-        ],
+        &[0.05 * (1.0 + 0.1 * 0.3f64.sin()), 0.0, 0.0, 0.05 * (-0.5 * 0.9 * 0.9f64).exp(), 0.01 * t.cos(), 0.05 * -0.4 * -0.2],
     );
     assert!((&b - &want_b).abs().max() < 1e-16, "{b}\n{want_b}");
     let mut a = DMatrix::zeros(2, 3);
@@ -584,9 +549,7 @@ fn nonsmooth_derivatives_use_the_documented_subgradients() {
 
 #[test]
 fn state_dependence_of_b_is_detected() {
-    let spec = |b: &str| {
-        ExpressionPlantSpec::new(0.1).states(["x"]).inputs(["u"]).parameter("c", 2.0).f(["x"]).b([[b]]).a([["1"]])
-    };
+    let spec = |b: &str| ExpressionPlantSpec::new(0.1).states(["x"]).inputs(["u"]).parameter("c", 2.0).f(["x"]).b([[b]]).a([["1"]]);
     for (b, depends) in [("1", false), ("c*dt", false), ("cos(t) + k", false), ("x", true), ("c*sin(x)", true)] {
         assert_eq!(ExpressionPlant::new(&spec(b)).unwrap().input_matrix_depends_on_state(), depends, "{b}");
     }
@@ -632,8 +595,7 @@ fn per_lane_parameters_equal_separate_plants() {
     let base = ExpressionPlant::new(&single_link_raw(&SingleLinkParams::REPRODUCTION)).unwrap();
     let n_params = base.spec().parameters.len();
     // Lane l scales every parameter by (1 + l/100).
-    let values: Vec<[f64; LANES]> =
-        base.spec().parameters.iter().map(|(_, v)| std::array::from_fn(|l| v * (1.0 + l as f64 / 100.0))).collect();
+    let values: Vec<[f64; LANES]> = base.spec().parameters.iter().map(|(_, v)| std::array::from_fn(|l| v * (1.0 + l as f64 / 100.0))).collect();
     let lanes = base.lanes(&values).unwrap();
     let x = [std::array::from_fn(|l| 0.1 * l as f64), std::array::from_fn(|l| 1.0 - 0.05 * l as f64)];
     let u = [std::array::from_fn(|l| 0.3 - 0.02 * l as f64)];
@@ -666,10 +628,8 @@ fn large_programs_use_the_heap_fallback_and_still_match() {
     let spec = ExpressionPlantSpec::new(0.1).states(["x1"]).inputs(["u"]).f([f.as_str()]).b([["1"]]).a([["1"]]);
     let plant = ExpressionPlant::new(&spec).unwrap();
     assert!(plant.step_program_size().registers > 256, "{:?}", plant.step_program_size());
-    let want: f64 = (0..300)
-        .map(|i| (i + 1) as f64 * (0.4 + i as f64 + 0.5).sin())
-        .fold(None, |acc: Option<f64>, v| Some(acc.map_or(v, |a| a + v)))
-        .unwrap();
+    let want: f64 =
+        (0..300).map(|i| (i + 1) as f64 * (0.4 + i as f64 + 0.5).sin()).fold(None, |acc: Option<f64>, v| Some(acc.map_or(v, |a| a + v))).unwrap();
     let mut next = [0.0];
     plant.step(0, &[0.4], &[0.25], &mut next);
     assert!(same_bits(next[0], want + 0.25), "{} vs {}", next[0], want + 0.25);
@@ -751,8 +711,7 @@ fn single_link_with_derived_constants_is_bit_identical() {
     assert_eq!(aa, ab);
 
     // Lanes: the built-in's bits in every lane.
-    let xl: [[f64; LANES]; 2] =
-        [std::array::from_fn(|l| 0.3 * l as f64 - 2.0), std::array::from_fn(|l| 1.5 - 0.2 * l as f64)];
+    let xl: [[f64; LANES]; 2] = [std::array::from_fn(|l| 0.3 * l as f64 - 2.0), std::array::from_fn(|l| 1.5 - 0.2 * l as f64)];
     let ul = [std::array::from_fn(|l| 0.1 * l as f64 - 0.7)];
     let (mut nl, mut yl) = ([[0.0; LANES]; 2], [[0.0; LANES]; 2]);
     plant.step_lanes(5, &xl, &ul, &mut nl);

@@ -3,11 +3,9 @@
 
 use ilc_core::nalgebra::DMatrix;
 use ilc_core::plants::{SingleLink, SingleLinkParams};
-use ilc_core::{
-    learn, single_link_reference, update, Disturbance, LearningGain, LearningSetup, RunOptions,
-};
-use std::sync::Arc;
 use ilc_core::PType;
+use ilc_core::{learn, single_link_reference, update, Disturbance, LearningGain, LearningSetup, RunOptions};
+use std::sync::Arc;
 
 #[test]
 fn constant_gain_update_equals_hand_computation() {
@@ -30,9 +28,7 @@ fn constant_gain_update_equals_hand_computation() {
 #[test]
 fn time_varying_gain_update_equals_hand_computation() {
     // r = 1, m = 2, n = 4, L(k) = [k+1, -k].
-    let gains: Vec<DMatrix<f64>> = (0..4)
-        .map(|k| DMatrix::from_row_slice(1, 2, &[k as f64 + 1.0, -(k as f64)]))
-        .collect();
+    let gains: Vec<DMatrix<f64>> = (0..4).map(|k| DMatrix::from_row_slice(1, 2, &[k as f64 + 1.0, -(k as f64)])).collect();
     let mut u = vec![10.0, 20.0, 30.0, 40.0];
     let e = vec![9.0, 9.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0];
     update(&LearningGain::TimeVarying(gains), &mut u, &e).unwrap();
@@ -47,15 +43,7 @@ fn time_varying_gain_update_equals_hand_computation() {
     update(&LearningGain::Constant(l.clone()), &mut a, &e).unwrap();
     update(&LearningGain::TimeVarying(vec![l; 4]), &mut b, &e).unwrap();
     assert_eq!(a, b);
-    assert_eq!(
-        a,
-        vec![
-            1.0 + 2.0 - 6.0,
-            2.0 + 6.0 - 12.0,
-            3.0 + 10.0 - 18.0,
-            4.0 + 14.0 - 24.0
-        ]
-    );
+    assert_eq!(a, vec![1.0 + 2.0 - 6.0, 2.0 + 6.0 - 12.0, 3.0 + 10.0 - 18.0, 4.0 + 14.0 - 24.0]);
 }
 
 #[test]
@@ -81,11 +69,7 @@ fn law_uses_e_of_k_plus_1_and_never_e_of_0() {
         let mut u = u0.clone();
         update(&gain, &mut u, &e).unwrap();
         for k in 0..3 {
-            let want = if k + 1 == j {
-                u0[k] + 2.0 * 1.0 + 2.0 * 3.0
-            } else {
-                u0[k]
-            };
+            let want = if k + 1 == j { u0[k] + 2.0 * 1.0 + 2.0 * 3.0 } else { u0[k] };
             assert_eq!(u[k], want, "e({j}) moved u({k})");
         }
     }
@@ -96,11 +80,7 @@ fn learn_applies_exactly_the_public_law() {
     // learn's u_{i+1} is bit for bit update(u_i, e_i).
     let plant = SingleLink::new(SingleLinkParams::REPRODUCTION).unwrap();
     let (reference, x0) = single_link_reference(&plant, 30, 1.0).unwrap();
-    let gain = LearningGain::TimeVarying(
-        (0..30)
-            .map(|k| DMatrix::from_row_slice(1, 2, &[1.0 + 0.01 * k as f64, 2.0]))
-            .collect(),
-    );
+    let gain = LearningGain::TimeVarying((0..30).map(|k| DMatrix::from_row_slice(1, 2, &[1.0 + 0.01 * k as f64, 2.0])).collect());
     let setup = LearningSetup {
         reference,
         x0: x0.to_vec(),
@@ -109,26 +89,13 @@ fn learn_applies_exactly_the_public_law() {
         disturbance: Disturbance::uniform(1e-3, 1e-4, 1e-3, 3),
         region: None,
     };
-    let res = learn(
-        &plant,
-        &setup,
-        &RunOptions {
-            trials: 6,
-            keep_history: true,
-            alpha: 1.0,
-        },
-    )
-    .unwrap();
+    let res = learn(&plant, &setup, &RunOptions { trials: 6, keep_history: true, alpha: 1.0 }).unwrap();
     let h = res.history.as_ref().unwrap();
     let (n, m) = (30, 2);
     for i in 0..6 {
         let mut u = h.u[i * n..(i + 1) * n].to_vec();
         update(&gain, &mut u, &h.e[i * (n + 1) * m..(i + 1) * (n + 1) * m]).unwrap();
-        let next = if i + 1 < 6 {
-            &h.u[(i + 1) * n..(i + 2) * n]
-        } else {
-            &res.next_input[..]
-        };
+        let next = if i + 1 < 6 { &h.u[(i + 1) * n..(i + 2) * n] } else { &res.next_input[..] };
         assert_eq!(u, next, "trial {i}");
     }
     // e = y_d - y, exactly.

@@ -5,12 +5,9 @@ use std::f64::consts::PI;
 
 use ilc_core::nalgebra::DMatrix;
 use ilc_core::plants::{SingleLink, SingleLinkParams, TwoLinkArm, TwoLinkArmParams};
-use ilc_core::{
-    condition_rho, learn, rollout, single_link_reference, Disturbance, LearningGain,
-    LearningResult, LearningSetup, Plant, RunOptions,
-};
-use std::sync::Arc;
 use ilc_core::PType;
+use ilc_core::{condition_rho, learn, rollout, single_link_reference, Disturbance, LearningGain, LearningResult, LearningSetup, Plant, RunOptions};
+use std::sync::Arc;
 
 const N: usize = 60;
 
@@ -26,11 +23,7 @@ fn paper_gain() -> LearningGain {
 }
 
 fn options(trials: usize) -> RunOptions {
-    RunOptions {
-        trials,
-        keep_history: false,
-        alpha: 1.0,
-    }
+    RunOptions { trials, keep_history: false, alpha: 1.0 }
 }
 
 fn angle_errors(res: &LearningResult) -> Vec<f64> {
@@ -57,20 +50,12 @@ fn noise_free_single_link_converges_to_machine_precision() {
     assert!(last < 1e-6 * PI / 180.0, "last angle error {last:e} rad");
     // In fact it reaches rounding level.
     assert!(last < 1e-13, "last angle error {last:e} rad");
-    assert!(
-        res.sup_norm_error[299] < 1e-12,
-        "last sup-norm error {:e}",
-        res.sup_norm_error[299]
-    );
+    assert!(res.sup_norm_error[299] < 1e-12, "last sup-norm error {:e}", res.sup_norm_error[299]);
     // The converged input reproduces the reference.
     let mut x = vec![0.0; 2 * (N + 1)];
     let mut y = vec![0.0; 2 * (N + 1)];
     rollout(&plant, &x0, &res.next_input, None, None, &mut x, &mut y).unwrap();
-    let worst = y
-        .iter()
-        .zip(&setup.reference)
-        .map(|(a, b)| (a - b).abs())
-        .fold(0.0, f64::max);
+    let worst = y.iter().zip(&setup.reference).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
     assert!(worst < 1e-12, "u_T leaves an error of {worst:e}");
 }
 
@@ -82,24 +67,12 @@ fn time_varying_gain_converges() {
     // so pinv(A B) = (0, nJ/dt) and rho(k) = |1 - gamma(k)|.
     let nj_over_dt = p.n * plant.inertia() / p.dt;
     let gamma = |k: usize| 0.3 + 0.9 * (k as f64 / N as f64);
-    let gains: Vec<DMatrix<f64>> = (0..N)
-        .map(|k| {
-            DMatrix::from_row_slice(1, 2, &[1.0 + (0.2 * k as f64).sin(), gamma(k) * nj_over_dt])
-        })
-        .collect();
+    let gains: Vec<DMatrix<f64>> = (0..N).map(|k| DMatrix::from_row_slice(1, 2, &[1.0 + (0.2 * k as f64).sin(), gamma(k) * nj_over_dt])).collect();
     let gain = LearningGain::TimeVarying(gains);
     let report = condition_rho(&plant, &gain, &vec![0.0; 2 * N], N).unwrap();
     let rho_want = (0..N).map(|k| (1.0 - gamma(k)).abs()).fold(0.0, f64::max);
-    assert!(
-        (report.rho - rho_want).abs() < 1e-14,
-        "rho {} vs {}",
-        report.rho,
-        rho_want
-    );
-    assert_eq!(
-        report.worst_step, 0,
-        "gamma(0) = 0.3 is the furthest from 1"
-    );
+    assert!((report.rho - rho_want).abs() < 1e-14, "rho {} vs {}", report.rho, rho_want);
+    assert_eq!(report.worst_step, 0, "gamma(0) = 0.3 is the furthest from 1");
     assert!(report.exact);
 
     let setup = LearningSetup {
@@ -114,11 +87,7 @@ fn time_varying_gain_converges() {
     let angle = angle_errors(&res);
     assert!(angle[0] > 1.0);
     assert!(angle[199] < 1e-12, "last angle error {:e}", angle[199]);
-    assert!(
-        res.sup_norm_error[199] < 1e-12,
-        "last sup-norm error {:e}",
-        res.sup_norm_error[199]
-    );
+    assert!(res.sup_norm_error[199] < 1e-12, "last sup-norm error {:e}", res.sup_norm_error[199]);
 }
 
 #[test]
@@ -140,10 +109,7 @@ fn two_link_mimo_learning_converges_to_the_generating_input() {
     let u_d: Vec<f64> = (0..n)
         .flat_map(|k| {
             let t = k as f64 * params.dt;
-            [
-                g1 + 1.5 * (2.0 * PI * t).sin(),
-                g2 + 0.8 * (2.0 * PI * t + 0.5).sin(),
-            ]
+            [g1 + 1.5 * (2.0 * PI * t).sin(), g2 + 0.8 * (2.0 * PI * t + 0.5).sin()]
         })
         .collect();
     // y_d from the plant itself: reachable (A1) by construction.
@@ -167,11 +133,7 @@ fn two_link_mimo_learning_converges_to_the_generating_input() {
     let gain = LearningGain::TimeVarying(gains);
     // Along x_d, I - L A B = (1 - gamma) I; elsewhere B(x) differs, so rho is an estimate.
     let report = condition_rho(&plant, &gain, &x_d, n).unwrap();
-    assert!(
-        (report.rho - (1.0 - gamma)).abs() < 1e-12,
-        "rho along x_d = {}",
-        report.rho
-    );
+    assert!((report.rho - (1.0 - gamma)).abs() < 1e-12, "rho along x_d = {}", report.rho);
     assert!(!report.exact);
     assert!(report.min_singular_value > 0.0);
 
@@ -185,34 +147,17 @@ fn two_link_mimo_learning_converges_to_the_generating_input() {
     };
     let trials = 100;
     let res = learn(&plant, &setup, &options(trials)).unwrap();
-    assert!(
-        res.sup_norm_error[0] > 1.0,
-        "first trial error {}",
-        res.sup_norm_error[0]
-    );
-    let input_error = res
-        .next_input
-        .iter()
-        .zip(&u_d)
-        .map(|(a, b)| (a - b).abs())
-        .fold(0.0, f64::max);
+    assert!(res.sup_norm_error[0] > 1.0, "first trial error {}", res.sup_norm_error[0]);
+    let input_error = res.next_input.iter().zip(&u_d).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
     assert!(input_error < 1e-9, "max |u_T - u_d| = {input_error:e}");
-    assert!(
-        res.sup_norm_error[trials - 1] < 1e-10,
-        "last error {:e}",
-        res.sup_norm_error[trials - 1]
-    );
+    assert!(res.sup_norm_error[trials - 1] < 1e-10, "last error {:e}", res.sup_norm_error[trials - 1]);
     // The learning transient: the error first grows (about 11-fold, trial 3), then falls
     // geometrically (about 0.7 per trial here: I - L A B is not normal in the lifted sense).
     let peak = res.sup_norm_error.iter().copied().fold(0.0, f64::max);
     assert!(peak > 5.0 * res.sup_norm_error[0], "peak {peak}");
     for i in 20..trials - 10 {
         let ratio = res.sup_norm_error[i + 10] / res.sup_norm_error[i];
-        assert!(
-            ratio < 0.1,
-            "trials {i}..{}: the error fell by a factor {ratio} only",
-            i + 10
-        );
+        assert!(ratio < 0.1, "trials {i}..{}: the error fell by a factor {ratio} only", i + 10);
     }
 }
 
@@ -222,16 +167,7 @@ fn single_link_jacobian(p: &SingleLinkParams, x1: f64) -> DMatrix<f64> {
     let j = p.jm + p.jl / (p.n * p.n);
     let bt = p.bm + p.bl / (p.n * p.n);
     let dtj = p.dt / j;
-    DMatrix::from_row_slice(
-        2,
-        2,
-        &[
-            1.0,
-            p.dt,
-            -dtj * p.mass * p.gravity * p.length / (p.n * p.n) * (x1 / p.n).cos(),
-            1.0 - dtj * bt,
-        ],
-    )
+    DMatrix::from_row_slice(2, 2, &[1.0, p.dt, -dtj * p.mass * p.gravity * p.length / (p.n * p.n) * (x1 / p.n).cos(), 1.0 - dtj * bt])
 }
 
 /// The worst case, over all disturbances with ||w(k)|| <= b_w, ||v(k)|| <= b_v and
@@ -245,14 +181,7 @@ fn single_link_jacobian(p: &SingleLinkParams, x1: f64) -> DMatrix<f64> {
 /// E_i = -D d_i + sum_{l >= 1} E_u M^(l-1) K D d_{i-l}: a linear map of all past
 /// disturbances, each ball-bounded per time step, so the worst case of a row is the sum
 /// of the norms of its blocks times the blocks' radii (attained by aligned draws).
-fn linearised_worst_case(
-    p: &SingleLinkParams,
-    x_d: &[f64],
-    l: [f64; 2],
-    b_w: f64,
-    b_v: f64,
-    b_x0: f64,
-) -> (Vec<f64>, Vec<f64>) {
+fn linearised_worst_case(p: &SingleLinkParams, x_d: &[f64], l: [f64; 2], b_w: f64, b_v: f64, b_x0: f64) -> (Vec<f64>, Vec<f64>) {
     let n = x_d.len() / 2 - 1;
     let j = p.jm + p.jl / (p.n * p.n);
     let nz = 2 * (n + 1);
@@ -317,22 +246,13 @@ fn linearised_worst_case(
             break;
         }
     }
-    assert!(
-        pl.amax() < 1e-12 * first,
-        "the lifted iteration did not converge"
-    );
+    assert!(pl.amax() < 1e-12 * first, "the lifted iteration did not converge");
     (angle, total)
 }
 
 /// Wang's bound (20) (with b_A for c_g, docs/maths.md) on limsup ||e_i||_alpha for
 /// SingleLink with a constant gain; `None` if alpha does not make rho_hat < 1.
-fn theorem_bound_20(
-    plant: &SingleLink,
-    l: [f64; 2],
-    rho: f64,
-    alpha: f64,
-    b: [f64; 3],
-) -> Option<f64> {
+fn theorem_bound_20(plant: &SingleLink, l: [f64; 2], rho: f64, alpha: f64, b: [f64; 3]) -> Option<f64> {
     let p = plant.params();
     let [b_w, b_v, b_x0] = b;
     let n = N as f64;
@@ -342,8 +262,7 @@ fn theorem_bound_20(
     // c_f = sup ||df/dx||: ||J(c)|| is convex in c = cos(x1/n), so the sup over
     // c in [-1, 1] is at an end point. c_B = 0 (B is constant), so h1 = c_f.
     let spectral = |m: DMatrix<f64>| m.singular_values().max();
-    let c_f =
-        spectral(single_link_jacobian(&p, 0.0)).max(spectral(single_link_jacobian(&p, PI * p.n)));
+    let c_f = spectral(single_link_jacobian(&p, 0.0)).max(spectral(single_link_jacobian(&p, PI * p.n)));
     let h1 = c_f;
     if alpha <= h1.max(1.0) {
         return None;
@@ -379,42 +298,23 @@ fn bounded_disturbances_give_bounded_errors() {
         region: None,
     };
     let alpha = 3.0;
-    let opts = RunOptions {
-        trials,
-        keep_history: false,
-        alpha,
-    };
+    let opts = RunOptions { trials, keep_history: false, alpha };
     let clean_res = learn(&plant, &clean, &opts).unwrap();
     let mut x_d = vec![0.0; 2 * (N + 1)];
     let mut y_d = vec![0.0; 2 * (N + 1)];
-    rollout(
-        &plant,
-        &x0,
-        &clean_res.next_input,
-        None,
-        None,
-        &mut x_d,
-        &mut y_d,
-    )
-    .unwrap();
+    rollout(&plant, &x0, &clean_res.next_input, None, None, &mut x_d, &mut y_d).unwrap();
 
     let (angle_bound, norm_bound) = linearised_worst_case(&p, &x_d, l, b_w, b_v, b_x0);
     let angle_sup = angle_bound.iter().copied().fold(0.0, f64::max);
     let norm_sup = norm_bound.iter().copied().fold(0.0, f64::max);
     let rho = condition_rho(&plant, &paper_gain(), &x_d, N).unwrap().rho;
-    let theorem = theorem_bound_20(&plant, l, rho, alpha, [b_w, b_v, b_x0])
-        .expect("alpha = 3 makes rho_hat < 1");
+    let theorem = theorem_bound_20(&plant, l, rho, alpha, [b_w, b_v, b_x0]).expect("alpha = 3 makes rho_hat < 1");
 
     // After the transient: from the first trial after which the noise-free error stays
     // below 1e-3 of the bound.
     let clean_angle = angle_errors(&clean_res);
-    let settled = (0..trials)
-        .find(|&i| clean_angle[i..].iter().all(|&e| e < 1e-3 * angle_sup))
-        .unwrap();
-    assert!(
-        settled < 100,
-        "the noise-free transient lasts {settled} trials"
-    );
+    let settled = (0..trials).find(|&i| clean_angle[i..].iter().all(|&e| e < 1e-3 * angle_sup)).unwrap();
+    assert!(settled < 100, "the noise-free transient lasts {settled} trials");
 
     // A 5 % margin for the linearisation. The neglected term of f is
     // (dt/J)(M g l/n) [sin(x1/n) - sin(x1d/n) - cos(x1d/n)(x1 - x1d)/n], at most
@@ -423,37 +323,18 @@ fn bounded_disturbances_give_bounded_errors() {
     let margin = 1.05;
     let curvature = p.dt / plant.inertia() * p.mass * p.gravity * p.length / p.n.powi(3) / 2.0;
     for seed in [1_u64, 2, 3] {
-        let noisy = LearningSetup {
-            disturbance: Disturbance::uniform(b_w, b_v, b_x0, seed),
-            ..clean.clone()
-        };
-        let res = learn(
-            &plant,
-            &noisy,
-            &RunOptions {
-                keep_history: true,
-                ..opts
-            },
-        )
-        .unwrap();
+        let noisy = LearningSetup { disturbance: Disturbance::uniform(b_w, b_v, b_x0, seed), ..clean.clone() };
+        let res = learn(&plant, &noisy, &RunOptions { keep_history: true, ..opts }).unwrap();
         let hx = &res.history.as_ref().unwrap().x;
         let delta = (settled..trials)
             .flat_map(|i| (0..=N).map(move |k| (i, k)))
             .map(|(i, k)| (hx[(i * (N + 1) + k) * 2] - x_d[2 * k]).abs())
             .fold(0.0, f64::max);
-        assert!(
-            curvature * delta * delta < 0.01 * b_w,
-            "seed {seed}: deviation {delta} too large to linearise"
-        );
+        assert!(curvature * delta * delta < 0.01 * b_w, "seed {seed}: deviation {delta} too large to linearise");
         let angle = angle_errors(&res);
         let mut worst_ratio: f64 = 0.0;
         for i in settled..trials {
-            assert!(
-                angle[i] <= margin * angle_sup + clean_angle[i],
-                "seed {seed}, trial {i}: angle error {:e} > bound {:e}",
-                angle[i],
-                angle_sup
-            );
+            assert!(angle[i] <= margin * angle_sup + clean_angle[i], "seed {seed}, trial {i}: angle error {:e} > bound {:e}", angle[i], angle_sup);
             assert!(
                 res.sup_norm_error[i] <= margin * norm_sup + clean_res.sup_norm_error[i],
                 "seed {seed}, trial {i}: sup-norm error {:e} > bound {:e}",
@@ -468,10 +349,7 @@ fn bounded_disturbances_give_bounded_errors() {
             worst_ratio = worst_ratio.max(angle[i] / angle_sup);
         }
         // Not zero either: the noise cannot be learned away (it is fresh every trial).
-        let floor = angle[settled..]
-            .iter()
-            .copied()
-            .fold(f64::INFINITY, f64::min);
+        let floor = angle[settled..].iter().copied().fold(f64::INFINITY, f64::min);
         assert!(floor > 0.01 * b_v, "seed {seed}: error floor {floor:e}");
         eprintln!(
             "seed {seed}: max |x1 - x1d| = {delta:.2e}; transient over after {settled} trials; max angle error after it {:.3e} rad, \

@@ -7,9 +7,9 @@
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::sync::atomic::{AtomicUsize, Ordering};
 
+use ilc_core::nalgebra::DMatrix;
 use ilc_core::plants::{SingleLink, SingleLinkParams};
 use ilc_core::{invert_reference, single_link_reference, LearningGain, LiftedSystem};
-use ilc_core::nalgebra::DMatrix;
 
 struct Counting;
 

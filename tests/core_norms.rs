@@ -26,14 +26,8 @@ fn alpha_and_sup_norms_match_hand_values() {
     // The equivalence ||q||_alpha <= ||q||_inf <= alpha^n ||q||_alpha of the remark.
     let long: Vec<f64> = (0..61).map(|k| (0.3 * k as f64).sin() * k as f64).collect();
     for alpha in [1.0, 1.01, 1.5, 3.0] {
-        let (an, sn) = (
-            alpha_norm(&long, 1, alpha).unwrap(),
-            sup_norm(&long, 1).unwrap(),
-        );
-        assert!(
-            an <= sn && sn <= alpha.powi(60) * an * (1.0 + 1e-14),
-            "alpha {alpha}"
-        );
+        let (an, sn) = (alpha_norm(&long, 1, alpha).unwrap(), sup_norm(&long, 1).unwrap());
+        assert!(an <= sn && sn <= alpha.powi(60) * an * (1.0 + 1e-14), "alpha {alpha}");
     }
     // Large k stays accurate: 2^500 * 2^-500 = 1 exactly, and for alpha = 1.01 at
     // k = 1000 the weight is alpha^-k to a few ulps.
@@ -56,25 +50,12 @@ fn single_link_condition_is_the_closed_form_and_exact() {
     let j = params.jm + params.jl / (params.n * params.n);
     let n_steps = 60;
     // Any states: B does not depend on x.
-    let states: Vec<f64> = (0..2 * (n_steps + 1))
-        .map(|i| (i as f64).sin() * 10.0)
-        .collect();
-    for (l_angle, l_rate) in [
-        (2.0, 2.0),
-        (0.0, 2.0),
-        (-5.0, 2.0),
-        (1.0, 0.5),
-        (3.0, 4.0),
-        (0.0, -1.0),
-    ] {
+    let states: Vec<f64> = (0..2 * (n_steps + 1)).map(|i| (i as f64).sin() * 10.0).collect();
+    for (l_angle, l_rate) in [(2.0, 2.0), (0.0, 2.0), (-5.0, 2.0), (1.0, 0.5), (3.0, 4.0), (0.0, -1.0)] {
         let gain = LearningGain::Constant(DMatrix::from_row_slice(1, 2, &[l_angle, l_rate]));
         let report = condition_rho(&plant, &gain, &states, n_steps).unwrap();
         let closed = (1.0 - l_rate * params.dt / (params.n * j)).abs();
-        assert!(
-            (report.rho - closed).abs() <= 1e-15,
-            "L = [{l_angle}, {l_rate}]: {} vs {closed}",
-            report.rho
-        );
+        assert!((report.rho - closed).abs() <= 1e-15, "L = [{l_angle}, {l_rate}]: {} vs {closed}", report.rho);
         assert!(report.exact);
         // A(k+1) B = (0, dt/(nJ)): its one singular value.
         let sv = params.dt / (params.n * j);
@@ -85,11 +66,8 @@ fn single_link_condition_is_the_closed_form_and_exact() {
     let report = condition_rho(&plant, &gain, &states[..2 * n_steps], n_steps).unwrap();
     assert!((report.rho - 7.0 / 17.0).abs() <= 1e-15, "{}", report.rho);
     // Time-varying: the worst step is reported.
-    let gains: Vec<DMatrix<f64>> = (0..n_steps)
-        .map(|k| DMatrix::from_row_slice(1, 2, &[0.0, if k == 17 { 0.5 } else { 3.4 }]))
-        .collect();
-    let report =
-        condition_rho(&plant, &LearningGain::TimeVarying(gains), &states, n_steps).unwrap();
+    let gains: Vec<DMatrix<f64>> = (0..n_steps).map(|k| DMatrix::from_row_slice(1, 2, &[0.0, if k == 17 { 0.5 } else { 3.4 }])).collect();
+    let report = condition_rho(&plant, &LearningGain::TimeVarying(gains), &states, n_steps).unwrap();
     assert_eq!(report.worst_step, 17);
     assert!((report.rho - (1.0 - 0.5 * params.dt / (params.n * j))).abs() <= 1e-15);
 }
@@ -109,15 +87,10 @@ fn two_link_condition_depends_on_the_state_and_is_not_exact() {
     let at_star: Vec<f64> = x_star.repeat(n_steps + 1);
     let report = condition_rho(&plant, &gain, &at_star, n_steps).unwrap();
     assert!((report.rho - (1.0 - gamma)).abs() < 1e-12, "{}", report.rho);
-    assert!(
-        !report.exact,
-        "B depends on x: the value along states is an estimate"
-    );
+    assert!(!report.exact, "B depends on x: the value along states is an estimate");
     assert!(report.min_singular_value > 0.0);
     // Elsewhere (q2 far from 0, where M(q) differs) the contraction is worse.
-    let states: Vec<f64> = (0..=n_steps)
-        .flat_map(|k| [0.3, 0.3 * k as f64, 0.0, 0.0])
-        .collect();
+    let states: Vec<f64> = (0..=n_steps).flat_map(|k| [0.3, 0.3 * k as f64, 0.0, 0.0]).collect();
     let report = condition_rho(&plant, &gain, &states, n_steps).unwrap();
     assert!(report.rho > 1.0 - gamma + 1e-3, "{}", report.rho);
     assert!(report.worst_step > 0);
@@ -130,11 +103,7 @@ fn two_link_condition_depends_on_the_state_and_is_not_exact() {
     let m = DMatrix::from_row_slice(2, 2, &[a1 + 2.0 * a2, a3 + a2, a3 + a2, a3]); // q2 = 0
     let lambda_max = m.symmetric_eigenvalues().max();
     let report = condition_rho(&plant, &gain, &at_star, n_steps).unwrap();
-    assert!(
-        (report.min_singular_value - p.dt / lambda_max).abs() < 1e-15,
-        "{}",
-        report.min_singular_value
-    );
+    assert!((report.min_singular_value - p.dt / lambda_max).abs() < 1e-15, "{}", report.min_singular_value);
 }
 
 /// The Euclidean norm does not overflow or underflow where the norm itself is a

@@ -42,7 +42,8 @@ fn the_predicted_transient_of_a_linear_plant_is_its_run() {
     let (predicted, rest) = LiftedSystem::predicted_transient(&plant, &[0.0, 0.0], &u0, &desired, &gain, 2, 8).expect("prediction");
     assert!(rest.is_none(), "relative degree 2: along the first trial");
     let law = PType::new(gain).with_relative_degree(2);
-    let setup = LearningSetup { reference: desired.clone(), x0: vec![0.0, 0.0], u0, law: Arc::new(law), disturbance: Disturbance::default(), region: None };
+    let setup =
+        LearningSetup { reference: desired.clone(), x0: vec![0.0, 0.0], u0, law: Arc::new(law), disturbance: Disturbance::default(), region: None };
     let run = learn(&plant, &setup, &RunOptions { trials: 8, keep_history: false, alpha: 1.0 }).expect("run");
     // e(0) = 0 (x0 gives y_d(0)), so max over k of |e_i(k)| is the prediction's max over k >= 1
     for (j, (p, e)) in predicted.iter().zip(&run.max_abs_error).enumerate() {

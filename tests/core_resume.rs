@@ -6,12 +6,12 @@ use std::sync::atomic::AtomicBool;
 
 use ilc_core::nalgebra::DMatrix;
 use ilc_core::plants::{SingleLink, SingleLinkParams};
+use ilc_core::PType;
 use ilc_core::{
-    learn, learn_batch, learn_until_stopped, single_link_reference, BatchOptions, BatchSetup, Disturbance, IlcError,
-    LearningGain, LearningSetup, Plant, RunOptions,
+    learn, learn_batch, learn_until_stopped, single_link_reference, BatchOptions, BatchSetup, Disturbance, IlcError, LearningGain, LearningSetup,
+    Plant, RunOptions,
 };
 use std::sync::Arc;
-use ilc_core::PType;
 
 fn link() -> SingleLink {
     SingleLink::new(SingleLinkParams::REPRODUCTION).expect("valid parameters")

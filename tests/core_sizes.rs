@@ -7,8 +7,8 @@ use std::sync::Arc;
 
 use ilc_core::nalgebra::DMatrix;
 use ilc_core::{
-    check_memory, estimate_constants, invert_reference, learn, IlcError, LearningGain, LearningSetup, Linearization, PType, Plant,
-    RunOptions, StateBox,
+    check_memory, estimate_constants, invert_reference, learn, IlcError, LearningGain, LearningSetup, Linearization, PType, Plant, RunOptions,
+    StateBox,
 };
 
 /// A plant of the user's with the dimensions it declares (x(k+1) = x, y = first m states):

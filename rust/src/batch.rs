@@ -148,7 +148,15 @@ impl BatchSetup {
             });
         }
         check_finite("u0", &self.u0)?;
-        self.law.check(&Problem { dims, horizon: n, reference: &self.reference, x0: &self.x0, u0: &self.u0[..(n * r).min(self.u0.len())], plant, input_limits: plant.and_then(|p| p.input_limits()) })?;
+        self.law.check(&Problem {
+            dims,
+            horizon: n,
+            reference: &self.reference,
+            x0: &self.x0,
+            u0: &self.u0[..(n * r).min(self.u0.len())],
+            plant,
+            input_limits: plant.and_then(|p| p.input_limits()),
+        })?;
         // Every realization's u_T (and metrics, when kept); the metrics of the groups in
         // flight.
         let per = if options.per_realization { options.trials.checked_mul(m) } else { Some(0) };
@@ -209,7 +217,9 @@ pub fn learn_batch<P: Plant + Sync>(plants: &[P], setup: &BatchSetup, options: &
                 let start = g * group;
                 let count = group.min(big_b - start);
                 match gain {
-                    Some(gain) if vectorized => return single_link_group(&Lanes { plants, setup, gain, start, count }, t, n, per_realization, cancel),
+                    Some(gain) if vectorized => {
+                        return single_link_group(&Lanes { plants, setup, gain, start, count }, t, n, per_realization, cancel)
+                    }
                     Some(gain) if expression_lanes => {
                         let group = Lanes { plants, setup, gain, start, count };
                         return by_shape!((p, r, m), expression_group::<P>(&group, t, n, per_realization, true, cancel));
@@ -301,9 +311,7 @@ impl GroupMetrics {
 
 fn tag_realization(err: IlcError, b: u64) -> IlcError {
     match err {
-        IlcError::Divergence { trial, step, what, completed } => {
-            IlcError::RealizationDivergence { realization: b, trial, step, what, completed }
-        }
+        IlcError::Divergence { trial, step, what, completed } => IlcError::RealizationDivergence { realization: b, trial, step, what, completed },
         other => other,
     }
 }
@@ -395,9 +403,8 @@ fn expression_group<P: Plant, const P_: usize, const R_: usize, const M_: usize>
     let first = expression_of(start);
     // P_, R_, M_: the dimensions of a `by_shape` copy.
     let (p, r, m) = (known_dim(P_, first.state_dim()), known_dim(R_, first.input_dim()), known_dim(M_, first.output_dim()));
-    let values: Vec<[f64; LANES]> = (0..first.spec().parameters.len())
-        .map(|i| std::array::from_fn(|l| expression_of(lane_b(l)).spec().parameters[i].1))
-        .collect();
+    let values: Vec<[f64; LANES]> =
+        (0..first.spec().parameters.len()).map(|i| std::array::from_fn(|l| expression_of(lane_b(l)).spec().parameters[i].1)).collect();
     let lanes = first.lanes(&values)?;
     let d = &setup.disturbance;
     let seeds: Vec<u64> = (0..LANES).map(|l| setup.realization_disturbance(lane_b(l)).seed).collect();
@@ -610,7 +617,13 @@ struct LinkLanes {
     gravity_torque: [f64; LANES],
 }
 
-fn single_link_group<P: Plant>(group: &Lanes<'_, P>, t: usize, n: usize, per_realization: bool, cancel: &AtomicBool) -> Result<GroupOutput, IlcError> {
+fn single_link_group<P: Plant>(
+    group: &Lanes<'_, P>,
+    t: usize,
+    n: usize,
+    per_realization: bool,
+    cancel: &AtomicBool,
+) -> Result<GroupOutput, IlcError> {
     let Lanes { plants, setup, gain, start, count } = *group;
     let link = |b: usize| -> &SingleLink {
         match plant_of(plants, b).builtin() {
@@ -674,7 +687,8 @@ fn single_link_group<P: Plant>(group: &Lanes<'_, P>, t: usize, n: usize, per_rea
                 }
             }
         }
-        let bad_output = dispatch_trial(&lanes, &setup.reference, &gains, &mut u, &mut x1, &mut x2, noisy, &wl, &vl, &mut metrics).filter(|&(l, _)| l < count);
+        let bad_output =
+            dispatch_trial(&lanes, &setup.reference, &gains, &mut u, &mut x1, &mut x2, noisy, &wl, &vl, &mut metrics).filter(|&(l, _)| l < count);
         // The kernel checks the errors; law (3) can overflow the next input on its own
         // (a huge gain), as the engine reports in a single run.
         let bad_input = first_non_finite(&u, count);
@@ -1099,7 +1113,11 @@ mod tests {
             let reference = (0..(n + 1) * m).map(|_| value(2.0)).collect();
             let x0 = (0..p).map(|_| value(1.0)).collect();
             let u0 = (0..19 * n * r).map(|_| value(0.5)).collect();
-            let gain = if time_varying { LearningGain::TimeVarying((0..n).map(|_| gain(&mut value)).collect()) } else { LearningGain::Constant(gain(&mut value)) };
+            let gain = if time_varying {
+                LearningGain::TimeVarying((0..n).map(|_| gain(&mut value)).collect())
+            } else {
+                LearningGain::Constant(gain(&mut value))
+            };
             let setup = BatchSetup {
                 realizations: 19,
                 first_realization: 4,
@@ -1107,12 +1125,7 @@ mod tests {
                 x0,
                 u0,
                 law: Arc::new(crate::laws::PType::new(gain.clone())),
-                disturbance: Disturbance::uniform(
-                    if noise & 1 == 1 { 1e-2 } else { 0.0 },
-                    if noise & 2 == 2 { 1e-2 } else { 0.0 },
-                    1e-2,
-                    case,
-                ),
+                disturbance: Disturbance::uniform(if noise & 1 == 1 { 1e-2 } else { 0.0 }, if noise & 2 == 2 { 1e-2 } else { 0.0 }, 1e-2, case),
             };
             assert!(expression_kernel_applies(&plants));
             cases += 1;

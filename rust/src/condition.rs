@@ -27,12 +27,7 @@ pub struct ConditionReport {
 
 /// Evaluates condition (4) at the states `states` ((n or n+1) x p, time-major; only
 /// x(0..n-1) are used) for a horizon of n steps.
-pub fn condition_rho<P: Plant + ?Sized>(
-    plant: &P,
-    gain: &LearningGain,
-    states: &[f64],
-    horizon: usize,
-) -> Result<ConditionReport, IlcError> {
+pub fn condition_rho<P: Plant + ?Sized>(plant: &P, gain: &LearningGain, states: &[f64], horizon: usize) -> Result<ConditionReport, IlcError> {
     crate::rollout::check_dims(plant)?;
     let (p, r, m) = (plant.state_dim(), plant.input_dim(), plant.output_dim());
     crate::rollout::check_horizon(plant, horizon)?;
@@ -116,7 +111,11 @@ pub fn relative_degree<P: Plant + ?Sized>(plant: &P, x0: &[f64], u0: &[f64]) -> 
     let (p, r, m) = (plant.state_dim(), plant.input_dim(), plant.output_dim());
     check_len("x0", x0.len(), p)?;
     if u0.is_empty() || !u0.len().is_multiple_of(r) {
-        return Err(IlcError::DimensionMismatch { what: "u0", expected: format!("n x r values with r = {r} and n >= 1"), got: format!("{} values", u0.len()) });
+        return Err(IlcError::DimensionMismatch {
+            what: "u0",
+            expected: format!("n x r values with r = {r} and n >= 1"),
+            got: format!("{} values", u0.len()),
+        });
     }
     let n = u0.len() / r;
     crate::rollout::check_horizon(plant, n)?;

@@ -9,9 +9,9 @@
 use nalgebra::DMatrix;
 
 use crate::error::{check_finite, check_len, IlcError};
-use crate::norms::{singular_values, spectral_norm};
 use crate::laws::LearningGain;
 use crate::noise::SplitMix64;
+use crate::norms::{singular_values, spectral_norm};
 use crate::plant::Plant;
 
 /// Plant constants of A2-A3.
@@ -46,10 +46,7 @@ impl StateBox {
         check_finite("region lower corner", &self.lo)?;
         check_finite("region upper corner", &self.hi)?;
         if let Some(j) = (0..p).find(|&j| self.lo[j] > self.hi[j]) {
-            return Err(IlcError::InvalidParameter {
-                what: "region",
-                message: format!("lower corner exceeds upper corner in coordinate {j}"),
-            });
+            return Err(IlcError::InvalidParameter { what: "region", message: format!("lower corner exceeds upper corner in coordinate {j}") });
         }
         if let Some(j) = (0..p).find(|&j| !(self.hi[j] - self.lo[j]).is_finite()) {
             return Err(IlcError::InvalidParameter {
@@ -114,18 +111,13 @@ impl ExactConstants for crate::plants::SingleLink {
 
 /// The constants of `plant` over a horizon of n steps: closed forms for the single link
 /// and linear plants; estimates over `region` for the others.
-pub fn plant_constants(
-    plant: &crate::plants::BuiltinPlant,
-    horizon: usize,
-    region: Option<&StateBox>,
-) -> Result<PlantConstants, IlcError> {
+pub fn plant_constants(plant: &crate::plants::BuiltinPlant, horizon: usize, region: Option<&StateBox>) -> Result<PlantConstants, IlcError> {
     use crate::plants::BuiltinPlant;
     crate::rollout::check_horizon(plant, horizon)?;
     match plant {
-        BuiltinPlant::SingleLink(link) => link.exact_constants(horizon).ok_or(IlcError::InvalidParameter {
-            what: "plant",
-            message: "no closed form".into(),
-        }),
+        BuiltinPlant::SingleLink(link) => {
+            link.exact_constants(horizon).ok_or(IlcError::InvalidParameter { what: "plant", message: "no closed form".into() })
+        }
         BuiltinPlant::LinearTimeVarying(_) => {
             // f(x, k) = A_k x, B(x, k) = B_k, output matrix C_k: all exact.
             let (p, r, m) = (plant.state_dim(), plant.input_dim(), plant.output_dim());

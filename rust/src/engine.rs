@@ -145,11 +145,7 @@ pub struct LearningResult {
 ///
 /// Errors: dimensions or values that do not fit the plant, and
 /// [`IlcError::Divergence`] when a trial's state, output or next input is not finite.
-pub fn learn<P: Plant + ?Sized>(
-    plant: &P,
-    setup: &LearningSetup,
-    options: &RunOptions,
-) -> Result<LearningResult, IlcError> {
+pub fn learn<P: Plant + ?Sized>(plant: &P, setup: &LearningSetup, options: &RunOptions) -> Result<LearningResult, IlcError> {
     learn_cancellable(plant, setup, options, &AtomicBool::new(false))
 }
 
@@ -358,7 +354,13 @@ impl Learner for PerTrial<'_> {
 }
 
 /// The general engine on a checked run of horizon n.
-fn learn_checked<P: Plant + ?Sized>(plant: &P, n: usize, setup: &LearningSetup, options: &RunOptions, cancel: &AtomicBool) -> Result<LearningResult, Stopped> {
+fn learn_checked<P: Plant + ?Sized>(
+    plant: &P,
+    n: usize,
+    setup: &LearningSetup,
+    options: &RunOptions,
+    cancel: &AtomicBool,
+) -> Result<LearningResult, Stopped> {
     let dims = (plant.state_dim(), plant.input_dim(), plant.output_dim());
     let mut law = setup.law.start(&problem(setup, dims, n, Some(&plant)))?;
     let m = dims.2;
@@ -367,7 +369,14 @@ fn learn_checked<P: Plant + ?Sized>(plant: &P, n: usize, setup: &LearningSetup, 
 }
 
 /// Law (3) by its per-step form on a checked run.
-fn causal_run<P: Plant + ?Sized>(plant: &P, n: usize, setup: &LearningSetup, form: CausalForm<'_>, options: &RunOptions, cancel: &AtomicBool) -> Result<LearningResult, Stopped> {
+fn causal_run<P: Plant + ?Sized>(
+    plant: &P,
+    n: usize,
+    setup: &LearningSetup,
+    form: CausalForm<'_>,
+    options: &RunOptions,
+    cancel: &AtomicBool,
+) -> Result<LearningResult, Stopped> {
     let dims = (plant.state_dim(), plant.input_dim(), plant.output_dim());
     by_shape!(dims, causal_shape::<P>(plant, n, setup, form, options, cancel))
 }
@@ -439,19 +448,20 @@ fn run_trials<P: Plant + ?Sized, L: Learner, const P_: usize, const R_: usize, c
     // The region to watch, until the state first leaves it.
     let mut watch = setup.region.as_ref();
     let mut left_region = None;
-    let result = |max_abs_error, sup_norm_error, alpha_norm_error, error_norm, experiments, next_input, saturated, history, left_region| LearningResult {
-        trials: t,
-        horizon: n,
-        max_abs_error,
-        sup_norm_error,
-        alpha_norm_error,
-        error_norm,
-        experiments,
-        next_input,
-        saturated,
-        history,
-        left_region,
-    };
+    let result =
+        |max_abs_error, sup_norm_error, alpha_norm_error, error_norm, experiments, next_input, saturated, history, left_region| LearningResult {
+            trials: t,
+            horizon: n,
+            max_abs_error,
+            sup_norm_error,
+            alpha_norm_error,
+            error_norm,
+            experiments,
+            next_input,
+            saturated,
+            history,
+            left_region,
+        };
     for i in 0..t {
         // Stops with the i trials completed and u_i.
         macro_rules! stop {
@@ -459,7 +469,18 @@ fn run_trials<P: Plant + ?Sized, L: Learner, const P_: usize, const R_: usize, c
                 return Err(Stopped {
                     error: $error,
                     completed: Some(Box::new(
-                        result(max_abs_error, sup_norm_error, alpha_norm_error, error_norm, completed_experiments, Vec::new(), saturated, history, left_region).truncated(i, u, (p, r, m)),
+                        result(
+                            max_abs_error,
+                            sup_norm_error,
+                            alpha_norm_error,
+                            error_norm,
+                            completed_experiments,
+                            Vec::new(),
+                            saturated,
+                            history,
+                            left_region,
+                        )
+                        .truncated(i, u, (p, r, m)),
                     )),
                 })
             };
@@ -578,7 +599,15 @@ fn run_trials<P: Plant + ?Sized, L: Learner, const P_: usize, const R_: usize, c
 /// error, with its own disturbance draws (those of the seed
 /// [`crate::SplitMix64::experiment_seed`]; given disturbances are the trial's), into
 /// `x`, `y` and `e` = y_d - y. A non-finite state or output is a divergence of trial i.
-fn extra_experiment<P: Plant + ?Sized>(plant: &P, setup: &LearningSetup, (i, j): (usize, usize), u: &[f64], x: &mut [f64], y: &mut [f64], e: &mut [f64]) -> Result<(), IlcError> {
+fn extra_experiment<P: Plant + ?Sized>(
+    plant: &P,
+    setup: &LearningSetup,
+    (i, j): (usize, usize),
+    u: &[f64],
+    x: &mut [f64],
+    y: &mut [f64],
+    e: &mut [f64],
+) -> Result<(), IlcError> {
     let (p, m) = (plant.state_dim(), plant.output_dim());
     let n = u.len() / plant.input_dim();
     let d = &setup.disturbance;
@@ -597,7 +626,11 @@ fn extra_experiment<P: Plant + ?Sized>(plant: &P, setup: &LearningSetup, (i, j):
             *ej = rj - yj;
         }
         if !ek.iter().all(|v| v.is_finite()) {
-            let what = if x[k * p..(k + 1) * p].iter().all(|v| v.is_finite()) { "the output of an extra experiment" } else { "the state of an extra experiment" };
+            let what = if x[k * p..(k + 1) * p].iter().all(|v| v.is_finite()) {
+                "the output of an extra experiment"
+            } else {
+                "the state of an extra experiment"
+            };
             return Err(IlcError::Divergence { trial: i, step: k, what, completed: i });
         }
     }
@@ -638,16 +671,10 @@ pub(crate) fn check_run<P: Plant + ?Sized>(plant: &P, setup: &LearningSetup, opt
     }
     setup.law.check(&problem(setup, (p, r, m), n, Some(&plant)))?;
     if options.trials == 0 {
-        return Err(IlcError::InvalidParameter {
-            what: "trials",
-            message: "must be >= 1".into(),
-        });
+        return Err(IlcError::InvalidParameter { what: "trials", message: "must be >= 1".into() });
     }
     if !(options.alpha.is_finite() && options.alpha >= 1.0) {
-        return Err(IlcError::InvalidParameter {
-            what: "alpha",
-            message: format!("must be finite and >= 1, got {}", options.alpha),
-        });
+        return Err(IlcError::InvalidParameter { what: "alpha", message: format!("must be finite and >= 1, got {}", options.alpha) });
     }
     let t = options.trials;
     let d = &setup.disturbance;
@@ -661,4 +688,3 @@ pub(crate) fn check_run<P: Plant + ?Sized>(plant: &P, setup: &LearningSetup, opt
     crate::error::check_memory("horizon", product(&[n + 1, p + 3 * m + r]))?;
     Ok(n)
 }
-

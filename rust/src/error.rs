@@ -8,32 +8,17 @@
 pub enum IlcError {
     /// An argument has the wrong length or shape.
     #[error("{what}: expected {expected}, got {got}")]
-    DimensionMismatch {
-        what: &'static str,
-        expected: String,
-        got: String,
-    },
+    DimensionMismatch { what: &'static str, expected: String, got: String },
     /// An argument is outside its allowed range, or not finite.
     #[error("{what}: {message}")]
     InvalidParameter { what: &'static str, message: String },
     /// A trial produced a non-finite state or output.
     #[error("trial {trial} diverged at step k = {step}: {what} is not finite ({completed} trials completed)")]
-    Divergence {
-        trial: usize,
-        step: usize,
-        what: &'static str,
-        completed: usize,
-    },
+    Divergence { trial: usize, step: usize, what: &'static str, completed: usize },
     /// A trial of one realization of a batch produced a non-finite state, output or
     /// input.
     #[error("realization {realization}: trial {trial} diverged at step k = {step}: {what} is not finite ({completed} trials completed)")]
-    RealizationDivergence {
-        realization: u64,
-        trial: usize,
-        step: usize,
-        what: &'static str,
-        completed: usize,
-    },
+    RealizationDivergence { realization: u64, trial: usize, step: usize, what: &'static str, completed: usize },
     /// No input of the next trial meets the constrained law's constraints (with the
     /// model linearised along trial `trial`): `constraint` at step `step` cannot be met
     /// together with the constraints before that step.
@@ -52,21 +37,14 @@ pub(crate) fn check_len(what: &'static str, got: usize, expected: usize) -> Resu
     if got == expected {
         Ok(())
     } else {
-        Err(IlcError::DimensionMismatch {
-            what,
-            expected: format!("length {expected}"),
-            got: format!("length {got}"),
-        })
+        Err(IlcError::DimensionMismatch { what, expected: format!("length {expected}"), got: format!("length {got}") })
     }
 }
 
 pub(crate) fn check_finite(what: &'static str, values: &[f64]) -> Result<(), IlcError> {
     match values.iter().position(|v| !v.is_finite()) {
         None => Ok(()),
-        Some(i) => Err(IlcError::InvalidParameter {
-            what,
-            message: format!("must be finite, element {i} is {}", values[i]),
-        }),
+        Some(i) => Err(IlcError::InvalidParameter { what, message: format!("must be finite, element {i} is {}", values[i]) }),
     }
 }
 
@@ -82,10 +60,7 @@ pub(crate) fn check_positive(what: &'static str, value: f64) -> Result<(), IlcEr
     if value.is_finite() && value > 0.0 {
         Ok(())
     } else {
-        Err(IlcError::InvalidParameter {
-            what,
-            message: format!("must be finite and > 0, got {value}"),
-        })
+        Err(IlcError::InvalidParameter { what, message: format!("must be finite and > 0, got {value}") })
     }
 }
 
@@ -93,10 +68,7 @@ pub(crate) fn check_nonnegative(what: &'static str, value: f64) -> Result<(), Il
     if value.is_finite() && value >= 0.0 {
         Ok(())
     } else {
-        Err(IlcError::InvalidParameter {
-            what,
-            message: format!("must be finite and >= 0, got {value}"),
-        })
+        Err(IlcError::InvalidParameter { what, message: format!("must be finite and >= 0, got {value}") })
     }
 }
 
@@ -125,7 +97,13 @@ fn bytes_text(bytes: f64) -> String {
     for (unit, scale) in [("EB", 1e18), ("PB", 1e15), ("TB", 1e12), ("GB", 1e9), ("MB", 1e6), ("kB", 1e3)] {
         if bytes >= scale {
             let v = bytes / scale;
-            let digits = if v >= 100.0 { 0 } else if v >= 10.0 { 1 } else { 2 };
+            let digits = if v >= 100.0 {
+                0
+            } else if v >= 10.0 {
+                1
+            } else {
+                2
+            };
             return format!("{v:.digits$} {unit}");
         }
     }

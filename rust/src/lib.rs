@@ -48,9 +48,9 @@ pub use nalgebra;
 mod batch;
 mod condition;
 mod constants;
+mod engine;
 mod error;
 pub mod expr;
-mod engine;
 pub mod laws;
 mod lifted;
 mod noise;
@@ -63,22 +63,21 @@ mod rollout;
 mod theory;
 pub mod trig;
 
-pub use batch::{learn_batch, learn_batch_stepwise, BatchPlant, BatchOptions, BatchResult, BatchSetup, LANES};
+pub use batch::{learn_batch, learn_batch_stepwise, BatchOptions, BatchPlant, BatchResult, BatchSetup, LANES};
 pub use condition::{condition_rho, relative_degree, ConditionReport};
 pub use constants::{
-    condition_over_region, estimate_constants, gain_bound, plant_constants, ExactConstants, PlantConstants, RegionCondition,
-    StateBox,
+    condition_over_region, estimate_constants, gain_bound, plant_constants, ExactConstants, PlantConstants, RegionCondition, StateBox,
 };
-pub use error::{check_memory, product, IlcError};
 pub use engine::{
     learn, learn_cancellable, learn_general, learn_until_stopped, History, LearningResult, LearningSetup, Region, RegionExit, RunOptions, Stopped,
 };
+pub use error::{check_memory, product, IlcError};
 pub use laws::{update, Law, LawState, LearningGain, PType};
+pub use lifted::{LiftedReport, LiftedSystem, Linearization};
 pub use noise::{Disturbance, Noise, Signal, SplitMix64};
 pub use norms::{alpha_norm, euclidean, sup_norm};
-pub use lifted::{LiftedReport, LiftedSystem, Linearization};
 pub use plant::{finite_difference_jacobian, Builtin, Plant};
 pub use reachability::{inverse_gain, invert_reference, law_fixed_point, reachable_reference, Inversion, Reachable};
-pub use theory::{Bounds, ProofConstants};
 pub use reference::{link_angle_reference, single_link_reference};
 pub use rollout::rollout;
+pub use theory::{Bounds, ProofConstants};

@@ -196,7 +196,15 @@ impl Linearization {
     /// Where a stage's Hessian is singular (R = S = 0 and an input that moves no output
     /// within the trial, as the last d-1 of relative degree d), that stage takes the
     /// least-norm step.
-    pub fn solve_quadratic(&self, e: &[f64], u: &[f64], q: &DMatrix<f64>, r_weight: &DMatrix<f64>, s_weight: &DMatrix<f64>, du: &mut [f64]) -> Result<(), IlcError> {
+    pub fn solve_quadratic(
+        &self,
+        e: &[f64],
+        u: &[f64],
+        q: &DMatrix<f64>,
+        r_weight: &DMatrix<f64>,
+        s_weight: &DMatrix<f64>,
+        du: &mut [f64],
+    ) -> Result<(), IlcError> {
         let (p, r, m, n) = (self.p, self.r, self.m, self.n);
         let mut gains: Vec<DMatrix<f64>> = Vec::with_capacity(n); // K_k, r x p
         let mut feed: Vec<DVector<f64>> = Vec::with_capacity(n); // k_k, r
@@ -220,7 +228,7 @@ impl Linearization {
             })?;
             let gain = &winv * mg.tr_mul(fk); // W^-1 G' M F
             let ff = &winv * (gk.tr_mul(&c) - s_weight * uk); // W^-1 (G' c - S u)
-            // P_k = F' M (F - G K), p_k = F' (c - M G k)
+                                                              // P_k = F' M (F - G K), p_k = F' (c - M G k)
             big_p = fk.tr_mul(&(&mm * (fk - gk * &gain)));
             big_p = (&big_p + big_p.transpose()) * 0.5;
             small_p = fk.tr_mul(&(&c - &mg * &ff));
@@ -301,7 +309,12 @@ impl LiftedSystem {
     pub fn apply_mt(&self, v: &[f64], out: &mut [f64], scratch: &mut [f64]) {
         let (r, m) = (self.lin.r, self.lin.m);
         for k in 0..self.lin.n {
-            DVectorViewMut::from_slice(&mut scratch[k * m..(k + 1) * m], m).gemv_tr(1.0, self.gain.at(k), &DVectorView::from_slice(&v[k * r..(k + 1) * r], r), 0.0);
+            DVectorViewMut::from_slice(&mut scratch[k * m..(k + 1) * m], m).gemv_tr(
+                1.0,
+                self.gain.at(k),
+                &DVectorView::from_slice(&v[k * r..(k + 1) * r], r),
+                0.0,
+            );
         }
         self.apply_pt(scratch, out);
         for (o, vi) in out.iter_mut().zip(v) {
@@ -334,7 +347,15 @@ impl LiftedSystem {
     /// more than 1e6). Returns max_k |e_j(k)| for j = 0..trials-1 (e(0) is left out, no
     /// input moves it), exact for a linear plant without disturbance, and the rest point
     /// when it was used (its residual is the error floor of an unreachable reference).
-    pub fn predicted_transient<P: Plant + ?Sized>(plant: &P, x0: &[f64], u0: &[f64], reference: &[f64], gain: &LearningGain, relative_degree: usize, trials: usize) -> Result<(Vec<f64>, Option<crate::Inversion>), IlcError> {
+    pub fn predicted_transient<P: Plant + ?Sized>(
+        plant: &P,
+        x0: &[f64],
+        u0: &[f64],
+        reference: &[f64],
+        gain: &LearningGain,
+        relative_degree: usize,
+        trials: usize,
+    ) -> Result<(Vec<f64>, Option<crate::Inversion>), IlcError> {
         let (p, m) = (plant.state_dim(), plant.output_dim());
         let n = u0.len() / plant.input_dim().max(1);
         check_len("reference", reference.len(), (n + 1) * m)?;
@@ -372,15 +393,25 @@ impl LiftedSystem {
         let mut z = vec![0.0; n * r];
         let gain = &self.gain;
         let lin = &self.lin;
-        propagated_norms(e0, trials - 1, |e, out| {
-            for k in 0..=n - d {
-                DVectorViewMut::from_slice(&mut z[k * r..(k + 1) * r], r).gemv(1.0, gain.at(k), &DVectorView::from_slice(&e[(k + d - 1) * m..(k + d) * m], m), 0.0);
-            }
-            lin.apply_t(&z, out);
-            for (o, ei) in out.iter_mut().zip(e) {
-                *o = ei - *o;
-            }
-        }, |e| e.iter().fold(0.0_f64, |a, v| a.max(v.abs())))
+        propagated_norms(
+            e0,
+            trials - 1,
+            |e, out| {
+                for k in 0..=n - d {
+                    DVectorViewMut::from_slice(&mut z[k * r..(k + 1) * r], r).gemv(
+                        1.0,
+                        gain.at(k),
+                        &DVectorView::from_slice(&e[(k + d - 1) * m..(k + d) * m], m),
+                        0.0,
+                    );
+                }
+                lin.apply_t(&z, out);
+                for (o, ei) in out.iter_mut().zip(e) {
+                    *o = ei - *o;
+                }
+            },
+            |e| e.iter().fold(0.0_f64, |a, v| a.max(v.abs())),
+        )
     }
 
     /// max_k spectral radius of the diagonal blocks I - L(k) A(k+1) B; an error when a
@@ -415,10 +446,7 @@ impl LiftedSystem {
     /// underflows before the floating-point range does.
     pub fn analyze(&self, max_power: usize, iterations: usize, seed: u64) -> Result<LiftedReport, IlcError> {
         if max_power == 0 || iterations == 0 {
-            return Err(IlcError::InvalidParameter {
-                what: if max_power == 0 { "max_power" } else { "iterations" },
-                message: "must be >= 1".into(),
-            });
+            return Err(IlcError::InvalidParameter { what: if max_power == 0 { "max_power" } else { "iterations" }, message: "must be >= 1".into() });
         }
         // One norm and one b x b block per power: sized by the user.
         check_memory("max_power", max_power.checked_add(1).and_then(|j| j.checked_mul(1 + SCAN_DIRECTIONS * SCAN_DIRECTIONS)))?;
@@ -591,7 +619,8 @@ impl LiftedSystem {
                 // the top Ritz value, checked at geometrically spaced sizes (each check
                 // costs an eigendecomposition of the tridiagonal matrix)
                 next_check += next_check.div_ceil(2);
-                let top = tridiagonal(&alphas, &betas).map(|t| crate::norms::symmetric_eigenvalues("lifted view: the Lanczos tridiagonal matrix", &t).map(|e| e.max()));
+                let top = tridiagonal(&alphas, &betas)
+                    .map(|t| crate::norms::symmetric_eigenvalues("lifted view: the Lanczos tridiagonal matrix", &t).map(|e| e.max()));
                 if let Some(top) = top.transpose()? {
                     if settled.is_some_and(|before: f64| (top - before).abs() <= 1e-13 * top.abs()) {
                         break;
@@ -672,7 +701,12 @@ fn tridiagonal(alphas: &[f64], betas: &[f64]) -> Option<DMatrix<f64>> {
 /// transient neither overflows (its norm is inf only beyond the floating-point range)
 /// nor turns into NaN; the digits are those of the unscaled products. `norm` must be
 /// absolutely homogeneous (the Euclidean or the max norm).
-fn propagated_norms(v0: &[f64], powers: usize, mut apply: impl FnMut(&[f64], &mut [f64]), norm: impl Fn(&[f64]) -> f64) -> Result<Vec<f64>, IlcError> {
+fn propagated_norms(
+    v0: &[f64],
+    powers: usize,
+    mut apply: impl FnMut(&[f64], &mut [f64]),
+    norm: impl Fn(&[f64]) -> f64,
+) -> Result<Vec<f64>, IlcError> {
     check_memory("max_power", powers.checked_add(1))?;
     let mut v = v0.to_vec();
     let mut tmp = vec![0.0; v.len()];

@@ -156,19 +156,11 @@ impl Noise {
         match self {
             Noise::Zero => 0.0,
             Noise::UniformBall { bound } => *bound,
-            Noise::Given { values, .. } => values
-                .chunks_exact(dim.max(1))
-                .map(crate::norms::euclidean)
-                .fold(0.0, f64::max),
+            Noise::Given { values, .. } => values.chunks_exact(dim.max(1)).map(crate::norms::euclidean).fold(0.0, f64::max),
         }
     }
 
-    pub(crate) fn validate(
-        &self,
-        what: &'static str,
-        block: usize,
-        trials: usize,
-    ) -> Result<(), IlcError> {
+    pub(crate) fn validate(&self, what: &'static str, block: usize, trials: usize) -> Result<(), IlcError> {
         match self {
             Noise::Zero => Ok(()),
             Noise::UniformBall { bound } => check_nonnegative(what, *bound),
@@ -186,15 +178,7 @@ impl Noise {
 
     /// Writes the block of trial `trial` of this run into `out` (a draw from the stream
     /// of trial `stream_trial` of the experiment); `None` when the noise is zero.
-    fn fill<'a>(
-        &self,
-        seed: u64,
-        stream_trial: u64,
-        trial: usize,
-        signal: Signal,
-        dim: usize,
-        out: &'a mut [f64],
-    ) -> Option<&'a [f64]> {
+    fn fill<'a>(&self, seed: u64, stream_trial: u64, trial: usize, signal: Signal, dim: usize, out: &'a mut [f64]) -> Option<&'a [f64]> {
         if self.is_zero() {
             return None;
         }
@@ -245,13 +229,7 @@ pub struct Disturbance {
 
 impl Default for Disturbance {
     fn default() -> Self {
-        Disturbance {
-            w: Noise::Zero,
-            v: Noise::Zero,
-            x0: Noise::Zero,
-            seed: 0,
-            first_trial: 0,
-        }
+        Disturbance { w: Noise::Zero, v: Noise::Zero, x0: Noise::Zero, seed: 0, first_trial: 0 }
     }
 }
 

@@ -8,10 +8,7 @@ fn check_alpha(alpha: f64) -> Result<(), IlcError> {
     if alpha.is_finite() && alpha >= 1.0 {
         Ok(())
     } else {
-        Err(IlcError::InvalidParameter {
-            what: "alpha",
-            message: format!("must be finite and >= 1, got {alpha}"),
-        })
+        Err(IlcError::InvalidParameter { what: "alpha", message: format!("must be finite and >= 1, got {alpha}") })
     }
 }
 
@@ -97,7 +94,12 @@ pub(crate) fn singular_values(what: &'static str, k: usize, m: &nalgebra::DMatri
 
 /// nalgebra's SVD with an iteration limit (its own has none): no convergence is an
 /// error naming `what` and step `k`, not a loop without end.
-pub(crate) fn svd(what: &'static str, k: usize, m: nalgebra::DMatrix<f64>, vectors: bool) -> Result<nalgebra::SVD<f64, nalgebra::Dyn, nalgebra::Dyn>, IlcError> {
+pub(crate) fn svd(
+    what: &'static str,
+    k: usize,
+    m: nalgebra::DMatrix<f64>,
+    vectors: bool,
+) -> Result<nalgebra::SVD<f64, nalgebra::Dyn, nalgebra::Dyn>, IlcError> {
     let limit = 1000 * m.nrows().max(m.ncols()).max(1);
     nalgebra::SVD::try_new(m, vectors, vectors, f64::EPSILON, limit)
         .ok_or_else(|| IlcError::InvalidParameter { what, message: format!("its singular value decomposition at k = {k} did not converge") })

@@ -152,7 +152,8 @@ fn sweep<P: Plant + ?Sized>(plant: &P, reference: &[f64], x0: &[f64], how: Solve
                         ),
                     });
                 }
-                let solve_err = |e: &str| IlcError::InvalidParameter { what: "plant", message: format!("least-squares inversion failed at k = {k}: {e}") };
+                let solve_err =
+                    |e: &str| IlcError::InvalidParameter { what: "plant", message: format!("least-squares inversion failed at k = {k}: {e}") };
                 let uk = svd.solve(&target, RANK_TOL * smax).map_err(solve_err)? / scale;
                 (uk, svd.pseudo_inverse(RANK_TOL * smax).map_err(solve_err)? / scale)
             }
@@ -209,12 +210,7 @@ pub fn invert_reference<P: Plant + ?Sized>(plant: &P, reference: &[f64], x0: &[f
 /// The rest point of law (3) with gain `gain`: the input with L(k) e(k+1) = 0 for all k,
 /// its states, and its error (the residual), which is the error floor when the
 /// reference is not reachable. Errors when L(k) A(k+1) B is singular.
-pub fn law_fixed_point<P: Plant + ?Sized>(
-    plant: &P,
-    reference: &[f64],
-    x0: &[f64],
-    gain: &LearningGain,
-) -> Result<Inversion, IlcError> {
+pub fn law_fixed_point<P: Plant + ?Sized>(plant: &P, reference: &[f64], x0: &[f64], gain: &LearningGain) -> Result<Inversion, IlcError> {
     sweep(plant, reference, x0, Solve::Law(gain))
 }
 
@@ -251,10 +247,10 @@ pub fn inverse_gain<P: Plant + ?Sized>(plant: &P, states: &[f64], horizon: usize
         }
         // On A(k+1) B over a power of two (exact), so the SVD inside cannot overflow.
         let scale = crate::norms::scale_below(ab.amax());
-        let pinv = crate::norms::svd("plant: A(k+1) B(x, k)", k, &ab / scale, true)?.pseudo_inverse(RANK_TOL * smax / scale).map_err(|e| IlcError::InvalidParameter {
-            what: "plant",
-            message: format!("pseudo-inverse failed at k = {k}: {e}"),
-        })? / scale;
+        let pinv = crate::norms::svd("plant: A(k+1) B(x, k)", k, &ab / scale, true)?
+            .pseudo_inverse(RANK_TOL * smax / scale)
+            .map_err(|e| IlcError::InvalidParameter { what: "plant", message: format!("pseudo-inverse failed at k = {k}: {e}") })?
+            / scale;
         gains.push(pinv * gamma);
     }
     Ok(LearningGain::TimeVarying(gains))
@@ -299,7 +295,11 @@ pub fn reachable_reference<P: Plant + ?Sized>(plant: &P, desired: &[f64], output
         return Err(IlcError::InvalidParameter { what: "outputs", message: format!("expected indices of the plant's {m} outputs, got {outputs:?}") });
     }
     if desired.len() < 2 * q || !desired.len().is_multiple_of(q) {
-        return Err(IlcError::DimensionMismatch { what: "desired", expected: format!("(n+1) x q values with q = {q} and n >= 1"), got: format!("{} values", desired.len()) });
+        return Err(IlcError::DimensionMismatch {
+            what: "desired",
+            expected: format!("(n+1) x q values with q = {q} and n >= 1"),
+            got: format!("{} values", desired.len()),
+        });
     }
     let n = desired.len() / q - 1;
     crate::rollout::check_horizon(plant, n)?;
@@ -372,7 +372,10 @@ pub fn reachable_reference<P: Plant + ?Sized>(plant: &P, desired: &[f64], output
                 let scale = crate::norms::scale_below(jac.amax().max(f64::MIN_POSITIVE));
                 let svd = crate::norms::svd("the selected outputs' Markov parameter", k, &jac / scale, true)?;
                 let tol = RANK_TOL * svd.singular_values.max();
-                let step = svd.solve(&miss, tol).map_err(|e| IlcError::InvalidParameter { what: "outputs", message: format!("the Newton step at k = {k} failed: {e}") })? / scale;
+                let step = svd
+                    .solve(&miss, tol)
+                    .map_err(|e| IlcError::InvalidParameter { what: "outputs", message: format!("the Newton step at k = {k} failed: {e}") })?
+                    / scale;
                 if step.iter().all(|s| *s == 0.0) {
                     break;
                 }

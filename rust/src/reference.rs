@@ -36,11 +36,7 @@ pub fn link_angle_reference(dt: f64, horizon: usize, final_angle: f64) -> Result
 /// value is reachable there). x_d(0) = n y_d(0).
 ///
 /// Returns ((n+1) x 2 time-major reference, x_d(0)).
-pub fn single_link_reference(
-    plant: &SingleLink,
-    horizon: usize,
-    final_angle: f64,
-) -> Result<(Vec<f64>, [f64; 2]), IlcError> {
+pub fn single_link_reference(plant: &SingleLink, horizon: usize, final_angle: f64) -> Result<(Vec<f64>, [f64; 2]), IlcError> {
     let dt = plant.params().dt;
     let theta = link_angle_reference(dt, horizon, final_angle)?;
     let mut y = vec![0.0; 2 * (horizon + 1)];

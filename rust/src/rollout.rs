@@ -33,16 +33,12 @@ pub(crate) fn check_jacobian<P: Plant + ?Sized>(plant: &P) -> Result<(), IlcErro
 /// Checks that a plant can run a horizon of `n` steps.
 pub(crate) fn check_horizon<P: Plant + ?Sized>(plant: &P, n: usize) -> Result<(), IlcError> {
     if n == 0 {
-        return Err(IlcError::InvalidParameter {
-            what: "horizon",
-            message: "must be >= 1 step".into(),
-        });
+        return Err(IlcError::InvalidParameter { what: "horizon", message: "must be >= 1 step".into() });
     }
     match plant.max_horizon() {
-        Some(max) if n > max => Err(IlcError::InvalidParameter {
-            what: "horizon",
-            message: format!("the plant is defined for at most {max} steps, got {n}"),
-        }),
+        Some(max) if n > max => {
+            Err(IlcError::InvalidParameter { what: "horizon", message: format!("the plant is defined for at most {max} steps, got {n}") })
+        }
         _ => Ok(()),
     }
 }
@@ -68,11 +64,7 @@ pub fn rollout<P: Plant + ?Sized>(
     check_dims(plant)?;
     let (p, r, m) = (plant.state_dim(), plant.input_dim(), plant.output_dim());
     if !u.len().is_multiple_of(r) {
-        return Err(IlcError::DimensionMismatch {
-            what: "u",
-            expected: format!("a multiple of r = {r} values"),
-            got: format!("{}", u.len()),
-        });
+        return Err(IlcError::DimensionMismatch { what: "u", expected: format!("a multiple of r = {r} values"), got: format!("{}", u.len()) });
     }
     let n = u.len() / r;
     check_horizon(plant, n)?;

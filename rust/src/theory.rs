@@ -131,10 +131,7 @@ impl ProofConstants {
         self.validate()?;
         let floor = self.alpha_floor();
         if !(alpha.is_finite() && alpha > floor) {
-            return Err(IlcError::InvalidParameter {
-                what: "alpha",
-                message: format!("must be finite and > max(1, h1) = {floor}, got {alpha}"),
-            });
+            return Err(IlcError::InvalidParameter { what: "alpha", message: format!("must be finite and > max(1, h1) = {floor}, got {alpha}") });
         }
         let s = self.s(alpha);
         let rho_hat = self.rho_hat(alpha);
@@ -162,18 +159,7 @@ impl ProofConstants {
         // A zero bound stays zero in the sup-norm (0 * inf would be NaN); a positive one
         // times an overflowing alpha^n is honestly infinite.
         let sup = |bound: f64| if bound == 0.0 { 0.0 } else { bound * scale };
-        Ok(Bounds {
-            alpha,
-            s,
-            rho_hat,
-            eps,
-            du_alpha: du,
-            dx_alpha: dx,
-            dy_alpha: dy,
-            du_sup: sup(du),
-            dx_sup: sup(dx),
-            dy_sup: sup(dy),
-        })
+        Ok(Bounds { alpha, s, rho_hat, eps, du_alpha: du, dx_alpha: dx, dy_alpha: dy, du_sup: sup(du), dx_sup: sup(dx), dy_sup: sup(dy) })
     }
 
     /// The infimum of the alphas with rho_hat(alpha) < 1 (rho_hat decreases in alpha);

@@ -168,7 +168,24 @@ mod tests {
     /// boundaries, signed zeros, large and non-finite arguments included.
     #[test]
     fn scalar_and_lanes_agree_and_cos_is_close_to_libm() {
-        let mut xs: Vec<f64> = vec![0.0, -0.0, 1e-300, -1e-300, f64::MIN_POSITIVE, 0.5, 1.0, 3.0, -7.5, 99_999.9, 1e5, 1e6, -3e7, f64::INFINITY, f64::NEG_INFINITY, f64::NAN];
+        let mut xs: Vec<f64> = vec![
+            0.0,
+            -0.0,
+            1e-300,
+            -1e-300,
+            f64::MIN_POSITIVE,
+            0.5,
+            1.0,
+            3.0,
+            -7.5,
+            99_999.9,
+            1e5,
+            1e6,
+            -3e7,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+            f64::NAN,
+        ];
         for j in -40..=40 {
             let b = j as f64 * std::f64::consts::FRAC_PI_4;
             xs.extend([b, f64::from_bits(b.to_bits() + 1), f64::from_bits(b.to_bits().wrapping_sub(1))]);

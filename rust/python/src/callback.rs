@@ -84,7 +84,16 @@ impl CallbackPlant {
     /// Calls `f(args)` and reads `out.len()` floats from the result; on failure keeps
     /// the error (with `what` and the step in it) and fills `out` with NaN.
     #[allow(clippy::too_many_arguments)]
-    fn call<'py>(&self, py: Python<'py>, what: &str, k: usize, f: &Py<PyAny>, args: impl pyo3::call::PyCallArgs<'py>, want: &Want, out: &mut [f64]) -> bool {
+    fn call<'py>(
+        &self,
+        py: Python<'py>,
+        what: &str,
+        k: usize,
+        f: &Py<PyAny>,
+        args: impl pyo3::call::PyCallArgs<'py>,
+        want: &Want,
+        out: &mut [f64],
+    ) -> bool {
         match call_plant_function(py, what, k, f.bind(py), args, want) {
             Ok((values, _)) if values.len() == out.len() => {
                 out.copy_from_slice(&values);
@@ -108,11 +117,9 @@ impl CallbackPlant {
     fn wants(&self) -> (Want, Want, Want) {
         let (p, r, m) = self.dims;
         match self.form {
-            Form::Affine { columns: true, .. } => (
-                Want::Shapes(vec![vec![p, 1]]),
-                Want::Shapes(vec![vec![p, r, 1], vec![p, r]]),
-                Want::Shapes(vec![vec![m, p]]),
-            ),
+            Form::Affine { columns: true, .. } => {
+                (Want::Shapes(vec![vec![p, 1]]), Want::Shapes(vec![vec![p, r, 1], vec![p, r]]), Want::Shapes(vec![vec![m, p]]))
+            }
             _ => (Want::Values(p), Want::Values(p * r), Want::Values(m * p)),
         }
     }
@@ -147,9 +154,7 @@ pub fn call_plant_function<'py>(
     let read = || -> Result<(Vec<f64>, usize), Refusal> {
         let array = float_array(py, &value, want)?;
         let shape = array.shape();
-        let which = want
-            .matches(shape)
-            .ok_or_else(|| Refusal::Shape(format!("expected {}, got shape {}", want.describe(), shape_text(shape))))?;
+        let which = want.matches(shape).ok_or_else(|| Refusal::Shape(format!("expected {}, got shape {}", want.describe(), shape_text(shape))))?;
         let values: Vec<f64> = array.as_array().iter().copied().collect();
         if let Some(i) = values.iter().position(|v| !v.is_finite()) {
             // As Python writes it: nan, inf, -inf.
@@ -201,9 +206,8 @@ fn float_array<'py>(py: Python<'py>, value: &Bound<'py, PyAny>, want: &Want) -> 
         return Err(refuse("None".into()));
     }
     let numpy = py.import("numpy").map_err(|e| refuse(format!("{type_name} (numpy cannot be imported: {})", e.value(py))))?;
-    let array = numpy
-        .call_method1("asarray", (value,))
-        .map_err(|e| refuse(format!("{type_name}, which cannot be read as an array ({})", e.value(py))))?;
+    let array =
+        numpy.call_method1("asarray", (value,)).map_err(|e| refuse(format!("{type_name}, which cannot be read as an array ({})", e.value(py))))?;
     let dtype = array.getattr("dtype").map(|d| d.to_string()).unwrap_or_default();
     let kind: String = array.getattr("dtype").and_then(|d| d.getattr("kind")).and_then(|k| k.extract()).unwrap_or_default();
     let ndim: usize = array.getattr("ndim").and_then(|n| n.extract()).unwrap_or(0);
@@ -248,7 +252,15 @@ impl CallbackPlant {
             }
             Form::Update { update, params, dt, .. } => {
                 let t = k as f64 * dt;
-                self.call(py, "update(t, x, u, params)", k, update, (t, vector(py, x), vector(py, u), params.clone_ref(py)), &Want::Values(p), x_next);
+                self.call(
+                    py,
+                    "update(t, x, u, params)",
+                    k,
+                    update,
+                    (t, vector(py, x), vector(py, u), params.clone_ref(py)),
+                    &Want::Values(p),
+                    x_next,
+                );
             }
         }
     }
@@ -281,7 +293,6 @@ impl Plant for CallbackPlant {
             self.step_with(py, k, x, u, x_next, p, r)
         })
     }
-
 
     fn output(&self, k: usize, x: &[f64], y: &mut [f64]) {
         let (_, r, m) = self.dims;

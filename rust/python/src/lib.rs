@@ -10,24 +10,23 @@ mod callback;
 mod vectorized;
 
 use callback::{CallbackPlant, Form};
+use ilc_core::laws;
 use ilc_core::nalgebra::DMatrix;
 use ilc_core::plants::{
-    BuiltinPlant, KnownInputs, LinearTimeVarying, MatrixSequence, Saturated, SingleLink, SingleLinkParams, TwoLinkArm,
-    TwoLinkArmParams,
+    BuiltinPlant, KnownInputs, LinearTimeVarying, MatrixSequence, Saturated, SingleLink, SingleLinkParams, TwoLinkArm, TwoLinkArmParams,
 };
-use ilc_core::laws;
 use ilc_core::{
-    BatchOptions, BatchResult, BatchSetup, Builtin, Disturbance, IlcError, Law, LearningGain, LearningResult, LearningSetup, Noise, PType,
-    Plant, ProofConstants, Region, RunOptions, StateBox,
+    BatchOptions, BatchResult, BatchSetup, Builtin, Disturbance, IlcError, Law, LearningGain, LearningResult, LearningSetup, Noise, PType, Plant,
+    ProofConstants, Region, RunOptions, StateBox,
 };
-use std::sync::Arc;
 use numpy::{IntoPyArray, PyArrayDyn, PyReadonlyArrayDyn, PyUntypedArrayMethods};
 use pyo3::exceptions::PyTypeError;
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyFloat, PyInt};
 use std::sync::atomic::{AtomicBool, AtomicU32, Ordering};
-use std::sync::Mutex;
 use std::sync::mpsc::{self, RecvTimeoutError};
+use std::sync::Arc;
+use std::sync::Mutex;
 use std::time::Duration;
 
 /// Maps a core error to the exception class of `ilc.errors` with the same meaning.
@@ -59,10 +58,9 @@ fn to_py_err(py: Python<'_>, err: IlcError) -> PyErr {
                 step.into_pyobject(py).map(|v| v.into_any().unbind()).unwrap_or_else(|_| py.None()),
             ],
         ),
-        IlcError::SolverFailure { trial, .. } => (
-            "SolverError",
-            vec![trial.into_pyobject(py).map(|v| v.into_any().unbind()).unwrap_or_else(|_| py.None())],
-        ),
+        IlcError::SolverFailure { trial, .. } => {
+            ("SolverError", vec![trial.into_pyobject(py).map(|v| v.into_any().unbind()).unwrap_or_else(|_| py.None())])
+        }
         IlcError::Interrupted { .. } => ("IlcError", vec![]),
         _ => ("ParameterError", vec![]),
     };
@@ -274,9 +272,15 @@ enum NativePlant {
     Builtin(BuiltinPlant),
     Callback(CallbackPlant),
     /// A plant with known inputs (`inner` is the plant it wraps).
-    Known { plant: KnownInputs, inner: Arc<NativePlant> },
+    Known {
+        plant: KnownInputs,
+        inner: Arc<NativePlant>,
+    },
     /// A plant with input limits (`inner` is the plant it wraps).
-    Saturated { plant: Saturated, inner: Arc<NativePlant> },
+    Saturated {
+        plant: Saturated,
+        inner: Arc<NativePlant>,
+    },
 }
 
 impl NativePlant {
@@ -381,12 +385,15 @@ impl PyPlant {
     /// runs on all cores).
     fn batch_plant(&self, py: Python<'_>, what: &'static str) -> PyResult<&NativePlant> {
         if self.plant.calls_python() {
-            return Err(to_py_err(py, IlcError::InvalidParameter {
-                what,
-                message: "a plant defined by Python functions runs single runs and the theory toolkit; batches need a \
+            return Err(to_py_err(
+                py,
+                IlcError::InvalidParameter {
+                    what,
+                    message: "a plant defined by Python functions runs single runs and the theory toolkit; batches need a \
                           built-in or expression plant, or Python functions of the whole batch (ilc.VectorizedPlant)"
-                    .into(),
-            }));
+                        .into(),
+                },
+            ));
         }
         Ok(&self.plant)
     }
@@ -396,9 +403,7 @@ impl PyPlant {
 impl PyPlant {
     #[staticmethod]
     #[allow(clippy::too_many_arguments)]
-    fn single_link(
-        py: Python<'_>, n: f64, jm: f64, jl: f64, bm: f64, bl: f64, mass: f64, gravity: f64, length: f64, dt: f64,
-    ) -> PyResult<Self> {
+    fn single_link(py: Python<'_>, n: f64, jm: f64, jl: f64, bm: f64, bl: f64, mass: f64, gravity: f64, length: f64, dt: f64) -> PyResult<Self> {
         let p = SingleLinkParams { n, jm, jl, bm, bl, mass, gravity, length, dt };
         Ok(PyPlant::builtin(BuiltinPlant::SingleLink(core(py, SingleLink::new(p))?)))
     }
@@ -417,8 +422,18 @@ impl PyPlant {
     #[staticmethod]
     #[allow(clippy::too_many_arguments)]
     fn two_link_arm(
-        py: Python<'_>, m1: f64, m2: f64, l1: f64, lc1: f64, lc2: f64, inertia1: f64, inertia2: f64,
-        damping1: f64, damping2: f64, gravity: f64, dt: f64,
+        py: Python<'_>,
+        m1: f64,
+        m2: f64,
+        l1: f64,
+        lc1: f64,
+        lc2: f64,
+        inertia1: f64,
+        inertia2: f64,
+        damping1: f64,
+        damping2: f64,
+        gravity: f64,
+        dt: f64,
     ) -> PyResult<Self> {
         let p = TwoLinkArmParams { m1, m2, l1, lc1, lc2, inertia1, inertia2, damping1, damping2, gravity, dt };
         Ok(PyPlant::builtin(BuiltinPlant::TwoLinkArm(core(py, TwoLinkArm::new(p))?)))
@@ -593,22 +608,50 @@ impl PyLaw {
             (None, Some(g)) => {
                 let gain = matrix(&g, "learning_gain")?;
                 match (l_b, l_a) {
-                    (Some(b), Some(a)) => laws::LearningFilter::Filter { gain, filter: core(py, laws::IirFilter::new("l filter", &to_vec(&b), &to_vec(&a)))?, lead },
+                    (Some(b), Some(a)) => {
+                        laws::LearningFilter::Filter { gain, filter: core(py, laws::IirFilter::new("l filter", &to_vec(&b), &to_vec(&a)))?, lead }
+                    }
                     (None, None) => laws::LearningFilter::Lead { gain, lead },
-                    _ => return Err(to_py_err(py, IlcError::InvalidParameter { what: "l_b, l_a", message: "give both of the learning filter's coefficients, or neither".into() })),
+                    _ => {
+                        return Err(to_py_err(
+                            py,
+                            IlcError::InvalidParameter {
+                                what: "l_b, l_a",
+                                message: "give both of the learning filter's coefficients, or neither".into(),
+                            },
+                        ))
+                    }
                 }
             }
-            _ => return Err(to_py_err(py, IlcError::InvalidParameter { what: "learning_gain", message: "give either a learning gain or inverse_gamma (the inverse of a model)".into() })),
+            _ => {
+                return Err(to_py_err(
+                    py,
+                    IlcError::InvalidParameter {
+                        what: "learning_gain",
+                        message: "give either a learning gain or inverse_gamma (the inverse of a model)".into(),
+                    },
+                ))
+            }
         };
         let q = match (q_b, q_a) {
             (Some(b), Some(a)) => Some(core(py, laws::IirFilter::new("q filter", &to_vec(&b), &to_vec(&a)))?),
             (None, None) => None,
-            _ => return Err(to_py_err(py, IlcError::InvalidParameter { what: "q_b, q_a", message: "give both of the Q filter's coefficients, or neither".into() })),
+            _ => {
+                return Err(to_py_err(
+                    py,
+                    IlcError::InvalidParameter { what: "q_b, q_a", message: "give both of the Q filter's coefficients, or neither".into() },
+                ))
+            }
         };
         let edge = match edge {
             "zero" => laws::Edge::Zero,
             "pad" => laws::Edge::Pad,
-            other => return Err(to_py_err(py, IlcError::InvalidParameter { what: "edge", message: format!("expected \"zero\" or \"pad\", got {other:?}") })),
+            other => {
+                return Err(to_py_err(
+                    py,
+                    IlcError::InvalidParameter { what: "edge", message: format!("expected \"zero\" or \"pad\", got {other:?}") },
+                ))
+            }
         };
         let mut law = laws::Filtered::new(learning, q, edge);
         if let Some(b) = baseline {
@@ -628,7 +671,12 @@ impl PyLaw {
     /// The gradient law with step beta (None: 1/||Q^(1/2) T||^2) and weight Q.
     #[staticmethod]
     #[pyo3(signature = (beta, q_weight, model=None, model_x0=None))]
-    fn gradient(beta: Option<f64>, q_weight: &Bound<'_, PyAny>, model: Option<PyRef<'_, PyPlant>>, model_x0: Option<PyReadonlyArrayDyn<'_, f64>>) -> PyResult<Self> {
+    fn gradient(
+        beta: Option<f64>,
+        q_weight: &Bound<'_, PyAny>,
+        model: Option<PyRef<'_, PyPlant>>,
+        model_x0: Option<PyReadonlyArrayDyn<'_, f64>>,
+    ) -> PyResult<Self> {
         let (model, native) = law_model(model.as_deref(), model_x0);
         Ok(PyLaw { law: Arc::new(laws::Gradient::new(beta, weight(q_weight, "q_weight")?, model)), model: native })
     }
@@ -636,7 +684,12 @@ impl PyLaw {
     /// The norm-optimal law with weights Q and R.
     #[staticmethod]
     #[pyo3(signature = (q_weight, r_weight, model=None, model_x0=None))]
-    fn norm_optimal(q_weight: &Bound<'_, PyAny>, r_weight: &Bound<'_, PyAny>, model: Option<PyRef<'_, PyPlant>>, model_x0: Option<PyReadonlyArrayDyn<'_, f64>>) -> PyResult<Self> {
+    fn norm_optimal(
+        q_weight: &Bound<'_, PyAny>,
+        r_weight: &Bound<'_, PyAny>,
+        model: Option<PyRef<'_, PyPlant>>,
+        model_x0: Option<PyReadonlyArrayDyn<'_, f64>>,
+    ) -> PyResult<Self> {
         let (model, native) = law_model(model.as_deref(), model_x0);
         Ok(PyLaw { law: Arc::new(laws::NormOptimal::new(weight(q_weight, "q_weight")?, weight(r_weight, "r_weight")?, model)), model: native })
     }
@@ -671,7 +724,9 @@ impl PyLaw {
         let (model, native) = law_model(model.as_deref(), model_x0);
         let bound = |b: &Option<PyReadonlyArrayDyn<'_, f64>>| b.as_ref().map(to_vec);
         let limits = laws::Limits { u_min: bound(&u_min), u_max: bound(&u_max), du_max: bound(&du_max), y_min: bound(&y_min), y_max: bound(&y_max) };
-        let law = laws::Constrained::new(weight(q_weight, "q_weight")?, weight(r_weight, "r_weight")?, weight(s_weight, "s_weight")?, step, limits, model).with_iterations(iterations);
+        let law =
+            laws::Constrained::new(weight(q_weight, "q_weight")?, weight(r_weight, "r_weight")?, weight(s_weight, "s_weight")?, step, limits, model)
+                .with_iterations(iterations);
         Ok(PyLaw { law: Arc::new(law), model: native })
     }
 
@@ -726,7 +781,14 @@ impl PyLawRun {
         // (n+1, m) and (n, r), checked by the Python layer
         let (rs, us) = (reference.shape().to_vec(), u0.shape().to_vec());
         if rs.len() != 2 || us.len() != 2 || rs[0] != us[0] + 1 || us[0] == 0 {
-            return Err(to_py_err(py, IlcError::DimensionMismatch { what: "reference, u0", expected: "(n+1, m) and (n, r), n >= 1".into(), got: format!("{rs:?} and {us:?}") }));
+            return Err(to_py_err(
+                py,
+                IlcError::DimensionMismatch {
+                    what: "reference, u0",
+                    expected: "(n+1, m) and (n, r), n >= 1".into(),
+                    got: format!("{rs:?} and {us:?}"),
+                },
+            ));
         }
         let (n, r, m) = (us[0], us[1], rs[1]);
         let (reference, u0, x0) = (to_vec(&reference), to_vec(&u0), to_vec(&x0));
@@ -767,13 +829,25 @@ impl PyLawRun {
     ) -> PyResult<(Bound<'py, PyArrayDyn<f64>>, &'static str)> {
         let (input, output, error) = (to_vec(&input), to_vec(&output), to_vec(&error));
         let n = self.u0.len() / self.dims.1;
-        for (what, got, want) in [("input", input.len(), self.u0.len()), ("output", output.len(), self.reference.len()), ("error", error.len(), self.reference.len())] {
+        for (what, got, want) in
+            [("input", input.len(), self.u0.len()), ("output", output.len(), self.reference.len()), ("error", error.len(), self.reference.len())]
+        {
             if got != want {
-                return Err(to_py_err(py, IlcError::DimensionMismatch { what: "trial", expected: format!("{what} of {want} values"), got: format!("{got}") }));
+                return Err(to_py_err(
+                    py,
+                    IlcError::DimensionMismatch { what: "trial", expected: format!("{what} of {want} values"), got: format!("{got}") },
+                ));
             }
         }
-        let problem =
-            laws::Problem { dims: self.dims, horizon: n, reference: &self.reference, x0: &self.x0, u0: &self.u0, plant: None, input_limits: self.limits.as_ref() };
+        let problem = laws::Problem {
+            dims: self.dims,
+            horizon: n,
+            reference: &self.reference,
+            x0: &self.x0,
+            u0: &self.u0,
+            plant: None,
+            input_limits: self.limits.as_ref(),
+        };
         let mut next = input.clone();
         let trial = laws::Trial { index, experiment, input: &input, output: &output, error: &error };
         // With the GIL held: a model of Python functions needs it, and a law's step on
@@ -798,11 +872,20 @@ impl PyLawRun {
 /// The Markov parameters M_d(k) = A(k+d) F_{k+d-1}..F_{k+1} B(x(k), k), k = 0..n-d,
 /// along states (n+1, p) and inputs (n, r): returns (n-d+1, m, r).
 #[pyfunction]
-fn markov<'py>(py: Python<'py>, plant: &PyPlant, states: PyReadonlyArrayDyn<'_, f64>, inputs: PyReadonlyArrayDyn<'_, f64>, d: usize) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
+fn markov<'py>(
+    py: Python<'py>,
+    plant: &PyPlant,
+    states: PyReadonlyArrayDyn<'_, f64>,
+    inputs: PyReadonlyArrayDyn<'_, f64>,
+    d: usize,
+) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
     let (_, r, m) = plant.dims();
     let lin = plant.checked(py, ilc_core::Linearization::new(&*plant.plant, &to_vec(&states), &to_vec(&inputs)))?;
     if d == 0 || d > lin.horizon() {
-        return Err(to_py_err(py, IlcError::InvalidParameter { what: "relative_degree", message: format!("must be in 1..={}, got {d}", lin.horizon()) }));
+        return Err(to_py_err(
+            py,
+            IlcError::InvalidParameter { what: "relative_degree", message: format!("must be in 1..={}, got {d}", lin.horizon()) },
+        ));
     }
     let mut flat = Vec::new();
     for mk in lin.markov(d) {
@@ -848,9 +931,7 @@ fn rollout<'py>(
     core(py, ilc_core::check_memory("u", ilc_core::product(&[n + 1, p + m])))?;
     let mut x = vec![0.0; (n + 1) * p];
     let mut y = vec![0.0; (n + 1) * m];
-    let res = py.detach(|| {
-        ilc_core::rollout(&*plant.plant, &x0, &u, w.as_deref(), v.as_deref(), &mut x, &mut y)
-    });
+    let res = py.detach(|| ilc_core::rollout(&*plant.plant, &x0, &u, w.as_deref(), v.as_deref(), &mut x, &mut y));
     plant.checked(py, res)?;
     Ok((array(py, x, &[n + 1, p])?, array(py, y, &[n + 1, m])?))
 }
@@ -950,12 +1031,7 @@ fn condition_rho<'py>(
 /// The reachable reference of the paper's experiment for a single-link plant:
 /// returns (reference (n+1, 2), x_d(0) (2,)).
 #[pyfunction]
-fn single_link_reference<'py>(
-    py: Python<'py>,
-    plant: &PyPlant,
-    horizon: usize,
-    final_angle: f64,
-) -> PyResult<ArrayPair<'py>> {
+fn single_link_reference<'py>(py: Python<'py>, plant: &PyPlant, horizon: usize, final_angle: f64) -> PyResult<ArrayPair<'py>> {
     let NativePlant::Builtin(BuiltinPlant::SingleLink(link)) = &*plant.plant else {
         return Err(PyTypeError::new_err("plant: expected a SingleLink plant"));
     };
@@ -1091,15 +1167,19 @@ fn reachable_reference<'py>(
     let out = plant.checked(py, res)?;
     let (p, r, m) = plant.dims();
     let n = out.u.len() / r.max(1);
-    (array(py, out.u, &[n, r])?, array(py, out.x, &[n + 1, p])?, array(py, out.y, &[n + 1, m])?,
-     array(py, out.residual, &[n + 1, q])?, out.max_residual, out.relative_degree)
+    (
+        array(py, out.u, &[n, r])?,
+        array(py, out.x, &[n + 1, p])?,
+        array(py, out.y, &[n + 1, m])?,
+        array(py, out.residual, &[n + 1, q])?,
+        out.max_residual,
+        out.relative_degree,
+    )
         .into_pyobject(py)
 }
 
 fn proof_constants_from(c: &Bound<'_, PyDict>) -> PyResult<ProofConstants> {
-    let get = |k: &str| -> PyResult<f64> {
-        c.get_item(k)?.ok_or_else(|| PyTypeError::new_err(format!("constants: missing {k}")))?.extract()
-    };
+    let get = |k: &str| -> PyResult<f64> { c.get_item(k)?.ok_or_else(|| PyTypeError::new_err(format!("constants: missing {k}")))?.extract() };
     let horizon: usize = c.get_item("n")?.ok_or_else(|| PyTypeError::new_err("constants: missing n"))?.extract()?;
     Ok(ProofConstants {
         rho: get("rho")?,
@@ -1304,7 +1384,9 @@ fn learn_batch<'py>(
     let setup = batch_setup(law, (realizations, first_realization), (&reference, &x0, &u0), (b_w, b_v, b_x0, seed, first_trial));
     let n = (setup.reference.len() / m.max(1)).saturating_sub(1);
     let options = BatchOptions { trials, per_realization };
-    let res = match interruptible(py, work_estimate(&plants[0], realizations, trials, n), |cancel| on_own_pool(|| ilc_core::learn_batch(&natives, &setup, &options, cancel)).and_then(|r| r))? {
+    let res = match interruptible(py, work_estimate(&plants[0], realizations, trials, n), |cancel| {
+        on_own_pool(|| ilc_core::learn_batch(&natives, &setup, &options, cancel)).and_then(|r| r)
+    })? {
         Outcome::Done(result) => core(py, result)?,
         // A batch completes its trials for all realizations at the end only.
         Outcome::Signalled(signal, _) => return Err(signal),
@@ -1390,7 +1472,12 @@ type Arrays<'a, 'py> = (&'a PyReadonlyArrayDyn<'py, f64>, &'a PyReadonlyArrayDyn
 
 /// A batch's setup from the arguments both batch entries take: the law, (B, first
 /// realization), (reference, x0, u0) and (b_w, b_v, b_x0, seed, first trial).
-fn batch_setup(law: &PyLaw, (realizations, first_realization): (usize, u64), (reference, x0, u0): Arrays<'_, '_>, (b_w, b_v, b_x0, seed, first_trial): (f64, f64, f64, u64, u64)) -> BatchSetup {
+fn batch_setup(
+    law: &PyLaw,
+    (realizations, first_realization): (usize, u64),
+    (reference, x0, u0): Arrays<'_, '_>,
+    (b_w, b_v, b_x0, seed, first_trial): (f64, f64, f64, u64, u64),
+) -> BatchSetup {
     BatchSetup {
         realizations,
         first_realization,
@@ -1403,7 +1490,11 @@ fn batch_setup(law: &PyLaw, (realizations, first_realization): (usize, u64), (re
 }
 
 /// A batch's result as the dict `ilc.BatchRun` reads.
-fn batch_dict<'py>(py: Python<'py>, res: BatchResult, (realizations, trials, n, r, m): (usize, usize, usize, usize, usize)) -> PyResult<Bound<'py, PyDict>> {
+fn batch_dict<'py>(
+    py: Python<'py>,
+    res: BatchResult,
+    (realizations, trials, n, r, m): (usize, usize, usize, usize, usize),
+) -> PyResult<Bound<'py, PyDict>> {
     let out = PyDict::new(py);
     out.set_item("batch_max_abs_error", array(py, res.batch_max_abs_error, &[trials, m])?)?;
     match res.max_abs_error {

@@ -28,7 +28,14 @@ fn failed(what: &'static str) -> IlcError {
 impl<'py> VectorizedCallback<'py> {
     /// Calls `func(args)` and returns its values (row-major) and which of `shapes` they
     /// have; otherwise keeps the error.
-    fn call(&mut self, what: &'static str, k: usize, func: &Bound<'py, PyAny>, args: impl pyo3::call::PyCallArgs<'py>, shapes: Vec<Vec<usize>>) -> Result<(Vec<f64>, usize), IlcError> {
+    fn call(
+        &mut self,
+        what: &'static str,
+        k: usize,
+        func: &Bound<'py, PyAny>,
+        args: impl pyo3::call::PyCallArgs<'py>,
+        shapes: Vec<Vec<usize>>,
+    ) -> Result<(Vec<f64>, usize), IlcError> {
         crate::callback::call_plant_function(self.py, what, k, func, args, &Want::Shapes(shapes)).map_err(|err| {
             self.error = Some(err);
             failed(what)
@@ -39,11 +46,7 @@ impl<'py> VectorizedCallback<'py> {
     fn states(&self, x: &[f64]) -> Result<Bound<'py, PyAny>, IlcError> {
         let (p, big_b) = (self.dims.0, self.realizations);
         let columns: Vec<f64> = (0..p).flat_map(|i| (0..big_b).map(move |b| x[b * p + i])).collect();
-        columns
-            .into_pyarray(self.py)
-            .reshape([p, big_b])
-            .map(|a| a.into_any())
-            .map_err(|_| failed("x"))
+        columns.into_pyarray(self.py).reshape([p, big_b]).map(|a| a.into_any()).map_err(|_| failed("x"))
     }
 }
 

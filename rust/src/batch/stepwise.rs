@@ -26,11 +26,20 @@ pub trait BatchPlant {
 /// plant's calls are the parallel part. A law with a per-step form (law 3) is applied
 /// during the steps; any other after each trial, realization by realization. `cancel`
 /// stops it between steps.
-pub fn learn_batch_stepwise(plant: &mut dyn BatchPlant, setup: &BatchSetup, options: &BatchOptions, cancel: &AtomicBool) -> Result<BatchResult, IlcError> {
+pub fn learn_batch_stepwise(
+    plant: &mut dyn BatchPlant,
+    setup: &BatchSetup,
+    options: &BatchOptions,
+    cancel: &AtomicBool,
+) -> Result<BatchResult, IlcError> {
     let dims = plant.dims();
     let (p, r, m) = dims;
     if p == 0 || r == 0 || m == 0 {
-        return Err(IlcError::DimensionMismatch { what: "plant", expected: "state, input and output dimensions >= 1".into(), got: format!("p = {p}, r = {r}, m = {m}") });
+        return Err(IlcError::DimensionMismatch {
+            what: "plant",
+            expected: "state, input and output dimensions >= 1".into(),
+            got: format!("p = {p}, r = {r}, m = {m}"),
+        });
     }
     let n = setup.validate_common(options, dims, None)?;
     let causal = setup.law.causal_form();
@@ -154,7 +163,10 @@ pub fn learn_batch_stepwise(plant: &mut dyn BatchPlant, setup: &BatchSetup, opti
             if law.next_input(&problem, &trial, &mut next_b)? == Next::Experiment {
                 return Err(IlcError::InvalidParameter {
                     what: "law",
-                    message: format!("the {} law asks for extra experiments, which a batch of a plant stepped elsewhere does not run", setup.law.kind()),
+                    message: format!(
+                        "the {} law asks for extra experiments, which a batch of a plant stepped elsewhere does not run",
+                        setup.law.kind()
+                    ),
                 });
             }
             if let Some(at) = next_b.iter().position(|v| !v.is_finite()) {

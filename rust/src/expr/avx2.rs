@@ -315,13 +315,22 @@ enum Op {
     Bin(VBin, V, V),
     Sqrt(V),
     /// `mask ? t : f` per lane.
-    Blend { f: V, t: V, mask: V },
+    Blend {
+        f: V,
+        t: V,
+        mask: V,
+    },
     Store(Mem, V),
     /// Lanes (all ones) with a sin/cos argument outside the kernel's range, or-ed
     /// into the register that collects them over the trial.
     Outside(V),
     /// `f(a)` or `f(a, b)` (`args` 1 or 2) per lane: an `extern "C"` function.
-    Call { f: usize, args: u8, a: V, b: V },
+    Call {
+        f: usize,
+        args: u8,
+        a: V,
+        b: V,
+    },
 }
 
 impl Op {
@@ -1031,7 +1040,8 @@ fn assemble(step: &ProgramParts, output: &ProgramParts, shape: Shape, pool: &mut
     a.alu_imm(5, RSP, 0);
     let frame_at = a.buf.len() - 4;
     a.mov_gpr(R15, RDI);
-    for (g, i) in [(RBX, 0), (R9, 1), (RBP, 2), (R13, 3), (R14, 4), (RDI, 5), (R11, 6), (R10, 7), (RCX, 8), (RDX, 9), (RAX, 10), (R8, 11), (RSI, 12)] {
+    for (g, i) in [(RBX, 0), (R9, 1), (RBP, 2), (R13, 3), (R14, 4), (RDI, 5), (R11, 6), (R10, 7), (RCX, 8), (RDX, 9), (RAX, 10), (R8, 11), (RSI, 12)]
+    {
         a.load_gpr(g, arg(i));
     }
     a.vex(MAP_0F, 0x57, OUTSIDE, OUTSIDE, Rm::Reg(OUTSIDE), None);

@@ -324,9 +324,7 @@ impl Graph {
                 None => match n {
                     Node::Un(_, a) => out[a as usize],
                     Node::Bin(_, a, b) => out[a as usize] && out[b as usize],
-                    Node::Select(a, b, p, q) => {
-                        out[a as usize] && out[b as usize] && out[p as usize] && out[q as usize]
-                    }
+                    Node::Select(a, b, p, q) => out[a as usize] && out[b as usize] && out[p as usize] && out[q as usize],
                     Node::Const(_) | Node::Var(_) => true,
                 },
             };

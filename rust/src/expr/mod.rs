@@ -297,8 +297,7 @@ fn invalid(what: &'static str, message: String) -> IlcError {
 
 fn is_identifier(name: &str) -> bool {
     let mut chars = name.chars();
-    chars.next().is_some_and(|c| c.is_ascii_alphabetic() || c == '_')
-        && chars.all(|c| c.is_ascii_alphanumeric() || c == '_')
+    chars.next().is_some_and(|c| c.is_ascii_alphabetic() || c == '_') && chars.all(|c| c.is_ascii_alphanumeric() || c == '_')
 }
 
 /// The names every expression has, which no state, input or parameter may take: one
@@ -329,10 +328,7 @@ fn symbols(spec: &ExpressionPlantSpec) -> Result<HashMap<String, Symbol>, IlcErr
     for (what, kind, list) in groups {
         for (i, name) in list.into_iter().enumerate() {
             if !is_identifier(name) {
-                return Err(invalid(
-                    what,
-                    format!("{kind} name {name:?} is not an identifier (a letter or '_', then letters, digits, '_')"),
-                ));
+                return Err(invalid(what, format!("{kind} name {name:?} is not an identifier (a letter or '_', then letters, digits, '_')")));
             }
             match name.as_str() {
                 n if RESERVED.iter().any(|(r, _)| *r == n) => {
@@ -395,8 +391,7 @@ impl ExpressionPlant {
         if m == 0 {
             return Err(invalid("A", "at least one output row is needed".into()));
         }
-        let shape =
-            |what: &'static str, expected: String, got: String| IlcError::DimensionMismatch { what, expected, got };
+        let shape = |what: &'static str, expected: String, got: String| IlcError::DimensionMismatch { what, expected, got };
         if spec.f.len() != p {
             return Err(shape("f", format!("{p} expressions (one per state)"), format!("{}", spec.f.len())));
         }
@@ -405,20 +400,12 @@ impl ExpressionPlant {
         }
         for (i, row) in spec.b.iter().enumerate() {
             if row.len() != r {
-                return Err(shape(
-                    "B",
-                    format!("{r} entries per row (one per input)"),
-                    format!("{} in row {i}", row.len()),
-                ));
+                return Err(shape("B", format!("{r} entries per row (one per input)"), format!("{} in row {i}", row.len())));
             }
         }
         for (i, row) in spec.a.iter().enumerate() {
             if row.len() != p {
-                return Err(shape(
-                    "A",
-                    format!("{p} entries per row (one per state)"),
-                    format!("{} in row {i}", row.len()),
-                ));
+                return Err(shape("A", format!("{p} entries per row (one per state)"), format!("{} in row {i}", row.len())));
             }
         }
         for (name, value) in &spec.parameters {
@@ -488,8 +475,7 @@ impl ExpressionPlant {
         let b_flat = column_major(&b, p, r);
         let a_flat = column_major(&a, m, p);
         // Jacobian column j = d x_next / d x_j; stored column-major like nalgebra.
-        let symbolic =
-            p.checked_mul(p).and_then(|pp| pp.checked_mul(1 + r)).is_some_and(|n| n <= MAX_DERIVATIVE_ENTRIES);
+        let symbolic = p.checked_mul(p).and_then(|pp| pp.checked_mul(1 + r)).is_some_and(|n| n <= MAX_DERIVATIVE_ENTRIES);
         let (mut jac, mut djb) = (Vec::new(), Vec::new());
         if symbolic {
             for j in 0..p {
@@ -507,16 +493,13 @@ impl ExpressionPlant {
         });
         let mentions_state = g.mentions(|v| matches!(v, Var::State(_)));
         let a_constant = a_flat.iter().all(|&id| constant[id as usize]);
-        let columns: Vec<Vec<usize>> = a
-            .iter()
-            .map(|row| row.iter().enumerate().filter(|(_, &id)| !g.is_zero(id)).map(|(j, _)| j).collect())
-            .collect();
+        let columns: Vec<Vec<usize>> =
+            a.iter().map(|row| row.iter().enumerate().filter(|(_, &id)| !g.is_zero(id)).map(|(j, _)| j).collect()).collect();
         let b_depends_on_state = b_flat.iter().any(|&id| mentions_state[id as usize]);
 
         let params: Vec<f64> = spec.parameters.iter().map(|(_, v)| *v).collect();
         let compile = |roots: &[Id]| {
-            Program::compile(&g, roots, &constant, p, r, &params)
-                .map_err(|e| invalid("expression", format!("program too large: {e}")))
+            Program::compile(&g, roots, &constant, p, r, &params).map_err(|e| invalid("expression", format!("program too large: {e}")))
         };
         let output_matrix = compile(&a_flat)?;
         let constant_output = a_constant.then(|| {
@@ -621,11 +604,7 @@ impl ExpressionPlant {
 
     /// Sizes of the step program (x_next from x, u, k).
     pub fn step_program_size(&self) -> ProgramSize {
-        ProgramSize {
-            instructions: self.step.instructions(),
-            registers: self.step.registers(),
-            constants: self.step.n_consts(),
-        }
+        ProgramSize { instructions: self.step.instructions(), registers: self.step.registers(), constants: self.step.n_consts() }
     }
 
     #[inline]
@@ -694,10 +673,7 @@ impl ExpressionPlant {
         crate::error::check_len("parameters", values.len(), self.params.len())?;
         for (i, row) in values.iter().enumerate() {
             if let Some(l) = row.iter().position(|v| !v.is_finite()) {
-                return Err(invalid(
-                    "parameters",
-                    format!("parameter '{}' of lane {l} must be finite, got {}", self.spec.parameters[i].0, row[l]),
-                ));
+                return Err(invalid("parameters", format!("parameter '{}' of lane {l} must be finite, got {}", self.spec.parameters[i].0, row[l])));
             }
         }
         let per_lane = |prog: &Program| {

@@ -24,9 +24,7 @@
 
 use cranelift_codegen::control::ControlPlane;
 use cranelift_codegen::ir::condcodes::{FloatCC, IntCC};
-use cranelift_codegen::ir::{
-    self, types, AbiParam, BlockArg, Endianness, InstBuilder, MemFlagsData, Signature, Type, UserFuncName, Value,
-};
+use cranelift_codegen::ir::{self, types, AbiParam, BlockArg, Endianness, InstBuilder, MemFlagsData, Signature, Type, UserFuncName, Value};
 use cranelift_codegen::isa::{CallConv, OwnedTargetIsa};
 use cranelift_codegen::settings::{self, Configurable};
 use cranelift_frontend::{FunctionBuilder, FunctionBuilderContext};
@@ -96,12 +94,8 @@ impl Native {
         // the signature it is cast to (the calling convention is the ISA's default,
         // which is `extern "C"`'s); it needs no relocation, and the mapping outlives
         // the pointers (both live in `Native`).
-        let (scalar, lanes) = unsafe {
-            (
-                std::mem::transmute::<*const u8, ScalarFn>(base),
-                std::mem::transmute::<*const u8, LaneFn>(base.add(offset)),
-            )
-        };
+        let (scalar, lanes) =
+            unsafe { (std::mem::transmute::<*const u8, ScalarFn>(base), std::mem::transmute::<*const u8, LaneFn>(base.add(offset))) };
         Some(Native { _code: map, scalar, lanes, layout, outputs: outputs.len() })
     }
 

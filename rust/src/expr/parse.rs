@@ -354,9 +354,7 @@ impl Parser<'_> {
                     Some(Tok::Comma) => self.pos += 1,
                     Some(Tok::RParen) => break,
                     None => return err(format!("unclosed '(' of {name}(...)"), at),
-                    Some(t) => {
-                        return err(format!("expected ',' or ')' in {name}(...), found {}", describe(t)), self.here())
-                    }
+                    Some(t) => return err(format!("expected ',' or ')' in {name}(...), found {}", describe(t)), self.here()),
                 }
             }
         }

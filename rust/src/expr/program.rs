@@ -137,13 +137,7 @@ const USES_T: usize = 3;
 
 /// Emits code for `roots`. Nodes with `is_leaf` go to registers `0..L` in id order;
 /// variables to `L + fixed(var)`; operations to temporaries from `L + n_fixed`.
-fn emit(
-    graph: &Graph,
-    roots: &[Id],
-    is_leaf: &dyn Fn(Id) -> bool,
-    fixed: &dyn Fn(Var) -> Option<usize>,
-    n_fixed: usize,
-) -> Result<Code, String> {
+fn emit(graph: &Graph, roots: &[Id], is_leaf: &dyn Fn(Id) -> bool, fixed: &dyn Fn(Var) -> Option<usize>, n_fixed: usize) -> Result<Code, String> {
     let too_large = || format!("the compiled program needs more than {} registers", ACC);
     let order = graph.reachable(roots, is_leaf);
     const NONE: u32 = u32::MAX;
@@ -477,14 +471,7 @@ fn init_file(consts: &[f64], nregs: usize) -> Vec<f64> {
 impl Program {
     /// Compiles `roots`. `constant[id]` says whether a node depends only on literals and
     /// parameters.
-    pub(crate) fn compile(
-        graph: &Graph,
-        roots: &[Id],
-        constant: &[bool],
-        p: usize,
-        r: usize,
-        params: &[f64],
-    ) -> Result<Program, String> {
+    pub(crate) fn compile(graph: &Graph, roots: &[Id], constant: &[bool], p: usize, r: usize, params: &[f64]) -> Result<Program, String> {
         let is_const = |id: Id| constant[id as usize];
         let fixed = move |v: Var| match v {
             Var::State(i) => Some(i as usize),
@@ -540,13 +527,8 @@ impl Program {
                 if self.code.len() > NATIVE_MAX_INSTRUCTIONS {
                     return None;
                 }
-                let layout = super::native::Layout {
-                    consts: self.consts.len(),
-                    p: self.p,
-                    r: self.r,
-                    reads_x: self.uses[USES_X],
-                    reads_u: self.uses[USES_U],
-                };
+                let layout =
+                    super::native::Layout { consts: self.consts.len(), p: self.p, r: self.r, reads_x: self.uses[USES_X], reads_u: self.uses[USES_U] };
                 super::native::Native::compile(&self.code, &self.outputs, layout)
             })
             .as_ref()
@@ -654,16 +636,7 @@ impl Program {
     /// Runs on `regs`, which holds the constants unless `load_consts`.
     #[allow(clippy::too_many_arguments)]
     #[inline(always)]
-    fn eval_in<R: Regs + ?Sized>(
-        &self,
-        regs: &mut R,
-        load_consts: bool,
-        k: usize,
-        t: f64,
-        x: &[f64],
-        u: &[f64],
-        mut emit: impl FnMut(usize, f64),
-    ) {
+    fn eval_in<R: Regs + ?Sized>(&self, regs: &mut R, load_consts: bool, k: usize, t: f64, x: &[f64], u: &[f64], mut emit: impl FnMut(usize, f64)) {
         let nc = self.consts.len();
         if load_consts {
             for (i, &c) in self.consts.iter().enumerate() {
@@ -713,15 +686,7 @@ impl Program {
     /// [`Program::eval_lanes_into`] by the interpreter, calling `emit(i, lanes)` for
     /// every output i.
     #[inline]
-    pub(crate) fn eval_lanes(
-        &self,
-        consts: Option<&[Lane]>,
-        k: usize,
-        t: f64,
-        x: &[Lane],
-        u: &[Lane],
-        emit: impl FnMut(usize, &Lane),
-    ) {
+    pub(crate) fn eval_lanes(&self, consts: Option<&[Lane]>, k: usize, t: f64, x: &[Lane], u: &[Lane], emit: impl FnMut(usize, &Lane)) {
         let consts = consts.unwrap_or(&self.lane_consts);
         // A thread-local register file: measured faster than a stack array here,
         // which would have to be zeroed (128 bytes per register) on every call.

@@ -79,7 +79,14 @@ fn check_bound(what: &'static str, bound: Option<&[f64]>, dim: usize, steps: usi
 }
 
 /// Checks that `lower <= upper` at every step and channel.
-fn check_order(names: (&'static str, &str), lower: Option<&[f64]>, upper: Option<&[f64]>, dim: usize, steps: usize, first_step: usize) -> Result<(), IlcError> {
+fn check_order(
+    names: (&'static str, &str),
+    lower: Option<&[f64]>,
+    upper: Option<&[f64]>,
+    dim: usize,
+    steps: usize,
+    first_step: usize,
+) -> Result<(), IlcError> {
     let (Some(lower), Some(upper)) = (lower, upper) else { return Ok(()) };
     for k in 0..steps {
         for j in 0..dim {
@@ -141,7 +148,11 @@ impl Limits {
         let merge = |own: Option<&[f64]>, actuator: &[f64], tighter: fn(f64, f64) -> f64| {
             (0..n * r).map(|i| own.map_or(actuator[i % r], |b| tighter(value(b, r, i / r, i % r), actuator[i % r]))).collect::<Vec<f64>>()
         };
-        Limits { u_min: Some(merge(self.u_min.as_deref(), &plant.lower, f64::max)), u_max: Some(merge(self.u_max.as_deref(), &plant.upper, f64::min)), ..self.clone() }
+        Limits {
+            u_min: Some(merge(self.u_min.as_deref(), &plant.lower, f64::max)),
+            u_max: Some(merge(self.u_max.as_deref(), &plant.upper, f64::min)),
+            ..self.clone()
+        }
     }
 
     /// `u` moved into [u_min, u_max] (the interior-point solution meets the bounds only
@@ -209,7 +220,9 @@ impl Law for Constrained {
         if !(lowest > 0.0) {
             return Err(IlcError::InvalidParameter {
                 what: "r_weight",
-                message: format!("r_weight + s_weight must be positive definite, so that every input has a penalty (its lowest eigenvalue is {lowest:e})"),
+                message: format!(
+                    "r_weight + s_weight must be positive definite, so that every input has a penalty (its lowest eigenvalue is {lowest:e})"
+                ),
             });
         }
         if !(self.step > 0.0 && self.step <= 1.0) {
@@ -221,7 +234,10 @@ impl Law for Constrained {
         if self.iterations > 1 && self.step != 1.0 {
             return Err(IlcError::InvalidParameter {
                 what: "iterations",
-                message: format!("more than one QP per trial needs step = 1 (the relaxed step has no single objective to iterate on), got step = {}", self.step),
+                message: format!(
+                    "more than one QP per trial needs step = 1 (the relaxed step has no single objective to iterate on), got step = {}",
+                    self.step
+                ),
             });
         }
         self.limits.check(r, m, problem.horizon)?;
@@ -529,7 +545,10 @@ impl Qp {
         if !(finite(&qp.cost.nzval) && finite(&qp.linear) && finite(&qp.bounds.b) && finite(&qp.bounds.vals)) {
             return Err(IlcError::InvalidParameter {
                 what: "constrained law",
-                message: format!("the QP built from trial {} is not finite (a bound minus the trial's value, or the weighted error, overflows)", trial.index),
+                message: format!(
+                    "the QP built from trial {} is not finite (a bound minus the trial's value, or the weighted error, overflows)",
+                    trial.index
+                ),
             });
         }
         Ok(qp)
@@ -569,7 +588,8 @@ impl Qp {
             .tol_gap_abs(TOLERANCE)
             .tol_gap_rel(TOLERANCE)
             .tol_feas(TOLERANCE)
-            .build().map_err(|e| failure(format!("settings: {e}")))?;
+            .build()
+            .map_err(|e| failure(format!("settings: {e}")))?;
         let mut solver = DefaultSolver::new(&self.cost, &self.linear, &a, &b, &cones, settings).map_err(|e| failure(format!("setup: {e}")))?;
         solver.solve();
         let solution = &solver.solution;
@@ -632,7 +652,8 @@ impl Qp {
             if culprits.is_empty() {
                 culprits = groups;
             }
-            let constraint = culprits.iter().map(|(kind, c)| format!("{} on {}{}", kind.name(), kind.signal(), c + 1)).collect::<Vec<_>>().join(" and ");
+            let constraint =
+                culprits.iter().map(|(kind, c)| format!("{} on {}{}", kind.name(), kind.signal(), c + 1)).collect::<Vec<_>>().join(" and ");
             Ok(IlcError::Infeasible { trial, step, constraint })
         };
         explain().unwrap_or_else(|e| e)

@@ -97,10 +97,10 @@ impl IirFilter {
             }
         }
         let rhs = nalgebra::DVector::from_fn(order, |i, _| coef(&self.b, i + 1) - coef(&self.a, i + 1) * self.b[0]);
-        m.lu().solve(&rhs).map(|z| z.as_slice().to_vec()).ok_or_else(|| IlcError::InvalidParameter {
-            what: "q filter",
-            message: "has a pole at z = 1: no steady state for edge = \"pad\"".into(),
-        })
+        m.lu()
+            .solve(&rhs)
+            .map(|z| z.as_slice().to_vec())
+            .ok_or_else(|| IlcError::InvalidParameter { what: "q filter", message: "has a pole at z = 1: no steady state for edge = \"pad\"".into() })
     }
 
     /// Forward and backward over one channel `x` (length n) into `y`.
@@ -156,7 +156,10 @@ pub fn butterworth(order: usize, cutoff: f64, dt: f64) -> Result<IirFilter, IlcE
         return Err(IlcError::InvalidParameter { what: "dt", message: format!("must be finite and > 0, got {dt}") });
     }
     if !(cutoff.is_finite() && cutoff > 0.0 && cutoff < fs / 2.0) {
-        return Err(IlcError::InvalidParameter { what: "q_cutoff", message: format!("must be in (0, {}) Hz (the Nyquist frequency), got {cutoff}", fs / 2.0) });
+        return Err(IlcError::InvalidParameter {
+            what: "q_cutoff",
+            message: format!("must be in (0, {}) Hz (the Nyquist frequency), got {cutoff}", fs / 2.0),
+        });
     }
     // scipy: Wn = cutoff / (fs/2), then the analog prototype at 2 fs' tan(pi Wn / fs')
     // with fs' = 2.
@@ -241,7 +244,11 @@ impl Law for Filtered {
         let n = problem.horizon;
         let check_gain = |gain: &DMatrix<f64>| -> Result<(), IlcError> {
             if gain.shape() != (r, m) {
-                return Err(IlcError::DimensionMismatch { what: "learning_gain", expected: format!("{r} x {m} (r x m)"), got: format!("{} x {}", gain.nrows(), gain.ncols()) });
+                return Err(IlcError::DimensionMismatch {
+                    what: "learning_gain",
+                    expected: format!("{r} x {m} (r x m)"),
+                    got: format!("{} x {}", gain.nrows(), gain.ncols()),
+                });
             }
             check_finite("learning_gain", gain.as_slice())
         };
@@ -265,7 +272,10 @@ impl Law for Filtered {
                     return Err(IlcError::InvalidParameter { what: "gamma", message: format!("must be finite, got {gamma}") });
                 }
                 if r > m {
-                    return Err(IlcError::InvalidParameter { what: "plant", message: format!("the inverse of a model needs r <= m, got r = {r}, m = {m}") });
+                    return Err(IlcError::InvalidParameter {
+                        what: "plant",
+                        message: format!("the inverse of a model needs r <= m, got r = {r}, m = {m}"),
+                    });
                 }
                 model.check(problem)?;
             }
@@ -273,7 +283,10 @@ impl Law for Filtered {
         if let (Some(q), Edge::Pad) = (&self.q, self.edge) {
             let pad = 3 * q.a.len().max(q.b.len());
             if n <= pad {
-                return Err(IlcError::InvalidParameter { what: "edge", message: format!("\"pad\" needs a horizon longer than the padding, 3 max(len a, len b) = {pad}; got n = {n}") });
+                return Err(IlcError::InvalidParameter {
+                    what: "edge",
+                    message: format!("\"pad\" needs a horizon longer than the padding, 3 max(len a, len b) = {pad}; got n = {n}"),
+                });
             }
             q.steady_state()?;
         }
@@ -291,7 +304,14 @@ impl Law for Filtered {
             LearningFilter::Inverse { model, .. } => Some(QuadraticRun::inverse(model, problem)),
             _ => None,
         };
-        Ok(Box::new(FilteredRun { law: self.clone(), inverse, le: vec![0.0; n * r], channel: vec![0.0; n], out: vec![0.0; n], filtered_e: vec![0.0; (n + 1) * m] }))
+        Ok(Box::new(FilteredRun {
+            law: self.clone(),
+            inverse,
+            le: vec![0.0; n * r],
+            channel: vec![0.0; n],
+            out: vec![0.0; n],
+            filtered_e: vec![0.0; (n + 1) * m],
+        }))
     }
 }
 

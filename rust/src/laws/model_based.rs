@@ -98,7 +98,11 @@ impl Weight {
             }
             Weight::Matrix(w) => {
                 if w.shape() != (dim, dim) {
-                    return Err(IlcError::DimensionMismatch { what, expected: format!("{dim} x {dim}"), got: format!("{} x {}", w.nrows(), w.ncols()) });
+                    return Err(IlcError::DimensionMismatch {
+                        what,
+                        expected: format!("{dim} x {dim}"),
+                        got: format!("{} x {}", w.nrows(), w.ncols()),
+                    });
                 }
                 check_finite(what, w.as_slice())?;
                 let scale = w.iter().fold(0.0_f64, |a, b| a.max(b.abs()));
@@ -107,7 +111,10 @@ impl Weight {
                 }
                 let lowest = crate::norms::symmetric_eigenvalues(what, w)?.min();
                 if lowest < -1e-12 * scale {
-                    return Err(IlcError::InvalidParameter { what, message: format!("must be positive semi-definite (an eigenvalue is {lowest:e})") });
+                    return Err(IlcError::InvalidParameter {
+                        what,
+                        message: format!("must be positive semi-definite (an eigenvalue is {lowest:e})"),
+                    });
                 }
                 w.clone()
             }
@@ -164,7 +171,10 @@ impl ModelRun {
         let (mut x, mut y) = (vec![0.0; (n + 1) * p], vec![0.0; (n + 1) * m]);
         crate::rollout(plant, x0, u, None, None, &mut x, &mut y)?;
         if let Some(i) = y.iter().position(|v| !v.is_finite()) {
-            return Err(IlcError::InvalidParameter { what: "model", message: format!("the model's prediction of the next trial is not finite at k = {}", i / m) });
+            return Err(IlcError::InvalidParameter {
+                what: "model",
+                message: format!("the model's prediction of the next trial is not finite at k = {}", i / m),
+            });
         }
         Ok(y)
     }

@@ -107,7 +107,10 @@ impl LawState for ModelFreeRun {
                 }
                 Ok(Next::Trial)
             }
-            j => Err(IlcError::InvalidParameter { what: "experiment", message: format!("the model-free law runs 2 extra experiments per trial, got experiment {j}") }),
+            j => Err(IlcError::InvalidParameter {
+                what: "experiment",
+                message: format!("the model-free law runs 2 extra experiments per trial, got experiment {j}"),
+            }),
         }
     }
 }

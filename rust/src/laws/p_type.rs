@@ -196,12 +196,7 @@ pub fn update(gain: &LearningGain, u: &mut [f64], e: &[f64]) -> Result<(), IlcEr
         LearningGain::Constant(l) => l.shape(),
         LearningGain::TimeVarying(ls) => match ls.first() {
             Some(l) => l.shape(),
-            None => {
-                return Err(IlcError::InvalidParameter {
-                    what: "learning_gain",
-                    message: "the time-varying gain has no matrices".into(),
-                })
-            }
+            None => return Err(IlcError::InvalidParameter { what: "learning_gain", message: "the time-varying gain has no matrices".into() }),
         },
     };
     if r == 0 || !u.len().is_multiple_of(r) {

@@ -60,7 +60,10 @@ impl KnownInputs {
         }
         for (i, &c) in learned.iter().enumerate() {
             if c >= inputs {
-                return Err(IlcError::InvalidParameter { what: "learned", message: format!("input {c} does not exist: the plant has inputs 0..{}", inputs - 1) });
+                return Err(IlcError::InvalidParameter {
+                    what: "learned",
+                    message: format!("input {c} does not exist: the plant has inputs 0..{}", inputs - 1),
+                });
             }
             if learned[..i].contains(&c) {
                 return Err(IlcError::InvalidParameter { what: "learned", message: format!("input {c} is named twice") });

@@ -72,19 +72,12 @@ impl LinearTimeVarying {
     pub fn new(a: MatrixSequence, b: MatrixSequence, c: MatrixSequence) -> Result<Self, IlcError> {
         for (what, s) in [("A", &a), ("B", &b), ("C", &c)] {
             if s.steps() == Some(0) {
-                return Err(IlcError::InvalidParameter {
-                    what,
-                    message: "the sequence is empty".into(),
-                });
+                return Err(IlcError::InvalidParameter { what, message: "the sequence is empty".into() });
             }
         }
         let (p, pa) = a.shape();
         if p != pa || p == 0 {
-            return Err(IlcError::DimensionMismatch {
-                what: "A",
-                expected: "a square p x p matrix with p >= 1".into(),
-                got: format!("{p} x {pa}"),
-            });
+            return Err(IlcError::DimensionMismatch { what: "A", expected: "a square p x p matrix with p >= 1".into(), got: format!("{p} x {pa}") });
         }
         let r = b.shape().1;
         let m = c.shape().0;
@@ -100,7 +93,6 @@ impl LinearTimeVarying {
         c.validate("C", m, p)?;
         Ok(LinearTimeVarying { a, b, c, p, r, m })
     }
-
 }
 
 impl Plant for LinearTimeVarying {
@@ -113,14 +105,7 @@ impl Plant for LinearTimeVarying {
     /// The longest horizon n the sequences cover: A_k, B_k for k < n, C_k for k <= n.
     /// `None` when all three are constant.
     fn max_horizon(&self) -> Option<usize> {
-        [
-            self.a.steps(),
-            self.b.steps(),
-            self.c.steps().map(|s| s.saturating_sub(1)),
-        ]
-        .into_iter()
-        .flatten()
-        .min()
+        [self.a.steps(), self.b.steps(), self.c.steps().map(|s| s.saturating_sub(1))].into_iter().flatten().min()
     }
 
     fn state_dim(&self) -> usize {

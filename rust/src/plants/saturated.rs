@@ -28,7 +28,11 @@ impl InputLimits {
     pub fn new(lower: Vec<f64>, upper: Vec<f64>, inputs: usize) -> Result<Self, IlcError> {
         for (what, values) in [("u_min", &lower), ("u_max", &upper)] {
             if values.len() != inputs {
-                return Err(IlcError::DimensionMismatch { what, expected: format!("{inputs} values (one per input)"), got: format!("{} values", values.len()) });
+                return Err(IlcError::DimensionMismatch {
+                    what,
+                    expected: format!("{inputs} values (one per input)"),
+                    got: format!("{} values", values.len()),
+                });
             }
         }
         for (j, (&lo, &hi)) in lower.iter().zip(&upper).enumerate() {
@@ -80,7 +84,10 @@ pub struct Saturated {
 
 impl std::fmt::Debug for Saturated {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("Saturated").field("dims (p, r, m)", &(self.plant.state_dim(), self.plant.input_dim(), self.plant.output_dim())).field("limits", &self.limits).finish()
+        f.debug_struct("Saturated")
+            .field("dims (p, r, m)", &(self.plant.state_dim(), self.plant.input_dim(), self.plant.output_dim()))
+            .field("limits", &self.limits)
+            .finish()
     }
 }
 

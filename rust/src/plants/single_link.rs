@@ -65,17 +65,8 @@ impl SingleLinkParams {
     /// not give its own). With the paper's gains l1 = l2 = 2 they give
     /// rho = |1 - 2 dt / (n J)| = 7/17 ~ 0.412 in condition (4); docs/experiment.md explains
     /// the choice.
-    pub const REPRODUCTION: SingleLinkParams = SingleLinkParams {
-        n: 10.0,
-        jm: 0.012,
-        jl: 0.5,
-        bm: 0.2,
-        bl: 2.0,
-        mass: 2.0,
-        gravity: 9.81,
-        length: 0.25,
-        dt: 0.05,
-    };
+    pub const REPRODUCTION: SingleLinkParams =
+        SingleLinkParams { n: 10.0, jm: 0.012, jl: 0.5, bm: 0.2, bl: 2.0, mass: 2.0, gravity: 9.81, length: 0.25, dt: 0.05 };
 }
 
 impl SingleLink {
@@ -172,9 +163,7 @@ impl Plant for SingleLink {
     fn step(&self, _k: usize, x: &[f64], u: &[f64], x_next: &mut [f64]) {
         let (x1, x2) = (x[0], x[1]);
         x_next[0] = x1 + self.dt * x2;
-        x_next[1] = x2
-            + self.dt_over_j * (-self.damping * x2 - self.gravity_torque * crate::trig::sin(x1 * self.inv_n))
-            + self.dt_over_j * u[0];
+        x_next[1] = x2 + self.dt_over_j * (-self.damping * x2 - self.gravity_torque * crate::trig::sin(x1 * self.inv_n)) + self.dt_over_j * u[0];
     }
 
     #[inline]

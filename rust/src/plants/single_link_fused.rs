@@ -112,7 +112,14 @@ impl LinkNoise {
     /// to x(k+1) with u(k). `u` holds this trial's input at k and beyond, and receives
     /// the next trial's at k-1; `h` the history when kept.
     #[inline(always)]
-    fn visit<const KEEP: bool, const UNIT_ALPHA: bool>(&self, mut s: LinkState, k: usize, run: &LinkRun, u: &mut [f64], h: &mut TrialHistory) -> LinkState {
+    fn visit<const KEEP: bool, const UNIT_ALPHA: bool>(
+        &self,
+        mut s: LinkState,
+        k: usize,
+        run: &LinkRun,
+        u: &mut [f64],
+        h: &mut TrialHistory,
+    ) -> LinkState {
         let (inv_n, dt, dt_over_j, damping, gravity_torque) = run.consts;
         let x = s.x;
         // y = A x + v, e = y_d - y, as Plant::output and the general loop.
@@ -197,7 +204,19 @@ impl Metrics {
     /// The result of a run of `t` trials and horizon n.
     fn result(self, t: usize, n: usize, next_input: Vec<f64>, history: Option<History>) -> LearningResult {
         let Metrics { max_abs_error, sup_norm_error, alpha_norm_error, error_norm } = self;
-        LearningResult { trials: t, horizon: n, max_abs_error, sup_norm_error, alpha_norm_error, error_norm, experiments: t, next_input, saturated: vec![0; t], history, left_region: None }
+        LearningResult {
+            trials: t,
+            horizon: n,
+            max_abs_error,
+            sup_norm_error,
+            alpha_norm_error,
+            error_norm,
+            experiments: t,
+            next_input,
+            saturated: vec![0; t],
+            history,
+            left_region: None,
+        }
     }
 }
 
@@ -228,7 +247,12 @@ fn single_link_kernel<const NOISY: bool, const KEEP: bool, const UNIT_ALPHA: boo
     let mut metrics = Metrics::new(t);
     // Written by index: measured faster than appending, zeroing included.
     let keep_len = |len: usize| if KEEP { t * len } else { 0 };
-    let mut h = History { u: vec![0.0; keep_len(n)], x: vec![0.0; keep_len(2 * (n + 1))], y: vec![0.0; keep_len(2 * (n + 1))], e: vec![0.0; keep_len(2 * (n + 1))] };
+    let mut h = History {
+        u: vec![0.0; keep_len(n)],
+        x: vec![0.0; keep_len(2 * (n + 1))],
+        y: vec![0.0; keep_len(2 * (n + 1))],
+        e: vec![0.0; keep_len(2 * (n + 1))],
+    };
     let mut u = setup.u0.clone();
     let mut noise: [LinkNoise; WAVE] = std::array::from_fn(|_| LinkNoise::new(NOISY, n));
 
@@ -244,7 +268,8 @@ fn single_link_kernel<const NOISY: bool, const KEEP: bool, const UNIT_ALPHA: boo
         let mut rows: [TrialHistory; WAVE] = Default::default();
         if KEEP {
             let (lu, lx) = (n, 2 * (n + 1));
-            let trials = h.u[i * lu..].chunks_mut(lu).zip(h.x[i * lx..].chunks_mut(lx)).zip(h.y[i * lx..].chunks_mut(lx).zip(h.e[i * lx..].chunks_mut(lx)));
+            let trials =
+                h.u[i * lu..].chunks_mut(lu).zip(h.x[i * lx..].chunks_mut(lx)).zip(h.y[i * lx..].chunks_mut(lx).zip(h.e[i * lx..].chunks_mut(lx)));
             for (row, ((u, x), (y, e))) in rows.iter_mut().zip(trials) {
                 *row = TrialHistory { u, x, y, e };
             }

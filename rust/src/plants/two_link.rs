@@ -140,10 +140,7 @@ impl Plant for TwoLinkArm {
         let s2 = q2.sin();
         let g12 = p.m2 * p.lc2 * p.gravity * (q1 + q2).cos();
         // c(q, q') + D q' + g(q)
-        let h1 = -self.a2 * s2 * (2.0 * w1 * w2 + w2 * w2)
-            + p.damping1 * w1
-            + (p.m1 * p.lc1 + p.m2 * p.l1) * p.gravity * q1.cos()
-            + g12;
+        let h1 = -self.a2 * s2 * (2.0 * w1 * w2 + w2 * w2) + p.damping1 * w1 + (p.m1 * p.lc1 + p.m2 * p.l1) * p.gravity * q1.cos() + g12;
         let h2 = self.a2 * s2 * w1 * w1 + p.damping2 * w2 + g12;
         x_next[0] = q1 + p.dt * w1;
         x_next[1] = q2 + p.dt * w2;
