@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Every test of the project, Rust and Python, from a clean checkout: builds the wheel
-# into a fresh virtual environment (.venv-test), then runs the core's cargo tests and
+# into a fresh virtual environment (.venv-test), checks the Rust style (rustfmt) and
+# lints (clippy, warnings are errors), then runs the core's cargo tests and
 # doctests, the embedding example, one pass of the criterion bench, and pytest.
 # Exits non-zero when anything fails.
 set -euo pipefail
@@ -11,6 +12,9 @@ python3 -m venv --clear .venv-test
 python -m pip install --quiet --upgrade pip
 python -m pip install --quiet ".[test]"
 
+# Style and lints of every Rust crate of the workspace (rustfmt.toml; no clippy warning).
+cargo fmt --all --check
+cargo clippy --locked --workspace --all-targets -- -D warnings
 cargo test --locked
 # The core must stay usable without Python: no pyo3 anywhere in its dependency tree.
 if cargo tree --locked -p ilc-core -e normal,build | grep -q pyo3; then
