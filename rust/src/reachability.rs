@@ -96,20 +96,29 @@ enum Solve<'a> {
 /// Relative singular-value tolerance below which A(k+1) B counts as rank deficient.
 const RANK_TOL: f64 = 1e-12;
 
-fn sweep<P: Plant + ?Sized>(plant: &P, reference: &[f64], x0: &[f64], how: Solve<'_>) -> Result<Inversion, IlcError> {
-    let (p, r, m) = (plant.state_dim(), plant.input_dim(), plant.output_dim());
-    if m == 0 || !reference.len().is_multiple_of(m) || reference.len() < 2 * m {
+/// The horizon n of `values`, (n+1) x width time-major output values (`width` = (its
+/// letter, its size)), after checking them and `x0` for `plant`: the shared start of
+/// [`sweep`] and [`reachable_reference`].
+fn checked_profile<P: Plant + ?Sized>(plant: &P, what: &'static str, values: &[f64], width: (&str, usize), x0: &[f64]) -> Result<usize, IlcError> {
+    let (letter, w) = width;
+    if w == 0 || !values.len().is_multiple_of(w) || values.len() < 2 * w {
         return Err(IlcError::DimensionMismatch {
-            what: "reference",
-            expected: format!("(n+1) x m values with m = {m} and n >= 1"),
-            got: format!("{} values", reference.len()),
+            what,
+            expected: format!("(n+1) x {letter} values with {letter} = {w} and n >= 1"),
+            got: format!("{} values", values.len()),
         });
     }
-    let n = reference.len() / m - 1;
+    let n = values.len() / w - 1;
     crate::rollout::check_horizon(plant, n)?;
-    check_finite("reference", reference)?;
-    check_len("x0", x0.len(), p)?;
+    check_finite(what, values)?;
+    check_len("x0", x0.len(), plant.state_dim())?;
     check_finite("x0", x0)?;
+    Ok(n)
+}
+
+fn sweep<P: Plant + ?Sized>(plant: &P, reference: &[f64], x0: &[f64], how: Solve<'_>) -> Result<Inversion, IlcError> {
+    let (p, r, m) = (plant.state_dim(), plant.input_dim(), plant.output_dim());
+    let n = checked_profile(plant, "reference", reference, ("m", m), x0)?;
     if let Solve::Law(gain) = &how {
         gain.validate(r, m, n)?;
     }
@@ -294,18 +303,7 @@ pub fn reachable_reference<P: Plant + ?Sized>(plant: &P, desired: &[f64], output
     if q == 0 || outputs.iter().any(|&j| j >= m) {
         return Err(IlcError::InvalidParameter { what: "outputs", message: format!("expected indices of the plant's {m} outputs, got {outputs:?}") });
     }
-    if desired.len() < 2 * q || !desired.len().is_multiple_of(q) {
-        return Err(IlcError::DimensionMismatch {
-            what: "desired",
-            expected: format!("(n+1) x q values with q = {q} and n >= 1"),
-            got: format!("{} values", desired.len()),
-        });
-    }
-    let n = desired.len() / q - 1;
-    crate::rollout::check_horizon(plant, n)?;
-    check_finite("desired", desired)?;
-    check_len("x0", x0.len(), p)?;
-    check_finite("x0", x0)?;
+    let n = checked_profile(plant, "desired", desired, ("q", q), x0)?;
     crate::rollout::check_dims(plant)?;
     crate::rollout::check_jacobian(plant)?;
     crate::error::check_memory("horizon", crate::error::product(&[n + 1, p + r + m + q]))?;
