@@ -369,11 +369,12 @@ impl LiftedSystem {
             });
         }
         let e0: Vec<f64> = reference[m..].iter().zip(&y[m..]).map(|(r, y)| r - y).collect();
-        let rest = if relative_degree == 1 { crate::law_fixed_point(plant, reference, x0, gain).ok() } else { None };
-        let rest = rest.filter(|r| r.amplification <= 1e6 && r.x.iter().chain(&r.u).all(|v| v.is_finite()));
-        let errors = match &rest {
-            Some(r) => LiftedSystem::new(plant, &r.x, &r.u, gain)?.error_transient(&e0, 1, trials)?,
-            None => LiftedSystem::new(plant, &x, u0, gain)?.error_transient(&e0, relative_degree, trials)?,
+        // Along the rest point, its sweep's own Jacobians (the plant is not evaluated again).
+        let rest = if relative_degree == 1 { crate::reachability::law_fixed_point_steps(plant, reference, x0, gain).ok() } else { None };
+        let rest = rest.filter(|(r, _)| r.amplification <= 1e6 && r.x.iter().chain(&r.u).all(|v| v.is_finite()));
+        let (errors, rest) = match rest {
+            Some((rest, steps)) => (FlatSteps::new((p, plant.input_dim(), m), &steps, gain, 1).error_transient(&e0, trials)?, Some(rest)),
+            None => (LiftedSystem::new(plant, &x, u0, gain)?.error_transient(&e0, relative_degree, trials)?, None),
         };
         Ok((errors, rest))
     }
@@ -383,35 +384,10 @@ impl LiftedSystem {
     /// e_{j+1} = e_j - P z_j with z_j(k) = L(k) e_j(k+d) for k <= n-d and 0 after (the
     /// last d-1 inputs stay as they are, as in the law). One product with P per trial.
     pub fn error_transient(&self, e0: &[f64], relative_degree: usize, trials: usize) -> Result<Vec<f64>, IlcError> {
-        let (n, r, m) = (self.lin.n, self.lin.r, self.lin.m);
+        let (n, m) = (self.lin.n, self.lin.m);
         check_len("first error", e0.len(), n * m)?;
         crate::laws::check_relative_degree(relative_degree, n)?;
-        if trials == 0 {
-            return Ok(Vec::new());
-        }
-        let d = relative_degree;
-        let mut z = vec![0.0; n * r];
-        let gain = &self.gain;
-        let lin = &self.lin;
-        propagated_norms(
-            e0,
-            trials - 1,
-            |e, out| {
-                for k in 0..=n - d {
-                    DVectorViewMut::from_slice(&mut z[k * r..(k + 1) * r], r).gemv(
-                        1.0,
-                        gain.at(k),
-                        &DVectorView::from_slice(&e[(k + d - 1) * m..(k + d) * m], m),
-                        0.0,
-                    );
-                }
-                lin.apply_t(&z, out);
-                for (o, ei) in out.iter_mut().zip(e) {
-                    *o = ei - *o;
-                }
-            },
-            |e| e.iter().fold(0.0_f64, |a, v| a.max(v.abs())),
-        )
+        FlatSteps::from_linearization(&self.lin, &self.gain, relative_degree).error_transient(e0, trials)
     }
 
     /// max_k spectral radius of the diagonal blocks I - L(k) A(k+1) B; an error when a
@@ -694,6 +670,153 @@ fn tridiagonal(alphas: &[f64], betas: &[f64]) -> Option<DMatrix<f64>> {
         }
     }
     Some(tri)
+}
+
+/// F_k, G_k, H_{k+1} and L(k) of every step, each step's four contiguous in one flat
+/// column-major array, so that the sweeps of the error transient run on contiguous
+/// memory, on fixed sizes where the plant is small (the compiler then keeps the state
+/// in registers).
+pub(crate) struct FlatSteps {
+    dims: (usize, usize, usize, usize, usize), // (n, p, r, m, d)
+    data: Vec<f64>,
+}
+
+/// `out = e - P z` with z(k) = L(k) e(k+d), one forward sweep (see [`FlatSteps`]).
+type ErrorProduct = fn(&FlatSteps, &[f64], &mut [f64]);
+
+impl FlatSteps {
+    /// From `parts`, F_k, G_k and H_{k+1} of each step k one after the other (p p + p r + m p
+    /// values per step), and the gain.
+    pub(crate) fn new(dims: (usize, usize, usize), parts: &[f64], gain: &LearningGain, d: usize) -> Self {
+        let (p, r, m) = dims;
+        let stride = p * p + p * r + m * p;
+        let n = parts.len() / stride;
+        let mut data = Vec::with_capacity(n * (stride + r * m));
+        for (k, step) in parts.chunks_exact(stride).enumerate() {
+            data.extend_from_slice(step);
+            data.extend_from_slice(gain.at(k).as_slice());
+        }
+        FlatSteps { dims: (n, p, r, m, d), data }
+    }
+
+    fn from_linearization(lin: &Linearization, gain: &LearningGain, d: usize) -> Self {
+        let mut parts = Vec::with_capacity(lin.n * (lin.p * lin.p + lin.p * lin.r + lin.m * lin.p));
+        for k in 0..lin.n {
+            parts.extend_from_slice(lin.f[k].as_slice());
+            parts.extend_from_slice(lin.g[k].as_slice());
+            parts.extend_from_slice(lin.h[k].as_slice());
+        }
+        FlatSteps::new((lin.p, lin.r, lin.m), &parts, gain, d)
+    }
+
+    /// (F_k, G_k, H_{k+1}, L(k)).
+    #[inline(always)]
+    fn step(&self, k: usize) -> (&[f64], &[f64], &[f64], &[f64]) {
+        let (_, p, r, m, _) = self.dims;
+        let stride = p * p + p * r + m * p + r * m;
+        let (f, rest) = self.data[k * stride..(k + 1) * stride].split_at(p * p);
+        let (g, rest) = rest.split_at(p * r);
+        let (h, l) = rest.split_at(m * p);
+        (f, g, h, l)
+    }
+
+    /// max_k |e_j(k)| for j = 0..trials-1 from e0 (see [`LiftedSystem::error_transient`]).
+    pub(crate) fn error_transient(&self, e0: &[f64], trials: usize) -> Result<Vec<f64>, IlcError> {
+        if trials == 0 {
+            return Ok(Vec::new());
+        }
+        let product = self.error_product();
+        propagated_norms(e0, trials - 1, |e, out| product(self, e, out), |e| e.iter().fold(0.0_f64, |a, v| a.max(v.abs())))
+    }
+
+    /// The product for this plant's sizes: fixed sizes up to p = 4, r = 2, m = 4.
+    fn error_product(&self) -> ErrorProduct {
+        fn by_m<const P: usize, const R: usize>(m: usize) -> ErrorProduct {
+            match m {
+                1 => error_product_fixed::<P, R, 1>,
+                2 => error_product_fixed::<P, R, 2>,
+                3 => error_product_fixed::<P, R, 3>,
+                4 => error_product_fixed::<P, R, 4>,
+                _ => error_product_any,
+            }
+        }
+        fn by_r<const P: usize>(r: usize, m: usize) -> ErrorProduct {
+            match r {
+                1 => by_m::<P, 1>(m),
+                2 => by_m::<P, 2>(m),
+                _ => error_product_any,
+            }
+        }
+        let (_, p, r, m, _) = self.dims;
+        match p {
+            1 => by_r::<1>(r, m),
+            2 => by_r::<2>(r, m),
+            3 => by_r::<3>(r, m),
+            4 => by_r::<4>(r, m),
+            _ => error_product_any,
+        }
+    }
+}
+
+/// [`ErrorProduct`] on any sizes.
+fn error_product_any(flat: &FlatSteps, e: &[f64], out: &mut [f64]) {
+    let (n, p, r, m, d) = flat.dims;
+    let (mut dx, mut fdx, mut gz, mut z) = (vec![0.0; p], vec![0.0; p], vec![0.0; p], vec![0.0; r]);
+    for k in 0..n {
+        // dx(k+1) = F_k dx(k) + G_k z(k), out(k) = e(k) - H_{k+1} dx(k+1)
+        let (f, g, h, l) = flat.step(k);
+        if k <= n - d {
+            mat_vec(l, r, &e[(k + d - 1) * m..(k + d) * m], &mut z);
+        } else {
+            z.fill(0.0); // the last d-1 inputs stay as they are
+        }
+        mat_vec(f, p, &dx, &mut fdx);
+        mat_vec(g, p, &z, &mut gz);
+        dx.iter_mut().zip(fdx.iter().zip(&gz)).for_each(|(x, (a, b))| *x = a + b);
+        let row = &mut out[k * m..(k + 1) * m];
+        mat_vec(h, m, &dx, row);
+        row.iter_mut().zip(&e[k * m..(k + 1) * m]).for_each(|(o, ei)| *o = ei - *o);
+    }
+}
+
+/// [`error_product_any`] on fixed sizes: the same arithmetic in the same order.
+fn error_product_fixed<const P: usize, const R: usize, const M: usize>(flat: &FlatSteps, e: &[f64], out: &mut [f64]) {
+    let (n, _, _, _, d) = flat.dims;
+    let mut dx = [0.0; P];
+    for k in 0..n {
+        let (f, g, h, l) = flat.step(k);
+        let z = if k <= n - d { mat_vec_fixed::<R, M>(l, &e[(k + d - 1) * M..(k + d) * M]) } else { [0.0; R] };
+        let fdx = mat_vec_fixed::<P, P>(f, &dx);
+        let gz = mat_vec_fixed::<P, R>(g, &z);
+        dx.iter_mut().zip(fdx.iter().zip(&gz)).for_each(|(x, (a, b))| *x = a + b);
+        let hdx = mat_vec_fixed::<M, P>(h, &dx);
+        for (i, o) in out[k * M..(k + 1) * M].iter_mut().enumerate() {
+            *o = e[k * M + i] - hdx[i];
+        }
+    }
+}
+
+/// y = A x, A column-major with `rows` rows and x.len() columns (at least one), summed
+/// column by column as nalgebra's gemv sums: the same numbers bit for bit.
+#[inline]
+fn mat_vec(a: &[f64], rows: usize, x: &[f64], y: &mut [f64]) {
+    let (first, rest) = a.split_at(rows);
+    y.iter_mut().zip(first).for_each(|(yi, aij)| *yi = aij * x[0]);
+    for (col, xj) in rest.chunks_exact(rows).zip(&x[1..]) {
+        y.iter_mut().zip(col).for_each(|(yi, aij)| *yi += aij * xj);
+    }
+}
+
+/// [`mat_vec`] on fixed sizes.
+#[inline(always)]
+fn mat_vec_fixed<const ROWS: usize, const COLS: usize>(a: &[f64], x: &[f64]) -> [f64; ROWS] {
+    let (a, x) = (&a[..ROWS * COLS], &x[..COLS]);
+    let mut y = [0.0; ROWS];
+    y.iter_mut().zip(a).for_each(|(yi, aij)| *yi = aij * x[0]);
+    for (col, xj) in a.chunks_exact(ROWS).zip(x).skip(1) {
+        y.iter_mut().zip(col).for_each(|(yi, aij)| *yi += aij * xj);
+    }
+    y
 }
 
 /// norm(A^j v) for j = 0..=powers, where `apply(v, out)` is out = A v: the iterate is

@@ -43,6 +43,7 @@ pub struct Inversion {
 /// growth and its lowest value so far give max over j <= k of the growth from j to k.
 struct Drift {
     direction: DVector<f64>,
+    moved: DVector<f64>,
     log_growth: f64,
     lowest: f64,
     largest: f64,
@@ -54,7 +55,7 @@ impl Drift {
         let mut rng = crate::noise::SplitMix64::new(0x1dc);
         let mut direction = DVector::from_fn(p, |_, _| rng.next_f64() - 0.5);
         direction /= direction.norm();
-        Drift { direction, log_growth: 0.0, lowest: 0.0, largest: 0.0 }
+        Drift { moved: DVector::zeros(p), direction, log_growth: 0.0, lowest: 0.0, largest: 0.0 }
     }
 
     fn step(&mut self, transition: &DMatrix<f64>) {
@@ -65,8 +66,8 @@ impl Drift {
             self.largest = f64::NAN;
             return;
         }
-        let moved = transition * &self.direction;
-        let norm = moved.norm();
+        transition.mul_to(&self.direction, &mut self.moved);
+        let norm = self.moved.norm();
         if !norm.is_finite() {
             // finite Jacobians whose product overflows: a growth beyond the f64 range
             self.largest = f64::INFINITY;
@@ -77,7 +78,7 @@ impl Drift {
             self.lowest = f64::INFINITY;
             return;
         }
-        self.direction = moved / norm;
+        self.direction.iter_mut().zip(self.moved.iter()).for_each(|(d, m)| *d = m / norm);
         self.log_growth += norm.ln();
         self.lowest = self.lowest.min(self.log_growth - norm.ln());
         self.largest = self.largest.max(self.log_growth - self.lowest);
@@ -116,7 +117,17 @@ fn checked_profile<P: Plant + ?Sized>(plant: &P, what: &'static str, values: &[f
     Ok(n)
 }
 
-fn sweep<P: Plant + ?Sized>(plant: &P, reference: &[f64], x0: &[f64], how: Solve<'_>) -> Result<Inversion, IlcError> {
+/// The inversion of `plant` towards `reference` (module docs). With `steps`, F_k, G_k and
+/// H_{k+1} of the inverted trajectory are appended to it step after step (as
+/// [`crate::lifted::FlatSteps::new`] takes them), checked finite: the linearisation
+/// along it, without evaluating the plant again.
+fn sweep<P: Plant + ?Sized>(
+    plant: &P,
+    reference: &[f64],
+    x0: &[f64],
+    how: Solve<'_>,
+    mut steps: Option<&mut Vec<f64>>,
+) -> Result<Inversion, IlcError> {
     let (p, r, m) = (plant.state_dim(), plant.input_dim(), plant.output_dim());
     let n = checked_profile(plant, "reference", reference, ("m", m), x0)?;
     if let Solve::Law(gain) = &how {
@@ -129,24 +140,28 @@ fn sweep<P: Plant + ?Sized>(plant: &P, reference: &[f64], x0: &[f64], how: Solve
     let mut u = vec![0.0; n * r];
     x[..p].copy_from_slice(x0);
     let zero_u = vec![0.0; r];
-    let mut f = vec![0.0; p];
-    let mut a = DMatrix::zeros(m, p);
-    let mut b = DMatrix::zeros(p, r);
-    let mut jac = DMatrix::zeros(p, p);
+    // Buffers of every step (the products are nalgebra's `*` written in place: the same
+    // numbers without an allocation each).
+    let (mut a, mut b, mut jac) = (DMatrix::zeros(m, p), DMatrix::zeros(p, r), DMatrix::zeros(p, p));
+    let (mut ab, mut lab, mut gain_k) = (DMatrix::zeros(m, r), DMatrix::zeros(r, r), DMatrix::zeros(r, m));
+    let (mut b_gain, mut b_gain_a, mut transition) = (DMatrix::zeros(p, m), DMatrix::zeros(p, p), DMatrix::zeros(p, p));
+    let (mut xk, mut f, mut af, mut target) = (vec![0.0; p], DVector::zeros(p), DVector::zeros(m), DVector::zeros(m));
+    let (mut uk, mut bu, mut xn) = (DVector::zeros(r), DVector::zeros(p), DVector::zeros(p));
     let mut drift = Drift::new(p);
     for k in 0..n {
-        let xk = x[k * p..(k + 1) * p].to_vec();
+        xk.copy_from_slice(&x[k * p..(k + 1) * p]);
         plant.output_matrix(k + 1, &mut a);
         plant.input_matrix(k, &xk, &mut b);
-        let ab = &a * &b;
+        a.mul_to(&b, &mut ab);
         check_finite_at("plant: A(k+1) B(x, k)", k, ab.as_slice())?;
         // B first: the step with u = 0 is f + B 0, NaN where B is infinite.
-        plant.step(k, &xk, &zero_u, &mut f);
-        check_finite_at("plant: f(x, k)", k, &f)?;
-        let target = DVector::from_column_slice(&reference[(k + 1) * m..(k + 2) * m]) - &a * DVector::from_column_slice(&f);
+        plant.step(k, &xk, &zero_u, f.as_mut_slice());
+        check_finite_at("plant: f(x, k)", k, f.as_slice())?;
+        a.mul_to(&f, &mut af);
+        target.iter_mut().zip(&reference[(k + 1) * m..(k + 2) * m]).zip(&af).for_each(|((t, y), af)| *t = y - af);
         check_finite_at("plant: A(k+1) f(x, k)", k, target.as_slice())?;
-        // u(k) = K target; K also carries a deviation of x(k) into x(k+1) (see Drift).
-        let (uk, gain): (DVector<f64>, DMatrix<f64>) = match &how {
+        // u(k) = K target; K (gain_k) also carries a deviation of x(k) into x(k+1) (see Drift).
+        match &how {
             Solve::LeastSquares => {
                 // On A(k+1) B divided by a power of two (exact), so the SVD cannot overflow.
                 let scale = crate::norms::scale_below(ab.amax());
@@ -163,8 +178,8 @@ fn sweep<P: Plant + ?Sized>(plant: &P, reference: &[f64], x0: &[f64], how: Solve
                 }
                 let solve_err =
                     |e: &str| IlcError::InvalidParameter { what: "plant", message: format!("least-squares inversion failed at k = {k}: {e}") };
-                let uk = svd.solve(&target, RANK_TOL * smax).map_err(solve_err)? / scale;
-                (uk, svd.pseudo_inverse(RANK_TOL * smax).map_err(solve_err)? / scale)
+                uk.copy_from(&(svd.solve(&target, RANK_TOL * smax).map_err(solve_err)? / scale));
+                gain_k.copy_from(&(svd.pseudo_inverse(RANK_TOL * smax).map_err(solve_err)? / scale));
             }
             Solve::Law(gain) => {
                 let l = gain.at(k);
@@ -172,18 +187,41 @@ fn sweep<P: Plant + ?Sized>(plant: &P, reference: &[f64], x0: &[f64], how: Solve
                     what: "learning_gain",
                     message: format!("L(k) A(k+1) B(x, k) is singular at k = {k}: law (3) has no rest point there"),
                 };
-                let lab = (l * &ab).lu();
-                let uk = lab.solve(&(l * &target)).ok_or_else(singular)?;
-                (uk, lab.solve(l).ok_or_else(singular)?)
+                l.mul_to(&ab, &mut lab);
+                let lu = lab.clone().lu();
+                l.mul_to(&target, &mut uk);
+                if !lu.solve_mut(&mut uk) {
+                    return Err(singular());
+                }
+                gain_k.copy_from(l);
+                if !lu.solve_mut(&mut gain_k) {
+                    return Err(singular());
+                }
             }
-        };
+        }
         u[k * r..(k + 1) * r].copy_from_slice(uk.as_slice());
-        let xn = DVector::from_column_slice(&f) + &b * &uk;
+        b.mul_to(&uk, &mut bu);
+        xn.iter_mut().zip(f.iter().zip(&bu)).for_each(|(x, (f, bu))| *x = f + bu);
         if !xn.iter().all(|v| v.is_finite()) {
             return Err(IlcError::Divergence { trial: 0, step: k + 1, what: "the inverted state", completed: 0 });
         }
         plant.state_jacobian(k, &xk, uk.as_slice(), &mut jac);
-        drift.step(&((DMatrix::identity(p, p) - &b * gain * &a) * &jac));
+        if let Some(steps) = steps.as_deref_mut() {
+            check_finite_at("plant jacobian", k, jac.as_slice())?;
+            check_finite_at("plant input matrix B", k, b.as_slice())?;
+            check_finite_at("plant output matrix A", k + 1, a.as_slice())?;
+            steps.extend_from_slice(jac.as_slice());
+            steps.extend_from_slice(b.as_slice());
+            steps.extend_from_slice(a.as_slice());
+        }
+        // the inverse dynamics' transition (I - B K A(k+1)) F_k
+        b.mul_to(&gain_k, &mut b_gain);
+        b_gain.mul_to(&a, &mut b_gain_a);
+        for ((i, j), v) in (0..p).flat_map(|j| (0..p).map(move |i| (i, j))).zip(b_gain_a.iter_mut()) {
+            *v = if i == j { 1.0 } else { 0.0 } - *v;
+        }
+        b_gain_a.mul_to(&jac, &mut transition);
+        drift.step(&transition);
         x[(k + 1) * p..(k + 2) * p].copy_from_slice(xn.as_slice());
     }
     let mut residual = vec![0.0; (n + 1) * m];
@@ -213,14 +251,27 @@ fn sweep<P: Plant + ?Sized>(plant: &P, reference: &[f64], x0: &[f64], how: Solve
 /// u_d and x_d from y_d by least-squares inversion of the plant (see the module docs).
 /// Errors when A(k+1) B(x_d(k), k) has no full column rank (A3).
 pub fn invert_reference<P: Plant + ?Sized>(plant: &P, reference: &[f64], x0: &[f64]) -> Result<Inversion, IlcError> {
-    sweep(plant, reference, x0, Solve::LeastSquares)
+    sweep(plant, reference, x0, Solve::LeastSquares, None)
 }
 
 /// The rest point of law (3) with gain `gain`: the input with L(k) e(k+1) = 0 for all k,
 /// its states, and its error (the residual), which is the error floor when the
 /// reference is not reachable. Errors when L(k) A(k+1) B is singular.
 pub fn law_fixed_point<P: Plant + ?Sized>(plant: &P, reference: &[f64], x0: &[f64], gain: &LearningGain) -> Result<Inversion, IlcError> {
-    sweep(plant, reference, x0, Solve::Law(gain))
+    sweep(plant, reference, x0, Solve::Law(gain), None)
+}
+
+/// [`law_fixed_point`] and the linearisation along it, F_k, G_k and H_{k+1} of each step
+/// one after the other (for [`crate::lifted::FlatSteps::new`]).
+pub(crate) fn law_fixed_point_steps<P: Plant + ?Sized>(
+    plant: &P,
+    reference: &[f64],
+    x0: &[f64],
+    gain: &LearningGain,
+) -> Result<(Inversion, Vec<f64>), IlcError> {
+    let mut steps = Vec::new();
+    let rest = sweep(plant, reference, x0, Solve::Law(gain), Some(&mut steps))?;
+    Ok((rest, steps))
 }
 
 /// The gain L(k) = gamma (A(k+1) B(x(k), k))^+ along states x ((n or n+1) x p), for
