@@ -279,7 +279,7 @@ def paper_report(**kw):
 
 def test_the_summary_of_the_paper_experiment():
     report = paper_report(disturbance=ilc.config.DEFAULT_DISTURBANCE)
-    lines = cli.summary(report, ilc.SingleLink())
+    lines = cli.summary(report)
     assert lines[0].startswith(f"convergence: rho = {7 / 17:.4g} < 1 in condition (4) (for every state): converges in the limit")
     lf = report.lifted
     assert lf.sigma_max > 1  # the paper's example is not monotone: a transient of ||(I - L P)^j|| up to peak_norm
@@ -288,8 +288,9 @@ def test_the_summary_of_the_paper_experiment():
                         f"trial{'' if lf.peak_power == 1 else 's'}, before it falls")
     assert lines[2].startswith("error floor (reachability, A1): none, the reference is reachable")
     b = report.bounds
-    assert f"<= {b.bound_dy_sup:.4g} ({math.degrees(b.bound_dy_sup):.4g} in deg, deg/s)" in lines[3]
-    assert f"alpha-norm {b.bound_dy_alpha:.4g} at alpha = {b.alpha:.4g}" in lines[3] and "very loose" in lines[3]
+    # in the link's display units (deg, deg/s), as the trial table and the figure
+    assert f"<= {math.degrees(b.bound_dy_sup):.4g} deg, deg/s (" in lines[3]
+    assert f"alpha-norm {math.degrees(b.bound_dy_alpha):.4g} at alpha = {b.alpha:.4g}" in lines[3] and "very loose" in lines[3]
     assert not any(line.rstrip().endswith("holds") for line in lines)
 
 
@@ -310,11 +311,48 @@ def test_the_summary_of_a_failing_condition_an_unreachable_reference_and_a_monot
     floor = unreachable.rest_point.max_residual
     assert floor > 1e-6
     assert cli.summary(unreachable)[2] == ("error floor (reachability, A1): the reference is NOT reachable; law (3) comes to "
-                                           f"rest with max_k ||e(k)|| = {floor:.4g}, which no number of trials removes")
+                                           f"rest with max_k ||e(k)|| = {math.degrees(floor):.4g} deg, deg/s, which no number "
+                                           "of trials removes")
     lin = ilc.LinearTimeVarying(A=[[0.5]], B=[[1.0]], C=[[1.0]])
     monotone = ilc.theory.analyze(lin, ilc.LearningLaw([[0.5]]), np.array([[0.0, 1.0, 0.5, 0.2]]), [0.0])
     assert monotone.lifted.sigma_max < 1
     assert cli.summary(monotone)[1].startswith(f"transient: monotone, ||I - L P|| = {monotone.lifted.sigma_max:.4g} < 1")
+
+
+def test_each_plant_names_the_units_of_its_output_norms():
+    assert ilc.SingleLink().norm_units() == (180.0 / math.pi, "deg, deg/s")
+    assert ilc.Saturated(ilc.SingleLink(), -5.0, 5.0).norm_units() == (180.0 / math.pi, "deg, deg/s")
+    assert ilc.TwoLinkArm().norm_units() == (1.0, "rad, rad, rad/s, rad/s")
+    assert ilc.LinearTimeVarying(A=[[0.5]], B=[[1.0]], C=[[1.0]]).norm_units() == (1.0, "")
+
+
+def test_the_theory_print_out_uses_the_units_of_the_trial_table():
+    # The link's output norms in deg, deg/s as the table and the figure show them; the
+    # inputs and states in the plant's units, each row labelled.
+    link = ilc.SingleLink()
+    reference, x0 = link.reference()
+    report = paper_report(disturbance=ilc.config.DEFAULT_DISTURBANCE)
+    run = ilc.LearningRun(link, ilc.LearningLaw([[2.0, 2.0]]), reference, x0, trials=5, transient_warning=None)
+    result = run.run()
+    b = report.bounds
+    measured = ilc.theory.measured_alpha_norms(result, report.inversion, b.alpha)
+    lines = report.lines(measured)
+    rows = {line.split("(")[0].strip(): line for line in lines if line.startswith("||d")}
+    scale = b.alpha ** report.constants.n
+    deg = 180.0 / math.pi
+    assert rows["||dy||"] == (f"{'||dy|| (20)':<18}{deg * b.bound_dy_alpha:>13.4g}{deg * b.bound_dy_alpha * scale:>22.4g}"
+                              f"{deg * measured['dy_alpha'][-1]:>22.4g}{deg * measured['dy_sup'][-1]:>14.4g}  deg, deg/s")
+    assert rows["||du||"].endswith(f"{measured['du_sup'][-1]:>14.4g}  N m")
+    assert rows["||dx||"].startswith(f"{'||dx|| (18)':<18}{b.bound_dx_alpha:>13.4g}") and rows["||dx||"].endswith("  rad, rad/s")
+    assert f"inversion residual {deg * report.inversion.max_residual:.3g} deg, deg/s (reachable)" in lines[2]
+    # the measured sup of dy is the table's last sup_k ||e(k)|| (deg): one unit system
+    assert math.isclose(deg * measured["dy_sup"][-1], deg * result.sup_norm_error[-1], rel_tol=1e-12)
+    # a plant without units: its own numbers, said to be in its units
+    lin = ilc.LinearTimeVarying(A=[[0.5]], B=[[1.0]], C=[[1.0]])
+    plain = ilc.theory.analyze(lin, ilc.LearningLaw([[0.5]]), np.array([[0.0, 1.0, 0.5, 0.2]]), [0.0],
+                               disturbance=ilc.Disturbance(b_w=1e-3))
+    dy = next(line for line in plain.lines() if line.startswith("||dy||"))
+    assert dy.startswith(f"{'||dy|| (20)':<18}{plain.bounds.bound_dy_alpha:>13.4g}") and dy.endswith("  the plant's")
 
 
 def test_analyze_and_reproduce_start_with_the_summary():

@@ -350,9 +350,12 @@ def _signal_names(plant: Plant) -> dict[str, list[str]]:
 
 def _error_columns(described: Plant) -> tuple[list[str], float, str]:
     """The table's output names, the factor from the run's units to the table's, and the
-    unit of the error norms: degrees for the paper's single link (as in its Fig. 2)."""
-    if _paper_link(described):
-        return ["link angle (deg)", "link rate (deg/s)"], 180.0 / math.pi, "(deg, deg/s)"
+    unit of the error norms: the plant's display units where it has them (the single
+    link's degrees, as in the paper's Fig. 2; ``Plant.norm_units``), as the figure and
+    the theory print-out."""
+    factor, unit = described.norm_units()
+    if factor != 1.0:
+        return [described.displayed_output(j)[0] for j in range(described.dims[2])], factor, f"({unit})"
     return _signal_names(described)["y"], 1.0, ""
 
 
@@ -377,12 +380,13 @@ def _show_progress(run: Any, args: argparse.Namespace) -> bool:
     return steps >= (10**5 if python else 10**7) and _progress.available()  # (importing tqdm takes 0.1 s: only to draw)
 
 
-def summary(theory: Any, described: Plant | None = None) -> list[str]:
+def summary(theory: Any) -> list[str]:
     """A plain-language summary of a :class:`~ilc.theory.TheoryReport` (law (3)), before
     any trial: whether the learning converges in the limit (condition (4)), whether it
     is monotone and its predicted transient (the lifted view), the error floor that
-    reachability leaves (A1), and the floor the disturbances leave (bound (20)).
-    ``described``: the plant, to give the paper's single link's floors in degrees too."""
+    reachability leaves (A1), and the floor the disturbances leave (bound (20)); the
+    floors in the plant's display units (``theory.output_units``: the single link's in
+    deg, deg/s, as the trial table)."""
     c = theory.constants
     out = []
     # (rho is exact where B does not depend on x, even when other constants are estimates)
@@ -406,16 +410,20 @@ def summary(theory: Any, described: Plant | None = None) -> list[str]:
                  f"predicted peak: none within {len(lf.power_norms) - 1} trials (||(I - L P)^j|| <= 1)")
         out.append(f"transient: not monotone, ||I - L P|| = {lf.sigma_max:.4g} >= 1 (linearised along x_d); {grows}")
     inv = theory.inversion
+    factor, unit = theory.output_units
+    unit = " " + unit if unit else ""
     if inv.reachable() and not inv.unstable:
-        out.append(f"error floor (reachability, A1): none, the reference is reachable (inversion residual {inv.max_residual:.3g})")
+        out.append(f"error floor (reachability, A1): none, the reference is reachable (inversion residual "
+                   f"{factor * inv.max_residual:.3g}{unit})")
     elif inv.unstable:
         out.append(f"error floor (reachability, A1): undecided, the inversion is unstable (it magnifies a deviation "
                    f"{inv.amplification:.3g}-fold)")
     elif theory.rest_point is not None:
         out.append(f"error floor (reachability, A1): the reference is NOT reachable; law (3) comes to rest with "
-                   f"max_k ||e(k)|| = {theory.rest_point.max_residual:.4g}, which no number of trials removes")
+                   f"max_k ||e(k)|| = {factor * theory.rest_point.max_residual:.4g}{unit}, which no number of trials removes")
     else:
-        out.append(f"error floor (reachability, A1): the reference is NOT reachable (inversion residual {inv.max_residual:.3g})")
+        out.append(f"error floor (reachability, A1): the reference is NOT reachable (inversion residual "
+                   f"{factor * inv.max_residual:.3g}{unit})")
     b = theory.bounds
     if b is None:
         out.append("disturbance floor: no bound (rho >= 1: the theorem does not apply)")
@@ -426,17 +434,15 @@ def summary(theory: Any, described: Plant | None = None) -> list[str]:
             scale = b.alpha ** c.n
         except OverflowError:
             scale = math.inf
-        sup = b.bound_dy_sup
-        deg = f" ({math.degrees(sup):.4g} in deg, deg/s)" if described is not None and _paper_link(described) else ""
         loose = (f"; it carries alpha^n = {scale:.3g}, so it is very loose" if c.n * math.log10(b.alpha) > 3 else "")
-        out.append(f"disturbance floor (bound (20)): in the limit sup_k ||y_d(k) - y_i(k)|| <= {sup:.4g}{deg} "
-                   f"(alpha-norm {b.bound_dy_alpha:.4g} at alpha = {b.alpha:.4g}{loose})")
+        out.append(f"disturbance floor (bound (20)): in the limit sup_k ||y_d(k) - y_i(k)|| <= {factor * b.bound_dy_sup:.4g}{unit} "
+                   f"(alpha-norm {factor * b.bound_dy_alpha:.4g} at alpha = {b.alpha:.4g}{loose})")
     return out
 
 
-def _print_summary(theory: Any, described: Plant, out) -> None:
+def _print_summary(theory: Any, out) -> None:
     print("summary:", file=out)
-    for line in summary(theory, described):
+    for line in summary(theory):
         print("  " + line, file=out)
 
 
@@ -475,7 +481,7 @@ def _experiment(config: ExperimentConfig, args: argparse.Namespace, out=sys.stdo
     described = (theory_config or config).plant
     paper_law = _paper_theory(config)
     if theory is not None and paper_law:
-        _print_summary(theory, described, out)
+        _print_summary(theory, out)
     region = getattr(theory, "region", None) if theory_config is None else None
     if region is not None:
         # The run watches the box its theory was estimated over (the law's condition
@@ -686,7 +692,7 @@ def _analysis(config: ExperimentConfig, out=sys.stdout) -> dict[str, Any]:
         raise ConfigError(f"cannot analyze this experiment: {reason}")
     if not _paper_theory(config):
         return {"plant": _plant_dict(config.plant), "law": _law_json(config.law), "law_check": theory.as_dict()}
-    _print_summary(theory, config.plant, out)
+    _print_summary(theory, out)
     _print_condition(config, theory.condition, "the reference states x_d", out)
     print("the proof's constants and bounds (Wang 1998):", file=out)
     for line in theory.lines():

@@ -18,6 +18,18 @@ from . import _core, _validate
 from .errors import DivergenceError
 
 
+def _units_of(labels: Any) -> str:
+    """The units of labels that end in one in parentheses ("link angle (deg)"), joined:
+    "deg, deg/s"; "" when a label names none."""
+    units = []
+    for label in labels:
+        head, _, unit = label.rpartition("(")
+        if not head or not unit.endswith(")"):
+            return ""
+        units.append(unit[:-1].strip())
+    return ", ".join(units)
+
+
 class Plant:
     """What every built-in plant offers. Subclasses define ``model`` and ``_build()``."""
 
@@ -48,6 +60,18 @@ class Plant:
         """Output j as plots show it: (its label with the unit, the factor applied)."""
         j = _validate.integer("j", j)
         return self.output_display[j] if j < len(self.output_display) else (self.output_label(j), 1.0)
+
+    def norm_units(self) -> tuple[float, str]:
+        """How print-outs show a norm over all outputs (sup_k ||e(k)||, a bound, a floor):
+        (factor, units). Where every output is displayed with the same factor (the single
+        link's degrees) a Euclidean norm over them scales by it: that factor and the
+        display units ("deg, deg/s"). Else 1 and the units the output names give ("" where
+        a name gives none)."""
+        m = self.dims[2]
+        display = [self.displayed_output(j) for j in range(m)]
+        if m and len({factor for _, factor in display}) == 1:
+            return display[0][1], _units_of(label for label, _ in display)
+        return 1.0, _units_of(self.output_label(j) for j in range(m))
 
     def _build(self) -> _core.Plant:  # pragma: no cover - abstract
         raise NotImplementedError

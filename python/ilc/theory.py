@@ -21,7 +21,7 @@ from .disturbance import Disturbance
 from .errors import ParameterError
 from .law import LearningLaw
 from .norms import alpha_norm
-from .plants import Plant
+from .plants import Plant, _units_of
 from .run import LearningResult
 
 
@@ -86,9 +86,12 @@ class Inversion:
         return cls(u=d["u"].T, x=d["x"].T, residual=d["residual"].T, max_residual=d["max_residual"], worst_step=d["worst_step"],
                    amplification=d["amplification"], reference_scale=float(np.abs(reference).max()))
 
-    def summary(self) -> str:
-        """One line on reachability (A1) that keeps "reachable" for what it means."""
-        head = f"inversion residual {self.max_residual:.3g}"
+    def summary(self, units: tuple[float, str] = (1.0, "")) -> str:
+        """One line on reachability (A1) that keeps "reachable" for what it means; the
+        residual times ``units``' factor and labelled with its units (a plant's
+        ``norm_units()``)."""
+        factor, unit = units
+        head = f"inversion residual {factor * self.max_residual:.3g}{' ' + unit if unit else ''}"
         if self.reachable() and self.unstable:
             return head + (f" (reachable; but the inversion is unstable, it magnifies a deviation {self.amplification:.3g}-fold: "
                            "u_d, x_d and b_ud may be far from the exact ones)")
@@ -619,6 +622,12 @@ class TheoryReport:
     rest_point: Inversion | None
     bounds: Bounds | None
     lifted: LiftedReport | None
+    #: The plant's ``norm_units()``: :meth:`lines` shows norms over the outputs (the
+    #: residual, the floor, the bound on dy) times the factor, labelled with the units.
+    output_units: tuple[float, str] = (1.0, "")
+    #: The units of the inputs and of the states, for the labels of :meth:`lines`.
+    input_units: str = ""
+    state_units: str = ""
 
     @property
     def region(self) -> tuple[np.ndarray, np.ndarray] | None:
@@ -644,19 +653,21 @@ class TheoryReport:
         """A human-readable summary; with ``measured`` (from :func:`measured_alpha_norms`)
         the bounds stand next to the measured values of the last trial."""
         c = self.constants
+        factor, unit = self.output_units
         kind = "exact" if c.exact else "ESTIMATES over a region of states"
         out = [
-            f"constants of the proof ({kind}): b_L = {c.b_L:.6g}, b_A = {c.b_A:.6g}, b_B = {c.b_B:.6g}, "
-            f"c_f = {c.c_f:.6g}, c_B = {c.c_B:.6g}, b_ud = {c.b_ud:.6g}",
+            f"constants of the proof ({kind}; in the plant's own units): b_L = {c.b_L:.6g}, b_A = {c.b_A:.6g}, "
+            f"b_B = {c.b_B:.6g}, c_f = {c.c_f:.6g}, c_B = {c.c_B:.6g}, b_ud = {c.b_ud:.6g}",
             f"  disturbance bounds: b_w = {c.b_w:.6g}, b_v = {c.b_v:.6g}, b_x0 = {c.b_x0:.6g}; horizon n = {c.n}",
-            f"reference (A1): {self.inversion.summary()}",
+            f"reference (A1): {self.inversion.summary(self.output_units)}",
         ]
         if c.region is not None:
             fmt = lambda a: np.array2string(a, precision=4, separator=", ")  # noqa: E731
             out.insert(2, f"  estimated over the box of states {fmt(c.region[0])} <= x <= {fmt(c.region[1])} "
                           "(a run given region= says if its states leave it)")
         if self.rest_point is not None and not self.inversion.reachable() and not self.inversion.unstable:
-            out.append(f"  law (3) comes to rest with error floor max_k ||e(k)|| = {self.rest_point.max_residual:.3g}")
+            out.append(f"  law (3) comes to rest with error floor max_k ||e(k)|| = {factor * self.rest_point.max_residual:.3g}"
+                       f"{' ' + unit if unit else ''}")
         b = self.bounds
         if b is None:
             out.append("bounds: none (rho >= 1: the theorem does not apply)")
@@ -667,18 +678,19 @@ class TheoryReport:
                 f"h1 = {b.h1:.6g}, h2 = {b.h2:.6g}, b1 = {b.b1:.6g}; rho_hat < 1 for alpha > {b.alpha_min:.6g}",
                 f"alpha = {b.alpha:.6g} ({why}): s = {b.s:.6g}, rho_hat (14) = {b.rho_hat:.6g}, eps (13) = {b.eps:.6g}",
                 f"{'limsup bound':<18}{'alpha-norm':>13}{'sup-norm (x alpha^n)':>22}"
-                + (f"{'measured, last trial':>22}{'measured sup':>14}" if measured else ""),
+                + (f"{'measured, last trial':>22}{'measured sup':>14}" if measured else "") + "  units",
             ]
             try:
                 scale = b.alpha ** c.n
             except OverflowError:  # a huge alpha (the bound in the sup-norm is then useless)
                 scale = math.inf
-            for name, eq, bound in (("du", 15, b.bound_du_alpha), ("dx", 18, b.bound_dx_alpha), ("dy", 20, b.bound_dy_alpha)):
-                row = f"{'||' + name + '|| (' + str(eq) + ')':<18}{bound:>13.4g}{bound * scale:>22.4g}"
+            rows = (("du", 15, b.bound_du_alpha, 1.0, self.input_units), ("dx", 18, b.bound_dx_alpha, 1.0, self.state_units),
+                    ("dy", 20, b.bound_dy_alpha, factor, unit))
+            for name, eq, bound, f, units in rows:
+                row = f"{'||' + name + '|| (' + str(eq) + ')':<18}{f * bound:>13.4g}{f * bound * scale:>22.4g}"
                 if measured:
-                    last = measured[name + "_alpha"][-1]
-                    row += f"{last:>22.4g}{measured[name + '_sup'][-1]:>14.4g}"
-                out.append(row)
+                    row += f"{f * measured[name + '_alpha'][-1]:>22.4g}{f * measured[name + '_sup'][-1]:>14.4g}"
+                out.append(row + "  " + (units or "the plant's"))
             if b.eps > 0 and c.n * math.log10(b.alpha) > 3:
                 out.append(f"  (the sup-norm bounds carry alpha^n = {scale:.3g}: they certify convergence but are very loose)")
         if self.lifted is not None:
@@ -709,4 +721,6 @@ def analyze(plant: Plant, law: LearningLaw, reference: Any, x0: Any, disturbance
     lifted = None
     if lifted_power > 0:
         lifted = lifted_analysis(plant, law, inv.x, inv.u, max_power=lifted_power)
-    return TheoryReport(constants=constants, condition=cond, inversion=inv, rest_point=rest, bounds=bounds, lifted=lifted)
+    return TheoryReport(constants=constants, condition=cond, inversion=inv, rest_point=rest, bounds=bounds, lifted=lifted,
+                        output_units=plant.norm_units(), input_units=_units_of(plant.input_label(j) for j in range(plant.dims[1])),
+                        state_units=_units_of(plant.state_label(j) for j in range(plant.dims[0])))
