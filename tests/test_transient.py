@@ -179,3 +179,60 @@ def test_condition_4_is_worded_as_a_limit():
     assert "rho < 1: converges in the limit" in text and "holds" not in text
     text = ilc.condition_rho(link, ilc.LearningLaw([[40.0, 40.0]]), link.n * reference).describe()
     assert "FAILS" in text
+
+
+# ------------------------------------------------------------------ batches
+
+
+def test_a_batch_is_warned_once_naming_how_many_plants_grow_and_the_worst():
+    # pendulums of different damping, position measured: each blows up (as the single run
+    # above); one warning for the batch, its worst realization the one with the largest
+    # predicted growth, and its message that realization's own prediction
+    plants = [ilc.ExpressionPlant(A=[["1", "0"]], **{**PENDULUM, "parameters": {"g": 9.81, "c": c}}) for c in (0.5, 0.1, 2.0)]
+    law = ilc.LearningLaw([[25.0]])
+    _, seen = caught(lambda: ilc.BatchRun(plants, law, POSITION, [0.0, 0.0], trials=20))
+    assert len(seen) == 1
+    growth = [theory.predicted_transient(p, law, POSITION, [0.0, 0.0], trials=20) for p in plants]
+    worst = int(np.argmax([g.growth for g in growth]))
+    text = str(seen[0].message)
+    assert text.startswith(f"3 of the 3 distinct plants or first inputs of this batch; the worst, realization {worst}: ")
+    assert text.endswith(growth[worst].message(10.0))
+
+
+def test_a_batch_of_one_plant_is_predicted_once_and_its_chunks_not_again():
+    plant = ilc.ExpressionPlant(A=[["1", "0"]], **PENDULUM)
+    law = ilc.LearningLaw([[25.0]])
+    batch, seen = caught(lambda: ilc.BatchRun(plant, law, POSITION, [0.0, 0.0], realizations=64, trials=20))
+    single = theory.predicted_transient(plant, law, POSITION, [0.0, 0.0], trials=20)
+    assert [str(w.message) for w in seen] == [single.message(10.0)]  # the single run's words: one plant
+    _, again = caught(lambda: batch.chunk(8, 8))
+    assert not again and batch.chunk(8, 8).transient_warning is None
+
+
+def test_a_batch_that_learns_well_is_not_warned_and_the_switch_is_off():
+    link = ilc.SingleLink()
+    reference, x0 = link.reference()
+    _, seen = caught(lambda: ilc.BatchRun(link, ilc.LearningLaw([[2.0, 2.0]]), reference, x0, realizations=16, trials=8))
+    assert not seen
+    plant = ilc.ExpressionPlant(A=[["1", "0"]], **PENDULUM)
+    _, seen = caught(lambda: ilc.BatchRun(plant, ilc.LearningLaw([[25.0]]), POSITION, [0.0, 0.0], realizations=4, trials=20,
+                                          transient_warning=None))
+    assert not seen
+    with pytest.raises(ilc.ParameterError, match="transient_warning"):
+        ilc.BatchRun(plant, ilc.LearningLaw([[25.0]]), POSITION, [0.0, 0.0], realizations=4, transient_warning=0.5)
+
+
+def test_a_batch_with_an_unreachable_reference_is_warned_with_the_largest_floor():
+    link = ilc.SingleLink()
+    reference, x0 = link.reference()
+    plants = [ilc.SingleLink(n=n) for n in (10.0, 10.5, 12.0)]  # x0 = 10 y_d(0): reachable for n = 10 only
+    law = ilc.LearningLaw([[2.0, 2.0]])
+    with warnings.catch_warnings(record=True) as seen:
+        warnings.simplefilter("always")
+        ilc.BatchRun(plants, law, reference, x0, trials=8)
+    floors = [w for w in seen if issubclass(w.category, theory.ReachabilityWarning)]
+    expected = [theory.predicted_transient(p, law, reference, x0, trials=8).floor for p in plants]
+    assert expected[0] == 0.0 and min(expected[1:]) > 0
+    assert len(floors) == 1 and str(floors[0].message).startswith("2 of the 3 distinct plants or first inputs of this batch; "
+                                                                  f"the worst, realization {int(np.argmax(expected))}: ")
+    assert f"max_k ||e(k)|| = {max(expected):.3g}" in str(floors[0].message)

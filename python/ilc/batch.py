@@ -8,6 +8,7 @@ disturbances, however the batch is split, so the numbers do not depend on the sp
 
 from __future__ import annotations
 
+import warnings
 from concurrent.futures import Executor
 from dataclasses import dataclass, field, replace
 from typing import Any, Sequence
@@ -125,7 +126,8 @@ def _joined_run(parts: list[BatchResult], joined: BatchResult) -> BatchResult:
     plant = runs[0].plant if one else tuple(q for r in runs for q in (r.plants * r.realizations if len(r.plants) == 1 else r.plants))
     u0 = runs[0].u0 if all(r.u0.ndim == 2 for r in runs) else np.concatenate(
         [np.broadcast_to(r.u0, (r.realizations,) + r.u0.shape[-2:]) for r in runs])
-    object.__setattr__(joined, "run", replace(runs[0], plant=plant, realizations=sum(r.realizations for r in runs), u0=u0))
+    object.__setattr__(joined, "run", replace(runs[0], plant=plant, realizations=sum(r.realizations for r in runs), u0=u0,
+                                          transient_warning=None))
     return joined
 
 
@@ -146,6 +148,13 @@ class BatchRun:
     ``u0`` is (r, n) for all realizations or (B, r, n),
     one each; with ``first_trial`` = c and ``u0`` the ``next_input`` after c trials, a
     batch continues where it stopped (as :class:`~ilc.LearningRun` documents).
+    ``transient_warning`` (law (3) only), as :class:`~ilc.LearningRun`'s: when built, the
+    learning transient of each distinct plant (and first input) of the batch is
+    predicted without disturbance (:func:`~ilc.theory.predicted_transient`, about as
+    costly as running it once), and one ``theory.TransientWarning`` names how many of
+    them grow the error past ``transient_warning`` times the first trial's, and the
+    worst; one ``theory.ReachabilityWarning`` the largest floor of an unreachable
+    reference. None: nothing predicted (a :class:`~ilc.VectorizedPlant` is not).
     """
 
     plant: Any
@@ -159,6 +168,7 @@ class BatchRun:
     per_realization: bool = True
     first_realization: int = 0
     first_trial: int = 0
+    transient_warning: float | None = 10.0
 
     def __post_init__(self) -> None:
         plants = list(self.plant) if isinstance(self.plant, (list, tuple)) else [self.plant]
@@ -202,6 +212,48 @@ class BatchRun:
         object.__setattr__(self, "first_trial", _validate.integer("first_trial", self.first_trial))
         if not isinstance(self.per_realization, bool):
             raise _validate.ArgumentTypeError("per_realization: expected a bool")
+        if self.transient_warning is not None:
+            object.__setattr__(self, "transient_warning", _validate.real("transient_warning", self.transient_warning, minimum=1.0))
+            self._warn_transient()
+
+    def _warn_transient(self) -> None:
+        """The warnings of ``transient_warning`` (see the class)."""
+        from .law import LearningLaw
+        from .run import TRANSIENT_TRIALS
+        from .theory import ReachabilityWarning, TransientWarning, _transient
+
+        if not isinstance(self.law, LearningLaw) or self.trials < 2 or isinstance(self.plants[0], VectorizedPlant):
+            return
+        n, d, factor = self.reference.shape[1] - 1, self._relative_degree(), self.transient_warning
+        gain = self.law.checked_gain(n)
+        # One prediction per distinct (plant, first input): realization b has plant b (or
+        # the one plant) and u0[b] (or the one u0).
+        cases: dict[tuple[int, int], tuple[int, Plant]] = {}
+        for b in range(self.realizations if len(self.plants) > 1 or self.u0.ndim == 3 else 1):
+            plant = self.plants[b if len(self.plants) > 1 else 0]
+            cases.setdefault((id(plant), b if self.u0.ndim == 3 else 0), (b, plant))
+        grown, floors = [], []
+        for (_, j), (b, plant) in cases.items():
+            try:
+                predicted = _transient(plant, gain, self.reference, self.x0, self.u0[j] if self.u0.ndim == 3 else self.u0, d,
+                                       min(self.trials, TRANSIENT_TRIALS))
+            except Exception:  # noqa: BLE001 - a plant's own error too: the batch reports it when it runs
+                continue
+            if predicted.growth > factor:
+                grown.append((predicted.growth, b, predicted))
+            if predicted.floor:
+                floors.append((predicted.floor, b))
+
+        def which(count: int, b: int) -> str:
+            return "" if len(cases) == 1 else (f"{count} of the {len(cases)} distinct plants or first inputs of this batch; "
+                                               f"the worst, realization {self.first_realization + b}: ")
+        if grown:
+            _, b, worst = max(grown, key=lambda g: g[0])
+            warnings.warn(which(len(grown), b) + worst.message(factor), TransientWarning, stacklevel=4)
+        if floors:
+            floor, b = max(floors)
+            warnings.warn(which(len(floors), b) + "the reference is not reachable by this plant: law (3) comes to rest with "
+                          f"the error floor max_k ||e(k)|| = {floor:.3g}, whatever the trials", ReachabilityWarning, stacklevel=4)
 
     @property
     def plants(self) -> tuple[Plant, ...]:
@@ -218,7 +270,7 @@ class BatchRun:
         part = plants if len(plants) == 1 else plants[start:start + count]
         u0 = self.u0[start:start + count] if self.u0.ndim == 3 else self.u0
         return replace(self, plant=part if len(part) > 1 else part[0], realizations=count, u0=u0,
-                       first_realization=self.first_realization + start)
+                       first_realization=self.first_realization + start, transient_warning=None)  # predicted by the batch
 
     def run(self, executor: Executor | None = None, chunk_size: int | None = None, log: Any = None,
             resume: bool = False, progress: bool = False) -> BatchResult:
@@ -326,8 +378,8 @@ class BatchRun:
         )
 
 
-    def _native_law(self) -> Any:
-        """The Rust law of the batch (its relative degree found from the first plant)."""
+    def _relative_degree(self) -> int:
+        """The law's relative degree, or where it needs one found, the first plant's."""
         plant, u0 = self.plants[0], (self.u0[0] if self.u0.ndim == 3 else self.u0)
         d = getattr(self.law, "relative_degree", None) or 1
         if self.law._degree_needed():
@@ -336,7 +388,12 @@ class BatchRun:
                     d = relative_degree_of(plant, self.x0, u0)
             except Exception:  # noqa: BLE001 - a probe: the batch itself reports what is wrong with the plant
                 pass
-        return self.law._native_for(plant, self.reference.shape[1] - 1, u0, d)
+        return d
+
+    def _native_law(self) -> Any:
+        """The Rust law of the batch (its relative degree found from the first plant)."""
+        u0 = self.u0[0] if self.u0.ndim == 3 else self.u0
+        return self.law._native_for(self.plants[0], self.reference.shape[1] - 1, u0, self._relative_degree())
 
 
 def _first_markov_nonzero(plant: Plant, x0: np.ndarray, u0: np.ndarray) -> bool:

@@ -492,7 +492,8 @@ def run_logged(run: Any, directory: Any, resume: bool, executor: Any = None, chu
 
         def group(first: int, count: int, inputs: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
             u0 = run.u0 if inputs is None else inputs.reshape(b, r, n)
-            res = dataclasses.replace(run, u0=u0, trials=count, first_trial=run.first_trial + first)._run_once(
+            res = dataclasses.replace(run, u0=u0, trials=count, first_trial=run.first_trial + first,
+                                      transient_warning=None)._run_once(
                 executor, chunk_size)
             rows = np.column_stack([res.batch_max_abs_error, res.saturated])
             if run.per_realization:
