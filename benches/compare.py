@@ -13,7 +13,9 @@ Implementations, each computing the same numbers:
   ``numpy vector form`` (the same loops on small numpy arrays, x = f(x) + B u, y = A x,
   u + L @ e, as the equations read), ``numba njit``,
   ``python-control`` (only if ``control`` is importable), ``ilc single run``
-  (``LearningRun(..., keep_history=False).run()``, construction and checks included)
+  (``LearningRun(..., keep_history=False).run()``, construction and checks included, with
+  the transient prediction a run of law (3) makes when built), ``ilc single run, no
+  prediction`` (the same with ``transient_warning=None``: the work numba's loop does),
   ``ilc single run, history`` (the same with the defaults, which keep every trial's u,
   x, y and e), ``ilc run() only`` (the ``LearningRun`` built once, only ``run()``
   timed), and
@@ -267,6 +269,13 @@ def ilc_single(pb: Problem, trials: int) -> tuple[np.ndarray, np.ndarray]:
     return res.max_abs_error[None], res.next_input.reshape(1, -1)
 
 
+def ilc_single_unpredicted(pb: Problem, trials: int) -> tuple[np.ndarray, np.ndarray]:
+    # built in the call without the transient prediction: the work numba's loop does
+    res = ilc.LearningRun(pb.plant, ilc.LearningLaw([list(GAIN)]), pb.y_d, pb.x0, trials=trials,
+                          keep_history=False, transient_warning=None).run()
+    return res.max_abs_error[None], res.next_input.reshape(1, -1)
+
+
 def ilc_single_history(pb: Problem, trials: int) -> tuple[np.ndarray, np.ndarray]:
     # the defaults: the whole history (u, x, y, e of every trial) is kept
     res = ilc.LearningRun(pb.plant, ilc.LearningLaw([list(GAIN)]), pb.y_d, pb.x0, trials=trials).run()
@@ -438,6 +447,8 @@ def main(argv: list[str] | None = None) -> int:
     else:
         skipped.append({"implementation": "python-control", "reason": "control is not importable"})
     entries.append(Entry("ilc single run", "single", 1, trials, lambda: ilc_single(pb, trials)))
+    entries.append(Entry("ilc single run, no prediction", "single", 1, trials, lambda: ilc_single_unpredicted(pb, trials),
+                         "built in the call, transient_warning=None"))
     entries.append(Entry("ilc single run, history", "single", 1, trials, lambda: ilc_single_history(pb, trials),
                          "the defaults: u, x, y, e of every trial kept"))
     entries.append(Entry("ilc run() only", "single", 1, trials, ilc_single_built(pb, trials), "LearningRun built once"))

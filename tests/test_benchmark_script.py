@@ -45,7 +45,8 @@ def test_quick_run_writes_well_formed_figures_and_agrees(tmp_path):
         assert key in d["machine"]
     assert d["machine"]["cpu_count"] >= 1
 
-    expected = {"numpy loop", "numpy vector form", "ilc single run", "ilc single run, history", "ilc run() only",
+    expected = {"numpy loop", "numpy vector form", "ilc single run", "ilc single run, no prediction", "ilc single run, history",
+                "ilc run() only",
                 "ilc expression plant", "ilc python plant", "numpy vectorised", "ilc batch", "ilc expression batch",
                 "ilc vectorized python"}
     if HAS_NUMBA:
