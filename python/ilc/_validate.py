@@ -9,7 +9,7 @@ import numbers
 import os
 import re
 from collections.abc import Mapping
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 
@@ -60,6 +60,7 @@ def floats(name: str, value: Any, dtype: Any = np.float64) -> np.ndarray:
 
 
 _FLOAT64 = np.dtype(np.float64)
+_T = TypeVar("_T")
 
 
 def check_shape(name: str, a: np.ndarray, shape: tuple[int | None, ...], labels: str = "") -> None:
@@ -72,12 +73,12 @@ def check_shape(name: str, a: np.ndarray, shape: tuple[int | None, ...], labels:
             if want is not None and want != size:
                 ok = False
     if not ok:
-        want = "(" + ", ".join("any" if s is None else str(s) for s in shape) + ("," if len(shape) == 1 else "") + ")"
+        expected = "(" + ", ".join("any" if s is None else str(s) for s in shape) + ("," if len(shape) == 1 else "") + ")"
         hint = ""
         if looks_transposed(got, shape, labels):
             hint = (f": it looks transposed; signals are rows and time steps columns, as in python-control "
                     f"(pass {name}.T)")
-        raise DimensionError(f"{name}: expected shape {want}{' ' + labels if labels else ''}, got {a.shape}{hint}")
+        raise DimensionError(f"{name}: expected shape {expected}{' ' + labels if labels else ''}, got {a.shape}{hint}")
 
 
 def looks_transposed(got: tuple[int, ...], shape: tuple[int | None, ...], labels: str) -> bool:
@@ -116,7 +117,7 @@ def real(name: str, value: Any, *, minimum: float | None = None, positive: bool 
     try:
         v = float(value)
     except OverflowError:  # an int beyond the float range
-        raise ParameterError(f"{name}: must be finite, got an integer of {int(value).bit_length()} bits") from None
+        raise ParameterError(f"{name}: must be finite, got an integer of {int(math.floor(value)).bit_length()} bits") from None
     if not math.isfinite(v):
         raise ParameterError(f"{name}: must be finite, got {v}")
     if positive and not v > 0:
@@ -160,7 +161,7 @@ def path(name: str, value: Any, what: str = "a file path") -> Any:
     return value
 
 
-def instance(name: str, value: Any, cls: type, what: str) -> Any:
+def instance(name: str, value: Any, cls: type[_T], what: str) -> _T:
     """``value`` when it is a ``cls``; ``what`` names the expected type in the message."""
     if not isinstance(value, cls):
         raise ArgumentTypeError(f"{name}: expected {what}, got {type(value).__name__}")

@@ -35,7 +35,7 @@ class BatchResult:
     next_input: np.ndarray = field(repr=False)
     vectorized: bool
     first_realization: int = 0
-    saturated: np.ndarray = field(default=None, repr=False)  # type: ignore[assignment]
+    saturated: np.ndarray = field(default=None, repr=False)  # type: ignore[arg-type]  # the core always gives it
     run: Any = field(default=None, repr=False, compare=False)
 
     @property
@@ -152,7 +152,7 @@ class BatchRun:
     law: Law
     reference: Any = field(repr=False)
     x0: Any = field(repr=False)
-    realizations: int | None = None
+    realizations: int = None  # type: ignore[assignment]  # None: one per plant, an int after __post_init__
     trials: int = 50
     u0: Any = field(default=None, repr=False)
     disturbance: Disturbance = field(default=NO_DISTURBANCE)

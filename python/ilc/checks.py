@@ -58,7 +58,8 @@ class LawCheck:
             out.append(f"{self.criterion}: {verdict}" + (f" ({self.note})" if self.note else ""))
         else:
             out.append(f"{self.criterion} = {self.value:.6g}: {verdict}" + (f" ({self.note})" if self.note else ""))
-        if self.spectral_radius is not None:
+        # (the lifted map's numbers are found together: all or none)
+        if self.spectral_radius is not None and self.norm is not None and self.peak_norm is not None:
             out.append(f"lifted iteration map M along the first trial: spectral radius {self.spectral_radius:.6g} "
                        f"({'converges' if self.spectral_radius < 1 else 'does NOT converge'}), ||M|| = {self.norm:.6g} "
                        f"({'monotone' if self.norm < 1 else 'not monotone'}), peak ||M^j|| = {self.peak_norm:.4g} at j = {self.peak_power}")
@@ -253,10 +254,11 @@ def _criterion(plant: Plant, law: Law, ref: np.ndarray, x0: np.ndarray, u: np.nd
             note += f"; the plant has a pole on the unit circle at w = {w[poles[0]]:.4g} rad/sample, where the criterion fails (an infinite horizon's)"
         return "Norrlöf's criterion sup_w |Q(e^jw)|^2 ||I - L(e^jw) G(e^jw)||", worst, worst < 1, note
     if isinstance(law, (GradientLaw, ModelFreeLaw)):
-        native = law.model._native() if getattr(law, "model", None) is not None else plant._native()
+        model = law.model if isinstance(law, GradientLaw) else None  # the model-free law has neither
+        native = model._native() if model is not None else plant._native()
         x, _ = plant.rollout(x0, u)
-        q = getattr(law, "q_weight", 1.0)
-        qm = q * np.eye(plant.dims[2]) if not isinstance(q, np.ndarray) else q
+        weight = law.q_weight if isinstance(law, GradientLaw) else 1.0
+        qm = weight * np.eye(plant.dims[2]) if not isinstance(weight, np.ndarray) else weight
         norm2 = _gain_squared(native, x, u, qm)
         beta = law.beta if law.beta is not None else 1.0 / norm2
         value = beta * norm2

@@ -26,7 +26,7 @@ import time
 import warnings
 from dataclasses import fields, replace
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, NoReturn, Sequence
 
 import numpy as np
 
@@ -45,7 +45,7 @@ from .theory import ConditionWarning, RegionCondition, RegionWarning, analyze, m
 
 
 class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> None:  # one line, exit code 2
+    def error(self, message: str) -> NoReturn:  # one line, exit code 2
         self.exit(2, f"ilc: error: {message}\n")
 
 
@@ -223,24 +223,26 @@ def _plant_dict(plant: Any) -> dict[str, Any]:
     return out
 
 
-def _paper_theory(config: ExperimentConfig) -> bool:
-    """Whether the paper's theory is the experiment's: law (3) on a plant of relative
-    degree 1 (the theorem's A3)."""
+def _paper_law(config: ExperimentConfig) -> LearningLaw | None:
+    """The experiment's law when the paper's theory is the experiment's: law (3) on a
+    plant of relative degree 1 (the theorem's A3); else None."""
     law = config.law
     if not isinstance(law, LearningLaw):
-        return False
+        return None
     if law.relative_degree is not None:
-        return law.relative_degree == 1
+        return law if law.relative_degree == 1 else None
     reference, x0 = config.reference_and_x0()
     _, r, _ = config.plant.dims
-    return relative_degree_of(config.plant, _validate.array("reference.x0", x0), np.zeros((r, reference.shape[1] - 1))) == 1
+    d = relative_degree_of(config.plant, _validate.array("reference.x0", x0), np.zeros((r, reference.shape[1] - 1)))
+    return law if d == 1 else None
 
 
 def _theory(config: ExperimentConfig, out) -> tuple[Any, Any]:
     """The theory report of an experiment (the paper's, for law (3) of relative degree
     1), or None with the reason printed; otherwise the law's convergence check."""
     reference, x0 = config.reference_and_x0()
-    if not _paper_theory(config):
+    law = _paper_law(config)
+    if law is None:
         try:
             check = check_law(config.plant, config.law, reference, x0)
         except IlcError as exc:
@@ -254,7 +256,7 @@ def _theory(config: ExperimentConfig, out) -> tuple[Any, Any]:
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always", ConditionWarning)
             t = config.theory
-            report = analyze(config.plant, config.law, reference, x0, config.disturbance, region=t.region,
+            report = analyze(config.plant, law, reference, x0, config.disturbance, region=t.region,
                              alpha=t.alpha, lifted_power=t.lifted_power)
         for w in caught:
             print(f"warning: {w.message}", file=out)
@@ -473,7 +475,7 @@ def _experiment(config: ExperimentConfig, args: argparse.Namespace, out=sys.stdo
     _print_header(config, out)
     theory, _ = _theory(theory_config or config, out)
     described = (theory_config or config).plant
-    paper_law = _paper_theory(config)
+    paper_law = _paper_law(config)
     if theory is not None and paper_law:
         _print_summary(theory, described, out)
     region = getattr(theory, "region", None) if theory_config is None else None
@@ -500,9 +502,9 @@ def _experiment(config: ExperimentConfig, args: argparse.Namespace, out=sys.stdo
     cond, where = None, ""
     if paper_law and theory is not None:
         cond, where = theory.condition, "the reference states x_d"
-    elif paper_law:
+    elif paper_law is not None:
         states = result.x[-1] if result.x is not None else np.repeat(run.x0[:, None], run.horizon + 1, axis=1)
-        cond, where = condition_rho(plant, law, states), "the last trial's states"
+        cond, where = condition_rho(plant, paper_law, states), "the last trial's states"
     if cond is not None:
         _print_condition(config, cond, where, out)
 
@@ -684,14 +686,15 @@ def _analysis(config: ExperimentConfig, out=sys.stdout) -> dict[str, Any]:
     theory, reason = _theory(config, out)
     if theory is None:
         raise ConfigError(f"cannot analyze this experiment: {reason}")
-    if not _paper_theory(config):
+    law = _paper_law(config)
+    if law is None:
         return {"plant": _plant_dict(config.plant), "law": _law_json(config.law), "law_check": theory.as_dict()}
     _print_summary(theory, config.plant, out)
     _print_condition(config, theory.condition, "the reference states x_d", out)
     print("the proof's constants and bounds (Wang 1998):", file=out)
     for line in theory.lines():
         print("  " + line, file=out)
-    return {"plant": _plant_dict(config.plant), "law": _law_json(config.law), "learning_gain": config.law.learning_gain.tolist(),
+    return {"plant": _plant_dict(config.plant), "law": _law_json(config.law), "learning_gain": law.learning_gain.tolist(),
             "rho": theory.constants.rho, "theory": _theory_json(theory, None)}
 
 

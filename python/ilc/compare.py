@@ -107,9 +107,9 @@ def _run(case: Case, name: str, plant: Any, law: Law, reference: np.ndarray, x0:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # a failing condition (4) shows in the numbers
             if batch > 1 and (disturbance.b_w or disturbance.b_v or disturbance.b_x0):
-                res = BatchRun(plant, law, reference, x0, realizations=batch, trials=trials, disturbance=disturbance,
-                               per_realization=False).run()
-                case.max_abs_error[name] = res.batch_max_abs_error.max(axis=1)
+                batch_result = BatchRun(plant, law, reference, x0, realizations=batch, trials=trials, disturbance=disturbance,
+                                        per_realization=False).run()
+                case.max_abs_error[name] = batch_result.batch_max_abs_error.max(axis=1)
                 return
             res = LearningRun(plant, law, reference, x0, trials=trials, disturbance=disturbance, keep_history=False).run()
     except IlcError as exc:

@@ -173,12 +173,17 @@ class ExperimentConfig:
         )
 
 
+def _field_names(cls: type) -> set[str]:
+    """The fields of a dataclass of the configuration (a law, a plant, a table's)."""
+    return {f.name for f in fields(cls)}
+
+
 def _take(table: dict[str, Any], cls: type, where: str, defaults: Any = None) -> Any:
     """``cls`` from a TOML table; keys it does not give come from ``defaults`` (an
     instance) or, without one, from the class."""
     if not isinstance(table, dict):
         raise ConfigError(f"[{where}]: expected a table of keys, got {type(table).__name__}")
-    known = {f.name for f in fields(cls)}
+    known = _field_names(cls)
     unknown = sorted(map(str, set(table) - known))
     if unknown:
         raise ConfigError(f"[{where}]: unknown key(s) {', '.join(unknown)}; known: {', '.join(sorted(known))}")
@@ -222,7 +227,7 @@ def _law(table: Any, model: Plant | None) -> Law:
     if "model" in law:
         raise ConfigError("[law] model: give the model as a [model] table (in [plant]'s schema)")
     if model is not None:
-        if "model" not in {f.name for f in fields(cls)}:
+        if "model" not in _field_names(cls):
             raise ConfigError(f"[model]: the {kind!r} law uses no model")
         law["model"] = model
     return _take(law, cls, "law")

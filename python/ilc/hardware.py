@@ -18,7 +18,7 @@ start.
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Sequence
 
 import numpy as np
 
@@ -75,7 +75,8 @@ class TrialByTrial:
         limits = None if u_min is None and u_max is None else input_limits(u_min, u_max, r)
         p = model.dims[0] if model is not None else 0
         if x0 is None:
-            state = np.zeros(p) if getattr(law, "model_x0", None) is None else np.asarray(law.model_x0, float)
+            model_x0 = getattr(law, "model_x0", None)  # (only the laws with a model have one)
+            state = np.zeros(p) if model_x0 is None else np.asarray(model_x0, dtype=np.float64)
         else:
             state = _validate.array("x0", x0, (p,) if model is not None else None)
         law._check(_Dims((max(p, state.size), r, m)), n)
@@ -104,7 +105,7 @@ class TrialByTrial:
                 description["input_limits"] = digest(np.concatenate(limits))
             # A record: max |e| per output, then the trial's u (r, n), y and e (m, n+1).
             self._log = TrialLog(log, description, m + r * n + 2 * m * (n + 1), resume=True, inputs=r * n)
-            if self._log.completed:
+            if self._log.inputs is not None:  # (a checkpoint: some trials complete)
                 self._u = self._log.inputs.reshape(r, n).copy()
                 self._trial_u = self._u.copy()
                 self._max_abs_error = list(self._log.metrics[:, :m])
@@ -184,6 +185,8 @@ class TrialByTrial:
         those of the last recorded ``TimeResponseData``, else k (samples) and y1, u1, ..."""
         from .results import timeresponse, trial_index
 
+        inputs: Sequence[np.ndarray] | np.ndarray
+        outputs: Sequence[np.ndarray] | np.ndarray
         if self._log is not None:
             logged = self.logged_trials()
             inputs, outputs = logged["u"], logged["y"]

@@ -361,8 +361,9 @@ def _groups(log: Any, total: int, run_group: Callable[[int, int, np.ndarray | No
     try:
         _run_groups(log, total, run_group, progress)
     except KeyboardInterrupt as exc:
-        exc.log_completed = log.completed
-        exc.result = assemble(log.completed) if log.completed else None
+        # (attributes of this exception, as a DivergenceError's)
+        setattr(exc, "log_completed", log.completed)
+        setattr(exc, "result", assemble(log.completed) if log.completed else None)
         raise
     except IlcError as exc:
         done = getattr(exc, "result", None)
@@ -381,17 +382,18 @@ def _whole_run(exc: IlcError, offset: int, result: Any) -> IlcError:
     import re
 
     if result is not None:
-        exc.result = result
+        setattr(exc, "result", result)
     if offset:
         message = str(exc)
         for name in ("trial", "completed"):
             value = getattr(exc, name, -1)
             if isinstance(value, int) and value >= 0:
                 setattr(exc, name, value + offset)
-        if isinstance(getattr(exc, "trial", None), int):
-            message = re.sub(r"^trial \d+", f"trial {exc.trial}", message)
-        if isinstance(getattr(exc, "completed", None), int):
-            message = re.sub(r"\(\d+ trials completed\)", f"({exc.completed} trials completed)", message)
+        trial, completed = getattr(exc, "trial", None), getattr(exc, "completed", None)
+        if isinstance(trial, int):
+            message = re.sub(r"^trial \d+", f"trial {trial}", message)
+        if isinstance(completed, int):
+            message = re.sub(r"\(\d+ trials completed\)", f"({completed} trials completed)", message)
         exc.args = (message,) + exc.args[1:]
     return exc
 
@@ -403,7 +405,8 @@ class _MemoryLog(_Trials):
     directory = None
 
     def __init__(self, width: int):
-        self.width, self.notes = width, []
+        self.width = width
+        self.notes: list[str] = []
         self._start(None, None)
 
     def append(self, rows: np.ndarray, inputs: np.ndarray) -> None:

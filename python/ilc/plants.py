@@ -340,7 +340,8 @@ class CallablePlant(Plant):
         return self.f, self.B, self.A
 
     def _dims(self) -> tuple[int, int, int]:
-        return tuple(_dimension(n, getattr(self, n)) for n in ("state_dim", "input_dim", "output_dim"))
+        p, r, m = (_dimension(n, getattr(self, n)) for n in ("state_dim", "input_dim", "output_dim"))
+        return p, r, m
 
 
 @dataclass(frozen=True, eq=False)
@@ -542,6 +543,15 @@ def _loop_plant(name: str, system: Any) -> Plant:
     return system if isinstance(system, Plant) else from_control(system)
 
 
+def _linear_loop(name: str, system: Any) -> LinearTimeVarying:
+    """A loop of serial ILC: a linear ilc plant from either kind of system."""
+    g = _loop_plant(name, system)
+    if not isinstance(g, LinearTimeVarying):
+        raise _validate.ArgumentTypeError(f"{name}: expected a linear loop (a python-control StateSpace or ilc.LinearTimeVarying), "
+                                          f"got {type(g).__name__}; for a nonlinear loop build one plant with both inputs and use ilc.KnownInputs")
+    return g
+
+
 def parallel(loop: Any, reference: Any) -> KnownInputs:
     """Learning added to the reference of an existing feedback loop ("parallel" ILC): the
     closed loop ``loop`` (an ilc plant, or a discrete python-control system such as
@@ -564,11 +574,7 @@ def serial(reference_loop: Any, input_loop: Any, reference: Any) -> KnownInputs:
     python-control systems. The reference (m, n+1) enters G_r; u, learned, enters G_u.
     The two are simulated side by side (their states stacked), as
     IterativeLearningControl2.jl's ``lsim([Gr Gu], [r; a])``."""
-    gr, gu = _loop_plant("reference_loop", reference_loop), _loop_plant("input_loop", input_loop)
-    for name, g in (("reference_loop", gr), ("input_loop", gu)):
-        if not isinstance(g, LinearTimeVarying):
-            raise _validate.ArgumentTypeError(f"{name}: expected a linear loop (a python-control StateSpace or ilc.LinearTimeVarying), "
-                                              f"got {type(g).__name__}; for a nonlinear loop build one plant with both inputs and use ilc.KnownInputs")
+    gr, gu = _linear_loop("reference_loop", reference_loop), _linear_loop("input_loop", input_loop)
     ref = _validate.array("reference", reference, (gr.dims[2], None), "(m, n+1)")
     if ref.shape[1] < 2:
         raise _validate.DimensionError(f"reference: needs at least 2 time steps (n >= 1), got shape {ref.shape}")
@@ -687,7 +693,7 @@ class ExpressionPlant(Plant):
 PLANTS: dict[str, type[Plant]] = {cls.model: cls for cls in (SingleLink, LinearTimeVarying, TwoLinkArm, ExpressionPlant)}
 
 
-def single_link_as(link: SingleLink, definition: str) -> Plant:
+def single_link_as(link: Plant, definition: str) -> Plant:
     """The single link ``link`` defined another way:
     ``"builtin"`` (itself), ``"expression"`` (an :class:`ExpressionPlant` of eqs. 23-26
     over the constants the built-in step uses, so the same arithmetic bit for bit) or
@@ -695,6 +701,7 @@ def single_link_as(link: SingleLink, definition: str) -> Plant:
     ``"vectorized"`` (a :class:`VectorizedPlant` of the same with ``numpy.sin``, for
     batches). The Python forms' sin is the C library's, the others' the core's
     (within an ulp of it), so their numbers agree to rounding."""
+    link = _validate.instance("link", link, SingleLink, "an ilc.SingleLink")
     if definition == "builtin":
         return link
     n = link.n

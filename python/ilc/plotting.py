@@ -22,9 +22,9 @@ def _pyplot():
 def _figure_class():
     """The class of the result figures, made once matplotlib is imported (it is optional)
     and kept as ``ilc.plotting.ResultFigure`` (so that figures pickle)."""
-    global ResultFigure
-    if "ResultFigure" in globals():
-        return ResultFigure
+    made = globals().get("ResultFigure")
+    if made is not None:
+        return made
     from matplotlib.figure import Figure
 
     class ResultFigure(Figure):
@@ -41,6 +41,7 @@ def _figure_class():
             plt.close(self)
 
     ResultFigure.__qualname__ = "ResultFigure"
+    globals()["ResultFigure"] = ResultFigure
     return ResultFigure
 
 

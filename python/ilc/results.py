@@ -155,7 +155,7 @@ def _decode(tree: Any, arrays: Any, plant: Any, path: str, unsaved: Any = ()) ->
     module, _, name = tree["class"].partition(":")
     if not module.startswith("ilc."):
         raise ValueError(f"class {tree['class']!r} is not one of ilc's")
-    cls = importlib.import_module(module)
+    cls: Any = importlib.import_module(module)  # then the class inside it
     for part in name.split("."):
         cls = getattr(cls, part)
     return cls(**{k: _decode(v, arrays, plant, path, unsaved) for k, v in tree["fields"].items()})
@@ -183,7 +183,7 @@ def save(result: Any, path: Any) -> None:
     text = json.dumps(config, allow_nan=True)
     try:
         with open(path, "wb") as fh:  # np.savez(path) would append ".npz" to a name without it
-            np.savez(fh, config=np.array(text), **arrays)
+            np.savez(fh, config=np.array(text), allow_pickle=False, **arrays)  # as load_result reads it
     except OSError as exc:
         raise ParameterError(f"path: cannot save the result to {str(path)!r}: {exc.strerror or exc}") from exc
 
