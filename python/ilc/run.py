@@ -4,11 +4,12 @@ from __future__ import annotations
 
 import warnings
 from dataclasses import dataclass, field, fields, replace
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
 from . import _core, _validate
+from ._core_types import LearnOutput
 from .errors import IlcError
 from .disturbance import NO_DISTURBANCE, Disturbance
 from .law import Law, LearningLaw, PDLaw, relative_degree_of
@@ -68,9 +69,9 @@ class LearningResult:
     sup_norm_error: np.ndarray
     alpha_norm_error: np.ndarray
     next_input: np.ndarray
-    error_norm: np.ndarray = field(default=None, repr=False)  # type: ignore[assignment]
+    error_norm: np.ndarray = field(default=None, repr=False)  # type: ignore[arg-type]  # the core always gives it
     experiments: int = 0
-    saturated: np.ndarray = field(default=None, repr=False)  # type: ignore[assignment]
+    saturated: np.ndarray = field(default=None, repr=False)  # type: ignore[arg-type]  # the core always gives it
     u: np.ndarray | None = field(default=None, repr=False)
     x: np.ndarray | None = field(default=None, repr=False)
     y: np.ndarray | None = field(default=None, repr=False)
@@ -97,12 +98,13 @@ class LearningResult:
         with the plant's signal names. Needs the history."""
         from .results import timeresponse, trial_index
 
-        if self.y is None:
+        u, x, y = self.u, self.x, self.y  # (kept together, or none of them)
+        if u is None or x is None or y is None:
             raise _validate.ParameterError("keep_history: the run kept only metrics; run it with keep_history=True")
         i = trial_index("trial", trial, self.trials)
         p, r, m = self.plant.dims
         pl = self.plant
-        return timeresponse(self.time, self.y[i], self.u[i], self.x[i], [pl.output_label(j) for j in range(m)],
+        return timeresponse(self.time, y[i], u[i], x[i], [pl.output_label(j) for j in range(m)],
                             [pl.input_label(j) for j in range(r)], [pl.state_label(j) for j in range(p)], f"trial {i + 1}")
 
     def save(self, path: Any) -> None:
@@ -217,7 +219,9 @@ class LearningRun:
         if self.region is not None:
             object.__setattr__(self, "region", _validate.region(self.region, p))
         # The arguments of the native call, converted once and positional (keywords
-        # cost a measurable part of a short call): run() only calls it.
+        # cost a measurable part of a short call): run() only calls it. Not a field:
+        # neither pickled nor part of the run's description.
+        self._native_args: tuple[Any, ...]
         noise = self.disturbance._core_args(p, m, n, self.trials)
         object.__setattr__(
             self,
@@ -307,7 +311,7 @@ class LearningRun:
         except (IlcError, KeyboardInterrupt) as exc:
             partial = getattr(exc, "partial", None)
             if partial is not None:
-                exc.result = self._result(partial, warn)
+                setattr(exc, "result", self._result(partial, warn))  # (any exception type: an attribute of this one)
             raise
         return self._result(out, warn)
 
@@ -330,7 +334,7 @@ class LearningRun:
         keep(result)
         return result
 
-    def _result(self, out: dict, warn: bool = True) -> LearningResult:
+    def _result(self, out: LearnOutput, warn: bool = True) -> LearningResult:
         # Filled directly: the frozen dataclass's __init__ (one object.__setattr__ per
         # field) costs more than a short run's arithmetic, and these values need no check.
         result = object.__new__(LearningResult)
@@ -340,7 +344,8 @@ class LearningRun:
         for name in ("max_abs_error", "sup_norm_error", "alpha_norm_error", "error_norm", "experiments", "saturated"):
             fields[name] = out[name]
         fields["next_input"] = out["next_input"].T
-        for name in ("u", "x", "y", "e"):
+        history: tuple[Literal["u", "x", "y", "e"], ...] = ("u", "x", "y", "e")  # (the keys, for the checker)
+        for name in history:
             value = out.get(name)
             fields[name] = None if value is None else value.transpose(0, 2, 1)
         left = out.get("left_region")

@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 
 from . import _core, _validate
+from ._core_types import InversionOutput
 from .condition import ConditionReport, condition_rho
 from .disturbance import Disturbance
 from .errors import ParameterError
@@ -82,7 +83,7 @@ class Inversion:
         return self.max_residual <= _validate.real("tol", tol, minimum=0.0) * max(1.0, self.reference_scale)
 
     @classmethod
-    def _from(cls, d: dict, reference: np.ndarray) -> "Inversion":
+    def _from(cls, d: InversionOutput, reference: np.ndarray) -> "Inversion":
         return cls(u=d["u"].T, x=d["x"].T, residual=d["residual"].T, max_residual=d["max_residual"], worst_step=d["worst_step"],
                    amplification=d["amplification"], reference_scale=float(np.abs(reference).max()))
 
@@ -515,8 +516,8 @@ def lifted_analysis(plant: Plant, law: LearningLaw, states: Any, inputs: Any, ma
         _validate.integer("max_power", max_power, minimum=1), _validate.integer("iterations", iterations, minimum=1),
         _validate.integer("seed", seed), du0,
     )
-    out["refined_powers"] = tuple(out["refined_powers"])
-    return LiftedReport(**out)
+    return LiftedReport(out["sigma_max"], out["spectral_radius"], out["power_norms"], out["peak_norm"], out["peak_power"],
+                        tuple(out["refined_powers"]), out.get("predicted_input_error"))
 
 
 @dataclass(frozen=True, eq=False)
