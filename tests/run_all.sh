@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Every test of the project, Rust and Python, from a clean checkout: builds the wheel
-# into a fresh virtual environment (.venv-test), checks the Rust style (rustfmt) and
-# lints (clippy, warnings are errors), then runs the core's cargo tests and
+# into a fresh virtual environment (.venv-test), type-checks the Python package (mypy)
+# and the core's stub (stubtest), checks the Rust style (rustfmt) and lints (clippy,
+# warnings are errors), then runs the core's cargo tests and
 # doctests, the embedding example, one pass of the criterion bench, and pytest.
 # Exits non-zero when anything fails.
 set -euo pipefail
@@ -11,6 +12,11 @@ python3 -m venv --clear .venv-test
 . .venv-test/bin/activate
 python -m pip install --quiet --upgrade pip
 python -m pip install --quiet ".[test]"
+
+# The Python types: the package (pyproject's [tool.mypy]) and the compiled core's stub
+# against the installed module (a stub that drifts from the core fails here).
+python -m mypy
+python -m mypy.stubtest ilc._core
 
 # Style and lints of every Rust crate of the workspace (rustfmt.toml; no clippy warning).
 cargo fmt --all --check
