@@ -59,7 +59,7 @@ from .plants import (
     parallel,
     serial,
 )
-from .results import load_result
+from .loading import load_result
 from .run import LearningResult, LearningRun, RegionExit
 
 __all__ = [

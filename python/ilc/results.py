@@ -1,5 +1,6 @@
 """What the result classes share: their time axis, python-control's TimeResponseData,
-saving and loading (:func:`load_result`), and their short text and HTML summaries.
+saving (:func:`ilc.load_result`, in :mod:`ilc.loading`, reads it back), and their
+short text and HTML summaries.
 
 A saved result is one ``.npz`` file (``numpy.load`` reads it, no pickle): every array
 of the result bit for bit, and a JSON description (``"config"``) of the result and of
@@ -7,7 +8,7 @@ the run that made it (plant, law, reference, x0, trials, alpha, disturbance, ...
 arrays referenced by name. Plants and laws are saved as their class and constructor
 fields and rebuilt through their constructors (so they are checked again); a plant
 of Python functions (``CallablePlant``, ``ControlPlant``) cannot be held by a file and
-is given back to :func:`load_result` as ``plant=``.
+is given back to :func:`~ilc.load_result` as ``plant=``.
 """
 
 from __future__ import annotations
@@ -16,8 +17,6 @@ import dataclasses
 import html
 import importlib
 import json
-import warnings
-import zipfile
 from typing import Any
 
 import numpy as np
@@ -186,52 +185,6 @@ def save(result: Any, path: Any) -> None:
             np.savez(fh, config=np.array(text), allow_pickle=False, **arrays)  # as load_result reads it
     except OSError as exc:
         raise ParameterError(f"path: cannot save the result to {str(path)!r}: {exc.strerror or exc}") from exc
-
-
-def load_result(path: Any, plant: Any = None) -> Any:
-    """A result saved by ``result.save(path)``, equal to it: the same plant and run
-    (rebuilt from their description) and every array bit for bit. ``plant``: the plant,
-    when it is one of Python functions (a file cannot hold them); otherwise not needed.
-    A missing, damaged or foreign file is a :class:`~ilc.ParameterError` naming
-    ``path``."""
-    from .plants import Plant
-
-    _validate.path("path", path, "a file path")
-    if plant is not None:
-        _validate.instance("plant", plant, Plant, "an ilc plant")
-    where = str(path)
-    try:
-        with np.load(path, allow_pickle=False) as npz:
-            arrays = {k: npz[k] for k in npz.files}
-        config = json.loads(str(arrays.pop("config")[()]))
-        if config.get("format") != FORMAT:
-            raise ValueError(f"format {config.get('format')!r}, expected {FORMAT!r}")
-    except FileNotFoundError:
-        raise ParameterError(f"path: no such file: {where!r}") from None
-    except (OSError, ValueError, KeyError, zipfile.BadZipFile, EOFError) as exc:
-        raise ParameterError(f"path: {where!r} is not a saved ilc result (damaged or another file): {exc}") from None
-    try:
-        with warnings.catch_warnings():  # the warnings of the original run were given when it ran
-            warnings.simplefilter("ignore")
-            unsaved = config.get("unsaved_plants", [])
-            if len(unsaved) > 1:
-                raise ParameterError(f"plant: the result saved in {where!r} ran {len(unsaved)} plants of Python functions "
-                                     f"({', '.join(unsaved)}), which a file cannot hold; it cannot be loaded")
-            fields = _decode(config["result"], arrays, plant, where, unsaved)
-            run = _decode(config["run"], arrays, plant, where, unsaved)
-        from .batch import BatchResult
-        from .run import LearningResult
-
-        cls = {"LearningResult": LearningResult, "BatchResult": BatchResult}[config["kind"]]
-        result = cls(**fields)
-    except ParameterError as exc:
-        if str(exc).startswith("plant:"):
-            raise
-        raise ParameterError(f"path: {where!r} holds a result that cannot be rebuilt: {exc}") from None
-    except (KeyError, TypeError, ValueError, AttributeError, ImportError) as exc:
-        raise ParameterError(f"path: {where!r} is not a saved ilc result (damaged or another file): {exc!r}") from None
-    object.__setattr__(result, "run", run)
-    return result
 
 
 # --------------------------------------------------------------------------- summaries

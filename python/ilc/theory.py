@@ -23,26 +23,9 @@ from .errors import ParameterError
 from .law import LearningLaw
 from .norms import alpha_norm
 from .plants import Plant
-from .run import LearningResult
-
-
-class ConditionWarning(UserWarning):
-    """Condition (4) or assumption A3 fails, or the theorem gives no bound."""
-
-
-class TransientWarning(UserWarning):
-    """Before a run: law (3)'s learning transient, predicted from the lifted view, grows
-    the error beyond the run's factor of the first trial's (see :class:`Transient`)."""
-
-
-class ReachabilityWarning(UserWarning):
-    """Before a run: the reference is not reachable, law (3) comes to rest with an error
-    floor (:attr:`Transient.floor`)."""
-
-
-class RegionWarning(ConditionWarning):
-    """A run's state left the region over which the constants of the proof and
-    condition (4) were estimated (see :class:`~ilc.run.RegionExit`)."""
+from .learning_result import LearningResult
+# The warnings, by their documented names (ilc.theory.ConditionWarning, ...).
+from .warning_types import ConditionWarning, ReachabilityWarning, RegionWarning, TransientWarning
 
 
 # --------------------------------------------------------------------------- A1
