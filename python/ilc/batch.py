@@ -10,13 +10,13 @@ from __future__ import annotations
 
 from concurrent.futures import Executor
 from dataclasses import dataclass, field, replace
-from typing import Any, Sequence
+from typing import Any, Callable, Sequence
 
 import numpy as np
 
 from . import _core, _validate
 from .disturbance import NO_DISTURBANCE, Disturbance
-from .law import Law, relative_degree_of
+from .law import Law, LearningLaw, relative_degree_of
 from .plants import Plant, VectorizedPlant
 
 
@@ -247,14 +247,13 @@ class BatchRun:
             # In groups of trials, each recorded (on disk, or in memory for a long batch
             # so that Ctrl-C keeps the completed trials as the exception's `result`).
             from ._progress import progress_bar
-            from .log import run_logged
 
             with progress_bar(progress, self.trials, "trials") as update:
                 if why:  # its groups would not continue one another exactly: one group
                     result = self._run_once(executor, chunk_size)
                     update(result.trials)
                 else:
-                    result = run_logged(self, log, resume, executor=executor, chunk_size=chunk_size, progress=update)
+                    result = self._run_logged(log, resume, executor, chunk_size, update)
         else:
             result = self._run_once(executor, chunk_size)
         object.__setattr__(result, "run", self)  # the whole batch's, not a chunk's
@@ -271,6 +270,42 @@ class BatchRun:
         futures = [executor.submit(_run_chunk, self.chunk(s, min(size, self.realizations - s)))
                    for s in range(0, self.realizations, size)]
         return BatchResult.concatenate([f.result() for f in futures])
+
+    def _run_logged(self, directory: Any, resume: Any, executor: Executor | None, chunk_size: int | None,
+                    progress: Callable[[int], None]) -> BatchResult:
+        """``run()`` in groups of trials, every completed trial recorded in the log in
+        ``directory`` (None: in memory, so that Ctrl-C keeps the trials completed),
+        ``progress(completed)`` called after each group (see :mod:`ilc.log`)."""
+        from .log import open_log, run_in_groups
+
+        b = self.realizations
+        _, r, m = self.plants[0].dims
+        n = self.reference.shape[1] - 1
+        width = m + 1 + (b * m if self.per_realization else 0)  # max |e| per output, samples at a limit, per realization
+        log = open_log(directory, self, width, resume, b * r * n)
+
+        def group(first: int, count: int, inputs: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+            u0 = self.u0 if inputs is None else inputs.reshape(b, r, n)
+            res = replace(self, u0=u0, trials=count, first_trial=self.first_trial + first)._run_once(executor, chunk_size)
+            rows = np.column_stack([res.batch_max_abs_error, res.saturated])
+            if res.max_abs_error is not None:  # per_realization
+                rows = np.concatenate([rows, res.max_abs_error.transpose(1, 0, 2).reshape(count, b * m)], axis=1)
+            return rows, res.next_input
+
+        def assemble(trials: int, next_input: np.ndarray) -> BatchResult:
+            rows = log.metrics[:trials]
+            per = rows[:, m + 1:].reshape(trials, b, m).transpose(1, 0, 2) if self.per_realization else None
+            return BatchResult(batch_max_abs_error=rows[:, :m].copy(), max_abs_error=per, saturated=rows[:, m].astype(np.int64),
+                               next_input=next_input.reshape(b, r, n), vectorized=self._vectorized(),
+                               first_realization=self.first_realization)
+
+        return run_in_groups(log, self.trials, group, assemble, progress)
+
+    def _vectorized(self) -> bool:
+        # As the core decides: law (3) of relative degree 1 and every plant a single link
+        # (the gain is then 1 x 2).
+        return (isinstance(self.law, LearningLaw) and self.law.relative_degree in (None, 1)
+                and all(p.model == "single_link" for p in self.plants))
 
     def _check_memory(self, grouped: bool, chunked: bool) -> None:
         """Refuses a batch whose results (and, in groups of trials, the rows of its

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -45,6 +45,16 @@ class Disturbance:
     @classmethod
     def none(cls) -> "Disturbance":
         return cls()
+
+    def _trials(self, start: int, count: int) -> "Disturbance":
+        """The disturbance of trials start .. start+count-1 (given per-trial arrays sliced),
+        for a run in groups of trials."""
+        changes = {}
+        for name, per_trial_ndim in (("w", 3), ("v", 3), ("x0_error", 2)):
+            value = getattr(self, name)
+            if value is not None and value.ndim == per_trial_ndim:
+                changes[name] = value[start:start + count]
+        return replace(self, **changes) if changes else self
 
     def _core_args(self, p: int, m: int, n: int, trials: int) -> dict[str, Any]:
         """The disturbance arguments of ``_core.learn``, time-major and shape-checked."""

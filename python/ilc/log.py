@@ -343,36 +343,57 @@ class LogNote(UserWarning):
     """Something a resumed log dropped (a record written after the last checkpoint)."""
 
 
-def _groups(log: Any, total: int, run_group: Callable[[int, int, np.ndarray | None], tuple[np.ndarray, np.ndarray]],
-            assemble: Callable[[int], Any], progress: Callable[[int], None] | None = None):
-    """Runs trials log.completed .. total-1 in groups of about _GROUP_SECONDS, each
-    appended to the log as it completes (and ``progress(completed)`` called after it).
-    A log that already holds more than ``total`` trials is refused (``LogError``). On
-    Ctrl-C, the KeyboardInterrupt carries the number of complete trials as
-    ``log_completed`` and those trials as ``result`` (``assemble(trials)``; None when
-    there are none); an error that carries the completed trials (a
-    :class:`~ilc.DivergenceError`) carries those of the whole run, its ``trial`` and
-    ``completed`` counted from the run's first trial."""
+def open_log(directory: Any, run: Any, width: int, resume: Any, inputs: int) -> TrialLog | _MemoryLog:
+    """The log of the trials of ``run`` (a dataclass, described by its fields: see
+    :func:`describe_value`) in ``directory``, whose records are ``width`` floats and whose
+    checkpoint holds ``inputs`` floats (the input of the next trial); None: in memory,
+    so that Ctrl-C keeps the trials completed."""
+    if not isinstance(resume, bool):
+        raise _validate.ArgumentTypeError(f"resume: expected a bool, got {type(resume).__name__}")
+    if directory is None:
+        return _MemoryLog(width)
+    _validate.path("log", directory, "a directory path")
+    return TrialLog(directory, _describe(run), width, resume, inputs)
+
+
+def run_in_groups(log: TrialLog | _MemoryLog, total: int,
+                  run_group: Callable[[int, int, np.ndarray | None], tuple[np.ndarray, np.ndarray]],
+                  assemble: Callable[[int, np.ndarray], Any], progress: Callable[[int], None] | None = None) -> Any:
+    """Runs trials log.completed .. total-1 in groups of about _GROUP_SECONDS
+    (``run_group(first, count, inputs)``: the rows of trials first .. first+count-1 from
+    ``inputs``, the input after the first trials, None for the run's own u0; and the
+    input after them), each appended to the log as it completes (and
+    ``progress(completed)`` called after it). Returns ``assemble(total, next input)``,
+    the run's result made from the log. A log that already holds more than ``total``
+    trials is refused (``LogError``). On Ctrl-C, the KeyboardInterrupt carries the
+    number of complete trials as ``log_completed`` and those trials as ``result``
+    (``assemble(trials, ...)``; None when there are none); an error that carries the
+    completed trials (a :class:`~ilc.DivergenceError`) carries those of the whole run,
+    its ``trial`` and ``completed`` counted from the run's first trial."""
     for note in log.notes:
         warnings.warn(f"{log.directory}: {note}", LogNote, stacklevel=4)
     if log.completed > total:
         raise LogError(f"trials: the log {log.directory} holds {log.completed} complete trials, more than trials = {total}; "
                        f"resume it with trials >= {log.completed} (a resumed run extends a log, it does not cut it)")
+
+    def so_far() -> Any:  # the trials the log holds (some or none)
+        return None if log.inputs is None else assemble(log.completed, log.inputs)
+
     try:
         _run_groups(log, total, run_group, progress)
     except KeyboardInterrupt as exc:
         # (attributes of this exception, as a DivergenceError's)
         setattr(exc, "log_completed", log.completed)
-        setattr(exc, "result", assemble(log.completed) if log.completed else None)
+        setattr(exc, "result", so_far())
         raise
     except IlcError as exc:
         done = getattr(exc, "result", None)
         # The failing group started after the trials the log held before its own.
         offset = log.completed - (done.trials if done is not None else 0)
         # no trial logged (the first diverged): the error's own empty result is the run's
-        whole = None if done is None else assemble(log.completed) if log.completed else done
+        whole = None if done is None else done if log.inputs is None else assemble(log.completed, log.inputs)
         raise _whole_run(exc, offset, whole)
-    return assemble(total)
+    return so_far()
 
 
 def _whole_run(exc: IlcError, offset: int, result: Any) -> IlcError:
@@ -413,7 +434,8 @@ class _MemoryLog(_Trials):
         self._keep(np.asarray(rows, dtype=float).reshape(-1, self.width), np.asarray(inputs, dtype=float).ravel())
 
 
-def _run_groups(log: TrialLog, total: int, run_group, progress: Callable[[int], None] | None = None) -> None:
+def _run_groups(log: TrialLog | _MemoryLog, total: int, run_group: Callable[[int, int, np.ndarray | None], tuple[np.ndarray, np.ndarray]],
+                progress: Callable[[int], None] | None = None) -> None:
     count = 1
     while log.completed < total:
         count = min(count, total - log.completed)
@@ -424,133 +446,3 @@ def _run_groups(log: TrialLog, total: int, run_group, progress: Callable[[int], 
             progress(log.completed)
         elapsed = time.perf_counter() - start
         count = max(1, min(4 * count, int(count * _GROUP_SECONDS / max(elapsed, 1e-6))))
-
-
-def _sliced(disturbance: Any, start: int, count: int) -> Any:
-    """The disturbance of trials start .. start+count-1 (given per-trial arrays sliced)."""
-    changes = {}
-    for name, per_trial_ndim in (("w", 3), ("v", 3), ("x0_error", 2)):
-        value = getattr(disturbance, name)
-        if value is not None and value.ndim == per_trial_ndim:
-            changes[name] = value[start:start + count]
-    return dataclasses.replace(disturbance, **changes) if changes else disturbance
-
-
-def run_logged(run: Any, directory: Any, resume: bool, executor: Any = None, chunk_size: Any = None,
-               progress: Callable[[int], None] | None = None) -> Any:
-    """``run.run()`` of a :class:`~ilc.LearningRun` or :class:`~ilc.BatchRun` in groups
-    of trials, every completed trial recorded in the log in ``directory`` (None: in
-    memory, so that Ctrl-C keeps the trials completed), ``progress(completed)`` called
-    after each group."""
-    from .batch import BatchResult, BatchRun
-    from .run import LearningRun
-
-    if not isinstance(resume, bool):
-        raise _validate.ArgumentTypeError(f"resume: expected a bool, got {type(resume).__name__}")
-    if directory is not None:
-        _validate.path("log", directory, "a directory path")
-    p, r, m = (run.plants[0] if isinstance(run, BatchRun) else run.plant).dims
-    n = run.reference.shape[1] - 1
-    if isinstance(run, LearningRun):
-        hist = (n * r + (n + 1) * (p + 2 * m)) if run.keep_history else 0
-        # Before the log is written: the rows of every trial, joined once when read, and
-        # the result's copies of them.
-        rows = run.trials * (m + 4 + hist)
-        _validate.check_memory("trials", f"the run's per-trial records (T x {m + 4 + hist} = {run.trials} x {m + 4 + hist})",
-                               rows, 3 * rows, "run fewer trials" + (", or with keep_history=False" if hist else "")
-                               + " (a run continues from next_input with first_trial)")
-        # In memory, the groups' histories are kept as they come (joined once at the end),
-        # not copied into the rows and out again.
-        histories: list | None = [] if directory is None else None
-        width = m + 4 + (hist if histories is None else 0)
-        log = _MemoryLog(width) if directory is None else TrialLog(directory, _describe(run), width, resume, r * n)
-        exits: list = []  # where the state first left run.region (see LearningRun._logged_part)
-
-        def rows_of(res: Any) -> np.ndarray:
-            if histories is None:
-                return _single_rows(res)
-            if res.u is not None:
-                histories.append((res.u, res.x, res.y, res.e))
-            return _single_rows(res, history=False)
-
-        def group(first: int, count: int, inputs: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
-            u0 = run.u0 if inputs is None else inputs.reshape(r, n)
-            part = run._part(first, count, u0, _sliced(run.disturbance, first, count))
-            try:
-                res = part._logged_part(first, exits)
-            except (IlcError, KeyboardInterrupt) as exc:
-                done = getattr(exc, "result", None)
-                if done is not None and done.trials > 0:
-                    log.append(rows_of(done), done.next_input)
-                raise
-            return rows_of(res), res.next_input
-
-        return _groups(log, run.trials, group,
-                       lambda t: _single_result(run, log.metrics[:t], log.inputs.reshape(r, n), (p, r, m, n), exits, histories),
-                       progress)
-    if isinstance(run, BatchRun):
-        b = run.realizations
-        width = m + 1 + (b * m if run.per_realization else 0)  # max |e| per output, samples at a limit, per realization
-        log = _MemoryLog(width) if directory is None else TrialLog(directory, _describe(run), width, resume, b * r * n)
-
-        def group(first: int, count: int, inputs: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
-            u0 = run.u0 if inputs is None else inputs.reshape(b, r, n)
-            res = dataclasses.replace(run, u0=u0, trials=count, first_trial=run.first_trial + first)._run_once(
-                executor, chunk_size)
-            rows = np.column_stack([res.batch_max_abs_error, res.saturated])
-            if run.per_realization:
-                rows = np.concatenate([rows, res.max_abs_error.transpose(1, 0, 2).reshape(count, b * m)], axis=1)
-            return rows, res.next_input
-
-        def assemble(trials: int) -> BatchResult:
-            rows = log.metrics[:trials]
-            per = rows[:, m + 1:].reshape(trials, b, m).transpose(1, 0, 2) if run.per_realization else None
-            return BatchResult(batch_max_abs_error=rows[:, :m].copy(), max_abs_error=per, saturated=rows[:, m].astype(np.int64),
-                               next_input=log.inputs.reshape(b, r, n), vectorized=_vectorized(run),
-                               first_realization=run.first_realization)
-
-        return _groups(log, run.trials, group, assemble, progress)
-    raise _validate.ArgumentTypeError(f"run: expected an ilc.LearningRun or ilc.BatchRun, got {type(run).__name__}")
-
-
-def _vectorized(run: Any) -> bool:
-    # As the core decides: law (3) of relative degree 1 and every plant a single link
-    # (the gain is then 1 x 2).
-    from .law import LearningLaw
-
-    return isinstance(run.law, LearningLaw) and run.law.relative_degree in (None, 1) and all(p.model == "single_link" for p in run.plants)
-
-
-def _single_rows(res: Any, history: bool = True) -> np.ndarray:
-    rows = [res.max_abs_error, res.sup_norm_error[:, None], res.alpha_norm_error[:, None], res.error_norm[:, None],
-            res.saturated[:, None]]
-    if history and res.u is not None:
-        rows += [a.reshape(res.trials, -1) for a in (res.u, res.x, res.y, res.e)]
-    return np.concatenate(rows, axis=1)
-
-
-def _single_result(run: Any, rows: np.ndarray, next_input: np.ndarray, dims: tuple[int, int, int, int], exits: list,
-                   histories: list | None = None) -> Any:
-    """The result of the first ``rows.shape[0]`` trials: the history from the rows, or
-    from ``histories`` (the groups' (u, x, y, e), in order) when given."""
-    from .run import LearningResult
-
-    p, r, m, n = dims
-    t = rows.shape[0]
-    hist = {}
-    if run.keep_history and histories is not None:
-        for i, (name, shape) in enumerate((("u", (r, n)), ("x", (p, n + 1)), ("y", (m, n + 1)), ("e", (m, n + 1)))):
-            # (joined in the core's time-major layout, a plain copy, and viewed as the run's)
-            parts = [np.swapaxes(h[i], 1, 2) for h in histories] or [np.zeros((0, shape[1], shape[0]))]
-            hist[name] = np.swapaxes(parts[0] if len(parts) == 1 else np.concatenate(parts), 1, 2)[:t]
-    elif run.keep_history:
-        at = m + 4
-        for name, shape in (("u", (r, n)), ("x", (p, n + 1)), ("y", (m, n + 1)), ("e", (m, n + 1))):
-            size = shape[0] * shape[1]
-            hist[name] = rows[:, at:at + size].reshape(t, *shape).copy()
-            at += size
-    return LearningResult(plant=run.plant, reference=run.reference, alpha=run.alpha,
-                          max_abs_error=rows[:, :m].copy(), sup_norm_error=rows[:, m].copy(),
-                          alpha_norm_error=rows[:, m + 1].copy(), error_norm=rows[:, m + 2].copy(),
-                          saturated=rows[:, m + 3].astype(np.int64), experiments=t * run.law.experiments_per_trial, next_input=next_input,
-                          left_region=next((e for e in exits if e.trial < t), None), **hist)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import warnings
 from dataclasses import dataclass, field, fields, replace
-from typing import Any, Literal
+from typing import Any, Callable, Literal
 
 import numpy as np
 
@@ -15,6 +15,42 @@ from .disturbance import NO_DISTURBANCE, Disturbance
 from .law import Law, LearningLaw, PDLaw, relative_degree_of
 from .learning_result import LearningResult, RegionExit  # (and importable from here, as they were)
 from .plants import Plant, SingleLink
+
+
+def _logged_rows(res: LearningResult, history: bool = True) -> np.ndarray:
+    """A logged run's records of the trials of ``res``: max |e| per output, the three
+    norms and the saturated samples, and (``history``) u, x, y and e."""
+    rows = [res.max_abs_error, res.sup_norm_error[:, None], res.alpha_norm_error[:, None], res.error_norm[:, None],
+            res.saturated[:, None]]
+    if history and res.u is not None:
+        rows += [a.reshape(res.trials, -1) for a in (res.u, res.x, res.y, res.e) if a is not None]
+    return np.concatenate(rows, axis=1)
+
+
+def _logged_result(run: LearningRun, rows: np.ndarray, next_input: np.ndarray, dims: tuple[int, int, int, int],
+                   exits: list, histories: list | None = None) -> LearningResult:
+    """The result of a logged run's first ``rows.shape[0]`` trials (its records): the
+    history from the rows, or from ``histories`` (the groups' (u, x, y, e), in order)
+    when given."""
+    p, r, m, n = dims
+    t = rows.shape[0]
+    hist = {}
+    if run.keep_history and histories is not None:
+        for i, (name, shape) in enumerate((("u", (r, n)), ("x", (p, n + 1)), ("y", (m, n + 1)), ("e", (m, n + 1)))):
+            # (joined in the core's time-major layout, a plain copy, and viewed as the run's)
+            parts = [np.swapaxes(h[i], 1, 2) for h in histories] or [np.zeros((0, shape[1], shape[0]))]
+            hist[name] = np.swapaxes(parts[0] if len(parts) == 1 else np.concatenate(parts), 1, 2)[:t]
+    elif run.keep_history:
+        at = m + 4
+        for name, shape in (("u", (r, n)), ("x", (p, n + 1)), ("y", (m, n + 1)), ("e", (m, n + 1))):
+            size = shape[0] * shape[1]
+            hist[name] = rows[:, at:at + size].reshape(t, *shape).copy()
+            at += size
+    return LearningResult(plant=run.plant, reference=run.reference, alpha=run.alpha,
+                          max_abs_error=rows[:, :m].copy(), sup_norm_error=rows[:, m].copy(),
+                          alpha_norm_error=rows[:, m + 1].copy(), error_norm=rows[:, m + 2].copy(),
+                          saturated=rows[:, m + 3].astype(np.int64), experiments=t * run.law.experiments_per_trial, next_input=next_input,
+                          left_region=next((e for e in exits if e.trial < t), None), **hist)
 
 
 @dataclass(frozen=True, eq=False)
@@ -139,7 +175,6 @@ class LearningRun:
             raise _validate.ArgumentTypeError(f"progress: expected a bool, got {type(progress).__name__}")
         if log is not None or progress:
             from ._progress import progress_bar
-            from .log import run_logged
 
             why = _not_in_groups(self.law)
             if why and log is not None:
@@ -149,7 +184,7 @@ class LearningRun:
                     result = self._run_native(warn=True)
                     update(result.trials)
                     return result
-                result = run_logged(self, log, resume, progress=update)
+                result = self._run_logged(log, resume, update)
             object.__setattr__(result, "run", self)  # the whole run's, not a group's
             return result
         return self._run_native(warn=True)
@@ -200,6 +235,52 @@ class LearningRun:
             raise
         keep(result)
         return result
+
+    def _run_logged(self, directory: Any, resume: Any, progress: Callable[[int], None]) -> LearningResult:
+        """``run()`` in groups of trials, every completed trial recorded in the log in
+        ``directory`` (None: in memory, so that Ctrl-C keeps the trials completed),
+        ``progress(completed)`` called after each group (see :mod:`ilc.log`)."""
+        from .log import open_log, run_in_groups
+
+        p, r, m = self.plant.dims
+        n = self.horizon
+        hist = (n * r + (n + 1) * (p + 2 * m)) if self.keep_history else 0
+        # Before the log is written: the rows of every trial, joined once when read, and
+        # the result's copies of them.
+        rows = self.trials * (m + 4 + hist)
+        _validate.check_memory("trials", f"the run's per-trial records (T x {m + 4 + hist} = {self.trials} x {m + 4 + hist})",
+                               rows, 3 * rows, "run fewer trials" + (", or with keep_history=False" if hist else "")
+                               + " (a run continues from next_input with first_trial)")
+        # In memory, the groups' histories are kept as they come (joined once at the end),
+        # not copied into the rows and out again.
+        histories: list | None = [] if directory is None else None
+        width = m + 4 + (hist if histories is None else 0)
+        log = open_log(directory, self, width, resume, r * n)
+        exits: list = []  # where the state first left self.region (see _logged_part)
+
+        def rows_of(res: LearningResult) -> np.ndarray:
+            if histories is None:
+                return _logged_rows(res)
+            if res.u is not None:
+                histories.append((res.u, res.x, res.y, res.e))
+            return _logged_rows(res, history=False)
+
+        def group(first: int, count: int, inputs: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+            u0 = self.u0 if inputs is None else inputs.reshape(r, n)
+            part = self._part(first, count, u0, self.disturbance._trials(first, count))
+            try:
+                res = part._logged_part(first, exits)
+            except (IlcError, KeyboardInterrupt) as exc:
+                done = getattr(exc, "result", None)
+                if done is not None and done.trials > 0:
+                    log.append(rows_of(done), done.next_input)
+                raise
+            return rows_of(res), res.next_input
+
+        def assemble(trials: int, next_input: np.ndarray) -> LearningResult:
+            return _logged_result(self, log.metrics[:trials], next_input.reshape(r, n), (p, r, m, n), exits, histories)
+
+        return run_in_groups(log, self.trials, group, assemble, progress)
 
     def _result(self, out: LearnOutput, warn: bool = True) -> LearningResult:
         # Filled directly: the frozen dataclass's __init__ (one object.__setattr__ per
@@ -305,7 +386,7 @@ def _checked_law(plant: Plant, law: Law, x0: np.ndarray, u0: np.ndarray,
         from .theory import TransientWarning, _transient
 
         try:
-            predicted = _transient(plant, gain, reference, x0, u0, d, min(trials, TRANSIENT_TRIALS))
+            predicted = _transient(plant, law.learning_gain, reference, x0, u0, d, min(trials, TRANSIENT_TRIALS))
         except Exception:  # noqa: BLE001 - a plant's own error too: the run reports it, with its trials
             pass
         else:
