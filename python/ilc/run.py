@@ -14,7 +14,7 @@ from .errors import IlcError
 from .disturbance import NO_DISTURBANCE, Disturbance
 from .law import Law, LearningLaw, PDLaw, relative_degree_of
 from .learning_result import LearningResult, RegionExit  # (and importable from here, as they were)
-from .plants import Plant, SingleLink
+from .plants import Plant
 
 
 def _logged_rows(res: LearningResult, history: bool = True) -> np.ndarray:
@@ -346,26 +346,22 @@ def _checked_law(plant: Plant, law: Law, x0: np.ndarray, u0: np.ndarray,
         return law._native_for(plant, n, u0, given or 1)
     rho = None
     degree_note = ""
-    if isinstance(plant, SingleLink):
-        d = 1  # A(k+1) B = (0, dt/(n J)) for every x
-        if gain is not None and gain.ndim == 2:
-            # ||1 - L A B|| with A = I/n, B = (0, dt/J): the rate gain alone counts.
-            rho = abs(1.0 - gain.item(0, 1) * plant.dt / (plant.n * plant.inertia))
-    else:
-        p, r, m = plant.dims
-        _validate.check_memory("reference", f"the states of condition (4) ((n+1) x p = {n + 1} x {p})", (n + 1) * p)
-        states = np.ascontiguousarray(np.repeat(x0[None, :], n + 1, axis=0))
-        try:
-            report = _core.condition_rho(plant._native(), np.ascontiguousarray(gain if gain is not None else np.zeros((r, m))), states, n)
-        except IlcError:
-            return law._native_for(plant, n, u0, given or 1)  # the run itself reports what is wrong
-        d = 1 if report["zero_step"] is None else relative_degree_of(plant, x0, u0)
-        if gain is not None and (given or d) == 1:
-            rho = report["rho"]
-        if given == 1 and d > 1:
-            degree_note = (f"; A(k+1) B = 0 at k = {report['zero_step']}: the plant's relative degree is {d} (u(k) first "
-                           f"moves the output at k + {d}): measure a rate, or pair u(k) with e(k+{d}) "
-                           f"(relative_degree={d}, or None to find it)")
+    # Condition (4) as the core computes it (exact where B does not depend on x, as for
+    # the single link; else along x0, where a failure means the sup fails too).
+    p, r, m = plant.dims
+    _validate.check_memory("reference", f"the states of condition (4) ((n+1) x p = {n + 1} x {p})", (n + 1) * p)
+    states = np.ascontiguousarray(np.repeat(x0[None, :], n + 1, axis=0))
+    try:
+        report = _core.condition_rho(plant._native(), np.ascontiguousarray(gain if gain is not None else np.zeros((r, m))), states, n)
+    except IlcError:
+        return law._native_for(plant, n, u0, given or 1)  # the run itself reports what is wrong
+    d = 1 if report["zero_step"] is None else relative_degree_of(plant, x0, u0)
+    if gain is not None and (given or d) == 1:
+        rho = report["rho"]
+    if given == 1 and d > 1:
+        degree_note = (f"; A(k+1) B = 0 at k = {report['zero_step']}: the plant's relative degree is {d} (u(k) first "
+                       f"moves the output at k + {d}): measure a rate, or pair u(k) with e(k+{d}) "
+                       f"(relative_degree={d}, or None to find it)")
     d = given or d
     if gain is not None and rho is None:
         try:
