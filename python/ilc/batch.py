@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from concurrent.futures import Executor
 from dataclasses import dataclass, field, replace
-from typing import Any, Callable, Sequence
+from typing import TYPE_CHECKING, Any, Callable, Sequence
 
 import numpy as np
 
@@ -18,6 +18,9 @@ from . import _core, _validate
 from .disturbance import NO_DISTURBANCE, Disturbance
 from .law import Law, LearningLaw, relative_degree_of
 from .plants import Plant, VectorizedPlant
+
+if TYPE_CHECKING:  # matplotlib is optional
+    from matplotlib.figure import Figure
 
 
 @dataclass(frozen=True, eq=False)
@@ -57,7 +60,7 @@ class BatchResult:
 
         save(self, path)
 
-    def plot(self, quantiles: Any = (0.1, 0.5, 0.9), path: Any = None):
+    def plot(self, quantiles: Any = (0.1, 0.5, 0.9), path: Any = None) -> Figure:
         """Max error per trial over the batch, per output: the band between the first and
         last of ``quantiles`` over the realizations, the middle one as a line, and the
         batch maximum (the band needs the per-realization metrics); a log trial axis

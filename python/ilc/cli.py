@@ -26,7 +26,7 @@ import time
 import warnings
 from dataclasses import fields, replace
 from pathlib import Path
-from typing import Any, NoReturn, Sequence
+from typing import Any, NoReturn, Sequence, TextIO
 
 import numpy as np
 
@@ -136,7 +136,7 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _comparison(args: argparse.Namespace, out=sys.stdout) -> dict[str, Any]:
+def _comparison(args: argparse.Namespace, out: TextIO = sys.stdout) -> dict[str, Any]:
     """`ilc compare`: the tables, the figure and the JSON report."""
     from .compare import compare, plot, table
 
@@ -237,7 +237,7 @@ def _paper_law(config: ExperimentConfig) -> LearningLaw | None:
     return law if d == 1 else None
 
 
-def _theory(config: ExperimentConfig, out) -> tuple[Any, Any]:
+def _theory(config: ExperimentConfig, out: TextIO) -> tuple[Any, Any]:
     """The theory report of an experiment (the paper's, for law (3) of relative degree
     1), or None with the reason printed; otherwise the law's convergence check."""
     reference, x0 = config.reference_and_x0()
@@ -266,7 +266,7 @@ def _theory(config: ExperimentConfig, out) -> tuple[Any, Any]:
         return None, str(exc)
 
 
-def _print_header(config: ExperimentConfig, out) -> None:
+def _print_header(config: ExperimentConfig, out: TextIO) -> None:
     plant, law, d = config.plant, config.law, config.disturbance
     print(f"plant: {plant!r}", file=out)
     if isinstance(law, LearningLaw):
@@ -290,7 +290,7 @@ def _law_json(law: Any) -> dict[str, Any]:
     return {k: (v if isinstance(v, (bool, int, float, str, list, type(None))) else repr(v)) for k, v in law.parameters().items()}
 
 
-def _print_condition(config: ExperimentConfig, cond: Any, where: str, out) -> None:
+def _print_condition(config: ExperimentConfig, cond: Any, where: str, out: TextIO) -> None:
     plant, law = config.plant, config.law
     if not isinstance(law, LearningLaw):
         return
@@ -436,7 +436,7 @@ def summary(theory: Any, described: Plant | None = None) -> list[str]:
     return out
 
 
-def _print_summary(theory: Any, described: Plant, out) -> None:
+def _print_summary(theory: Any, described: Plant, out: TextIO) -> None:
     print("summary:", file=out)
     for line in summary(theory, described):
         print("  " + line, file=out)
@@ -467,7 +467,7 @@ def _theory_json(theory: Any, measured: dict[str, np.ndarray] | None) -> dict[st
     return out
 
 
-def _experiment(config: ExperimentConfig, args: argparse.Namespace, out=sys.stdout,
+def _experiment(config: ExperimentConfig, args: argparse.Namespace, out: TextIO = sys.stdout,
                 theory_config: ExperimentConfig | None = None) -> dict[str, Any]:
     run = config.learning_run()
     plant, law = config.plant, config.law
@@ -582,7 +582,7 @@ def _experiment(config: ExperimentConfig, args: argparse.Namespace, out=sys.stdo
     return _finished(report, interrupted)
 
 
-def _batch_experiment(config: ExperimentConfig, args: argparse.Namespace, batch: int, out=sys.stdout,
+def _batch_experiment(config: ExperimentConfig, args: argparse.Namespace, batch: int, out: TextIO = sys.stdout,
                       theory_config: ExperimentConfig | None = None) -> dict[str, Any]:
     """`ilc reproduce --batch B`: B realizations; the table and the JSON hold, for each
     trial, the largest max_k |e(k)| over the batch."""
@@ -680,7 +680,7 @@ def _finished(report: dict[str, Any], interrupted: KeyboardInterrupt | None) -> 
     raise _Interrupted(report, interrupted)
 
 
-def _analysis(config: ExperimentConfig, out=sys.stdout) -> dict[str, Any]:
+def _analysis(config: ExperimentConfig, out: TextIO = sys.stdout) -> dict[str, Any]:
     """`ilc analyze`: the theory of a configured experiment, without running it."""
     _print_header(config, out)
     theory, reason = _theory(config, out)

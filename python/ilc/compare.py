@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import warnings
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -35,6 +35,9 @@ from .law import (FilteredLaw, GradientLaw, InverseModelLaw, Law, LearningLaw, M
                   OptimizationLaw, PDLaw, filter_coefficients)
 from .plants import serial
 from .run import LearningRun
+
+if TYPE_CHECKING:  # matplotlib is optional
+    from matplotlib.figure import Figure
 
 #: The two-mass benchmark's numbers (see the module's docs).
 TWO_MASS = dict(Jm=1.0, Jl=1.0, k=100.0, c0=1.0, c1=1.0, c2=1.0, Ts=0.02, heavier_load=1.5, output_noise=1e-3)
@@ -163,7 +166,7 @@ def table(case: Case, columns: tuple[int, ...]) -> list[str]:
     return lines
 
 
-def plot(cases: list[Case], path: Any = None):
+def plot(cases: list[Case], path: Any = None) -> Figure:
     """The error per trial of every law, one panel per case (matplotlib)."""
     import matplotlib.pyplot as plt
 

@@ -133,7 +133,7 @@ class ExperimentConfig:
     plant: Plant = field(default_factory=SingleLink)
     reference: ReferenceConfig = field(default_factory=ReferenceConfig)
     law: Law = field(default_factory=lambda: LearningLaw([[2.0, 2.0]]))
-    disturbance: Disturbance = None  # type: ignore[assignment]
+    disturbance: Disturbance = None  # type: ignore[assignment]  # None: the plant's default, set in __post_init__
     run: RunConfig = field(default_factory=RunConfig)
     theory: TheoryConfig = field(default_factory=TheoryConfig)
 

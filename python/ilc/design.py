@@ -20,7 +20,7 @@ from __future__ import annotations
 import math
 import warnings
 from dataclasses import dataclass, field, replace
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -30,6 +30,9 @@ from .errors import DivergenceError
 from .law import FilteredLaw, GradientLaw, LearningLaw, NormOptimalLaw, PDLaw
 from .plants import Plant
 from .theory import invert_reference, lifted_analysis
+
+if TYPE_CHECKING:  # matplotlib is optional
+    from matplotlib.figure import Figure
 
 
 def _checked(plant: Any, reference: Any, x0: Any) -> tuple[int, int, int, np.ndarray, int, np.ndarray]:
@@ -53,7 +56,7 @@ def _minimax_gain(blocks: list[np.ndarray]) -> tuple[np.ndarray, float, int]:
     affine in L on each side), solved exactly; r > 1 the convex problem by SLSQP on its
     epigraph, from the least-squares inverse of the mean block."""
     try:
-        from scipy.optimize import linprog, minimize  # type: ignore[import-untyped]
+        from scipy.optimize import linprog, minimize
     except ImportError:
         raise _validate.ParameterError("ilc.design.p_gain needs scipy (pip install ilc[design])") from None
 
@@ -432,14 +435,14 @@ class FilterDesign:
         return [f"Q filter: Butterworth order {self.law.q_order}, cutoff {self.cutoff:.6g} Hz; "
                 f"sup_w |Q|^2 ||I - L G|| = {self.criterion:.6g} (<= 1 - margin = {1 - self.margin:.6g})"]
 
-    def plot(self, path: Any = None):
+    def plot(self, path: Any = None) -> Figure:
         """||I - L G|| and 1/|Q|^2 over frequency (log-log): the criterion holds where
         the first is below the second. Needs matplotlib. Returns the figure."""
         from .plotting import _pyplot
 
         plt = _pyplot()
         fig, ax = plt.subplots(figsize=(6.4, 4.0))
-        nyquist = 0.5 / float(self.law.dt if self.law.dt is not None else self.plant.dt)  # type: ignore[attr-defined]
+        nyquist = 0.5 / float(self.law.dt if self.law.dt is not None else self.plant.dt)  # type: ignore[attr-defined]  # a plant with a dt when the law has none (q_cutoff checked it)
         hz = self.frequency / math.pi * nyquist
         # log-log, without w = 0
         ax.loglog(hz[1:], self.plant_side[1:], label="||I - L G(e^jw)||")
@@ -494,7 +497,8 @@ def q_cutoff(plant: Plant, learning_gain: Any, reference: Any, x0: Any, *, lead:
     up to 0.99 Nyquist, that is the cutoff, and Q could be left out."""
     if not isinstance(plant, Plant):
         raise _validate.ArgumentTypeError(f"plant: expected an ilc plant, got {type(plant).__name__}")
-    if _lti(plant) is None:
+    abc = _lti(plant)
+    if abc is None:
         raise _validate.ParameterError("plant: the frequency criterion needs an LTI plant (ilc.LinearTimeVarying with constant "
                                        "A, B, C, or known inputs around one); for others use p_gain's lifted view")
     margin = _validate.real("margin", margin, minimum=0.0)
@@ -535,7 +539,7 @@ def q_cutoff(plant: Plant, learning_gain: Any, reference: Any, x0: Any, *, lead:
         cutoff = lo
     law = replace(base, q_cutoff=cutoff)
     w = np.linspace(0.0, math.pi, 2049)
-    G = _response(_lti(plant), w)  # type: ignore[arg-type]
+    G = _response(abc, w)
     d = law.lead or 1
     L = law.learning_gain[None] * np.exp(1j * w * d)[:, None, None]
     plant_side = np.array([np.linalg.norm(np.eye(r) - L[i] @ G[i], 2) if np.all(np.isfinite(G[i])) else np.inf for i in range(len(w))])

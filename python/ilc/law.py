@@ -56,7 +56,7 @@ class Law:
     def parameters(self) -> dict[str, Any]:
         """The law's type and parameters, for records (arrays as nested lists)."""
         out: dict[str, Any] = {"type": self.kind}
-        for f in fields(self):  # type: ignore[arg-type]
+        for f in fields(self):  # type: ignore[arg-type]  # every law is a dataclass, this base is not
             value = getattr(self, f.name)
             if f.name in ("model",) and value is not None:
                 value = getattr(value, "model", type(value).__name__)

@@ -5,13 +5,16 @@ a result's history) does not import the runs, which use the theory before they r
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from . import _validate
 from .norms import alpha_norm
 from .plants import Plant
+
+if TYPE_CHECKING:  # matplotlib is optional
+    from matplotlib.figure import Figure
 
 
 @dataclass(frozen=True)
@@ -133,7 +136,7 @@ class LearningResult:
             raise _validate.ParameterError("keep_history: the run kept only metrics; run it with keep_history=True")
         return np.array([alpha_norm(ei, alpha) for ei in self.e])
 
-    def plot(self, trials: Any = None, path: Any = None):
+    def plot(self, trials: Any = None, path: Any = None) -> Figure:
         """Fig. 2-style max error per trial (log scale; a log trial axis too beyond 100
         trials), the outputs against the reference (drawn on top) for the chosen trials
         (default: first, a middle one, last) and the inputs, over time in seconds (samples

@@ -42,7 +42,7 @@ import time
 import warnings
 import zlib
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Iterator
 
 import numpy as np
 
@@ -67,7 +67,7 @@ def _fsync_dir(path: Path) -> None:
 
 
 @contextlib.contextmanager
-def _ctrl_c_after():
+def _ctrl_c_after() -> Iterator[None]:
     """Holds a Ctrl-C (SIGINT) that arrives inside the block and raises it after the
     block: the records of a group and their checkpoint are written together or not at
     all. Only in the main thread (where Python delivers signals) and where SIGINT raises

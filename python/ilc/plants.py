@@ -208,15 +208,15 @@ class LinearTimeVarying(Plant):
             object.__setattr__(self, "labels", labels)
 
     @property
-    def state_names(self) -> tuple[str, ...]:  # type: ignore[override]
+    def state_names(self) -> tuple[str, ...]:  # type: ignore[override]  # per instance; the base has class-wide labels
         return (self.labels or {}).get("states", ())
 
     @property
-    def input_names(self) -> tuple[str, ...]:  # type: ignore[override]
+    def input_names(self) -> tuple[str, ...]:  # type: ignore[override]  # per instance; the base has class-wide labels
         return (self.labels or {}).get("inputs", ())
 
     @property
-    def output_names(self) -> tuple[str, ...]:  # type: ignore[override]
+    def output_names(self) -> tuple[str, ...]:  # type: ignore[override]  # per instance; the base has class-wide labels
         return (self.labels or {}).get("outputs", ())
 
     def _build(self) -> _core.Plant:
@@ -399,15 +399,15 @@ class ControlPlant(Plant):
         return None if dt is True or dt is None else float(dt)
 
     @property
-    def output_names(self) -> tuple[str, ...]:  # type: ignore[override]
+    def output_names(self) -> tuple[str, ...]:  # type: ignore[override]  # per instance; the base has class-wide labels
         return tuple(getattr(self.system, "output_labels", ()))
 
     @property
-    def input_names(self) -> tuple[str, ...]:  # type: ignore[override]
+    def input_names(self) -> tuple[str, ...]:  # type: ignore[override]  # per instance; the base has class-wide labels
         return tuple(getattr(self.system, "input_labels", ()))
 
     @property
-    def state_names(self) -> tuple[str, ...]:  # type: ignore[override]
+    def state_names(self) -> tuple[str, ...]:  # type: ignore[override]  # per instance; the base has class-wide labels
         return tuple(getattr(self.system, "state_labels", ()))
 
 
@@ -443,15 +443,15 @@ class _Wrapper(Plant):
         return getattr(self.plant, "dt", None)
 
     @property
-    def output_names(self) -> tuple[str, ...]:  # type: ignore[override]
+    def output_names(self) -> tuple[str, ...]:  # type: ignore[override]  # per instance; the base has class-wide labels
         return self.plant.output_names
 
     @property
-    def state_names(self) -> tuple[str, ...]:  # type: ignore[override]
+    def state_names(self) -> tuple[str, ...]:  # type: ignore[override]  # per instance; the base has class-wide labels
         return self.plant.state_names
 
     @property
-    def output_display(self) -> tuple[tuple[str, float], ...]:  # type: ignore[override]
+    def output_display(self) -> tuple[tuple[str, float], ...]:  # type: ignore[override]  # per instance; the base has class-wide labels
         return self.plant.output_display
 
 
@@ -482,7 +482,7 @@ class KnownInputs(_Wrapper):
         return _core.Plant.known_inputs(self.plant._native(), np.ascontiguousarray(self.known.T), list(self.learned))
 
     @property
-    def input_names(self) -> tuple[str, ...]:  # type: ignore[override]
+    def input_names(self) -> tuple[str, ...]:  # type: ignore[override]  # per instance; the base has class-wide labels
         names = self.plant.input_names
         return tuple(names[i] if i < len(names) else f"u{i + 1}" for i in self.learned)
 
@@ -534,7 +534,7 @@ class Saturated(_Wrapper):
         return _core.Plant.saturated(self.plant._native(), list(self.u_min), list(self.u_max))
 
     @property
-    def input_names(self) -> tuple[str, ...]:  # type: ignore[override]
+    def input_names(self) -> tuple[str, ...]:  # type: ignore[override]  # per instance; the base has class-wide labels
         return self.plant.input_names
 
 
@@ -666,15 +666,15 @@ class ExpressionPlant(Plant):
         return hash((self.states, self.inputs, self.f, self.B, self.A, tuple(self.parameters.items()), self.dt))
 
     @property
-    def state_names(self) -> tuple[str, ...]:  # type: ignore[override]
+    def state_names(self) -> tuple[str, ...]:  # type: ignore[override]  # per instance; the base has class-wide labels
         return self.states
 
     @property
-    def input_names(self) -> tuple[str, ...]:  # type: ignore[override]
+    def input_names(self) -> tuple[str, ...]:  # type: ignore[override]  # per instance; the base has class-wide labels
         return self.inputs
 
     @property
-    def output_names(self) -> tuple[str, ...]:  # type: ignore[override]
+    def output_names(self) -> tuple[str, ...]:  # type: ignore[override]  # per instance; the base has class-wide labels
         """Output j is named after the state its row of A picks (a single "1", the rest
         "0"), else y{j+1}."""
         names = []
@@ -720,7 +720,7 @@ def single_link_as(link: Plant, definition: str) -> Plant:
         # math.sin for one plant's scalars, numpy's for the batch's columns
         sin = math.sin if definition == "python" else np.sin
 
-        def f(x, k):
+        def f(x: Any, k: int) -> np.ndarray:
             return np.array([x[0] + dt * x[1], x[1] + dt_over_j * (-damping * x[1] - gravity_torque * sin(x[0] * inv_n))])
 
         kind = CallablePlant if definition == "python" else VectorizedPlant

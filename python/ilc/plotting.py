@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -10,8 +10,11 @@ from . import _validate
 from ._validate import MAX_INTEGER, integer
 from .errors import ArgumentTypeError, ParameterError
 
+if TYPE_CHECKING:  # matplotlib is optional: imported when a plot is drawn
+    from matplotlib.figure import Figure
 
-def _pyplot():
+
+def _pyplot() -> Any:  # matplotlib.pyplot
     try:
         import matplotlib.pyplot as plt  # picks a non-GUI backend when there is no display
     except ImportError:
@@ -19,7 +22,7 @@ def _pyplot():
     return plt
 
 
-def _figure_class():
+def _figure_class() -> type[Figure]:
     """The class of the result figures, made once matplotlib is imported (it is optional)
     and kept as ``ilc.plotting.ResultFigure`` (so that figures pickle)."""
     made = globals().get("ResultFigure")
@@ -45,7 +48,7 @@ def _figure_class():
     return ResultFigure
 
 
-def _new_figure(size: tuple[float, float]):
+def _new_figure(size: tuple[float, float]) -> Figure:
     plt = _pyplot()
     return plt.figure(figsize=size, layout="constrained", FigureClass=_figure_class())
 
@@ -80,7 +83,7 @@ def _positive(v: np.ndarray) -> np.ndarray:
     return np.where((v > 0) & np.isfinite(v), v, np.nan)
 
 
-def plot_result(result: Any, trials: Any = None, path: Any = None):
+def plot_result(result: Any, trials: Any = None, path: Any = None) -> Figure:
     """See :meth:`ilc.LearningResult.plot`."""
     from .results import time_label
 
@@ -141,7 +144,7 @@ def plot_result(result: Any, trials: Any = None, path: Any = None):
     return fig
 
 
-def plot_batch(result: Any, quantiles: Any = (0.1, 0.5, 0.9), path: Any = None):
+def plot_batch(result: Any, quantiles: Any = (0.1, 0.5, 0.9), path: Any = None) -> Figure:
     """See :meth:`ilc.BatchResult.plot`."""
     _check_path(path)
     _pyplot()

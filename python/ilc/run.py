@@ -147,7 +147,7 @@ class LearningRun:
             ),
         )
 
-    def __reduce__(self):
+    def __reduce__(self) -> tuple[type[LearningRun], tuple[Any, ...]]:
         # Rebuilt from the fields (and checked again); the native arguments are not pickled.
         return (type(self), tuple(getattr(self, f.name) for f in fields(self)))
 
