@@ -99,6 +99,20 @@ def failed(out) -> bool:
     return isinstance(out, ilc.IlcError)
 
 
+def accepted(out, args) -> bool:
+    """Whether ``out`` is a result; with valid arguments (``args.valid``, see
+    :func:`perturbed`) it must be one: a test of the refusals alone would pass if every
+    call were refused."""
+    if getattr(args, "valid", False):
+        _event("valid arguments")
+        assert not failed(out), f"valid arguments refused: {type(out).__name__}: {out}"
+    return not failed(out)
+
+
+def finite(*arrays) -> bool:
+    return all(np.isfinite(a).all() for a in arrays)
+
+
 # --------------------------------------------------------------------------- strategies
 
 NAN, INF = float("nan"), float("inf")
@@ -227,19 +241,23 @@ def link(draw):
 
 
 @st.composite
-def ltv(draw, p=None, r=None, m=None, steps=None):
-    """A valid linear plant with small dimensions, constant or as sequences."""
+def ltv(draw, p=None, r=None, m=None, steps=None, runnable=False):
+    """A valid linear plant with small dimensions, constant or as sequences;
+    ``runnable``: one a run takes (B and C of positive entries, so C(k+1) B(k) moves
+    every output: relative degree 1)."""
     p = p or draw(st.integers(1, 3))
     r = r or draw(st.integers(1, 2))
     m = m or draw(st.integers(1, 2))
-    def seq(shape, extra):
+    def seq(shape, extra, positive=False):
         s = steps if steps is not None else draw(st.sampled_from([None, 3, 5, 8]))
         full = shape if s is None else (s + extra, *shape)
-        return draw(hnp.arrays(np.float64, full, elements=st.floats(-1.5, 1.5, width=64)))
-    return ilc.LinearTimeVarying(seq((p, p), 0), seq((p, r), 0), seq((m, p), 1))
+        return draw(hnp.arrays(np.float64, full, elements=st.floats(0.5, 1.5) if positive else st.floats(-1.5, 1.5, width=64)))
+    return ilc.LinearTimeVarying(seq((p, p), 0), seq((p, r), 0, runnable), seq((m, p), 1, runnable))
 
 
 PLANTS = st.one_of(link(), ltv(), st.just(ilc.TwoLinkArm()), st.just(ilc.SingleLink()))
+#: Plants a run takes (PLANTS also draws linear ones that no input moves).
+RUNNABLE = st.one_of(link(), ltv(runnable=True), st.just(ilc.TwoLinkArm()), st.just(ilc.SingleLink()))
 
 
 @st.composite
@@ -259,12 +277,19 @@ def setup(draw, plants=PLANTS, max_n: int = 4):
     return plant, law, n, reference, x0
 
 
+class Drawn(dict):
+    """Arguments drawn by :func:`perturbed`. ``valid``: none was replaced by a draw
+    from the bad ones, so the call must be accepted (:func:`accepted`)."""
+
+    valid = False
+
+
 @st.composite
 def perturbed(draw, valid: dict, bad: dict):
     """The ``valid`` arguments with none, one, or several of them replaced by a draw
     from ``bad``: a third of the examples run the valid call (the deep paths), the
     others probe one argument at a time or several at once."""
-    out = dict(valid)
+    out = Drawn(valid)
     mode = draw(st.integers(0, 2))
     names = sorted(bad)
     if mode == 1:
@@ -275,7 +300,24 @@ def perturbed(draw, valid: dict, bad: dict):
         chosen = []
     for name in chosen:
         out[name] = draw(bad[name])
+    out.valid = not chosen
     return out
+
+
+@st.composite
+def valid_disturbances(draw, p, m, n):
+    """A disturbance a run of these sizes takes: none, bounds, or given arrays of the
+    right shapes (per trial too, for up to 4 trials)."""
+    how = draw(st.integers(0, 2))
+    if how == 0:
+        return ilc.Disturbance()
+    if how == 1:
+        return ilc.Disturbance(b_w=draw(st.sampled_from([0.0, 1e-3, 1.0])), b_v=draw(st.sampled_from([0.0, 1e-4])),
+                               b_x0=draw(st.sampled_from([0.0, 1e-3])), seed=draw(st.integers(0, 2**64 - 1)))
+    small = st.floats(-1e-3, 1e-3)
+    w = draw(st.one_of(st.none(), hnp.arrays(np.float64, (p, n), elements=small)))
+    v = draw(st.one_of(st.none(), hnp.arrays(np.float64, (m, n + 1), elements=small)))
+    return ilc.Disturbance(w=w, v=v, x0_error=draw(st.one_of(st.none(), hnp.arrays(np.float64, (p,), elements=small))))
 
 
 @st.composite
@@ -302,13 +344,17 @@ ARM_FIELDS = ("m1", "m2", "l1", "lc1", "lc2", "inertia1", "inertia2", "damping1"
 
 
 @fuzz(700)
-@given(kwargs=perturbed({}, {k: reals(lo, hi) for k, (lo, hi) in LINK_FIELDS.items()}),
+@given(kwargs=st.fixed_dictionaries({k: st.floats(lo, hi) for k, (lo, hi) in LINK_FIELDS.items()}).flatmap(
+           lambda valid: perturbed(valid, {k: reals(lo, hi) for k, (lo, hi) in LINK_FIELDS.items()})),
        horizon=st.one_of(st.integers(1, 6), counts(-1, 6)), final_angle=reals(-4.0, 4.0, default=math.pi / 2))
 def test_single_link(kwargs, horizon, final_angle):
     plant = check(ilc.SingleLink, **kwargs)
-    if failed(plant):
+    if not accepted(plant, kwargs):
         return
     assert plant.dims == (2, 1, 2) and plant.inertia > 0
+    if kwargs.valid:
+        y, x0 = check(plant.reference, 3, 1.0)
+        assert y.shape == (2, 4) and finite(y, x0)
     out = check(plant.reference, horizon, final_angle)
     if not failed(out):
         y, x0 = out
@@ -319,12 +365,16 @@ def test_single_link(kwargs, horizon, final_angle):
 
 
 @fuzz(400)
-@given(kwargs=perturbed({}, {name: reals(0.001, 2.0) for name in ARM_FIELDS}), k=counts(), x=array_like((4,)))
+@given(kwargs=st.fixed_dictionaries({name: st.floats(0.001, 2.0) for name in ARM_FIELDS}).flatmap(
+           lambda valid: perturbed(valid, {name: reals(0.001, 2.0) for name in ARM_FIELDS})), k=counts(), x=array_like((4,)))
 def test_two_link_arm(kwargs, k, x):
     plant = check(ilc.TwoLinkArm, **kwargs)
-    if failed(plant):
+    if not accepted(plant, kwargs):
         return
     assert plant.dims == (4, 2, 4)
+    if kwargs.valid:
+        b = check(plant.input_matrix, 0, np.zeros(4))
+        assert not failed(b) and b.shape == (4, 2) and finite(b)
     b = check(plant.input_matrix, k, x)
     assert failed(b) or (b.shape == (4, 2))
     a = check(plant.output_matrix, k)
@@ -366,7 +416,7 @@ def test_rollout(base, data):
         dict(x0=x0, u=data.draw(hnp.arrays(np.float64, (r, n), elements=st.floats(-2, 2))), w=None, v=None),
         dict(x0=array_like((p,)), u=array_like((r, n)), w=array_like((p, n)), v=array_like((m, n + 1)))))
     out = check(plant.rollout, **args)
-    if not failed(out):
+    if accepted(out, args):
         x, y = out
         steps = np.shape(args["u"])[1]  # u gives the horizon
         assert x.shape == (p, steps + 1) and y.shape == (m, steps + 1)
@@ -379,17 +429,24 @@ def test_rollout(base, data):
 @fuzz(800)
 @given(r=st.integers(1, 2), m=st.integers(1, 3), n=st.integers(0, 4), tv=st.booleans(), data=st.data())
 def test_learning_law(r, m, n, tv, data):
-    gain = data.draw(array_like((n, r, m) if tv else (r, m)))
+    valid = Drawn()
+    valid.valid = n >= 1 and data.draw(st.booleans())  # a gain, u and e of the right shapes, finite
+    shape = (n, r, m) if tv else (r, m)
+    gain = data.draw(hnp.arrays(np.float64, shape, elements=st.floats(-2, 2)) if valid.valid else array_like(shape))
     law = check(ilc.LearningLaw, gain)
-    if failed(law):
+    if not accepted(law, valid):
         return
     rr, mm = law.shape
     check(law.gain_at, data.draw(counts(-1, 5)))
     check(law.checked_gain, data.draw(counts(-1, 5)))
-    u = data.draw(array_like((rr, n)))
-    e = data.draw(array_like((mm, n + 1)))
+    if valid.valid:
+        u = data.draw(hnp.arrays(np.float64, (rr, n), elements=st.floats(-2, 2)))
+        e = data.draw(hnp.arrays(np.float64, (mm, n + 1), elements=st.floats(-2, 2)))
+    else:
+        u = data.draw(array_like((rr, n)))
+        e = data.draw(array_like((mm, n + 1)))
     out = check(law.update, u, e)
-    if not failed(out):
+    if accepted(out, valid):
         assert out.shape == np.shape(u) and np.isfinite(out).all()
 
 
@@ -403,13 +460,16 @@ def test_trial_by_trial(base, data):
         dict(law=st.one_of(JUNK, st.just(ilc.LearningLaw(np.ones((r, m + 1))))), reference=array_like((m, n + 1)),
              u0=array_like((r, n)))))
     learner = check(ilc.TrialByTrial, **args)
-    if failed(learner):
+    if not accepted(learner, args):
         return
     shape = learner.reference.shape
     for i in range(data.draw(st.integers(0, 3))):
         before = learner.input
-        y = data.draw(st.one_of(hnp.arrays(np.float64, shape, elements=st.floats(-2, 2)), array_like(shape)))
+        measured = Drawn()
+        measured.valid = data.draw(st.booleans())
+        y = data.draw(hnp.arrays(np.float64, shape, elements=st.floats(-2, 2)) if measured.valid else array_like(shape))
         out = check(learner.record, y)
+        accepted(out, measured)
         if failed(out):  # a refused measurement changes nothing
             assert learner.trial == i and np.array_equal(learner.input, before)
             break
@@ -429,37 +489,39 @@ def test_trial_by_trial(base, data):
 ), trials=st.integers(1, 3))
 def test_disturbance(args, trials):
     d = check(ilc.Disturbance, **args)
-    if failed(d):
+    if not accepted(d, args):
         return
     check(theory.disturbance_bounds, d)
     link_ = ilc.SingleLink()
     reference, x0 = link_.reference(3)
     run = check(ilc.LearningRun, link_, ilc.LearningLaw([[2.0, 2.0]]), reference, x0, trials=trials, disturbance=d)
-    if not failed(run):
-        check(run.run)
+    if accepted(run, args):
+        res = check(run.run)
+        if accepted(res, args):
+            assert finite(res.max_abs_error, res.next_input)
 
 
 # --------------------------------------------------------------------------- runs
 
 
 @fuzz(800)
-@given(base=setup(), data=st.data())
+@given(base=setup(plants=RUNNABLE), data=st.data())
 def test_learning_run(base, data):
     plant, law, n, reference, x0 = base
     p, r, m = plant.dims
     draw = data.draw
     args = draw(perturbed(
         dict(plant=plant, law=law, reference=reference, x0=x0, trials=draw(st.integers(1, 4)), u0=None,
-             disturbance=draw(disturbances(p, m, n).filter(lambda d: isinstance(d, ilc.Disturbance))),
+             disturbance=draw(valid_disturbances(p, m, n)),
              keep_history=draw(st.booleans()), alpha=draw(st.sampled_from([1.0, 1.5]))),
         dict(plant=st.one_of(JUNK, PLANTS), law=st.one_of(JUNK, st.just(ilc.LearningLaw(np.ones((r, m + 1))))),
              reference=array_like((m, n + 1)), x0=array_like((p,)), trials=counts(-1, 4), u0=array_like((r, n)),
              disturbance=disturbances(p, m, n), keep_history=flags(), alpha=reals(1.0, 3.0))))
     run = check(ilc.LearningRun, **args)
-    if failed(run):
+    if not accepted(run, args):
         return
     res = check(run.run)
-    if failed(res):
+    if not accepted(res, args):
         return
     T, nn = run.trials, run.horizon
     assert res.max_abs_error.shape == (T, m) and res.next_input.shape == (r, nn) and res.horizon == nn
@@ -468,7 +530,7 @@ def test_learning_run(base, data):
 
 
 @fuzz(550)
-@given(base=setup(plants=st.one_of(link(), ltv()), max_n=3), data=st.data())
+@given(base=setup(plants=st.one_of(link(), ltv(runnable=True)), max_n=3), data=st.data())
 def test_batch_run(base, data):
     plant, law, n, reference, x0 = base
     p, r, m = plant.dims
@@ -486,10 +548,10 @@ def test_batch_run(base, data):
              disturbance=disturbances(p, m, n), per_realization=flags(), first_realization=seeds(),
              first_trial=seeds())))
     run = check(ilc.BatchRun, **args)
-    if failed(run):
+    if not accepted(run, args):
         return
     res = check(run.run)
-    if failed(res):
+    if not accepted(res, args):
         return
     assert res.batch_max_abs_error.shape == (run.trials, m) and res.realizations == run.realizations
     assert np.isfinite(res.batch_max_abs_error).all()
@@ -533,7 +595,7 @@ def test_condition_rho(base, data):
                                dict(plant=JUNK, law=st.one_of(JUNK, st.just(ilc.LearningLaw(np.ones((r, m + 1))))),
                                     states=array_like((p, n + 1)))))
     rep = check(ilc.condition_rho, **args)
-    if not failed(rep):
+    if accepted(rep, args):
         assert rep.rho >= 0 and rep.min_singular_value >= 0 and 0 <= rep.worst_step < np.shape(args["states"])[1]
         assert isinstance(rep.describe(), str) and isinstance(rep.holds, bool)
 
