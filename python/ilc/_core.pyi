@@ -1,6 +1,6 @@
 # Type stubs of the Rust extension module. Arrays cross this boundary time-major:
 # a signal is (time, dim), a history (trial, time, dim). Use the `ilc` package instead.
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from typing import Any, final
 
 import numpy as np
@@ -18,6 +18,10 @@ __all__ = [
 ]
 
 _F = npt.NDArray[np.float64]
+# A plant function called by the core: f(x, k), B(x, k), A(k) (per column with columns=True),
+# or python-control's update(t, x, u, params) and output(t, x, u, params); what it
+# returns is checked when it is called.
+_Fn = Callable[..., Any]
 
 @final
 class Plant:
@@ -34,9 +38,9 @@ class Plant:
     def expression(states: list[str], inputs: list[str], parameters: list[tuple[str, float]], dt: float, f: list[str],
                    b: list[list[str]], a: list[list[str]]) -> Plant: ...
     @staticmethod
-    def callable(f: Any, b: Any, a: Any, dims: tuple[int, int, int], columns: bool = False) -> Plant: ...
+    def callable(f: _Fn, b: _Fn, a: _Fn, dims: tuple[int, int, int], columns: bool = False) -> Plant: ...
     @staticmethod
-    def control_update(update: Any, output: Any, params: Any, dt: float, dims: tuple[int, int, int]) -> Plant: ...
+    def control_update(update: _Fn, output: _Fn, params: Any, dt: float, dims: tuple[int, int, int]) -> Plant: ...
     @staticmethod
     def known_inputs(plant: Plant, known: _F, learned: list[int]) -> Plant: ...
     @staticmethod
@@ -131,7 +135,7 @@ def learn_batch(
     first_trial: int = 0,
 ) -> BatchOutput: ...
 def learn_batch_vectorized(
-    f: Any, b: Any, a: Any, dims: tuple[int, int, int], law: Law, realizations: int, first_realization: int,
+    f: _Fn, b: _Fn, a: _Fn, dims: tuple[int, int, int], law: Law, realizations: int, first_realization: int,
     reference: _F, x0: _F, u0: _F, trials: int, per_realization: bool, b_w: float, b_v: float, b_x0: float,
     seed: int, first_trial: int = 0,
 ) -> BatchOutput: ...
