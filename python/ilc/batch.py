@@ -11,14 +11,17 @@ from __future__ import annotations
 import warnings
 from concurrent.futures import Executor
 from dataclasses import dataclass, field, replace
-from typing import Any, Sequence
+from typing import TYPE_CHECKING, Any, Callable, Sequence
 
 import numpy as np
 
 from . import _core, _validate
 from .disturbance import NO_DISTURBANCE, Disturbance
-from .law import Law, relative_degree_of
+from .law import Law, LearningLaw, relative_degree_of
 from .plants import Plant, VectorizedPlant
+
+if TYPE_CHECKING:  # matplotlib is optional
+    from matplotlib.figure import Figure
 
 
 @dataclass(frozen=True, eq=False)
@@ -36,7 +39,7 @@ class BatchResult:
     next_input: np.ndarray = field(repr=False)
     vectorized: bool
     first_realization: int = 0
-    saturated: np.ndarray = field(default=None, repr=False)  # type: ignore[assignment]
+    saturated: np.ndarray = field(default=None, repr=False)  # type: ignore[arg-type]  # the core always gives it
     run: Any = field(default=None, repr=False, compare=False)
 
     @property
@@ -58,7 +61,7 @@ class BatchResult:
 
         save(self, path)
 
-    def plot(self, quantiles: Any = (0.1, 0.5, 0.9), path: Any = None):
+    def plot(self, quantiles: Any = (0.1, 0.5, 0.9), path: Any = None) -> Figure:
         """Max error per trial over the batch, per output: the band between the first and
         last of ``quantiles`` over the realizations, the middle one as a line, and the
         batch maximum (the band needs the per-realization metrics); a log trial axis
@@ -161,7 +164,7 @@ class BatchRun:
     law: Law
     reference: Any = field(repr=False)
     x0: Any = field(repr=False)
-    realizations: int | None = None
+    realizations: int = None  # type: ignore[assignment]  # None: one per plant, an int after __post_init__
     trials: int = 50
     u0: Any = field(default=None, repr=False)
     disturbance: Disturbance = field(default=NO_DISTURBANCE)
@@ -214,17 +217,18 @@ class BatchRun:
             raise _validate.ArgumentTypeError("per_realization: expected a bool")
         if self.transient_warning is not None:
             object.__setattr__(self, "transient_warning", _validate.real("transient_warning", self.transient_warning, minimum=1.0))
-            self._warn_transient()
+            self._warn_transient(self.transient_warning)
 
-    def _warn_transient(self) -> None:
-        """The warnings of ``transient_warning`` (see the class)."""
+    def _warn_transient(self, factor: float) -> None:
+        """The warnings of ``transient_warning`` = ``factor`` (see the class)."""
         from .law import LearningLaw
         from .run import TRANSIENT_TRIALS
-        from .theory import ReachabilityWarning, TransientWarning, _transient
+        from .theory import _transient
+        from .warning_types import ReachabilityWarning, TransientWarning
 
         if not isinstance(self.law, LearningLaw) or self.trials < 2 or isinstance(self.plants[0], VectorizedPlant):
             return
-        n, d, factor = self.reference.shape[1] - 1, self._relative_degree(), self.transient_warning
+        n, d = self.reference.shape[1] - 1, self._relative_degree()
         gain = self.law.checked_gain(n)
         # One prediction per distinct (plant, first input): realization b has plant b (or
         # the one plant) and u0[b] (or the one u0).
@@ -299,14 +303,13 @@ class BatchRun:
             # In groups of trials, each recorded (on disk, or in memory for a long batch
             # so that Ctrl-C keeps the completed trials as the exception's `result`).
             from ._progress import progress_bar
-            from .log import run_logged
 
             with progress_bar(progress, self.trials, "trials") as update:
                 if why:  # its groups would not continue one another exactly: one group
                     result = self._run_once(executor, chunk_size)
                     update(result.trials)
                 else:
-                    result = run_logged(self, log, resume, executor=executor, chunk_size=chunk_size, progress=update)
+                    result = self._run_logged(log, resume, executor, chunk_size, update)
         else:
             result = self._run_once(executor, chunk_size)
         object.__setattr__(result, "run", self)  # the whole batch's, not a chunk's
@@ -323,6 +326,43 @@ class BatchRun:
         futures = [executor.submit(_run_chunk, self.chunk(s, min(size, self.realizations - s)))
                    for s in range(0, self.realizations, size)]
         return BatchResult.concatenate([f.result() for f in futures])
+
+    def _run_logged(self, directory: Any, resume: Any, executor: Executor | None, chunk_size: int | None,
+                    progress: Callable[[int], None]) -> BatchResult:
+        """``run()`` in groups of trials, every completed trial recorded in the log in
+        ``directory`` (None: in memory, so that Ctrl-C keeps the trials completed),
+        ``progress(completed)`` called after each group (see :mod:`ilc.log`)."""
+        from .log import open_log, run_in_groups
+
+        b = self.realizations
+        _, r, m = self.plants[0].dims
+        n = self.reference.shape[1] - 1
+        width = m + 1 + (b * m if self.per_realization else 0)  # max |e| per output, samples at a limit, per realization
+        log = open_log(directory, self, width, resume, b * r * n)
+
+        def group(first: int, count: int, inputs: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+            u0 = self.u0 if inputs is None else inputs.reshape(b, r, n)
+            res = replace(self, u0=u0, trials=count, first_trial=self.first_trial + first,
+                          transient_warning=None)._run_once(executor, chunk_size)  # predicted by the batch
+            rows = np.column_stack([res.batch_max_abs_error, res.saturated])
+            if res.max_abs_error is not None:  # per_realization
+                rows = np.concatenate([rows, res.max_abs_error.transpose(1, 0, 2).reshape(count, b * m)], axis=1)
+            return rows, res.next_input
+
+        def assemble(trials: int, next_input: np.ndarray) -> BatchResult:
+            rows = log.metrics[:trials]
+            per = rows[:, m + 1:].reshape(trials, b, m).transpose(1, 0, 2) if self.per_realization else None
+            return BatchResult(batch_max_abs_error=rows[:, :m].copy(), max_abs_error=per, saturated=rows[:, m].astype(np.int64),
+                               next_input=next_input.reshape(b, r, n), vectorized=self._vectorized(),
+                               first_realization=self.first_realization)
+
+        return run_in_groups(log, self.trials, group, assemble, progress)
+
+    def _vectorized(self) -> bool:
+        # As the core decides: law (3) of relative degree 1 and every plant a single link
+        # (the gain is then 1 x 2).
+        return (isinstance(self.law, LearningLaw) and self.law.relative_degree in (None, 1)
+                and all(p.model == "single_link" for p in self.plants))
 
     def _check_memory(self, grouped: bool, chunked: bool) -> None:
         """Refuses a batch whose results (and, in groups of trials, the rows of its

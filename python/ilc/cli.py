@@ -26,7 +26,7 @@ import time
 import warnings
 from dataclasses import fields, replace
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, NoReturn, Sequence, TextIO
 
 import numpy as np
 
@@ -45,7 +45,7 @@ from .theory import ConditionWarning, RegionCondition, RegionWarning, analyze, m
 
 
 class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> None:  # one line, exit code 2
+    def error(self, message: str) -> NoReturn:  # one line, exit code 2
         self.exit(2, f"ilc: error: {message}\n")
 
 
@@ -136,7 +136,7 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _comparison(args: argparse.Namespace, out=sys.stdout) -> dict[str, Any]:
+def _comparison(args: argparse.Namespace, out: TextIO = sys.stdout) -> dict[str, Any]:
     """`ilc compare`: the tables, the figure and the JSON report."""
     from .compare import compare, plot, table
 
@@ -223,24 +223,26 @@ def _plant_dict(plant: Any) -> dict[str, Any]:
     return out
 
 
-def _paper_theory(config: ExperimentConfig) -> bool:
-    """Whether the paper's theory is the experiment's: law (3) on a plant of relative
-    degree 1 (the theorem's A3)."""
+def _paper_law(config: ExperimentConfig) -> LearningLaw | None:
+    """The experiment's law when the paper's theory is the experiment's: law (3) on a
+    plant of relative degree 1 (the theorem's A3); else None."""
     law = config.law
     if not isinstance(law, LearningLaw):
-        return False
+        return None
     if law.relative_degree is not None:
-        return law.relative_degree == 1
+        return law if law.relative_degree == 1 else None
     reference, x0 = config.reference_and_x0()
     _, r, _ = config.plant.dims
-    return relative_degree_of(config.plant, _validate.array("reference.x0", x0), np.zeros((r, reference.shape[1] - 1))) == 1
+    d = relative_degree_of(config.plant, _validate.array("reference.x0", x0), np.zeros((r, reference.shape[1] - 1)))
+    return law if d == 1 else None
 
 
-def _theory(config: ExperimentConfig, out) -> tuple[Any, Any]:
+def _theory(config: ExperimentConfig, out: TextIO) -> tuple[Any, Any]:
     """The theory report of an experiment (the paper's, for law (3) of relative degree
     1), or None with the reason printed; otherwise the law's convergence check."""
     reference, x0 = config.reference_and_x0()
-    if not _paper_theory(config):
+    law = _paper_law(config)
+    if law is None:
         try:
             check = check_law(config.plant, config.law, reference, x0)
         except IlcError as exc:
@@ -254,7 +256,7 @@ def _theory(config: ExperimentConfig, out) -> tuple[Any, Any]:
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always", ConditionWarning)
             t = config.theory
-            report = analyze(config.plant, config.law, reference, x0, config.disturbance, region=t.region,
+            report = analyze(config.plant, law, reference, x0, config.disturbance, region=t.region,
                              alpha=t.alpha, lifted_power=t.lifted_power)
         for w in caught:
             print(f"warning: {w.message}", file=out)
@@ -264,7 +266,7 @@ def _theory(config: ExperimentConfig, out) -> tuple[Any, Any]:
         return None, str(exc)
 
 
-def _print_header(config: ExperimentConfig, out) -> None:
+def _print_header(config: ExperimentConfig, out: TextIO) -> None:
     plant, law, d = config.plant, config.law, config.disturbance
     print(f"plant: {plant!r}", file=out)
     if isinstance(law, LearningLaw):
@@ -288,7 +290,7 @@ def _law_json(law: Any) -> dict[str, Any]:
     return {k: (v if isinstance(v, (bool, int, float, str, list, type(None))) else repr(v)) for k, v in law.parameters().items()}
 
 
-def _print_condition(config: ExperimentConfig, cond: Any, where: str, out) -> None:
+def _print_condition(config: ExperimentConfig, cond: Any, where: str, out: TextIO) -> None:
     plant, law = config.plant, config.law
     if not isinstance(law, LearningLaw):
         return
@@ -440,7 +442,7 @@ def summary(theory: Any) -> list[str]:
     return out
 
 
-def _print_summary(theory: Any, out) -> None:
+def _print_summary(theory: Any, out: TextIO) -> None:
     print("summary:", file=out)
     for line in summary(theory):
         print("  " + line, file=out)
@@ -471,7 +473,7 @@ def _theory_json(theory: Any, measured: dict[str, np.ndarray] | None) -> dict[st
     return out
 
 
-def _experiment(config: ExperimentConfig, args: argparse.Namespace, out=sys.stdout,
+def _experiment(config: ExperimentConfig, args: argparse.Namespace, out: TextIO = sys.stdout,
                 theory_config: ExperimentConfig | None = None) -> dict[str, Any]:
     run = config.learning_run()
     plant, law = config.plant, config.law
@@ -479,7 +481,7 @@ def _experiment(config: ExperimentConfig, args: argparse.Namespace, out=sys.stdo
     _print_header(config, out)
     theory, _ = _theory(theory_config or config, out)
     described = (theory_config or config).plant
-    paper_law = _paper_theory(config)
+    paper_law = _paper_law(config)
     if theory is not None and paper_law:
         _print_summary(theory, out)
     region = getattr(theory, "region", None) if theory_config is None else None
@@ -506,9 +508,9 @@ def _experiment(config: ExperimentConfig, args: argparse.Namespace, out=sys.stdo
     cond, where = None, ""
     if paper_law and theory is not None:
         cond, where = theory.condition, "the reference states x_d"
-    elif paper_law:
+    elif paper_law is not None:
         states = result.x[-1] if result.x is not None else np.repeat(run.x0[:, None], run.horizon + 1, axis=1)
-        cond, where = condition_rho(plant, law, states), "the last trial's states"
+        cond, where = condition_rho(plant, paper_law, states), "the last trial's states"
     if cond is not None:
         _print_condition(config, cond, where, out)
 
@@ -586,7 +588,7 @@ def _experiment(config: ExperimentConfig, args: argparse.Namespace, out=sys.stdo
     return _finished(report, interrupted)
 
 
-def _batch_experiment(config: ExperimentConfig, args: argparse.Namespace, batch: int, out=sys.stdout,
+def _batch_experiment(config: ExperimentConfig, args: argparse.Namespace, batch: int, out: TextIO = sys.stdout,
                       theory_config: ExperimentConfig | None = None) -> dict[str, Any]:
     """`ilc reproduce --batch B`: B realizations; the table and the JSON hold, for each
     trial, the largest max_k |e(k)| over the batch."""
@@ -684,20 +686,21 @@ def _finished(report: dict[str, Any], interrupted: KeyboardInterrupt | None) -> 
     raise _Interrupted(report, interrupted)
 
 
-def _analysis(config: ExperimentConfig, out=sys.stdout) -> dict[str, Any]:
+def _analysis(config: ExperimentConfig, out: TextIO = sys.stdout) -> dict[str, Any]:
     """`ilc analyze`: the theory of a configured experiment, without running it."""
     _print_header(config, out)
     theory, reason = _theory(config, out)
     if theory is None:
         raise ConfigError(f"cannot analyze this experiment: {reason}")
-    if not _paper_theory(config):
+    law = _paper_law(config)
+    if law is None:
         return {"plant": _plant_dict(config.plant), "law": _law_json(config.law), "law_check": theory.as_dict()}
     _print_summary(theory, out)
     _print_condition(config, theory.condition, "the reference states x_d", out)
     print("the proof's constants and bounds (Wang 1998):", file=out)
     for line in theory.lines():
         print("  " + line, file=out)
-    return {"plant": _plant_dict(config.plant), "law": _law_json(config.law), "learning_gain": config.law.learning_gain.tolist(),
+    return {"plant": _plant_dict(config.plant), "law": _law_json(config.law), "learning_gain": law.learning_gain.tolist(),
             "rho": theory.constants.rho, "theory": _theory_json(theory, None)}
 
 

@@ -133,7 +133,7 @@ class ExperimentConfig:
     plant: Plant = field(default_factory=SingleLink)
     reference: ReferenceConfig = field(default_factory=ReferenceConfig)
     law: Law = field(default_factory=lambda: LearningLaw([[2.0, 2.0]]))
-    disturbance: Disturbance = None  # type: ignore[assignment]
+    disturbance: Disturbance = None  # type: ignore[assignment]  # None: the plant's default, set in __post_init__
     run: RunConfig = field(default_factory=RunConfig)
     theory: TheoryConfig = field(default_factory=TheoryConfig)
 
@@ -173,12 +173,17 @@ class ExperimentConfig:
         )
 
 
+def _field_names(cls: type) -> set[str]:
+    """The fields of a dataclass of the configuration (a law, a plant, a table's)."""
+    return {f.name for f in fields(cls)}
+
+
 def _take(table: dict[str, Any], cls: type, where: str, defaults: Any = None) -> Any:
     """``cls`` from a TOML table; keys it does not give come from ``defaults`` (an
     instance) or, without one, from the class."""
     if not isinstance(table, dict):
         raise ConfigError(f"[{where}]: expected a table of keys, got {type(table).__name__}")
-    known = {f.name for f in fields(cls)}
+    known = _field_names(cls)
     unknown = sorted(map(str, set(table) - known))
     if unknown:
         raise ConfigError(f"[{where}]: unknown key(s) {', '.join(unknown)}; known: {', '.join(sorted(known))}")
@@ -222,7 +227,7 @@ def _law(table: Any, model: Plant | None) -> Law:
     if "model" in law:
         raise ConfigError("[law] model: give the model as a [model] table (in [plant]'s schema)")
     if model is not None:
-        if "model" not in {f.name for f in fields(cls)}:
+        if "model" not in _field_names(cls):
             raise ConfigError(f"[model]: the {kind!r} law uses no model")
         law["model"] = model
     return _take(law, cls, "law")

@@ -232,15 +232,15 @@ class LinearTimeVarying(Plant):
             object.__setattr__(self, "labels", labels)
 
     @property
-    def state_names(self) -> tuple[str, ...]:  # type: ignore[override]
+    def state_names(self) -> tuple[str, ...]:  # type: ignore[override]  # per instance; the base has class-wide labels
         return (self.labels or {}).get("states", ())
 
     @property
-    def input_names(self) -> tuple[str, ...]:  # type: ignore[override]
+    def input_names(self) -> tuple[str, ...]:  # type: ignore[override]  # per instance; the base has class-wide labels
         return (self.labels or {}).get("inputs", ())
 
     @property
-    def output_names(self) -> tuple[str, ...]:  # type: ignore[override]
+    def output_names(self) -> tuple[str, ...]:  # type: ignore[override]  # per instance; the base has class-wide labels
         return (self.labels or {}).get("outputs", ())
 
     def _build(self) -> _core.Plant:
@@ -364,7 +364,8 @@ class CallablePlant(Plant):
         return self.f, self.B, self.A
 
     def _dims(self) -> tuple[int, int, int]:
-        return tuple(_dimension(n, getattr(self, n)) for n in ("state_dim", "input_dim", "output_dim"))
+        p, r, m = (_dimension(n, getattr(self, n)) for n in ("state_dim", "input_dim", "output_dim"))
+        return p, r, m
 
 
 @dataclass(frozen=True, eq=False)
@@ -422,15 +423,15 @@ class ControlPlant(Plant):
         return None if dt is True or dt is None else float(dt)
 
     @property
-    def output_names(self) -> tuple[str, ...]:  # type: ignore[override]
+    def output_names(self) -> tuple[str, ...]:  # type: ignore[override]  # per instance; the base has class-wide labels
         return tuple(getattr(self.system, "output_labels", ()))
 
     @property
-    def input_names(self) -> tuple[str, ...]:  # type: ignore[override]
+    def input_names(self) -> tuple[str, ...]:  # type: ignore[override]  # per instance; the base has class-wide labels
         return tuple(getattr(self.system, "input_labels", ()))
 
     @property
-    def state_names(self) -> tuple[str, ...]:  # type: ignore[override]
+    def state_names(self) -> tuple[str, ...]:  # type: ignore[override]  # per instance; the base has class-wide labels
         return tuple(getattr(self.system, "state_labels", ()))
 
 
@@ -466,15 +467,15 @@ class _Wrapper(Plant):
         return getattr(self.plant, "dt", None)
 
     @property
-    def output_names(self) -> tuple[str, ...]:  # type: ignore[override]
+    def output_names(self) -> tuple[str, ...]:  # type: ignore[override]  # per instance; the base has class-wide labels
         return self.plant.output_names
 
     @property
-    def state_names(self) -> tuple[str, ...]:  # type: ignore[override]
+    def state_names(self) -> tuple[str, ...]:  # type: ignore[override]  # per instance; the base has class-wide labels
         return self.plant.state_names
 
     @property
-    def output_display(self) -> tuple[tuple[str, float], ...]:  # type: ignore[override]
+    def output_display(self) -> tuple[tuple[str, float], ...]:  # type: ignore[override]  # per instance; the base has class-wide labels
         return self.plant.output_display
 
 
@@ -505,7 +506,7 @@ class KnownInputs(_Wrapper):
         return _core.Plant.known_inputs(self.plant._native(), np.ascontiguousarray(self.known.T), list(self.learned))
 
     @property
-    def input_names(self) -> tuple[str, ...]:  # type: ignore[override]
+    def input_names(self) -> tuple[str, ...]:  # type: ignore[override]  # per instance; the base has class-wide labels
         names = self.plant.input_names
         return tuple(names[i] if i < len(names) else f"u{i + 1}" for i in self.learned)
 
@@ -557,13 +558,22 @@ class Saturated(_Wrapper):
         return _core.Plant.saturated(self.plant._native(), list(self.u_min), list(self.u_max))
 
     @property
-    def input_names(self) -> tuple[str, ...]:  # type: ignore[override]
+    def input_names(self) -> tuple[str, ...]:  # type: ignore[override]  # per instance; the base has class-wide labels
         return self.plant.input_names
 
 
 def _loop_plant(name: str, system: Any) -> Plant:
     """An ilc plant from an ilc plant or a discrete python-control system."""
     return system if isinstance(system, Plant) else from_control(system)
+
+
+def _linear_loop(name: str, system: Any) -> LinearTimeVarying:
+    """A loop of serial ILC: a linear ilc plant from either kind of system."""
+    g = _loop_plant(name, system)
+    if not isinstance(g, LinearTimeVarying):
+        raise _validate.ArgumentTypeError(f"{name}: expected a linear loop (a python-control StateSpace or ilc.LinearTimeVarying), "
+                                          f"got {type(g).__name__}; for a nonlinear loop build one plant with both inputs and use ilc.KnownInputs")
+    return g
 
 
 def parallel(loop: Any, reference: Any) -> KnownInputs:
@@ -588,11 +598,7 @@ def serial(reference_loop: Any, input_loop: Any, reference: Any) -> KnownInputs:
     python-control systems. The reference (m, n+1) enters G_r; u, learned, enters G_u.
     The two are simulated side by side (their states stacked), as
     IterativeLearningControl2.jl's ``lsim([Gr Gu], [r; a])``."""
-    gr, gu = _loop_plant("reference_loop", reference_loop), _loop_plant("input_loop", input_loop)
-    for name, g in (("reference_loop", gr), ("input_loop", gu)):
-        if not isinstance(g, LinearTimeVarying):
-            raise _validate.ArgumentTypeError(f"{name}: expected a linear loop (a python-control StateSpace or ilc.LinearTimeVarying), "
-                                              f"got {type(g).__name__}; for a nonlinear loop build one plant with both inputs and use ilc.KnownInputs")
+    gr, gu = _linear_loop("reference_loop", reference_loop), _linear_loop("input_loop", input_loop)
     ref = _validate.array("reference", reference, (gr.dims[2], None), "(m, n+1)")
     if ref.shape[1] < 2:
         raise _validate.DimensionError(f"reference: needs at least 2 time steps (n >= 1), got shape {ref.shape}")
@@ -684,15 +690,15 @@ class ExpressionPlant(Plant):
         return hash((self.states, self.inputs, self.f, self.B, self.A, tuple(self.parameters.items()), self.dt))
 
     @property
-    def state_names(self) -> tuple[str, ...]:  # type: ignore[override]
+    def state_names(self) -> tuple[str, ...]:  # type: ignore[override]  # per instance; the base has class-wide labels
         return self.states
 
     @property
-    def input_names(self) -> tuple[str, ...]:  # type: ignore[override]
+    def input_names(self) -> tuple[str, ...]:  # type: ignore[override]  # per instance; the base has class-wide labels
         return self.inputs
 
     @property
-    def output_names(self) -> tuple[str, ...]:  # type: ignore[override]
+    def output_names(self) -> tuple[str, ...]:  # type: ignore[override]  # per instance; the base has class-wide labels
         """Output j is named after the state its row of A picks (a single "1", the rest
         "0"), else y{j+1}."""
         names = []
@@ -711,7 +717,7 @@ class ExpressionPlant(Plant):
 PLANTS: dict[str, type[Plant]] = {cls.model: cls for cls in (SingleLink, LinearTimeVarying, TwoLinkArm, ExpressionPlant)}
 
 
-def single_link_as(link: SingleLink, definition: str) -> Plant:
+def single_link_as(link: Plant, definition: str) -> Plant:
     """The single link ``link`` defined another way:
     ``"builtin"`` (itself), ``"expression"`` (an :class:`ExpressionPlant` of eqs. 23-26
     over the constants the built-in step uses, so the same arithmetic bit for bit) or
@@ -719,6 +725,7 @@ def single_link_as(link: SingleLink, definition: str) -> Plant:
     ``"vectorized"`` (a :class:`VectorizedPlant` of the same with ``numpy.sin``, for
     batches). The Python forms' sin is the C library's, the others' the core's
     (within an ulp of it), so their numbers agree to rounding."""
+    link = _validate.instance("link", link, SingleLink, "an ilc.SingleLink")
     if definition == "builtin":
         return link
     n = link.n
@@ -737,7 +744,7 @@ def single_link_as(link: SingleLink, definition: str) -> Plant:
         # math.sin for one plant's scalars, numpy's for the batch's columns
         sin = math.sin if definition == "python" else np.sin
 
-        def f(x, k):
+        def f(x: Any, k: int) -> np.ndarray:
             return np.array([x[0] + dt * x[1], x[1] + dt_over_j * (-damping * x[1] - gravity_torque * sin(x[0] * inv_n))])
 
         kind = CallablePlant if definition == "python" else VectorizedPlant

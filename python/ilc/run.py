@@ -4,148 +4,53 @@ from __future__ import annotations
 
 import warnings
 from dataclasses import dataclass, field, fields, replace
-from typing import Any
+from typing import Any, Callable, Literal
 
 import numpy as np
 
 from . import _core, _validate
+from ._core_types import LearnOutput
 from .errors import IlcError
 from .disturbance import NO_DISTURBANCE, Disturbance
 from .law import Law, LearningLaw, PDLaw, relative_degree_of
-from .norms import alpha_norm
-from .plants import Plant, SingleLink
+from .learning_result import LearningResult, RegionExit  # (and importable from here, as they were)
+from .plants import Plant
 
 
-@dataclass(frozen=True)
-class RegionExit:
-    """Where a run's state first left the region its guarantees were estimated over:
-    in trial ``trial`` (of the run, from 0, as the result's rows), at time step
-    ``step``, state coordinate ``state`` had ``value``, not within ``lower`` ..
-    ``upper`` (a non-finite value counts as outside)."""
-
-    trial: int
-    step: int
-    state: int
-    value: float
-    lower: float
-    upper: float
-
-    def message(self) -> str:
-        """The warning a run issues (:class:`~ilc.theory.RegionWarning`)."""
-        return (f"trial {self.trial}, step k = {self.step}: the state left the region of the guarantees, "
-                f"x[{self.state}] = {self.value:.6g} is outside {self.lower:.6g} .. {self.upper:.6g}; the constants of "
-                "the proof and condition (4) were estimated over that box only, so from there on neither the "
-                "convergence nor the bounds are guaranteed")
+def _logged_rows(res: LearningResult, history: bool = True) -> np.ndarray:
+    """A logged run's records of the trials of ``res``: max |e| per output, the three
+    norms and the saturated samples, and (``history``) u, x, y and e."""
+    rows = [res.max_abs_error, res.sup_norm_error[:, None], res.alpha_norm_error[:, None], res.error_norm[:, None],
+            res.saturated[:, None]]
+    if history and res.u is not None:
+        rows += [a.reshape(res.trials, -1) for a in (res.u, res.x, res.y, res.e) if a is not None]
+    return np.concatenate(rows, axis=1)
 
 
-@dataclass(frozen=True, eq=False)
-class LearningResult:
-    """What a learning run produced. Trial i = 0..T-1 applied input ``u[i]``.
-
-    Shapes (signals as rows, time as columns): ``max_abs_error`` (T, m),
-    ``sup_norm_error``, ``alpha_norm_error`` and ``error_norm`` (T,) (the last the
-    Euclidean norm of e_i over k = 0..n and every output), ``next_input`` (r, n), the
-    input the law computes after the last trial. ``experiments``: how many experiments
-    the trials took (more than T for a law with extra experiments). ``saturated`` (T,):
-    for a :class:`~ilc.Saturated` plant, how many samples of u_i sat at an input limit
-    (within 1e-9 (1 + |limit|)): the limits were active in trial i where it is not 0;
-    zeros for a plant without limits. The norms are computed with scaling where an
-    error is near the ends of the floating-point range, so they are exact to rounding
-    for any finite error whose norm is below 1.8e308, and inf above it (the true value
-    is beyond f64). ``left_region``: for a run given a ``region``,
-    where its state first left it (a :class:`RegionExit`), else None. With the history
-    kept: ``u`` (T, r, n), ``x`` (T, p, n+1), ``y`` and ``e`` (T, m, n+1); otherwise
-    these are None. ``run``: the :class:`LearningRun` that made it (its law, x0,
-    disturbance, ...), when known. ``time`` (n+1,): t(k) = k dt in seconds, from the
-    plant's ``dt``; a plant without one (a CallablePlant, a LinearTimeVarying without
-    ``dt``) counts time in samples (k, as dt = 1), and plots say so.
-    """
-
-    plant: Plant
-    reference: np.ndarray = field(repr=False)
-    alpha: float
-    max_abs_error: np.ndarray
-    sup_norm_error: np.ndarray
-    alpha_norm_error: np.ndarray
-    next_input: np.ndarray
-    error_norm: np.ndarray = field(default=None, repr=False)  # type: ignore[assignment]
-    experiments: int = 0
-    saturated: np.ndarray = field(default=None, repr=False)  # type: ignore[assignment]
-    u: np.ndarray | None = field(default=None, repr=False)
-    x: np.ndarray | None = field(default=None, repr=False)
-    y: np.ndarray | None = field(default=None, repr=False)
-    e: np.ndarray | None = field(default=None, repr=False)
-    left_region: RegionExit | None = None
-    run: Any = field(default=None, repr=False, compare=False)
-
-    @property
-    def trials(self) -> int:
-        return self.max_abs_error.shape[0]
-
-    @property
-    def time(self) -> np.ndarray:
-        """(n+1,): t(k) = k dt, seconds (samples when the plant has no dt)."""
-        from .results import time_axis
-
-        return time_axis(self.plant, self.horizon)
-
-    def to_timeresponse(self, trial: Any = -1) -> Any:
-        """Trial ``trial`` (a row of the result, -1 the last) as a python-control
-        ``TimeResponseData``: ``time`` (n+1,), the outputs y (m, n+1), the states x
-        (p, n+1) and the input with python-control's n+1 columns, u(n) holding u(n-1)
-        (u(n) never acts on the plant; a hold draws the zero-order hold it saw), labelled
-        with the plant's signal names. Needs the history."""
-        from .results import timeresponse, trial_index
-
-        if self.y is None:
-            raise _validate.ParameterError("keep_history: the run kept only metrics; run it with keep_history=True")
-        i = trial_index("trial", trial, self.trials)
-        p, r, m = self.plant.dims
-        pl = self.plant
-        return timeresponse(self.time, self.y[i], self.u[i], self.x[i], [pl.output_label(j) for j in range(m)],
-                            [pl.input_label(j) for j in range(r)], [pl.state_label(j) for j in range(p)], f"trial {i + 1}")
-
-    def save(self, path: Any) -> None:
-        """Writes the result to ``path`` (one ``.npz`` file, no pickle; see
-        :func:`ilc.load_result`, which gives it back equal, arrays bit for bit). A file
-        that cannot be written is a :class:`~ilc.ParameterError` naming ``path``."""
-        from .results import save
-
-        save(self, path)
-
-    def __repr__(self) -> str:
-        last = ", ".join(f"{v:.3g}" for v in self.max_abs_error[-1])
-        return (f"LearningResult({self.plant!r}, trials={self.trials}, n={self.horizon}, "
-                f"max_abs_error[-1]=[{last}], history={'kept' if self.y is not None else 'none'})")
-
-    def _repr_html_(self) -> str:
-        from .results import html_table, learning_summary
-
-        return html_table("ilc.LearningResult", learning_summary(self))
-
-    @property
-    def horizon(self) -> int:
-        """n: time runs k = 0..n."""
-        return self.reference.shape[1] - 1
-
-    def error_alpha_norm(self, alpha: float) -> np.ndarray:
-        """The alpha-norm of each trial's error e_i for any alpha (needs the history)."""
-        if self.e is None:
-            raise _validate.ParameterError("keep_history: the run kept only metrics; run it with keep_history=True")
-        return np.array([alpha_norm(ei, alpha) for ei in self.e])
-
-    def plot(self, trials: Any = None, path: Any = None):
-        """Fig. 2-style max error per trial (log scale; a log trial axis too beyond 100
-        trials), the outputs against the reference (drawn on top) for the chosen trials
-        (default: first, a middle one, last) and the inputs, over time in seconds (samples
-        for a plant without dt), each signal with the plant's name and unit (the single
-        link in degrees). In Jupyter it shows once, whether returned or assigned.
-        Needs matplotlib (``pip install ilc[plot]``). Returns the figure; with ``path``
-        (a file path or a binary file object) also saves it, and a file that cannot be
-        written is a :class:`~ilc.ParameterError` naming ``path``."""
-        from .plotting import plot_result
-
-        return plot_result(self, trials=trials, path=path)
+def _logged_result(run: LearningRun, rows: np.ndarray, next_input: np.ndarray, dims: tuple[int, int, int, int],
+                   exits: list, histories: list | None = None) -> LearningResult:
+    """The result of a logged run's first ``rows.shape[0]`` trials (its records): the
+    history from the rows, or from ``histories`` (the groups' (u, x, y, e), in order)
+    when given."""
+    p, r, m, n = dims
+    t = rows.shape[0]
+    hist = {}
+    if run.keep_history and histories is not None:
+        for i, (name, shape) in enumerate((("u", (r, n)), ("x", (p, n + 1)), ("y", (m, n + 1)), ("e", (m, n + 1)))):
+            # (joined in the core's time-major layout, a plain copy, and viewed as the run's)
+            parts = [np.swapaxes(h[i], 1, 2) for h in histories] or [np.zeros((0, shape[1], shape[0]))]
+            hist[name] = np.swapaxes(parts[0] if len(parts) == 1 else np.concatenate(parts), 1, 2)[:t]
+    elif run.keep_history:
+        at = m + 4
+        for name, shape in (("u", (r, n)), ("x", (p, n + 1)), ("y", (m, n + 1)), ("e", (m, n + 1))):
+            size = shape[0] * shape[1]
+            hist[name] = rows[:, at:at + size].reshape(t, *shape).copy()
+            at += size
+    return LearningResult(plant=run.plant, reference=run.reference, alpha=run.alpha,
+                          max_abs_error=rows[:, :m].copy(), sup_norm_error=rows[:, m].copy(),
+                          alpha_norm_error=rows[:, m + 1].copy(), error_norm=rows[:, m + 2].copy(),
+                          saturated=rows[:, m + 3].astype(np.int64), experiments=t * run.law.experiments_per_trial, next_input=next_input,
+                          left_region=next((e for e in exits if e.trial < t), None), **hist)
 
 
 @dataclass(frozen=True, eq=False)
@@ -217,7 +122,9 @@ class LearningRun:
         if self.region is not None:
             object.__setattr__(self, "region", _validate.region(self.region, p))
         # The arguments of the native call, converted once and positional (keywords
-        # cost a measurable part of a short call): run() only calls it.
+        # cost a measurable part of a short call): run() only calls it. Not a field:
+        # neither pickled nor part of the run's description.
+        self._native_args: tuple[Any, ...]
         noise = self.disturbance._core_args(p, m, n, self.trials)
         object.__setattr__(
             self,
@@ -240,7 +147,7 @@ class LearningRun:
             ),
         )
 
-    def __reduce__(self):
+    def __reduce__(self) -> tuple[type[LearningRun], tuple[Any, ...]]:
         # Rebuilt from the fields (and checked again); the native arguments are not pickled.
         return (type(self), tuple(getattr(self, f.name) for f in fields(self)))
 
@@ -268,7 +175,6 @@ class LearningRun:
             raise _validate.ArgumentTypeError(f"progress: expected a bool, got {type(progress).__name__}")
         if log is not None or progress:
             from ._progress import progress_bar
-            from .log import run_logged
 
             why = _not_in_groups(self.law)
             if why and log is not None:
@@ -278,7 +184,7 @@ class LearningRun:
                     result = self._run_native(warn=True)
                     update(result.trials)
                     return result
-                result = run_logged(self, log, resume, progress=update)
+                result = self._run_logged(log, resume, update)
             object.__setattr__(result, "run", self)  # the whole run's, not a group's
             return result
         return self._run_native(warn=True)
@@ -307,7 +213,7 @@ class LearningRun:
         except (IlcError, KeyboardInterrupt) as exc:
             partial = getattr(exc, "partial", None)
             if partial is not None:
-                exc.result = self._result(partial, warn)
+                setattr(exc, "result", self._result(partial, warn))  # (any exception type: an attribute of this one)
             raise
         return self._result(out, warn)
 
@@ -330,7 +236,53 @@ class LearningRun:
         keep(result)
         return result
 
-    def _result(self, out: dict, warn: bool = True) -> LearningResult:
+    def _run_logged(self, directory: Any, resume: Any, progress: Callable[[int], None]) -> LearningResult:
+        """``run()`` in groups of trials, every completed trial recorded in the log in
+        ``directory`` (None: in memory, so that Ctrl-C keeps the trials completed),
+        ``progress(completed)`` called after each group (see :mod:`ilc.log`)."""
+        from .log import open_log, run_in_groups
+
+        p, r, m = self.plant.dims
+        n = self.horizon
+        hist = (n * r + (n + 1) * (p + 2 * m)) if self.keep_history else 0
+        # Before the log is written: the rows of every trial, joined once when read, and
+        # the result's copies of them.
+        rows = self.trials * (m + 4 + hist)
+        _validate.check_memory("trials", f"the run's per-trial records (T x {m + 4 + hist} = {self.trials} x {m + 4 + hist})",
+                               rows, 3 * rows, "run fewer trials" + (", or with keep_history=False" if hist else "")
+                               + " (a run continues from next_input with first_trial)")
+        # In memory, the groups' histories are kept as they come (joined once at the end),
+        # not copied into the rows and out again.
+        histories: list | None = [] if directory is None else None
+        width = m + 4 + (hist if histories is None else 0)
+        log = open_log(directory, self, width, resume, r * n)
+        exits: list = []  # where the state first left self.region (see _logged_part)
+
+        def rows_of(res: LearningResult) -> np.ndarray:
+            if histories is None:
+                return _logged_rows(res)
+            if res.u is not None:
+                histories.append((res.u, res.x, res.y, res.e))
+            return _logged_rows(res, history=False)
+
+        def group(first: int, count: int, inputs: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+            u0 = self.u0 if inputs is None else inputs.reshape(r, n)
+            part = self._part(first, count, u0, self.disturbance._trials(first, count))
+            try:
+                res = part._logged_part(first, exits)
+            except (IlcError, KeyboardInterrupt) as exc:
+                done = getattr(exc, "result", None)
+                if done is not None and done.trials > 0:
+                    log.append(rows_of(done), done.next_input)
+                raise
+            return rows_of(res), res.next_input
+
+        def assemble(trials: int, next_input: np.ndarray) -> LearningResult:
+            return _logged_result(self, log.metrics[:trials], next_input.reshape(r, n), (p, r, m, n), exits, histories)
+
+        return run_in_groups(log, self.trials, group, assemble, progress)
+
+    def _result(self, out: LearnOutput, warn: bool = True) -> LearningResult:
         # Filled directly: the frozen dataclass's __init__ (one object.__setattr__ per
         # field) costs more than a short run's arithmetic, and these values need no check.
         result = object.__new__(LearningResult)
@@ -340,7 +292,8 @@ class LearningRun:
         for name in ("max_abs_error", "sup_norm_error", "alpha_norm_error", "error_norm", "experiments", "saturated"):
             fields[name] = out[name]
         fields["next_input"] = out["next_input"].T
-        for name in ("u", "x", "y", "e"):
+        history: tuple[Literal["u", "x", "y", "e"], ...] = ("u", "x", "y", "e")  # (the keys, for the checker)
+        for name in history:
             value = out.get(name)
             fields[name] = None if value is None else value.transpose(0, 2, 1)
         left = out.get("left_region")
@@ -393,26 +346,22 @@ def _checked_law(plant: Plant, law: Law, x0: np.ndarray, u0: np.ndarray,
         return law._native_for(plant, n, u0, given or 1)
     rho = None
     degree_note = ""
-    if isinstance(plant, SingleLink):
-        d = 1  # A(k+1) B = (0, dt/(n J)) for every x
-        if gain is not None and gain.ndim == 2:
-            # ||1 - L A B|| with A = I/n, B = (0, dt/J): the rate gain alone counts.
-            rho = abs(1.0 - gain.item(0, 1) * plant.dt / (plant.n * plant.inertia))
-    else:
-        p, r, m = plant.dims
-        _validate.check_memory("reference", f"the states of condition (4) ((n+1) x p = {n + 1} x {p})", (n + 1) * p)
-        states = np.ascontiguousarray(np.repeat(x0[None, :], n + 1, axis=0))
-        try:
-            report = _core.condition_rho(plant._native(), np.ascontiguousarray(gain if gain is not None else np.zeros((r, m))), states, n)
-        except IlcError:
-            return law._native_for(plant, n, u0, given or 1)  # the run itself reports what is wrong
-        d = 1 if report["zero_step"] is None else relative_degree_of(plant, x0, u0)
-        if gain is not None and (given or d) == 1:
-            rho = report["rho"]
-        if given == 1 and d > 1:
-            degree_note = (f"; A(k+1) B = 0 at k = {report['zero_step']}: the plant's relative degree is {d} (u(k) first "
-                           f"moves the output at k + {d}): measure a rate, or pair u(k) with e(k+{d}) "
-                           f"(relative_degree={d}, or None to find it)")
+    # Condition (4) as the core computes it (exact where B does not depend on x, as for
+    # the single link; else along x0, where a failure means the sup fails too).
+    p, r, m = plant.dims
+    _validate.check_memory("reference", f"the states of condition (4) ((n+1) x p = {n + 1} x {p})", (n + 1) * p)
+    states = np.ascontiguousarray(np.repeat(x0[None, :], n + 1, axis=0))
+    try:
+        report = _core.condition_rho(plant._native(), np.ascontiguousarray(gain if gain is not None else np.zeros((r, m))), states, n)
+    except IlcError:
+        return law._native_for(plant, n, u0, given or 1)  # the run itself reports what is wrong
+    d = 1 if report["zero_step"] is None else relative_degree_of(plant, x0, u0)
+    if gain is not None and (given or d) == 1:
+        rho = report["rho"]
+    if given == 1 and d > 1:
+        degree_note = (f"; A(k+1) B = 0 at k = {report['zero_step']}: the plant's relative degree is {d} (u(k) first "
+                       f"moves the output at k + {d}): measure a rate, or pair u(k) with e(k+{d}) "
+                       f"(relative_degree={d}, or None to find it)")
     d = given or d
     if gain is not None and rho is None:
         try:
@@ -433,7 +382,7 @@ def _checked_law(plant: Plant, law: Law, x0: np.ndarray, u0: np.ndarray,
         from .theory import TransientWarning, _transient
 
         try:
-            predicted = _transient(plant, gain, reference, x0, u0, d, min(trials, TRANSIENT_TRIALS))
+            predicted = _transient(plant, law.learning_gain, reference, x0, u0, d, min(trials, TRANSIENT_TRIALS))
         except Exception:  # noqa: BLE001 - a plant's own error too: the run reports it, with its trials
             pass
         else:

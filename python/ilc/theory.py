@@ -16,32 +16,16 @@ from typing import Any
 import numpy as np
 
 from . import _core, _validate
+from ._core_types import InversionOutput
 from .condition import ConditionReport, condition_rho
 from .disturbance import Disturbance
 from .errors import ParameterError
 from .law import LearningLaw
 from .norms import alpha_norm
 from .plants import Plant, _units_of
-from .run import LearningResult
-
-
-class ConditionWarning(UserWarning):
-    """Condition (4) or assumption A3 fails, or the theorem gives no bound."""
-
-
-class TransientWarning(UserWarning):
-    """Before a run: law (3)'s learning transient, predicted from the lifted view, grows
-    the error beyond the run's factor of the first trial's (see :class:`Transient`)."""
-
-
-class ReachabilityWarning(UserWarning):
-    """Before a run: the reference is not reachable, law (3) comes to rest with an error
-    floor (:attr:`Transient.floor`)."""
-
-
-class RegionWarning(ConditionWarning):
-    """A run's state left the region over which the constants of the proof and
-    condition (4) were estimated (see :class:`~ilc.run.RegionExit`)."""
+from .learning_result import LearningResult
+# The warnings, by their documented names (ilc.theory.ConditionWarning, ...).
+from .warning_types import ConditionWarning, ReachabilityWarning, RegionWarning, TransientWarning
 
 
 # --------------------------------------------------------------------------- A1
@@ -82,7 +66,7 @@ class Inversion:
         return self.max_residual <= _validate.real("tol", tol, minimum=0.0) * max(1.0, self.reference_scale)
 
     @classmethod
-    def _from(cls, d: dict, reference: np.ndarray) -> "Inversion":
+    def _from(cls, d: InversionOutput, reference: np.ndarray) -> "Inversion":
         return cls(u=d["u"].T, x=d["x"].T, residual=d["residual"].T, max_residual=d["max_residual"], worst_step=d["worst_step"],
                    amplification=d["amplification"], reference_scale=float(np.abs(reference).max()))
 
@@ -518,8 +502,8 @@ def lifted_analysis(plant: Plant, law: LearningLaw, states: Any, inputs: Any, ma
         _validate.integer("max_power", max_power, minimum=1), _validate.integer("iterations", iterations, minimum=1),
         _validate.integer("seed", seed), du0,
     )
-    out["refined_powers"] = tuple(out["refined_powers"])
-    return LiftedReport(**out)
+    return LiftedReport(out["sigma_max"], out["spectral_radius"], out["power_norms"], out["peak_norm"], out["peak_power"],
+                        tuple(out["refined_powers"]), out.get("predicted_input_error"))
 
 
 @dataclass(frozen=True, eq=False)
