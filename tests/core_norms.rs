@@ -120,3 +120,30 @@ fn euclidean_norm_of_huge_and_tiny_vectors() {
     // the usual range is the plain formula, bit for bit
     assert_eq!(ilc_core::euclidean(&[0.3, 0.4]), (0.3f64 * 0.3 + 0.4 * 0.4).sqrt());
 }
+
+#[test]
+fn condition_of_repeated_steps_is_that_of_each_step() {
+    // C(k) = [1, 0] up to k = 30, then a larger gain on the output, then zero from k = 46:
+    // runs of identical steps (evaluated once) between changes (evaluated again).
+    use ilc_core::plants::{LinearTimeVarying, MatrixSequence};
+    let n = 60;
+    let weight = |k: usize| match k {
+        0..=30 => 1.0,
+        31..=46 => 3.0,
+        _ => 0.0,
+    };
+    let c: Vec<DMatrix<f64>> = (0..=n).map(|k| DMatrix::from_row_slice(1, 2, &[weight(k), 0.0])).collect();
+    let plant = LinearTimeVarying::new(
+        MatrixSequence::Constant(DMatrix::from_row_slice(2, 2, &[1.0, 0.1, 0.0, 1.0])),
+        MatrixSequence::Constant(DMatrix::from_row_slice(2, 1, &[0.2, 0.1])),
+        MatrixSequence::PerStep(c),
+    )
+    .unwrap();
+    let gain = LearningGain::Constant(DMatrix::from_element(1, 1, 4.0));
+    let report = condition_rho(&plant, &gain, &vec![0.0; 2 * (n + 1)], n).unwrap();
+    // |1 - 4 C(k+1) B|: 0.2 for k < 30, |1 - 4 * 0.6| = 1.4 for k = 30..45, 1 from k = 46
+    assert!((report.rho - 1.4).abs() <= 1e-15, "{}", report.rho);
+    assert_eq!(report.worst_step, 30);
+    assert_eq!(report.zero_step, Some(46));
+    assert_eq!(report.min_singular_value, 0.0);
+}

@@ -46,9 +46,18 @@ pub fn condition_rho<P: Plant + ?Sized>(plant: &P, gain: &LearningGain, states: 
         min_singular_value: f64::INFINITY,
         zero_step: None,
     };
+    // A step whose A(k+1), B(x(k), k) and L(k) are those of the step before gives what it
+    // gave (a time-invariant plant along x0, the single link along any states): its two
+    // SVDs are not computed again. The same numbers, once instead of n times.
+    let (mut previous_a, mut previous_b) = (DMatrix::from_element(m, p, f64::NAN), DMatrix::from_element(p, r, f64::NAN));
     for k in 0..horizon {
         plant.output_matrix(k + 1, &mut a);
         plant.input_matrix(k, &states[k * p..(k + 1) * p], &mut b);
+        if k > 0 && a == previous_a && b == previous_b && gain.at(k) == gain.at(k - 1) {
+            continue;
+        }
+        previous_a.copy_from(&a);
+        previous_b.copy_from(&b);
         let ab = &a * &b;
         if report.zero_step.is_none() && markov_is_zero(&ab, a.norm() * b.norm()) {
             report.zero_step = Some(k);
