@@ -6,12 +6,10 @@
 //! split into chunks (threads, processes, machines) without changing any number, and
 //! realization 0 of a batch is the single run with the same seed.
 //!
-//! When every plant is a [`SingleLink`] and L(k) is 1 x 2, a lane kernel runs
-//! [`LANES`] realizations side by side (structure of arrays, realizations innermost) so
-//! that the compiler vectorises across them; it is compiled twice, for the baseline
-//! x86-64 target and for AVX2, and the faster one is chosen at run time. Its `sin` is
-//! [`crate::trig`]'s, as in single runs, so realization b is the single run of its
-//! plant and draws, bit for bit.
+//! When every plant is a [`SingleLink`] and L(k) is 1 x 2, the single link's lane kernel
+//! (rust/src/plants/single_link_lanes.rs) runs [`LANES`] realizations side by side; for
+//! expression plants, their lane programs and fused trials ([`crate::expr`]). Either
+//! way realization b is the single run of its plant and draws, bit for bit.
 
 use std::sync::atomic::{AtomicBool, Ordering};
 
@@ -19,17 +17,15 @@ use std::sync::Arc;
 
 use crate::engine::{by_shape, known_dim, learn_cancellable, LearningSetup, RunOptions};
 use crate::error::{check_finite, check_len, product, IlcError};
+use crate::expr::{ExpressionPlant, FusedTrial};
+use crate::lanes::LANES;
 use crate::laws::{Law, LearningGain, Problem};
 use crate::noise::{Disturbance, Noise, Signal, SplitMix64};
 use crate::plant::{Builtin, Plant};
-use crate::plants::SingleLink;
-use crate::trig::{in_kernel_range, sin_lanes, SIN_LIMIT, SIN_TINY};
+use crate::plants::{LaneTrial, LinkLanes, SingleLink};
 
 mod stepwise;
 pub use stepwise::{learn_batch_stepwise, BatchPlant};
-
-/// Realizations per lane group of the vectorised kernel.
-pub const LANES: usize = 16;
 
 /// What a batch is given besides its plants (one plant for all realizations, or one per
 /// realization). The reference, x_d(0), u_0 and the law are shared; each realization
@@ -383,7 +379,7 @@ struct Lanes<'a, P> {
 /// the same order, as the engine's per-step form of law (3) on one realization (the
 /// programs' lanes give the scalar bits), so the numbers are those of single runs. With
 /// `fused`, a trial runs as one AVX2 function where there is one
-/// ([`crate::expr::ExpressionPlant::trial_kernel`]), else step by step.
+/// ([`FusedTrial`]), else step by step.
 fn expression_group<P: Plant, const P_: usize, const R_: usize, const M_: usize>(
     group: &Lanes<'_, P>,
     t: usize,
@@ -393,7 +389,7 @@ fn expression_group<P: Plant, const P_: usize, const R_: usize, const M_: usize>
     cancel: &AtomicBool,
 ) -> Result<GroupOutput, IlcError> {
     let Lanes { plants, setup, gain, start, count } = *group;
-    let expression_of = |b: usize| -> &crate::expr::ExpressionPlant {
+    let expression_of = |b: usize| -> &ExpressionPlant {
         match plant_of(plants, b).builtin() {
             Some(Builtin::Expression(e)) => e,
             _ => unreachable!("checked by expression_kernel_applies"),
@@ -416,10 +412,7 @@ fn expression_group<P: Plant, const P_: usize, const R_: usize, const M_: usize>
     let mut vl = vec![[0.0; LANES]; (n + 1) * m];
     let (mut has_w, mut has_v) = (false, false);
     let mut metrics = GroupMetrics::new(count, t, m, per_realization);
-    #[cfg(all(target_arch = "x86_64", unix))]
-    let mut fused = fused.then(|| FusedTrial::new(gain, first.dt(), n, p, r, m));
-    #[cfg(not(all(target_arch = "x86_64", unix)))]
-    let _ = fused;
+    let mut fused = fused.then(|| FusedTrial::new((0..n).flat_map(|k| gain.at(k).as_slice().to_vec()).collect(), first.dt(), n, p, r, m));
     // Nothing to draw: the noise streams are not run (their fills would say "none").
     let quiet = d.is_zero();
     let mut max_abs = vec![[0.0_f64; LANES]; m];
@@ -452,16 +445,12 @@ fn expression_group<P: Plant, const P_: usize, const R_: usize, const M_: usize>
         max_abs.fill([0.0; LANES]);
         // The first step of each lane with a non-finite error or next input.
         let mut bad: [Option<usize>; LANES] = [None; LANES];
-        #[cfg(all(target_arch = "x86_64", unix))]
         // The batch's first plant's kernel serves every group: the expressions, hence
         // the programs, are the same (expression_kernel_applies), and a kernel is
         // compiled once per plant object, so a batch of distinct objects compiles one.
-        let done = match fused.as_mut().map(|f| (f, expression_of(0).trial_kernel(has_w, has_v))) {
-            Some((f, Some(kernel))) => f.run(kernel, &lanes, &x, &mut u, &wl, &vl, &setup.reference, &mut max_abs, &mut bad),
-            _ => false,
-        };
-        #[cfg(not(all(target_arch = "x86_64", unix)))]
-        let done = false;
+        let done = fused
+            .as_mut()
+            .is_some_and(|f| f.run(expression_of(0), &lanes, (has_w, has_v), &x, &mut u, (&wl, &vl), &setup.reference, &mut max_abs, &mut bad));
         for k in (0..=n).filter(|_| !done) {
             if k > 0 {
                 lanes.step_lanes(k - 1, &x, &u[(k - 1) * r..k * r], &mut next);
@@ -532,91 +521,6 @@ fn expression_group<P: Plant, const P_: usize, const R_: usize, const M_: usize>
     Ok(metrics.finish(&u))
 }
 
-/// The tables and buffers of a lane group's fused trials (see
-/// [`crate::expr::avx2`]).
-#[cfg(all(target_arch = "x86_64", unix))]
-struct FusedTrial {
-    /// L(k), column-major, for k = 0..n.
-    gains: Vec<f64>,
-    /// (k, t) for k = 0..=n.
-    kt: Vec<f64>,
-    x: Vec<[f64; LANES]>,
-    x_next: Vec<[f64; LANES]>,
-    u_next: Vec<[f64; LANES]>,
-    marks: Vec<[f64; LANES]>,
-}
-
-#[cfg(all(target_arch = "x86_64", unix))]
-impl FusedTrial {
-    fn new(gain: &LearningGain, dt: f64, n: usize, p: usize, r: usize, m: usize) -> FusedTrial {
-        FusedTrial {
-            gains: (0..n).flat_map(|k| gain.at(k).as_slice().to_vec()).collect(),
-            // t as ExpressionPlant::time computes it
-            kt: (0..=n).flat_map(|k| [k as f64, k as f64 * dt]).collect(),
-            x: vec![[0.0; LANES]; p],
-            x_next: vec![[0.0; LANES]; p],
-            u_next: vec![[0.0; LANES]; n * r],
-            marks: vec![[0.0; LANES]; m + 1],
-        }
-    }
-
-    /// One trial from x(0) = `x0`: `true` with `u` the next input and the metrics
-    /// written, or `false` with nothing changed (then the trial runs step by step).
-    #[allow(clippy::too_many_arguments)]
-    fn run(
-        &mut self,
-        kernel: &crate::expr::avx2::TrialKernel,
-        lanes: &crate::expr::LanePlants,
-        x0: &[[f64; LANES]],
-        u: &mut Vec<[f64; LANES]>,
-        w: &[[f64; LANES]],
-        v: &[[f64; LANES]],
-        reference: &[f64],
-        max_abs: &mut [[f64; LANES]],
-        bad: &mut [Option<usize>; LANES],
-    ) -> bool {
-        let m = max_abs.len();
-        self.x.copy_from_slice(x0);
-        self.marks[..m].fill([0.0; LANES]);
-        self.marks[m] = [f64::INFINITY; LANES];
-        let (step_consts, output_consts) = lanes.constants();
-        let data = crate::expr::avx2::TrialData {
-            x: &mut self.x,
-            x_next: &mut self.x_next,
-            step_consts,
-            output_consts,
-            u,
-            u_next: &mut self.u_next,
-            w,
-            v,
-            reference,
-            gains: &self.gains,
-            kt: &self.kt,
-            marks: &mut self.marks,
-        };
-        if !kernel.run(data) {
-            return false;
-        }
-        std::mem::swap(u, &mut self.u_next);
-        max_abs.copy_from_slice(&self.marks[..m]);
-        for (b, &k) in bad.iter_mut().zip(&self.marks[m]) {
-            *b = (k != f64::INFINITY).then_some(k as usize);
-        }
-        true
-    }
-}
-
-// ------------------------------------------------------------------ the lane kernel
-
-/// Per-lane constants of the single link, in the order its step uses them.
-struct LinkLanes {
-    inv_n: [f64; LANES],
-    dt: [f64; LANES],
-    dt_over_j: [f64; LANES],
-    damping: [f64; LANES],
-    gravity_torque: [f64; LANES],
-}
-
 fn single_link_group<P: Plant>(
     group: &Lanes<'_, P>,
     t: usize,
@@ -633,15 +537,7 @@ fn single_link_group<P: Plant>(
     };
     // Padding lanes repeat the group's first realization; their results are dropped.
     let lane_b = |l: usize| start + if l < count { l } else { 0 };
-    let mut lanes = LinkLanes { inv_n: [0.0; LANES], dt: [0.0; LANES], dt_over_j: [0.0; LANES], damping: [0.0; LANES], gravity_torque: [0.0; LANES] };
-    for l in 0..LANES {
-        let c = link(lane_b(l)).step_constants();
-        lanes.inv_n[l] = c.0;
-        lanes.dt[l] = c.1;
-        lanes.dt_over_j[l] = c.2;
-        lanes.damping[l] = c.3;
-        lanes.gravity_torque[l] = c.4;
-    }
+    let lanes = LinkLanes::new(|l| link(lane_b(l)));
     let gains: Vec<[f64; 2]> = (0..n)
         .map(|k| {
             let l = gain.at(k);
@@ -687,8 +583,19 @@ fn single_link_group<P: Plant>(
                 }
             }
         }
-        let bad_output =
-            dispatch_trial(&lanes, &setup.reference, &gains, &mut u, &mut x1, &mut x2, noisy, &wl, &vl, &mut metrics).filter(|&(l, _)| l < count);
+        let trial = LaneTrial {
+            c: &lanes,
+            reference: &setup.reference,
+            gains: &gains,
+            u: &mut u,
+            x1: &mut x1,
+            x2: &mut x2,
+            noisy,
+            w: &wl,
+            v: &vl,
+            metrics: &mut metrics,
+        };
+        let bad_output = trial.run().filter(|&(l, _)| l < count);
         // The kernel checks the errors; law (3) can overflow the next input on its own
         // (a huge gain), as the engine reports in a single run.
         let bad_input = first_non_finite(&u, count);
@@ -715,323 +622,9 @@ fn single_link_group<P: Plant>(
     Ok(group.finish(&u))
 }
 
-/// One trial of the lane kernel on the best instruction set available.
-#[allow(clippy::too_many_arguments)]
-fn dispatch_trial(
-    c: &LinkLanes,
-    reference: &[f64],
-    gains: &[[f64; 2]],
-    u: &mut [[f64; LANES]],
-    x1: &mut [f64; LANES],
-    x2: &mut [f64; LANES],
-    noisy: bool,
-    w: &[[[f64; LANES]; 2]],
-    v: &[[[f64; LANES]; 2]],
-    metrics: &mut [f64],
-) -> Option<(usize, usize)> {
-    #[cfg(target_arch = "x86_64")]
-    {
-        if std::is_x86_feature_detected!("avx2") {
-            // SAFETY: the CPU supports AVX2, checked just above.
-            return unsafe { trial_avx2(c, reference, gains, u, x1, x2, noisy, w, v, metrics) };
-        }
-    }
-    trial_lanes(c, reference, gains, u, x1, x2, noisy, w, v, metrics)
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-#[allow(clippy::too_many_arguments)]
-unsafe fn trial_avx2(
-    c: &LinkLanes,
-    reference: &[f64],
-    gains: &[[f64; 2]],
-    u: &mut [[f64; LANES]],
-    x1: &mut [f64; LANES],
-    x2: &mut [f64; LANES],
-    noisy: bool,
-    w: &[[[f64; LANES]; 2]],
-    v: &[[[f64; LANES]; 2]],
-    metrics: &mut [f64],
-) -> Option<(usize, usize)> {
-    // SAFETY: AVX2 is available (the caller checked).
-    unsafe { avx2::trial_quads(c, reference, gains, u, x1, x2, noisy, w, v, metrics) }
-}
-
-#[cfg(target_arch = "x86_64")]
-mod avx2 {
-    //! The lane kernel for 4 lanes in AVX2 registers: the same operations, in the same
-    //! order, as `trial_lanes` and `sin_lanes` (no FMA), so the results are identical.
-    use super::*;
-    use crate::trig::consts::*;
-    use std::arch::x86_64::*;
-
-    #[inline(always)]
-    unsafe fn ld(p: &[f64; LANES], o: usize) -> __m256d {
-        unsafe { _mm256_loadu_pd(p.as_ptr().add(o)) }
-    }
-
-    #[target_feature(enable = "avx2")]
-    unsafe fn sin4(x: __m256d) -> __m256d {
-        let c = |v: f64| _mm256_set1_pd(v);
-        let shifted = _mm256_add_pd(_mm256_mul_pd(x, c(FRAC_2_PI)), c(SHIFT));
-        let q = _mm256_castpd_si256(shifted);
-        let k = _mm256_sub_pd(shifted, c(SHIFT));
-        let r = _mm256_sub_pd(_mm256_sub_pd(_mm256_sub_pd(x, _mm256_mul_pd(k, c(P1))), _mm256_mul_pd(k, c(P2))), _mm256_mul_pd(k, c(P3)));
-        let z = _mm256_mul_pd(r, r);
-        // trig::poly: (c0 + z c1) + z^2 ((c2 + z c3) + z^2 (c4 + z c5))
-        let z2 = _mm256_mul_pd(z, z);
-        let poly = |k: &[f64; 6]| {
-            let pair = |a: f64, b: f64| _mm256_add_pd(c(a), _mm256_mul_pd(z, c(b)));
-            let tail = _mm256_add_pd(pair(k[2], k[3]), _mm256_mul_pd(z2, pair(k[4], k[5])));
-            _mm256_add_pd(pair(k[0], k[1]), _mm256_mul_pd(z2, tail))
-        };
-        let sp = poly(&S);
-        let sin_r = _mm256_add_pd(r, _mm256_mul_pd(_mm256_mul_pd(z, r), sp));
-        let cp = poly(&C);
-        let hz = _mm256_mul_pd(c(0.5), z);
-        let w = _mm256_sub_pd(c(1.0), hz);
-        let tail = _mm256_add_pd(_mm256_sub_pd(_mm256_sub_pd(c(1.0), w), hz), _mm256_mul_pd(z, _mm256_mul_pd(z, cp)));
-        let cos_r = _mm256_add_pd(w, tail);
-        let one = _mm256_set1_epi64x(1);
-        let odd = _mm256_castsi256_pd(_mm256_cmpeq_epi64(_mm256_and_si256(q, one), one));
-        let v = _mm256_blendv_pd(sin_r, cos_r, odd);
-        let neg = _mm256_castsi256_pd(_mm256_slli_epi64(_mm256_and_si256(q, _mm256_set1_epi64x(2)), 62));
-        _mm256_xor_pd(v, neg)
-    }
-
-    const Q: usize = LANES / 4;
-
-    /// All LANES lanes as Q groups of 4, interleaved at every step so that the Q
-    /// dependency chains (x1 -> sin -> x2) overlap in the pipeline.
-    #[target_feature(enable = "avx2")]
-    #[allow(clippy::too_many_arguments)]
-    pub(super) unsafe fn trial_quads(
-        c: &LinkLanes,
-        reference: &[f64],
-        gains: &[[f64; 2]],
-        u: &mut [[f64; LANES]],
-        x1s: &mut [f64; LANES],
-        x2s: &mut [f64; LANES],
-        noisy: bool,
-        w: &[[[f64; LANES]; 2]],
-        v: &[[[f64; LANES]; 2]],
-        metrics: &mut [f64],
-    ) -> Option<(usize, usize)> {
-        unsafe {
-            let n = u.len();
-            let abs_mask = _mm256_castsi256_pd(_mm256_set1_epi64x(i64::MAX));
-            let zero = _mm256_setzero_pd();
-            let (limit, tiny) = (_mm256_set1_pd(SIN_LIMIT), _mm256_set1_pd(SIN_TINY));
-            let neg_zero = _mm256_set1_pd(-0.0);
-            let mut x1: [__m256d; Q] = std::array::from_fn(|q| ld(x1s, 4 * q));
-            let mut x2: [__m256d; Q] = std::array::from_fn(|q| ld(x2s, 4 * q));
-            let mut max1 = [zero; Q];
-            let mut max2 = [zero; Q];
-            // the first k with a non-finite error (e * 0 is NaN for NaN and inf), or inf
-            let mut bad_k = [_mm256_set1_pd(f64::INFINITY); Q];
-            for k in 0..=n {
-                let (r1, r2) = (_mm256_set1_pd(reference[2 * k]), _mm256_set1_pd(reference[2 * k + 1]));
-                let kf = _mm256_set1_pd(k as f64);
-                let mut arg = [zero; Q];
-                let mut e1 = [zero; Q];
-                let mut e2 = [zero; Q];
-                for q in 0..Q {
-                    let o = 4 * q;
-                    let inv_n = ld(&c.inv_n, o);
-                    arg[q] = _mm256_mul_pd(x1[q], inv_n);
-                    let mut y1 = arg[q];
-                    let mut y2 = _mm256_mul_pd(x2[q], inv_n);
-                    if noisy {
-                        y1 = _mm256_add_pd(y1, ld(&v[k][0], o));
-                        y2 = _mm256_add_pd(y2, ld(&v[k][1], o));
-                    }
-                    e1[q] = _mm256_sub_pd(r1, y1);
-                    e2[q] = _mm256_sub_pd(r2, y2);
-                    max1[q] = _mm256_max_pd(_mm256_and_pd(e1[q], abs_mask), max1[q]);
-                    max2[q] = _mm256_max_pd(_mm256_and_pd(e2[q], abs_mask), max2[q]);
-                    let probe = _mm256_add_pd(_mm256_mul_pd(e1[q], zero), _mm256_mul_pd(e2[q], zero));
-                    let is_bad = _mm256_cmp_pd::<_CMP_UNORD_Q>(probe, probe);
-                    bad_k[q] = _mm256_blendv_pd(bad_k[q], _mm256_min_pd(bad_k[q], kf), is_bad);
-                }
-                if k > 0 {
-                    let g = gains[k - 1];
-                    let (g0, g1) = (_mm256_set1_pd(g[0]), _mm256_set1_pd(g[1]));
-                    for q in 0..Q {
-                        let p = u[k - 1].as_mut_ptr().add(4 * q);
-                        let un = _mm256_add_pd(_mm256_add_pd(_mm256_loadu_pd(p), _mm256_mul_pd(g0, e1[q])), _mm256_mul_pd(g1, e2[q]));
-                        _mm256_storeu_pd(p, un);
-                    }
-                }
-                if k == n {
-                    break;
-                }
-                let mut all_in_range = true;
-                let mut s = [zero; Q];
-                for q in 0..Q {
-                    s[q] = sin4(arg[q]);
-                    let a = _mm256_and_pd(arg[q], abs_mask);
-                    let in_range = _mm256_and_pd(_mm256_cmp_pd::<_CMP_LT_OQ>(a, limit), _mm256_cmp_pd::<_CMP_GE_OQ>(a, tiny));
-                    all_in_range &= _mm256_movemask_pd(in_range) == 0b1111;
-                }
-                if !all_in_range {
-                    for q in 0..Q {
-                        let mut a = [0.0; 4];
-                        let mut sv = [0.0; 4];
-                        _mm256_storeu_pd(a.as_mut_ptr(), arg[q]);
-                        _mm256_storeu_pd(sv.as_mut_ptr(), s[q]);
-                        for l in 0..4 {
-                            if !in_kernel_range(a[l]) {
-                                sv[l] = a[l].sin();
-                            }
-                        }
-                        s[q] = _mm256_loadu_pd(sv.as_ptr());
-                    }
-                }
-                for q in 0..Q {
-                    let o = 4 * q;
-                    let (dt, dtj, damp, gt) = (ld(&c.dt, o), ld(&c.dt_over_j, o), ld(&c.damping, o), ld(&c.gravity_torque, o));
-                    let uk = _mm256_loadu_pd(u[k].as_ptr().add(o));
-                    let (a, b) = (x1[q], x2[q]);
-                    x1[q] = _mm256_add_pd(a, _mm256_mul_pd(dt, b));
-                    let inner = _mm256_sub_pd(_mm256_mul_pd(_mm256_xor_pd(damp, neg_zero), b), _mm256_mul_pd(gt, s[q]));
-                    x2[q] = _mm256_add_pd(_mm256_add_pd(b, _mm256_mul_pd(dtj, inner)), _mm256_mul_pd(dtj, uk));
-                    if noisy {
-                        x1[q] = _mm256_add_pd(x1[q], ld(&w[k][0], o));
-                        x2[q] = _mm256_add_pd(x2[q], ld(&w[k][1], o));
-                    }
-                }
-            }
-            let mut bk = [0.0; LANES];
-            for q in 0..Q {
-                let o = 4 * q;
-                _mm256_storeu_pd(x1s.as_mut_ptr().add(o), x1[q]);
-                _mm256_storeu_pd(x2s.as_mut_ptr().add(o), x2[q]);
-                _mm256_storeu_pd(metrics.as_mut_ptr().add(o), max1[q]);
-                _mm256_storeu_pd(metrics.as_mut_ptr().add(LANES + o), max2[q]);
-                _mm256_storeu_pd(bk.as_mut_ptr().add(o), bad_k[q]);
-            }
-            (0..LANES).find(|&l| bk[l].is_finite()).map(|l| (l, bk[l] as usize))
-        }
-    }
-}
-
-/// One trial for LANES realizations, fused: output, error and law (3) for u(k-1) at
-/// each k, then the step. The arithmetic is that of `SingleLink::step`, `output` and
-/// `update`, in the same order, lane by lane. Returns the first (lane, k) with a
-/// non-finite error, if any.
-#[inline(always)]
-#[allow(clippy::too_many_arguments)]
-fn trial_lanes(
-    c: &LinkLanes,
-    reference: &[f64],
-    gains: &[[f64; 2]],
-    u: &mut [[f64; LANES]],
-    x1: &mut [f64; LANES],
-    x2: &mut [f64; LANES],
-    noisy: bool,
-    w: &[[[f64; LANES]; 2]],
-    v: &[[[f64; LANES]; 2]],
-    metrics: &mut [f64],
-) -> Option<(usize, usize)> {
-    let n = u.len();
-    let mut max1 = [0.0_f64; LANES];
-    let mut max2 = [0.0_f64; LANES];
-    let mut bad_k = [usize::MAX; LANES];
-    let mut s = [0.0; LANES];
-    let mut arg = [0.0; LANES];
-    for k in 0..=n {
-        let (r1, r2) = (reference[2 * k], reference[2 * k + 1]);
-        let mut e1 = [0.0; LANES];
-        let mut e2 = [0.0; LANES];
-        for l in 0..LANES {
-            arg[l] = x1[l] * c.inv_n[l];
-            let mut y1 = arg[l];
-            let mut y2 = x2[l] * c.inv_n[l];
-            if noisy {
-                y1 += v[k][0][l];
-                y2 += v[k][1][l];
-            }
-            e1[l] = r1 - y1;
-            e2[l] = r2 - y2;
-            max1[l] = max1[l].max(e1[l].abs());
-            max2[l] = max2[l].max(e2[l].abs());
-            if !(e1[l].is_finite() && e2[l].is_finite()) && bad_k[l] == usize::MAX {
-                bad_k[l] = k;
-            }
-        }
-        if k > 0 {
-            let g = gains[k - 1];
-            let uk = &mut u[k - 1];
-            for l in 0..LANES {
-                uk[l] = (uk[l] + g[0] * e1[l]) + g[1] * e2[l];
-            }
-        }
-        if k == n {
-            break;
-        }
-        sin_lanes(&arg, &mut s);
-        let uk = &u[k];
-        for l in 0..LANES {
-            let (a, b) = (x1[l], x2[l]);
-            x1[l] = a + c.dt[l] * b;
-            x2[l] = b + c.dt_over_j[l] * (-c.damping[l] * b - c.gravity_torque[l] * s[l]) + c.dt_over_j[l] * uk[l];
-            if noisy {
-                x1[l] += w[k][0][l];
-                x2[l] += w[k][1][l];
-            }
-        }
-    }
-    metrics[..LANES].copy_from_slice(&max1);
-    metrics[LANES..2 * LANES].copy_from_slice(&max2);
-    (0..LANES).find(|&l| bad_k[l] != usize::MAX).map(|l| (l, bad_k[l]))
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    /// The AVX2 kernel and the portable one give the same bits.
-    #[test]
-    fn avx2_kernel_equals_portable_kernel() {
-        #[cfg(target_arch = "x86_64")]
-        {
-            if !std::is_x86_feature_detected!("avx2") {
-                return;
-            }
-            let mut rng = SplitMix64::new(3);
-            let mut f = |scale: f64| (rng.next_f64() - 0.5) * scale;
-            for noisy in [false, true] {
-                let lanes = LinkLanes {
-                    inv_n: std::array::from_fn(|_| 1.0 / (5.0 + f(4.0))),
-                    dt: std::array::from_fn(|_| 0.05 + f(0.02)),
-                    dt_over_j: std::array::from_fn(|_| 3.0 + f(1.0)),
-                    damping: std::array::from_fn(|_| 0.2 + f(0.1)),
-                    gravity_torque: std::array::from_fn(|_| 0.5 + f(0.5)),
-                };
-                let n = 40;
-                let reference: Vec<f64> = (0..2 * (n + 1)).map(|_| f(3.0)).collect();
-                let gains: Vec<[f64; 2]> = (0..n).map(|_| [f(4.0), f(4.0)]).collect();
-                let u0: Vec<[f64; LANES]> = (0..n).map(|_| std::array::from_fn(|_| f(2.0))).collect();
-                let w: Vec<[[f64; LANES]; 2]> = (0..n).map(|_| [std::array::from_fn(|_| f(1e-2)), std::array::from_fn(|_| f(1e-2))]).collect();
-                let v: Vec<[[f64; LANES]; 2]> = (0..=n).map(|_| [std::array::from_fn(|_| f(1e-2)), std::array::from_fn(|_| f(1e-2))]).collect();
-                let x1: [f64; LANES] = std::array::from_fn(|_| f(20.0));
-                let x2: [f64; LANES] = std::array::from_fn(|_| f(2.0));
-                let (mut ua, mut ub) = (u0.clone(), u0);
-                let (mut x1a, mut x2a, mut x1b, mut x2b) = (x1, x2, x1, x2);
-                let (mut ma, mut mb) = (vec![0.0; 2 * LANES], vec![0.0; 2 * LANES]);
-                for _ in 0..5 {
-                    let ra = trial_lanes(&lanes, &reference, &gains, &mut ua, &mut x1a, &mut x2a, noisy, &w, &v, &mut ma);
-                    // SAFETY: AVX2 checked above.
-                    let rb = unsafe { trial_avx2(&lanes, &reference, &gains, &mut ub, &mut x1b, &mut x2b, noisy, &w, &v, &mut mb) };
-                    assert_eq!(ra, rb);
-                    assert_eq!(ma, mb);
-                    assert_eq!(ua, ub);
-                    assert_eq!((x1a, x2a), (x1b, x2b));
-                }
-            }
-        }
-    }
 
     /// Random expressions over `vars`, of every operation and function.
     #[cfg(all(target_arch = "x86_64", unix))]
@@ -1066,7 +659,8 @@ mod tests {
     #[test]
     fn fused_trials_equal_the_step_by_step_path_bit_for_bit() {
         use crate::expr::{ExpressionPlant, ExpressionPlantSpec};
-        if !std::is_x86_feature_detected!("avx2") {
+        if !crate::lanes::avx2() {
+            eprintln!("skipped: fused_trials_equal_the_step_by_step_path_bit_for_bit (no AVX2, or ILC_PORTABLE=1)");
             return;
         }
         let mut rng = SplitMix64::new(11);

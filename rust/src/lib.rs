@@ -42,6 +42,9 @@
 
 // Range checks are written `!(x < limit)` on purpose, so that NaN fails them too.
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
+// `unsafe` lives in two modules only (lanes: the call into AVX2-compiled lane code;
+// expr::exec: mapping and calling generated code), each block with its invariant.
+#![deny(unsafe_code)]
 
 pub use nalgebra;
 
@@ -51,6 +54,8 @@ mod constants;
 mod engine;
 mod error;
 pub mod expr;
+#[allow(unsafe_code)]
+mod lanes;
 pub mod laws;
 mod lifted;
 mod noise;
@@ -63,7 +68,7 @@ mod rollout;
 mod theory;
 pub mod trig;
 
-pub use batch::{learn_batch, learn_batch_stepwise, BatchOptions, BatchPlant, BatchResult, BatchSetup, LANES};
+pub use batch::{learn_batch, learn_batch_stepwise, BatchOptions, BatchPlant, BatchResult, BatchSetup};
 pub use condition::{condition_rho, relative_degree, ConditionReport};
 pub use constants::{
     condition_over_region, estimate_constants, gain_bound, plant_constants, ExactConstants, PlantConstants, RegionCondition, StateBox,
@@ -72,6 +77,7 @@ pub use engine::{
     learn, learn_cancellable, learn_general, learn_until_stopped, History, LearningResult, LearningSetup, Region, RegionExit, RunOptions, Stopped,
 };
 pub use error::{check_memory, product, IlcError};
+pub use lanes::LANES;
 pub use laws::{update, Law, LawState, LearningGain, PType};
 pub use lifted::{LiftedReport, LiftedSystem, Linearization};
 pub use noise::{Disturbance, Noise, Signal, SplitMix64};

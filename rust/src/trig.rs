@@ -219,4 +219,59 @@ mod tests {
             assert_eq!(sin(-0.0).to_bits(), (-0.0_f64).to_bits());
         }
     }
+
+    /// The lane forms as the lane kernels run them, compiled for AVX2 (lanes::run), give
+    /// the scalar form's bits: signed zeros, subnormals, both ends of the kernel's range,
+    /// quadrant boundaries out to 1e5, large arguments, inf and NaN, and 400,000 draws
+    /// spread over magnitudes from 1e-12 to 1e7.
+    #[test]
+    fn lanes_compiled_for_avx2_equal_the_scalar_form() {
+        use crate::lanes::{Kernel, LANES};
+        struct Both<'a>(&'a [f64; LANES], &'a mut [f64; LANES], &'a mut [f64; LANES]);
+        impl Kernel for Both<'_> {
+            type Output = ();
+            #[inline(always)]
+            fn run_portable(self) {
+                sin_lanes(self.0, self.1);
+                cos_lanes(self.0, self.2);
+            }
+        }
+        if !crate::lanes::avx2() {
+            eprintln!("skipped: lanes_compiled_for_avx2_equal_the_scalar_form (no AVX2, or ILC_PORTABLE=1)");
+            return;
+        }
+        let up = |x: f64| f64::from_bits(x.to_bits() + 1);
+        let down = |x: f64| f64::from_bits(x.to_bits() - 1);
+        let mut xs =
+            vec![0.0, -0.0, 5e-324, -5e-324, f64::MIN_POSITIVE, SIN_TINY, down(SIN_TINY), up(SIN_TINY), SIN_LIMIT, down(SIN_LIMIT), 1e300, f64::MAX];
+        xs.extend([f64::INFINITY, f64::NEG_INFINITY, f64::NAN, -f64::NAN, f64::from_bits(0x7ff0_0000_0000_0001)]);
+        for j in 0..130_000 {
+            let b = j as f64 * std::f64::consts::FRAC_PI_4 * if j % 2 == 0 { 1.0 } else { -1.0 };
+            if j < 2_000 || j % 97 == 0 {
+                xs.extend([b, up(b.abs()).copysign(b), down(b.abs().max(1.0)).copysign(b)]);
+            }
+        }
+        let mut s = 0x2545_F491_4F6C_DD1D_u64;
+        for _ in 0..400_000 {
+            s ^= s << 13;
+            s ^= s >> 7;
+            s ^= s << 17;
+            let unit = (s >> 11) as f64 / (1u64 << 53) as f64;
+            let magnitude = 10f64.powf(-12.0 + 19.0 * unit);
+            xs.push(if s & 1 == 0 { magnitude } else { -magnitude });
+        }
+        let mut checked = 0;
+        for chunk in xs.chunks(LANES) {
+            let mut x = [0.5; LANES];
+            x[..chunk.len()].copy_from_slice(chunk);
+            let (mut ls, mut lc) = ([0.0; LANES], [0.0; LANES]);
+            crate::lanes::run(Both(&x, &mut ls, &mut lc));
+            for l in 0..LANES {
+                assert_eq!(ls[l].to_bits(), sin(x[l]).to_bits(), "sin at {:e} ({:#x})", x[l], x[l].to_bits());
+                assert_eq!(lc[l].to_bits(), cos(x[l]).to_bits(), "cos at {:e} ({:#x})", x[l], x[l].to_bits());
+                checked += 1;
+            }
+        }
+        assert!(checked > 400_000);
+    }
 }

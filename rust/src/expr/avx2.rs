@@ -25,8 +25,9 @@
 //! so the module is compiled on Unix only (Windows' x64 convention differs).
 
 use super::graph::Un;
-use super::program::{Ins, Lane, Reg};
-use crate::batch::LANES;
+use super::ins::{Ins, ProgramParts, Reg};
+use crate::lanes::Lane;
+use crate::lanes::LANES;
 use crate::trig::consts::{C, FRAC_2_PI, P1, P2, P3, S, SHIFT};
 use crate::trig::{SIN_LIMIT, SIN_TINY};
 
@@ -879,36 +880,26 @@ fn emit_body(asm: &mut Asm, body: &Body) -> Result<u32, String> {
 
 /// What the function reads and writes; laid out for the code (offsets below).
 #[repr(C)]
-struct Args {
-    x: *mut Lane,
-    x_next: *mut Lane,
-    step_consts: *const Lane,
-    output_consts: *const Lane,
-    u: *const Lane,
-    u_next: *mut Lane,
-    w: *const Lane,
-    v: *const Lane,
-    reference: *const f64,
-    gains: *const f64,
-    kt: *const f64,
-    marks: *mut Lane,
-    pool: *const [f64; 4],
-    steps: u64,
+pub(super) struct Args {
+    pub(super) x: *mut Lane,
+    pub(super) x_next: *mut Lane,
+    pub(super) step_consts: *const Lane,
+    pub(super) output_consts: *const Lane,
+    pub(super) u: *const Lane,
+    pub(super) u_next: *mut Lane,
+    pub(super) w: *const Lane,
+    pub(super) v: *const Lane,
+    pub(super) reference: *const f64,
+    pub(super) gains: *const f64,
+    pub(super) kt: *const f64,
+    pub(super) marks: *mut Lane,
+    pub(super) pool: *const [f64; 4],
+    pub(super) steps: u64,
 }
 
 /// Byte offset of field `i` of [`Args`] (all 8 bytes).
 fn arg(i: i32) -> Mem {
     Mem { base: R15, index: None, disp: 8 * i }
-}
-
-type TrialFn = unsafe extern "C" fn(*mut Args) -> u32;
-
-/// A program's parts as the kernel needs them.
-pub(crate) struct ProgramParts<'a> {
-    pub code: &'a [Ins],
-    pub outputs: &'a [Reg],
-    pub consts: usize,
-    pub reads_u: bool,
 }
 
 /// The dimensions and noise of the trials a kernel runs.
@@ -921,109 +912,16 @@ pub(crate) struct Shape {
     pub has_v: bool,
 }
 
-/// One trial of a lane group's [`LANES`] plants, as machine code.
-pub(crate) struct TrialKernel {
-    _code: memmap2::Mmap,
-    f: TrialFn,
-    pool: Vec<[f64; 4]>,
-    shape: Shape,
-    step_consts: usize,
-    output_consts: usize,
-}
-
-impl std::fmt::Debug for TrialKernel {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("TrialKernel").field("shape", &self.shape).finish()
+/// The machine code of a trial for these programs (System V `extern "C" fn(*mut Args)
+/// -> u32`, position independent) and the constant pool it reads, or `None` where there
+/// is none (a function call in a program, a plant too large for 32-bit offsets).
+pub(super) fn assemble_trial(step: &ProgramParts, output: &ProgramParts, shape: Shape) -> Option<(Vec<u8>, Vec<[f64; 4]>)> {
+    if output.reads_u || step.outputs.len() != shape.p || output.outputs.len() != shape.m {
+        return None;
     }
-}
-
-/// One trial's data, lane rows time-major (as the per-step path keeps them).
-pub(crate) struct TrialData<'a> {
-    /// p rows: x(0) in; then x(k) alternately here and in `x_next`.
-    pub x: &'a mut [Lane],
-    /// p rows.
-    pub x_next: &'a mut [Lane],
-    pub step_consts: &'a [Lane],
-    pub output_consts: &'a [Lane],
-    /// n r rows: u_i.
-    pub u: &'a [Lane],
-    /// n r rows: u_{i+1}.
-    pub u_next: &'a mut [Lane],
-    /// n p rows (read if the kernel has w).
-    pub w: &'a [Lane],
-    /// (n + 1) m rows (read if the kernel has v).
-    pub v: &'a [Lane],
-    /// (n + 1) m.
-    pub reference: &'a [f64],
-    /// n (r m): L(k) column-major per step.
-    pub gains: &'a [f64],
-    /// (n + 1) pairs (k, t).
-    pub kt: &'a [f64],
-    /// m + 1 rows: max |e| per output (in: 0 or the maxima so far), then per lane
-    /// the first step with a non-finite error (at that step) or next input (its step)
-    /// (in: +inf).
-    pub marks: &'a mut [Lane],
-}
-
-impl TrialKernel {
-    /// The kernel for these programs, or `None` where there is none (no AVX2, a
-    /// function call in a program, a plant too large for 32-bit offsets).
-    pub(crate) fn compile(step: ProgramParts, output: ProgramParts, shape: Shape) -> Option<TrialKernel> {
-        if !std::is_x86_feature_detected!("avx2") || output.reads_u || step.outputs.len() != shape.p || output.outputs.len() != shape.m {
-            return None;
-        }
-        let mut pool = Pool::default();
-        let code = assemble(&step, &output, shape, &mut pool).ok()?;
-        let map = super::native::executable(&code)?;
-        // SAFETY: the mapping holds a complete function with the System V signature of
-        // `TrialFn` (rdi in, eax out, callee-saved registers restored), position
-        // independent; it lives as long as the pointer (both in `TrialKernel`).
-        let f = unsafe { std::mem::transmute::<*const u8, TrialFn>(map.as_ptr()) };
-        Some(TrialKernel { _code: map, f, pool: pool.rows, shape, step_consts: step.consts, output_consts: output.consts })
-    }
-
-    /// Runs one trial of n = `data.kt.len() / 2 - 1` steps. `false` (the data then
-    /// partly overwritten, `u` untouched) when a slice is shorter than the trial
-    /// needs or a sin/cos argument was outside the lane kernel's range.
-    pub(crate) fn run(&self, data: TrialData) -> bool {
-        let Shape { p, r, m, has_w, has_v } = self.shape;
-        let Some(n) = (data.kt.len() / 2).checked_sub(1) else { return false };
-        let fits = data.x.len() >= p
-            && data.x_next.len() >= p
-            && data.step_consts.len() >= self.step_consts
-            && data.output_consts.len() >= self.output_consts
-            && data.u.len() >= n * r
-            && data.u_next.len() >= n * r
-            && (!has_w || data.w.len() >= n * p)
-            && (!has_v || data.v.len() >= (n + 1) * m)
-            && data.reference.len() >= (n + 1) * m
-            && data.gains.len() >= n * r * m
-            && data.marks.len() > m;
-        if !fits {
-            return false;
-        }
-        let mut args = Args {
-            x: data.x.as_mut_ptr(),
-            x_next: data.x_next.as_mut_ptr(),
-            step_consts: data.step_consts.as_ptr(),
-            output_consts: data.output_consts.as_ptr(),
-            u: data.u.as_ptr(),
-            u_next: data.u_next.as_mut_ptr(),
-            w: data.w.as_ptr(),
-            v: data.v.as_ptr(),
-            reference: data.reference.as_ptr(),
-            gains: data.gains.as_ptr(),
-            kt: data.kt.as_ptr(),
-            marks: data.marks.as_mut_ptr(),
-            pool: self.pool.as_ptr(),
-            steps: n as u64,
-        };
-        // SAFETY: the code reads and writes exactly the rows the lengths checked above
-        // guarantee (x, x_next: p rows; constants: as many as the programs have; u,
-        // u_next: n r; w: n p; v, reference: (n + 1) m; gains n r m; kt 2 (n + 1); marks
-        // m + 1; the pool it was built with), each lane row whole (16 f64).
-        unsafe { (self.f)(&mut args) == 0 }
-    }
+    let mut pool = Pool::default();
+    let code = assemble(step, output, shape, &mut pool).ok()?;
+    Some((code, pool.rows))
 }
 
 /// The whole function: prologue, the k = 0 body (output only) for each quad, the

@@ -127,7 +127,11 @@
 
 #[cfg(all(target_arch = "x86_64", unix))]
 pub(crate) mod avx2;
+#[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
+#[allow(unsafe_code)]
+mod exec;
 mod graph;
+mod ins;
 #[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
 mod native;
 mod parse;
@@ -141,8 +145,8 @@ use nalgebra::DMatrix;
 use self::graph::{Bin, Graph, Id, Node, Var};
 use self::parse::{Context, Symbol, FUNCTIONS};
 use self::program::Program;
-use crate::batch::LANES;
 use crate::error::{check_positive, IlcError};
+use crate::lanes::{Lane, LANES};
 use crate::plant::Plant;
 
 /// The strings and values that define an [`ExpressionPlant`].
@@ -256,7 +260,7 @@ pub struct ExpressionPlant {
     /// Batch trials as AVX2 code, one per (w, v) noise combination: compiled on first
     /// use, shared by clones (they do not depend on parameter values).
     #[cfg(all(target_arch = "x86_64", unix))]
-    trial_kernels: std::sync::Arc<[std::sync::OnceLock<Option<avx2::TrialKernel>>; 4]>,
+    trial_kernels: std::sync::Arc<[std::sync::OnceLock<Option<exec::TrialKernel>>; 4]>,
 }
 
 /// Largest p^2 (1 + r) for which the derivatives are compiled symbolically: beyond it
@@ -595,10 +599,10 @@ impl ExpressionPlant {
     /// The AVX2 trial kernel for a lane group with or without state noise w and output
     /// noise v (compiled now if this is the first call); `None` where there is none.
     #[cfg(all(target_arch = "x86_64", unix))]
-    pub(crate) fn trial_kernel(&self, has_w: bool, has_v: bool) -> Option<&avx2::TrialKernel> {
+    pub(crate) fn trial_kernel(&self, has_w: bool, has_v: bool) -> Option<&exec::TrialKernel> {
         let shape = avx2::Shape { p: self.p, r: self.r, m: self.m, has_w, has_v };
         self.trial_kernels[usize::from(has_w) * 2 + usize::from(has_v)]
-            .get_or_init(|| avx2::TrialKernel::compile(self.step.kernel_parts(), self.output.kernel_parts(), shape))
+            .get_or_init(|| exec::TrialKernel::compile(self.step.kernel_parts(), self.output.kernel_parts(), shape))
             .as_ref()
     }
 
@@ -714,11 +718,92 @@ impl LanePlants<'_> {
     pub fn output_lanes(&self, k: usize, x: &[[f64; LANES]], y: &mut [[f64; LANES]]) {
         self.plant.output.eval_lanes_into(Some(&self.output), k, self.plant.time(k), x, &[], y);
     }
+}
 
-    /// The per-lane constants of the step and output programs.
-    #[cfg(all(target_arch = "x86_64", unix))]
-    pub(crate) fn constants(&self) -> (&[[f64; LANES]], &[[f64; LANES]]) {
-        (&self.step, &self.output)
+/// The tables and buffers of a lane group's fused trials: a trial of [`LANES`] plants
+/// (step, output, error, law (3)) as one function of AVX2 code (`avx2.rs`), where there
+/// is one. Owned here so that the batch does not reach into the encoder.
+#[derive(Debug)]
+pub(crate) struct FusedTrial {
+    /// L(k), column-major, for k = 0..n.
+    gains: Vec<f64>,
+    /// (k, t) for k = 0..=n.
+    kt: Vec<f64>,
+    x: Vec<Lane>,
+    x_next: Vec<Lane>,
+    u_next: Vec<Lane>,
+    marks: Vec<Lane>,
+}
+
+impl FusedTrial {
+    /// For trials of n steps of a p-state, r-input, m-output plant with time step `dt`,
+    /// under law (3) with `gains` (L(k) column-major, k = 0..n).
+    pub(crate) fn new(gains: Vec<f64>, dt: f64, n: usize, p: usize, r: usize, m: usize) -> FusedTrial {
+        FusedTrial {
+            gains,
+            // t as ExpressionPlant::time computes it
+            kt: (0..=n).flat_map(|k| [k as f64, k as f64 * dt]).collect(),
+            x: vec![[0.0; LANES]; p],
+            x_next: vec![[0.0; LANES]; p],
+            u_next: vec![[0.0; LANES]; n * r],
+            marks: vec![[0.0; LANES]; m + 1],
+        }
+    }
+
+    /// One trial of `lanes` from x(0) = `x0`, by the kernel of `kernel_of` (a plant with
+    /// the same expressions) for noise `(has_w, has_v)` (`wv`: the draws). `true` with
+    /// `u` the next input and the metrics written, or `false` with nothing changed
+    /// (no kernel here, or a sin argument outside the lane kernel's range: then the
+    /// trial runs step by step).
+    #[allow(clippy::too_many_arguments)]
+    pub(crate) fn run(
+        &mut self,
+        kernel_of: &ExpressionPlant,
+        lanes: &LanePlants,
+        (has_w, has_v): (bool, bool),
+        x0: &[Lane],
+        u: &mut Vec<Lane>,
+        wv: (&[Lane], &[Lane]),
+        reference: &[f64],
+        max_abs: &mut [Lane],
+        bad: &mut [Option<usize>; LANES],
+    ) -> bool {
+        #[cfg(all(target_arch = "x86_64", unix))]
+        {
+            let Some(kernel) = kernel_of.trial_kernel(has_w, has_v) else { return false };
+            let m = max_abs.len();
+            self.x.copy_from_slice(x0);
+            self.marks[..m].fill([0.0; LANES]);
+            self.marks[m] = [f64::INFINITY; LANES];
+            let data = exec::TrialData {
+                x: &mut self.x,
+                x_next: &mut self.x_next,
+                step_consts: &lanes.step,
+                output_consts: &lanes.output,
+                u,
+                u_next: &mut self.u_next,
+                w: wv.0,
+                v: wv.1,
+                reference,
+                gains: &self.gains,
+                kt: &self.kt,
+                marks: &mut self.marks,
+            };
+            if !kernel.run(data) {
+                return false;
+            }
+            std::mem::swap(u, &mut self.u_next);
+            max_abs.copy_from_slice(&self.marks[..m]);
+            for (b, &k) in bad.iter_mut().zip(&self.marks[m]) {
+                *b = (k != f64::INFINITY).then_some(k as usize);
+            }
+            true
+        }
+        #[cfg(not(all(target_arch = "x86_64", unix)))]
+        {
+            let _ = (kernel_of, lanes, has_w, has_v, x0, u, wv, reference, max_abs, bad);
+            false
+        }
     }
 }
 
@@ -932,8 +1017,13 @@ mod tests {
             }
         }
         // Not a comparison of the interpreter with itself: on these machines every
-        // program was native code.
+        // program was native code (unless the portable switch turned it off).
         #[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
-        assert_eq!(native, 600);
+        if crate::lanes::portable() {
+            assert_eq!(native, 0, "ILC_PORTABLE=1 but native code ran");
+            eprintln!("skipped: the native-code half of the comparison (ILC_PORTABLE=1: the interpreter only)");
+        } else {
+            assert_eq!(native, 600);
+        }
     }
 }

@@ -18,7 +18,8 @@
 //! The code reads the constants from memory, so it does not depend on parameter values
 //! and is compiled once per program (lazily, on the first evaluation, and shared by
 //! clones). It has no relocations: functions are called through their addresses, and
-//! the code is copied into a fresh executable mapping that lives as long as the program.
+//! the code is copied into a fresh executable mapping (exec.rs, which also calls it) that
+//! lives as long as the program.
 //! Where Cranelift has no backend for the machine, or compilation or mapping fails, the
 //! interpreter runs instead.
 
@@ -30,17 +31,10 @@ use cranelift_codegen::settings::{self, Configurable};
 use cranelift_frontend::{FunctionBuilder, FunctionBuilderContext};
 
 use super::graph::{Bin, Un};
-use super::program::{Ins, Lane};
-use crate::batch::LANES;
+use super::ins::Ins;
+use crate::lanes::LANES;
 use crate::trig::consts::{C, FRAC_2_PI, P1, P2, P3, S, SHIFT};
 use crate::trig::{SIN_LIMIT, SIN_TINY};
-
-/// `f(consts, x, u, k, t, out)` for one plant: `consts[i]`, `x[i]`, `u[i]` and
-/// `out[i]` are f64.
-type ScalarFn = unsafe extern "C" fn(*const f64, *const f64, *const f64, f64, f64, *mut f64);
-/// The same for [`LANES`] plants: every pointer is to rows of [`Lane`]s. Returns 0 if
-/// a `sin` or `cos` argument was outside the kernel's range (`out` is then not right).
-type LaneFn = unsafe extern "C" fn(*const Lane, *const Lane, *const Lane, f64, f64, *mut Lane) -> i8;
 
 /// Where a program's registers come from: `[constants | x | u | k | t | temporaries]`.
 #[derive(Clone, Copy, Debug)]
@@ -55,84 +49,13 @@ pub(crate) struct Layout {
 
 impl Layout {
     /// Whether slices of these lengths hold everything the code reads and writes.
-    fn fits(&self, consts: usize, x: usize, u: usize, out: usize, outputs: usize) -> bool {
+    pub(super) fn fits(&self, consts: usize, x: usize, u: usize, out: usize, outputs: usize) -> bool {
         consts >= self.consts && (!self.reads_x || x >= self.p) && (!self.reads_u || u >= self.r) && out >= outputs
     }
 }
 
-/// A program compiled to machine code.
-pub(crate) struct Native {
-    /// Keeps the code mapped; the function pointers point into it.
-    _code: memmap2::Mmap,
-    scalar: ScalarFn,
-    lanes: LaneFn,
-    layout: Layout,
-    outputs: usize,
-}
-
-impl std::fmt::Debug for Native {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("Native").field("layout", &self.layout).field("outputs", &self.outputs).finish()
-    }
-}
-
-impl Native {
-    /// Compiles `code` (register operands, no [`super::program::ACC`]) whose results
-    /// are the registers `outputs`; `None` where native code is not available.
-    pub(crate) fn compile(code: &[Ins], outputs: &[u16], layout: Layout) -> Option<Native> {
-        let isa = isa()?;
-        let scalar = function(&*isa, code, outputs, layout, false).ok()?;
-        let lanes = function(&*isa, code, outputs, layout, true).ok()?;
-        // Both functions in one mapping, the second at a 64-byte boundary.
-        let offset = scalar.len().next_multiple_of(64);
-        let mut both = scalar;
-        both.resize(offset, 0);
-        both.extend_from_slice(&lanes);
-        let map = executable(&both)?;
-        let base = map.as_ptr();
-        // SAFETY: each range holds a complete function compiled for this machine with
-        // the signature it is cast to (the calling convention is the ISA's default,
-        // which is `extern "C"`'s); it needs no relocation, and the mapping outlives
-        // the pointers (both live in `Native`).
-        let (scalar, lanes) =
-            unsafe { (std::mem::transmute::<*const u8, ScalarFn>(base), std::mem::transmute::<*const u8, LaneFn>(base.add(offset))) };
-        Some(Native { _code: map, scalar, lanes, layout, outputs: outputs.len() })
-    }
-
-    /// Evaluates one plant into `out`; `false` (nothing written) unless every slice is
-    /// as long as the program reads or writes.
-    #[inline]
-    pub(crate) fn eval(&self, consts: &[f64], x: &[f64], u: &[f64], k: f64, t: f64, out: &mut [f64]) -> bool {
-        if !self.layout.fits(consts.len(), x.len(), u.len(), out.len(), self.outputs) {
-            return false;
-        }
-        // SAFETY: the code reads consts[..consts], x[..p] (if it reads x), u[..r] (if
-        // it reads u) and writes out[..outputs], all in bounds (checked above).
-        unsafe { (self.scalar)(consts.as_ptr(), x.as_ptr(), u.as_ptr(), k, t, out.as_mut_ptr()) };
-        true
-    }
-
-    /// Evaluates [`LANES`] plants, as [`Native::eval`]; also `false` (with `out`
-    /// overwritten) when an argument of `sin` or `cos` is outside the kernel's range.
-    #[inline]
-    pub(crate) fn eval_lanes(&self, consts: &[Lane], x: &[Lane], u: &[Lane], k: f64, t: f64, out: &mut [Lane]) -> bool {
-        if !self.layout.fits(consts.len(), x.len(), u.len(), out.len(), self.outputs) {
-            return false;
-        }
-        // SAFETY: as in `eval`, with rows of lanes.
-        unsafe { (self.lanes)(consts.as_ptr(), x.as_ptr(), u.as_ptr(), k, t, out.as_mut_ptr()) != 0 }
-    }
-}
-
-/// `code` in a fresh mapping made executable (and no longer writable).
-pub(crate) fn executable(code: &[u8]) -> Option<memmap2::Mmap> {
-    let mut map = memmap2::MmapMut::map_anon(code.len()).ok()?;
-    map.copy_from_slice(code);
-    map.make_exec().ok()
-}
-
 /// The machine's ISA at the optimisation level "speed".
-fn isa() -> Option<OwnedTargetIsa> {
+pub(super) fn isa() -> Option<OwnedTargetIsa> {
     let mut flags = settings::builder();
     flags.set("opt_level", "speed").ok()?;
     let builder = cranelift_native::builder().ok()?;
@@ -182,7 +105,13 @@ pub(crate) fn unary_fn(op: Un) -> Option<extern "C" fn(f64) -> f64> {
 }
 
 /// Builds one function and returns its machine code.
-fn function(isa: &dyn cranelift_codegen::isa::TargetIsa, code: &[Ins], outputs: &[u16], layout: Layout, lanes: bool) -> Result<Vec<u8>, String> {
+pub(super) fn function(
+    isa: &dyn cranelift_codegen::isa::TargetIsa,
+    code: &[Ins],
+    outputs: &[u16],
+    layout: Layout,
+    lanes: bool,
+) -> Result<Vec<u8>, String> {
     let call_conv = isa.default_call_conv();
     let ptr = isa.pointer_type();
     let mut sig = Signature::new(call_conv);

@@ -9,7 +9,7 @@
 //!
 //! Register files: for the scalar interpreter a power-of-two stack array chosen by size
 //! (indices are masked with `N - 1`, which the compiler proves in range, so there are no
-//! bounds checks and no `unsafe`), and above [`STACK_REGS`] a thread-local buffer; for
+//! bounds checks, and no unchecked access either), and above [`STACK_REGS`] a thread-local buffer; for
 //! the lane interpreter always a thread-local buffer (measured faster than zeroing a
 //! stack array of 128-byte registers per call). Thread-local buffers grow on a thread's
 //! first call and are reused after that, so evaluation does not allocate, and no
@@ -19,51 +19,12 @@ use std::cell::RefCell;
 use std::sync::{Arc, OnceLock};
 
 use super::graph::{max, min, select, Bin, Graph, Id, Node, Un, Var};
-use crate::batch::LANES;
-
-/// Register index.
-pub(crate) type Reg = u16;
-
-/// One lane group's value of a register.
-pub(crate) type Lane = [f64; LANES];
+pub(crate) use super::ins::{Ins, ProgramParts, Reg, ACC};
+pub(crate) use crate::lanes::Lane;
+use crate::lanes::LANES;
 
 /// Largest scalar register file kept on the stack (2 KB).
 pub(crate) const STACK_REGS: usize = 256;
-
-/// Operand code for "the previous instruction's result". Scalar register files never
-/// write their last slot, so reading it does not wait for a store.
-pub(crate) const ACC: Reg = Reg::MAX;
-
-/// One instruction: destination first, then operands.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub(crate) enum Ins {
-    Add(Reg, Reg, Reg),
-    Sub(Reg, Reg, Reg),
-    Mul(Reg, Reg, Reg),
-    Div(Reg, Reg, Reg),
-    Pow(Reg, Reg, Reg),
-    Atan2(Reg, Reg, Reg),
-    Min(Reg, Reg, Reg),
-    Max(Reg, Reg, Reg),
-    Neg(Reg, Reg),
-    Sin(Reg, Reg),
-    Cos(Reg, Reg),
-    Tan(Reg, Reg),
-    Exp(Reg, Reg),
-    Log(Reg, Reg),
-    Sqrt(Reg, Reg),
-    Abs(Reg, Reg),
-    Tanh(Reg, Reg),
-    Sign(Reg, Reg),
-    /// `d = if a < b { p } else { q }`.
-    Select(Reg, Reg, Reg, Reg, Reg),
-    /// `d = a*b + c` (two roundings, as written).
-    MulAdd(Reg, Reg, Reg, Reg),
-    /// `d = a*b - c`.
-    MulSub(Reg, Reg, Reg, Reg),
-    /// `d = a - b*c`.
-    SubMul(Reg, Reg, Reg, Reg),
-}
 
 fn un_ins(op: Un, d: Reg, a: Reg) -> Ins {
     match op {
@@ -433,7 +394,7 @@ pub(crate) struct Program {
 struct NativeCode {
     hot: bool,
     #[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
-    code: Arc<OnceLock<Option<super::native::Native>>>,
+    code: Arc<OnceLock<Option<super::exec::Native>>>,
 }
 
 impl PartialEq for NativeCode {
@@ -517,7 +478,7 @@ impl Program {
     /// The native code, compiled now if this is the first call.
     #[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
     #[inline]
-    fn native(&self) -> Option<&super::native::Native> {
+    fn native(&self) -> Option<&super::exec::Native> {
         if !self.native.hot {
             return None;
         }
@@ -529,7 +490,7 @@ impl Program {
                 }
                 let layout =
                     super::native::Layout { consts: self.consts.len(), p: self.p, r: self.r, reads_x: self.uses[USES_X], reads_u: self.uses[USES_U] };
-                super::native::Native::compile(&self.code, &self.outputs, layout)
+                super::exec::Native::compile(&self.code, &self.outputs, layout)
             })
             .as_ref()
     }
@@ -556,8 +517,8 @@ impl Program {
 
     /// What the AVX2 trial kernel compiles.
     #[cfg(all(target_arch = "x86_64", unix))]
-    pub(crate) fn kernel_parts(&self) -> super::avx2::ProgramParts<'_> {
-        super::avx2::ProgramParts { code: &self.code, outputs: &self.outputs, consts: self.consts.len(), reads_u: self.uses[USES_U] }
+    pub(crate) fn kernel_parts(&self) -> ProgramParts<'_> {
+        ProgramParts { code: &self.code, outputs: &self.outputs, consts: self.consts.len(), reads_u: self.uses[USES_U] }
     }
 
     pub(crate) fn instructions(&self) -> usize {
@@ -692,22 +653,10 @@ impl Program {
         // which would have to be zeroed (128 bytes per register) on every call.
         let mut emit = emit;
         with_scratch(&LANE_SCRATCH, self.nregs, [0.0; LANES], |regs| {
-            #[cfg(target_arch = "x86_64")]
-            if std::is_x86_feature_detected!("avx2") {
-                // SAFETY: the CPU has AVX2 (checked just above).
-                return unsafe { self.eval_lanes_avx2(regs, consts, k, t, x, u, &mut emit) };
-            }
-            self.eval_lanes_in(regs, consts, k, t, x, u, &mut emit)
+            // Compiled for AVX2 too (4 lanes per instruction instead of 2); the same
+            // operations without FMA, so the same bits.
+            crate::lanes::run(LaneEval { program: self, regs, consts, k, t, x, u, emit: &mut emit })
         })
-    }
-
-    /// [`Program::eval_lanes`] compiled for AVX2 (4 lanes per instruction instead of
-    /// 2); the same operations without FMA, so the same bits.
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2")]
-    #[allow(clippy::too_many_arguments)]
-    fn eval_lanes_avx2(&self, regs: &mut [Lane], consts: &[Lane], k: usize, t: f64, x: &[Lane], u: &[Lane], emit: &mut dyn FnMut(usize, &Lane)) {
-        self.eval_lanes_in(regs, consts, k, t, x, u, emit)
     }
 
     #[allow(clippy::too_many_arguments)]
@@ -746,6 +695,27 @@ impl Program {
         for (i, &o) in self.outputs.iter().enumerate() {
             emit(i, &regs.get(o as usize));
         }
+    }
+}
+
+/// One lane evaluation, as a [`crate::lanes::Kernel`].
+struct LaneEval<'a, F> {
+    program: &'a Program,
+    regs: &'a mut [Lane],
+    consts: &'a [Lane],
+    k: usize,
+    t: f64,
+    x: &'a [Lane],
+    u: &'a [Lane],
+    emit: &'a mut F,
+}
+
+impl<F: FnMut(usize, &Lane)> crate::lanes::Kernel for LaneEval<'_, F> {
+    type Output = ();
+    #[inline(always)]
+    fn run_portable(self) {
+        let LaneEval { program, regs, consts, k, t, x, u, emit } = self;
+        program.eval_lanes_in(regs, consts, k, t, x, u, emit)
     }
 }
 

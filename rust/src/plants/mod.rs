@@ -5,9 +5,11 @@ mod linear;
 mod saturated;
 mod single_link;
 mod single_link_fused;
+mod single_link_lanes;
 mod two_link;
 
 pub(crate) use single_link_fused::learn_single_link;
+pub(crate) use single_link_lanes::{LaneTrial, LinkLanes};
 
 pub use known_inputs::KnownInputs;
 pub use linear::{LinearTimeVarying, MatrixSequence};
