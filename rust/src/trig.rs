@@ -5,11 +5,14 @@
 //! [`in_kernel_range`]: |x| >= 1e5, NaN and inf, and |x| < 2^-26, where sin x = x (the
 //! kernel would lose the sign of -0).
 //!
-//! One definition for every evaluator: the scalar [`sin`] (single runs), [`sin_lanes`]
-//! (the portable lane kernel, branch-free so that it vectorises) and the AVX2 kernel
-//! (`batch::avx2`, from `consts`) perform the same operations in the same order, so a
-//! single run and any realization of a batch agree bit for bit. The scalar form is
-//! inlined: no call into the C library in a single-link step.
+//! One definition for every evaluator: the reduction and the kernels are written once,
+//! over [`Arith`] (`reduce_with`, `sin_kernel_with`, `cos_kernel_with`), and the scalar
+//! [`sin`] (single runs), [`sin_lanes`] (lane kernels, branch-free so that it
+//! vectorises, compiled for AVX2 too) and the expression plants' generated code
+//! (Cranelift and the AVX2 encoder, which instantiate them as emitters) perform the
+//! same operations in the same order, so a single run and any realization of a batch
+//! agree bit for bit. The scalar form is inlined: no call into the C library in a
+//! single-link step.
 
 /// Arguments at or beyond this magnitude go to the C library's `sin`.
 pub const SIN_LIMIT: f64 = 1e5;
@@ -25,7 +28,7 @@ pub fn in_kernel_range(x: f64) -> bool {
 
 /// fdlibm's constants, as printed there.
 #[allow(clippy::approx_constant, clippy::excessive_precision)]
-pub(crate) mod consts {
+mod consts {
     pub const FRAC_2_PI: f64 = 6.36619772367581382433e-01;
     /// 1.5 * 2^52: adding it rounds to an integer, whose low bits are the quadrant.
     pub const SHIFT: f64 = 6755399441055744.0;
@@ -54,32 +57,128 @@ pub(crate) mod consts {
 }
 use consts::*;
 
-/// The reduced argument r = x - k pi/2 and the quadrant k mod 4.
+/// The arithmetic the kernels are written in, so that they are written once: evaluated
+/// here on f64 ([`F64`]; the lane forms run it lane by lane, in loops that vectorise),
+/// and emitted as code by the expression plants' Cranelift translation
+/// (expr/native.rs) and AVX2 encoder (expr/avx2.rs), with the same operations in the
+/// same order, hence the same bits. Only a constant can fail (the encoder's pool).
+pub(crate) trait Arith {
+    type V: Copy;
+    type Error;
+    fn constant(&mut self, c: f64) -> Result<Self::V, Self::Error>;
+    fn add(&mut self, a: Self::V, b: Self::V) -> Self::V;
+    fn sub(&mut self, a: Self::V, b: Self::V) -> Self::V;
+    fn mul(&mut self, a: Self::V, b: Self::V) -> Self::V;
+}
+
+/// [`Arith`] evaluated on f64.
+pub(crate) struct F64;
+
+impl Arith for F64 {
+    type V = f64;
+    type Error = std::convert::Infallible;
+    #[inline(always)]
+    fn constant(&mut self, c: f64) -> Result<f64, Self::Error> {
+        Ok(c)
+    }
+    #[inline(always)]
+    fn add(&mut self, a: f64, b: f64) -> f64 {
+        a + b
+    }
+    #[inline(always)]
+    fn sub(&mut self, a: f64, b: f64) -> f64 {
+        a - b
+    }
+    #[inline(always)]
+    fn mul(&mut self, a: f64, b: f64) -> f64 {
+        a * b
+    }
+}
+
+/// The value of an infallible [`Arith`] computation.
 #[inline(always)]
-fn reduce(x: f64) -> (f64, u64) {
-    let shifted = x * FRAC_2_PI + SHIFT;
-    let k = shifted - SHIFT;
-    (((x - k * P1) - k * P2) - k * P3, shifted.to_bits())
+pub(crate) fn value<T>(v: Result<T, std::convert::Infallible>) -> T {
+    match v {
+        Ok(v) => v,
+        Err(never) => match never {},
+    }
+}
+
+/// Cody-Waite reduction: (x 2/pi + SHIFT, whose low bits are the quadrant k mod 4, and
+/// r = x - k pi/2).
+#[inline(always)]
+pub(crate) fn reduce_with<A: Arith>(a: &mut A, x: A::V) -> Result<(A::V, A::V), A::Error> {
+    let (frac, shifter) = (a.constant(FRAC_2_PI)?, a.constant(SHIFT)?);
+    let scaled = a.mul(x, frac);
+    let shifted = a.add(scaled, shifter);
+    let k = a.sub(shifted, shifter);
+    let mut r = x;
+    for part in [P1, P2, P3] {
+        let c = a.constant(part)?;
+        let m = a.mul(k, c);
+        r = a.sub(r, m);
+    }
+    Ok((shifted, r))
 }
 
 /// c[0] + z c[1] + ... + z^5 c[5] in Estrin's form: half the latency of Horner's (one
 /// plant's step is a chain through sin), the same accuracy for these small terms.
 #[inline(always)]
-fn poly(z: f64, c: &[f64; 6]) -> f64 {
-    let z2 = z * z;
-    (c[0] + z * c[1]) + z2 * ((c[2] + z * c[3]) + z2 * (c[4] + z * c[5]))
+pub(crate) fn poly_with<A: Arith>(a: &mut A, z: A::V, c: &[f64; 6]) -> Result<A::V, A::Error> {
+    let z2 = a.mul(z, z);
+    let pair = |a: &mut A, lo: f64, hi: f64| -> Result<A::V, A::Error> {
+        let (lo, hi) = (a.constant(lo)?, a.constant(hi)?);
+        let m = a.mul(z, hi);
+        Ok(a.add(lo, m))
+    };
+    let low = pair(a, c[0], c[1])?;
+    let mid = pair(a, c[2], c[3])?;
+    let high = pair(a, c[4], c[5])?;
+    let m = a.mul(z2, high);
+    let inner = a.add(mid, m);
+    let m = a.mul(z2, inner);
+    Ok(a.add(low, m))
+}
+
+/// sin r = r + (z r) poly(z, S), z = r^2.
+#[inline(always)]
+pub(crate) fn sin_kernel_with<A: Arith>(a: &mut A, r: A::V, z: A::V) -> Result<A::V, A::Error> {
+    let p = poly_with(a, z, &S)?;
+    let zr = a.mul(z, r);
+    let t = a.mul(zr, p);
+    Ok(a.add(r, t))
+}
+
+/// cos r = w + (((1 - w) - z/2) + z (z poly(z, C))), w = 1 - z/2.
+#[inline(always)]
+pub(crate) fn cos_kernel_with<A: Arith>(a: &mut A, z: A::V) -> Result<A::V, A::Error> {
+    let (half, one) = (a.constant(0.5)?, a.constant(1.0)?);
+    let hz = a.mul(half, z);
+    let w = a.sub(one, hz);
+    let one_w = a.sub(one, w);
+    let lo = a.sub(one_w, hz);
+    let p = poly_with(a, z, &C)?;
+    let zp = a.mul(z, p);
+    let zzp = a.mul(z, zp);
+    let tail = a.add(lo, zzp);
+    Ok(a.add(w, tail))
+}
+
+/// The reduced argument r = x - k pi/2 and the quadrant k mod 4.
+#[inline(always)]
+fn reduce(x: f64) -> (f64, u64) {
+    let (shifted, r) = value(reduce_with(&mut F64, x));
+    (r, shifted.to_bits())
 }
 
 #[inline(always)]
 fn sin_kernel(r: f64, z: f64) -> f64 {
-    r + (z * r) * poly(z, &S)
+    value(sin_kernel_with(&mut F64, r, z))
 }
 
 #[inline(always)]
 fn cos_kernel(z: f64) -> f64 {
-    let hz = 0.5 * z;
-    let w = 1.0 - hz;
-    w + (((1.0 - w) - hz) + z * (z * poly(z, &C)))
+    value(cos_kernel_with(&mut F64, z))
 }
 
 /// The value in quadrant `q` of the reduced argument r (z = r^2).

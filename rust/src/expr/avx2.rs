@@ -28,8 +28,7 @@ use super::graph::Un;
 use super::ins::{Ins, ProgramParts, Reg};
 use crate::lanes::Lane;
 use crate::lanes::LANES;
-use crate::trig::consts::{C, FRAC_2_PI, P1, P2, P3, S, SHIFT};
-use crate::trig::{SIN_LIMIT, SIN_TINY};
+use crate::trig::{cos_kernel_with, reduce_with, sin_kernel_with, Arith, SIN_LIMIT, SIN_TINY};
 
 // ------------------------------------------------------------------ the assembler
 
@@ -410,55 +409,15 @@ impl Body {
         self.push(Op::Blend { f: q, t: p, mask })
     }
 
-    /// c0 + z c1 + ... + z^5 c5 in trig's Estrin form (as native.rs).
-    fn poly(&mut self, pool: &mut Pool, z: V, c: &[f64; 6]) -> Result<V, String> {
-        let z2 = self.bin(VBin::Mul, z, z);
-        let mut pair = |b: &mut Self, lo: f64, hi: f64| -> Result<V, String> {
-            let (lo, hi) = (b.constant(pool, lo)?, b.constant(pool, hi)?);
-            let m = b.bin(VBin::Mul, z, hi);
-            Ok(b.bin(VBin::Add, lo, m))
-        };
-        let a = pair(self, c[0], c[1])?;
-        let b = pair(self, c[2], c[3])?;
-        let d = pair(self, c[4], c[5])?;
-        let m = self.bin(VBin::Mul, z2, d);
-        let inner = self.bin(VBin::Add, b, m);
-        let m = self.bin(VBin::Mul, z2, inner);
-        Ok(self.bin(VBin::Add, a, m))
-    }
-
     /// [`crate::trig`]'s lane sin (`shift` 0) or cos (1), operation for operation as
     /// native.rs's `sin_lanes`.
     fn sin(&mut self, pool: &mut Pool, x: V, shift: u64) -> Result<V, String> {
-        let frac = self.constant(pool, FRAC_2_PI)?;
-        let shifter = self.constant(pool, SHIFT)?;
-        let scaled = self.bin(VBin::Mul, x, frac);
-        let shifted = self.bin(VBin::Add, scaled, shifter);
-        let kq = self.bin(VBin::Sub, shifted, shifter);
-        let mut r = x;
-        for part in [P1, P2, P3] {
-            let c = self.constant(pool, part)?;
-            let m = self.bin(VBin::Mul, kq, c);
-            r = self.bin(VBin::Sub, r, m);
-        }
+        let (shifted, r) = reduce_with(&mut Emit { body: self, pool }, x)?;
         let sh = self.int_constant(pool, shift)?;
         let q = self.bin(VBin::AddQ, shifted, sh);
         let z = self.bin(VBin::Mul, r, r);
-        let ps = self.poly(pool, z, &S)?;
-        let zr = self.bin(VBin::Mul, z, r);
-        let t = self.bin(VBin::Mul, zr, ps);
-        let s = self.bin(VBin::Add, r, t);
-        let half = self.constant(pool, 0.5)?;
-        let one = self.constant(pool, 1.0)?;
-        let hz = self.bin(VBin::Mul, half, z);
-        let w = self.bin(VBin::Sub, one, hz);
-        let one_w = self.bin(VBin::Sub, one, w);
-        let lo = self.bin(VBin::Sub, one_w, hz);
-        let pc = self.poly(pool, z, &C)?;
-        let zp = self.bin(VBin::Mul, z, pc);
-        let zzp = self.bin(VBin::Mul, z, zp);
-        let tail = self.bin(VBin::Add, lo, zzp);
-        let c = self.bin(VBin::Add, w, tail);
+        let s = sin_kernel_with(&mut Emit { body: self, pool }, r, z)?;
+        let c = cos_kernel_with(&mut Emit { body: self, pool }, z)?;
         let zero_i = self.int_constant(pool, 0)?;
         let (bit1, bit2) = (self.int_constant(pool, 1)?, self.int_constant(pool, 2)?);
         let q1 = self.bin(VBin::AndQ, q, bit1);
@@ -480,7 +439,7 @@ impl Body {
         let above = self.bin(VBin::Cmp(CMP_NLT_UQ), a, limit);
         let out = self.bin(VBin::Or, below, above);
         self.push(Op::Outside(out));
-        let at_zero = if shift == 0 { x } else { one };
+        let at_zero = if shift == 0 { x } else { self.constant(pool, 1.0)? };
         Ok(self.push(Op::Blend { f: v, t: at_zero, mask: is_zero }))
     }
 
@@ -874,6 +833,29 @@ fn emit_body(asm: &mut Asm, body: &Body) -> Result<u32, String> {
         }
     }
     Ok(al.slots)
+}
+
+/// The sin/cos kernels of [`crate::trig`], emitted into a body (constants from the pool).
+struct Emit<'a> {
+    body: &'a mut Body,
+    pool: &'a mut Pool,
+}
+
+impl Arith for Emit<'_> {
+    type V = V;
+    type Error = String;
+    fn constant(&mut self, c: f64) -> Result<V, String> {
+        self.body.constant(self.pool, c)
+    }
+    fn add(&mut self, a: V, b: V) -> V {
+        self.body.bin(VBin::Add, a, b)
+    }
+    fn sub(&mut self, a: V, b: V) -> V {
+        self.body.bin(VBin::Sub, a, b)
+    }
+    fn mul(&mut self, a: V, b: V) -> V {
+        self.body.bin(VBin::Mul, a, b)
+    }
 }
 
 // ------------------------------------------------------------------ the trial

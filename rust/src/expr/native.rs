@@ -33,8 +33,7 @@ use cranelift_frontend::{FunctionBuilder, FunctionBuilderContext};
 use super::graph::{Bin, Un};
 use super::ins::Ins;
 use crate::lanes::LANES;
-use crate::trig::consts::{C, FRAC_2_PI, P1, P2, P3, S, SHIFT};
-use crate::trig::{SIN_LIMIT, SIN_TINY};
+use crate::trig::{cos_kernel_with, reduce_with, sin_kernel_with, value, Arith, SIN_LIMIT, SIN_TINY};
 
 /// Where a program's registers come from: `[constants | x | u | k | t | temporaries]`.
 #[derive(Clone, Copy, Debug)]
@@ -411,39 +410,13 @@ impl Emitter<'_> {
     fn sin_lanes(&mut self, x: Value, shift: i64) -> Value {
         let f64x2 = types::F64X2;
         let little = MemFlagsData::new().with_endianness(Endianness::Little);
-        // reduce
-        let frac = self.constant(FRAC_2_PI);
-        let shifter = self.constant(SHIFT);
-        let scaled = self.b.ins().fmul(x, frac);
-        let shifted = self.b.ins().fadd(scaled, shifter);
-        let kq = self.b.ins().fsub(shifted, shifter);
-        let mut r = x;
-        for part in [P1, P2, P3] {
-            let c = self.constant(part);
-            let m = self.b.ins().fmul(kq, c);
-            r = self.b.ins().fsub(r, m);
-        }
+        let (shifted, r) = value(reduce_with(self, x));
         let bits = self.b.ins().bitcast(types::I64X2, little, shifted);
         let sh = self.int_constant(shift);
         let q = self.b.ins().iadd(bits, sh);
         let z = self.b.ins().fmul(r, r);
-        // sin_kernel: r + (z r) poly(z, S)
-        let ps = self.poly(z, &S);
-        let zr = self.b.ins().fmul(z, r);
-        let t = self.b.ins().fmul(zr, ps);
-        let s = self.b.ins().fadd(r, t);
-        // cos_kernel: w + (((1 - w) - hz) + z (z poly(z, C))), hz = z/2, w = 1 - hz
-        let half = self.constant(0.5);
-        let one = self.constant(1.0);
-        let hz = self.b.ins().fmul(half, z);
-        let w = self.b.ins().fsub(one, hz);
-        let one_w = self.b.ins().fsub(one, w);
-        let lo = self.b.ins().fsub(one_w, hz);
-        let pc = self.poly(z, &C);
-        let zp = self.b.ins().fmul(z, pc);
-        let zzp = self.b.ins().fmul(z, zp);
-        let tail = self.b.ins().fadd(lo, zzp);
-        let c = self.b.ins().fadd(w, tail);
+        let s = value(sin_kernel_with(self, r, z));
+        let c = value(cos_kernel_with(self, z));
         // v = q & 1 == 0 ? s : c; q & 2 == 0 ? v : -v
         let zero_i = self.int_constant(0);
         let bit1 = self.int_constant(1);
@@ -472,25 +445,26 @@ impl Emitter<'_> {
         if let Some(prev) = self.outside {
             self.outside = Some(self.b.ins().bor(prev, out));
         }
-        let at_zero = if shift == 0 { x } else { one };
+        let at_zero = if shift == 0 { x } else { self.constant(1.0) };
         let is_zero = self.b.ins().bitcast(f64x2, little, is_zero);
         self.b.ins().bitselect(is_zero, at_zero, v)
     }
+}
 
-    /// c0 + z c1 + ... + z^5 c5 in trig's Estrin form.
-    fn poly(&mut self, z: Value, c: &[f64; 6]) -> Value {
-        let z2 = self.b.ins().fmul(z, z);
-        let pair = |e: &mut Self, lo: f64, hi: f64| {
-            let (lo, hi) = (e.constant(lo), e.constant(hi));
-            let m = e.b.ins().fmul(z, hi);
-            e.b.ins().fadd(lo, m)
-        };
-        let a = pair(self, c[0], c[1]);
-        let b = pair(self, c[2], c[3]);
-        let d = pair(self, c[4], c[5]);
-        let m = self.b.ins().fmul(z2, d);
-        let inner = self.b.ins().fadd(b, m);
-        let m = self.b.ins().fmul(z2, inner);
-        self.b.ins().fadd(a, m)
+/// The sin/cos kernels of [`crate::trig`], emitted as Cranelift instructions.
+impl Arith for Emitter<'_> {
+    type V = Value;
+    type Error = std::convert::Infallible;
+    fn constant(&mut self, c: f64) -> Result<Value, Self::Error> {
+        Ok(Emitter::constant(self, c))
+    }
+    fn add(&mut self, a: Value, b: Value) -> Value {
+        self.b.ins().fadd(a, b)
+    }
+    fn sub(&mut self, a: Value, b: Value) -> Value {
+        self.b.ins().fsub(a, b)
+    }
+    fn mul(&mut self, a: Value, b: Value) -> Value {
+        self.b.ins().fmul(a, b)
     }
 }
