@@ -87,3 +87,9 @@ pub use reachability::{inverse_gain, invert_reference, law_fixed_point, reachabl
 pub use reference::{link_angle_reference, single_link_reference};
 pub use rollout::rollout;
 pub use theory::{Bounds, ProofConstants};
+
+/// The crate's readme (rust/README.md), so that `cargo test --doc` compiles and runs its
+/// example.
+#[doc = include_str!("../README.md")]
+#[cfg(doctest)]
+pub struct ReadmeDoctests;
