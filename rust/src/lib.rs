@@ -42,8 +42,9 @@
 
 // Range checks are written `!(x < limit)` on purpose, so that NaN fails them too.
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
-// `unsafe` lives in two modules only (lanes: the call into AVX2-compiled lane code;
-// expr::exec: mapping and calling generated code), each block with its invariant.
+// `unsafe` lives in three modules only (lanes: the call into AVX2-compiled lane code;
+// plants::single_link_avx2: the single link's AVX2 lane kernel; expr::exec: mapping
+// and calling generated code), each block with its invariant.
 #![deny(unsafe_code)]
 
 pub use nalgebra;

@@ -28,7 +28,7 @@ pub fn in_kernel_range(x: f64) -> bool {
 
 /// fdlibm's constants, as printed there.
 #[allow(clippy::approx_constant, clippy::excessive_precision)]
-mod consts {
+pub(crate) mod consts {
     pub const FRAC_2_PI: f64 = 6.36619772367581382433e-01;
     /// 1.5 * 2^52: adding it rounds to an integer, whose low bits are the quadrant.
     pub const SHIFT: f64 = 6755399441055744.0;

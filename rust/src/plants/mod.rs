@@ -4,6 +4,9 @@ mod known_inputs;
 mod linear;
 mod saturated;
 mod single_link;
+#[cfg(target_arch = "x86_64")]
+#[allow(unsafe_code)]
+mod single_link_avx2;
 mod single_link_fused;
 mod single_link_lanes;
 mod two_link;

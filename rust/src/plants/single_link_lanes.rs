@@ -2,8 +2,8 @@
 //! by side, which the batch runs for groups of single links. The arithmetic is that of
 //! [`SingleLink`]'s step and output and of law (3), in the same order, lane by lane, and
 //! its `sin` is [`crate::trig`]'s, so each lane is the single run of its plant and draws,
-//! bit for bit. The loops vectorise across lanes; [`crate::lanes::run`] compiles them
-//! for the baseline target and for AVX2 and runs the one the machine allows.
+//! bit for bit. The loops vectorise across lanes; where AVX2 is allowed the
+//! hand-written AVX2 form of the same kernel runs instead (single_link_avx2.rs).
 
 use super::SingleLink;
 use crate::lanes::{Kernel, LANES};
@@ -11,11 +11,11 @@ use crate::trig::sin_lanes;
 
 /// Per-lane constants of the single link, in the order its step uses them.
 pub(crate) struct LinkLanes {
-    inv_n: [f64; LANES],
-    dt: [f64; LANES],
-    dt_over_j: [f64; LANES],
-    damping: [f64; LANES],
-    gravity_torque: [f64; LANES],
+    pub(super) inv_n: [f64; LANES],
+    pub(super) dt: [f64; LANES],
+    pub(super) dt_over_j: [f64; LANES],
+    pub(super) damping: [f64; LANES],
+    pub(super) gravity_torque: [f64; LANES],
 }
 
 impl LinkLanes {
@@ -43,10 +43,16 @@ pub(crate) struct LaneTrial<'a> {
 }
 
 impl LaneTrial<'_> {
-    /// Runs the trial on the best instruction set available. Returns the first
+    /// Runs the trial on the best instruction set available: the hand-written AVX2
+    /// kernel where AVX2 is allowed, else the portable loop. Returns the first
     /// (lane, k) with a non-finite error, if any.
     pub(crate) fn run(self) -> Option<(usize, usize)> {
-        crate::lanes::run(self)
+        let LaneTrial { c, reference, gains, u, x1, x2, noisy, w, v, metrics } = self;
+        #[cfg(target_arch = "x86_64")]
+        if let Some(found) = super::single_link_avx2::trial(c, reference, gains, u, x1, x2, noisy, w, v, metrics) {
+            return found;
+        }
+        trial_lanes(c, reference, gains, u, x1, x2, noisy, w, v, metrics)
     }
 }
 
@@ -136,7 +142,7 @@ mod tests {
     use super::*;
     use crate::noise::SplitMix64;
 
-    /// The kernel compiled for AVX2 and for the baseline target give the same bits.
+    /// The AVX2 kernel and the portable one give the same bits.
     #[test]
     fn avx2_kernel_equals_portable_kernel() {
         if !crate::lanes::avx2() {
