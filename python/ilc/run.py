@@ -332,8 +332,8 @@ def _checked_law(plant: Plant, law: Law, x0: np.ndarray, u0: np.ndarray,
                  transient: tuple[np.ndarray, int, float | None]) -> Any:
     """The Rust law of a run, after a warning (ilc.theory.ConditionWarning) when law (3)
     or the PD law fails condition (4), or its analogue ||I - L(k) A(k+d) F..F B|| for
-    relative degree d: exactly when B does not depend on x (the single link in closed
-    form), else along x0 (d = 1) or the first trial's states (d > 1), where a failure
+    relative degree d: exactly when B does not depend on x (the single link), else
+    along x0 (d = 1) or the first trial's states (d > 1), where a failure
     means the sup fails too. The relative degree the law needs is found here too: d = 1
     when every A(k+1) B is nonzero (read off the same evaluation), else from the
     plant's Markov parameters along the first trial. ``transient`` = (reference, trials,
