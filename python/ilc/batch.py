@@ -246,7 +246,7 @@ class BatchRun:
             if predicted.growth > factor:
                 grown.append((predicted.growth, b, predicted))
             if predicted.floor:
-                floors.append((predicted.floor, b))
+                floors.append((predicted.floor, b, predicted))
 
         def which(count: int, b: int) -> str:
             return "" if len(cases) == 1 else (f"{count} of the {len(cases)} distinct plants or first inputs of this batch; "
@@ -255,9 +255,8 @@ class BatchRun:
             _, b, worst = max(grown, key=lambda g: g[0])
             warnings.warn(which(len(grown), b) + worst.message(factor), TransientWarning, stacklevel=4)
         if floors:
-            floor, b = max(floors)
-            warnings.warn(which(len(floors), b) + "the reference is not reachable by this plant: law (3) comes to rest with "
-                          f"the error floor max_k ||e(k)|| = {floor:.3g}, whatever the trials", ReachabilityWarning, stacklevel=4)
+            _, b, highest = max(floors, key=lambda f: f[0])
+            warnings.warn(which(len(floors), b) + highest.floor_message(), ReachabilityWarning, stacklevel=4)
 
     @property
     def plants(self) -> tuple[Plant, ...]:

@@ -391,10 +391,5 @@ def _checked_law(plant: Plant, law: Law, x0: np.ndarray, u0: np.ndarray,
             if predicted.floor:
                 from .theory import ReachabilityWarning
 
-                where = (" (at k = 0: y_d(0) - A(0) x0, which no input changes)" if predicted.floor_step == 0
-                         else f" (at k = {predicted.floor_step})")
-                warnings.warn(f"the reference is not reachable by this plant: law (3) comes to rest with the error "
-                              f"floor max_k ||e(k)|| = {predicted.floor:.3g}{where}, whatever the trials; a reference "
-                              f"the model can produce is y(k) = A(k) x_d(k) of theory.invert_reference(plant, reference, x0)",
-                              ReachabilityWarning, stacklevel=4)
+                warnings.warn(predicted.floor_message(), ReachabilityWarning, stacklevel=4)
     return law._native_for(plant, n, u0, d)

@@ -552,6 +552,14 @@ class Transient:
             return self.peak / self.first
         return 1.0 if self.peak == 0.0 else math.inf
 
+    def floor_message(self) -> str:
+        """The warning a run issues when ``floor`` is not 0 (an unreachable reference)."""
+        where = (" (at k = 0: y_d(0) - A(0) x0, which no input changes)" if self.floor_step == 0
+                 else f" (at k = {self.floor_step})")
+        return (f"the reference is not reachable by this plant: law (3) comes to rest with the error floor "
+                f"max_k ||e(k)|| = {self.floor:.3g}{where}, whatever the trials; a reference the model can produce "
+                f"is y(k) = A(k) x_d(k) of theory.invert_reference(plant, reference, x0)")
+
     def message(self, factor: float) -> str:
         """The warning a run issues when ``growth`` exceeds ``factor``."""
         degree = "" if self.relative_degree == 1 else (
