@@ -5,7 +5,6 @@
 use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
 
-use ilc_core::expr::ExpressionPlant;
 use ilc_core::nalgebra::DMatrix;
 use ilc_core::plants::{LinearTimeVarying, MatrixSequence, SingleLink, SingleLinkParams, TwoLinkArm, TwoLinkArmParams};
 use ilc_core::{
@@ -94,12 +93,10 @@ fn every_path_gives_the_general_engines_numbers() {
     let varying = LearningGain::TimeVarying((0..60).map(|k| DMatrix::from_row_slice(1, 2, &[1.5 + 0.01 * k as f64, 2.0])).collect());
     for gain in [constant, varying] {
         let setup = link_setup(gain, Disturbance::default());
-        // the fused kernel, the per-step form on a plant of one's own and on an
-        // expression plant
+        // the fused kernel and the per-step form on a plant of one's own (expression
+        // plants: ilc-expr's tests)
         assert_paths_agree("single link (fused)", &link(), &setup, 7);
         assert_paths_agree("own plant (per-step form)", &Mine(link()), &setup, 7);
-        let expression = ExpressionPlant::new(&link().expression_spec()).expect("expression plant");
-        assert_paths_agree("expression plant (per-step form)", &expression, &setup, 7);
     }
     // A two-link arm (p = 4, r = 2, m = 4: the run-time-shape copy) and a linear plant
     // (p = 3, r = 1, m = 1: a small-shape copy).

@@ -2,10 +2,11 @@
 # Every test of the project, Rust and Python, from a clean checkout: builds the wheel
 # into a fresh virtual environment (.venv-test), type-checks the Python package (mypy)
 # and the core's stub (stubtest), checks the Rust style (rustfmt) and lints (clippy,
-# warnings are errors), then runs the core's cargo tests and doctests (the expression
-# and batch ones also on the portable paths, ILC_PORTABLE=1), the embedding example, one
-# pass of the criterion bench, and pytest (the expression and batch files again on the
-# portable paths).
+# warnings are errors), then runs the cargo tests and doctests of the core and of
+# ilc-expr (the batch and lane ones again on the portable paths, ILC_PORTABLE=1, and
+# ilc-expr's again built without its features), the embedding example, one pass of the
+# criterion bench, and pytest (the expression and batch files again on the portable
+# paths).
 # Exits non-zero when anything fails.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -23,15 +24,19 @@ python -m mypy.stubtest ilc._core
 # Style and lints of every Rust crate of the workspace (rustfmt.toml; no clippy warning).
 cargo fmt --all --check
 cargo clippy --locked --workspace --all-targets -- -D warnings
+# ilc-expr without Cranelift and the AVX2 encoder (its features off) builds, lint-free.
+cargo clippy --locked -p ilc-expr --no-default-features --all-targets -- -D warnings
 cargo test --locked
 # The portable paths (ILC_PORTABLE=1: no AVX2 code, no generated code; docs/performance.md),
-# which other machines take, tested on this one too: the expression, batch and lane tests
-# again (the test binaries are built by the line above).
-ILC_PORTABLE=1 cargo test --locked --lib -- expr:: batch:: trig:: plants::single_link_lanes
-ILC_PORTABLE=1 cargo test --locked --test core_expr --test core_batch
-# The core must stay usable without Python: no pyo3 anywhere in its dependency tree.
-if cargo tree --locked -p ilc-core -e normal,build | grep -q pyo3; then
-    echo "ilc-core depends on pyo3 (cargo tree -p ilc-core)" >&2
+# which other machines take, tested on this one too: the core's batch and lane tests
+# again (built by the line above), and all of ilc-expr's built without its features.
+ILC_PORTABLE=1 cargo test --locked -p ilc-core --lib -- batch:: trig:: plants::single_link_lanes
+ILC_PORTABLE=1 cargo test --locked -p ilc-core --test core_batch
+ILC_PORTABLE=1 cargo test --locked -p ilc-expr --no-default-features
+# The core must stay usable without Python and without a code generator: no pyo3 and no
+# Cranelift anywhere in its dependency tree.
+if cargo tree --locked -p ilc-core -e normal,build | grep -E -q "pyo3|cranelift"; then
+    echo "ilc-core depends on pyo3 or Cranelift (cargo tree -p ilc-core)" >&2
     exit 1
 fi
 cargo run --locked --release --example embedded_simulation

@@ -1,14 +1,14 @@
-"""The import graph of the Rust core's modules has no circle (issue 15).
+"""The import graphs of the Rust crates' modules have no circle (issue 15).
 
-Nodes: the crate's top-level modules (``mod x;`` in rust/src/lib.rs) and, because
-expressions are to become a crate of their own, each submodule of ``expr`` (``mod y;``
-in rust/src/expr/mod.rs). A file belongs to the node of its path (rust/src/laws/p_type.rs
-to ``laws``, rust/src/expr/avx2.rs to ``expr::avx2``). An edge a -> b is any reference
-in a's code (comments and strings stripped, tests included: they move with a crate too)
-to ``crate::b...`` (also inside ``use crate::{...}`` groups, and names re-exported at the
-crate root, resolved through lib.rs's ``pub use``), to ``super::``/``self::`` paths that
-leave a's node, or to a's own child modules by their bare names (``avx2::Shape`` in
-expr/mod.rs).
+One graph per crate: ilc-core (rust/src) and ilc-expr (rust/expr/src). Nodes: the
+crate's top-level modules (``mod x;`` in its lib.rs) and, for ilc-expr, whose lib.rs
+holds the expression plant itself, the root ``lib``. A file belongs to the node of its
+path (rust/src/laws/p_type.rs to ``laws``). An edge a -> b is any reference in a's code
+(comments and strings stripped, tests included) to ``crate::b...`` (also inside ``use
+crate::{...}`` groups, and names re-exported at the crate root, resolved through lib.rs's
+``pub use``; other root names of ilc-expr are ``lib``'s), to ``super::``/``self::``
+paths that leave a's node, or to a's own child modules by their bare names
+(``avx2::Shape`` in ilc-expr's lib.rs).
 
 The graph must be acyclic once the edges of ``KNOWN`` are removed: those are the
 circles not yet cut, each with the reason. An entry that no longer exists fails too, so
@@ -18,9 +18,11 @@ the list shrinks as circles are cut.
 import pathlib
 import re
 
-SRC = pathlib.Path(__file__).resolve().parent.parent / "rust" / "src"
-# Modules whose submodules are nodes of their own.
-SPLIT = {"expr"}
+ROOT = pathlib.Path(__file__).resolve().parent.parent
+SRC = ROOT / "rust" / "src"
+EXPR = ROOT / "rust" / "expr" / "src"
+# Modules whose submodules are nodes of their own (none since expressions became a crate).
+SPLIT: set = set()
 
 # Edges that still close a circle, and why they are still there. Each must exist and
 # close a circle (else the test says to remove it).
@@ -28,11 +30,10 @@ KNOWN = {
     # `Plant::builtin()` returns `Builtin`, an enum of references to the concrete
     # plants (the engine's and the batch's fast paths dispatch on it, the binding
     # matches on it), and `Plant::input_limits()` returns `plants::InputLimits`: the
-    # trait's module names the plants that implement it. Cutting these means a
-    # downcast hook instead of the enum (a public API change) and `InputLimits` beside
-    # the trait.
+    # trait's module names the plants that implement it. Cutting it means the
+    # engine's fast paths behind a hook (as the batch's lane kernels are, through
+    # `lane_group::LaneBatch`) and `InputLimits` beside the trait.
     ("plant", "plants"),
-    ("plant", "expr"),
     # The engine runs the single link's fused law (3) (plants/single_link_fused.rs),
     # which takes and returns the engine's types (LearningSetup, RunOptions,
     # LearningResult, History): a fast-path hook on `Plant` instead needs those types
@@ -63,10 +64,10 @@ def declared_modules(path):
     return re.findall(r"^\s*(?:pub(?:\([a-z]+\))?\s+)?mod\s+([a-z_0-9]+)\s*;", strip(path.read_text()), re.M)
 
 
-def root_names(modules):
+def root_names(src, modules):
     """Names re-exported at the crate root -> the module they come from."""
     names = {}
-    lib = strip((SRC / "lib.rs").read_text())
+    lib = strip((src / "lib.rs").read_text())
     for m in re.finditer(r"pub\s+use\s+([a-z_0-9]+)::(\{[^}]*\}|[A-Za-z_0-9]+)\s*;", lib):
         if m.group(1) in modules:
             for name in re.findall(r"[A-Za-z_0-9]+", m.group(2)):
@@ -112,24 +113,24 @@ def read_path(code, i):
     return [head]
 
 
-def node_of(segments, modules, subs, names):
-    """The graph node a path from the crate root names (None if none)."""
+def node_of(segments, modules, subs, names, root=None):
+    """The graph node a path from the crate root names (None if none; `root` for the
+    root's own items where the root is a node)."""
     if not segments:
-        return None
+        return root
     first = segments[0]
     if first not in modules:
-        first = names.get(first)
-        if first is None:
-            return None
-        return first
+        return names.get(first, root)
     if first in SPLIT and len(segments) > 1 and segments[1] in subs[first]:
         return f"{first}::{segments[1]}"
     return first
 
 
-def file_module(path):
+def file_module(src, path):
     """The module path of a file, as segments from the crate root."""
-    parts = list(path.relative_to(SRC).with_suffix("").parts)
+    parts = list(path.relative_to(src).with_suffix("").parts)
+    if parts == ["lib"]:
+        return []
     if parts[-1] == "mod":
         parts.pop()
     return parts
@@ -153,24 +154,26 @@ def inline_depths(code):
     return lambda offset: sum(1 for a, b in spans if a < offset < b)
 
 
-def module_graph():
-    modules = set(declared_modules(SRC / "lib.rs"))
-    subs = {m: set(declared_modules(SRC / m / "mod.rs")) for m in SPLIT}
-    names = root_names(modules)
+def module_graph(src=SRC, root=None):
+    """Nodes and edges of the crate at `src`; `root`: the node of lib.rs's own code
+    (None where lib.rs only declares and re-exports)."""
+    modules = set(declared_modules(src / "lib.rs"))
+    subs = {m: set(declared_modules(src / m / "mod.rs")) for m in SPLIT if (src / m).is_dir()}
+    names = root_names(src, modules)
     edges = {}
-    for path in sorted(SRC.rglob("*.rs")):
-        if path.name == "lib.rs":
+    for path in sorted(src.rglob("*.rs")):
+        if path.parent == src and path.name == "lib.rs" and root is None:
             continue
-        here = file_module(path)
-        source = node_of(here, modules, subs, names)
+        here = file_module(src, path)
+        source = node_of(here, modules, subs, names, root)
         code = strip(path.read_text())
         depth_at = inline_depths(code)
         children = set(declared_modules(path))
         for m in re.finditer(r"(?<![:\w])([a-z_0-9]+)::", code):
             if m.group(1) in children and depth_at(m.start()) == 0:
-                target = node_of(here + [m.group(1)], modules, subs, names)
+                target = node_of(here + [m.group(1)], modules, subs, names, root)
                 if target and target != source:
-                    edges.setdefault((source, target), []).append(f"{path.relative_to(SRC)}:{code.count(chr(10), 0, m.start()) + 1}")
+                    edges.setdefault((source, target), []).append(f"{path.relative_to(src)}:{code.count(chr(10), 0, m.start()) + 1}")
         for m in re.finditer(r"\b(crate|(?:super::)*super|self)::", code):
             kind = m.group(1)
             inline = depth_at(m.start())
@@ -184,10 +187,10 @@ def module_graph():
                     continue
                 base = here[: len(here) - (ups - inline)]
             for segments in read_path(code, m.end()):
-                target = node_of(base + segments, modules, subs, names)
+                target = node_of(base + segments, modules, subs, names, root)
                 if target and target != source:
-                    edges.setdefault((source, target), []).append(f"{path.relative_to(SRC)}:{code.count(chr(10), 0, m.start()) + 1}")
-    return modules | {f"{m}::{s}" for m in SPLIT for s in subs[m]}, edges
+                    edges.setdefault((source, target), []).append(f"{path.relative_to(src)}:{code.count(chr(10), 0, m.start()) + 1}")
+    return modules | {f"{m}::{s}" for m in subs for s in subs[m]} | ({root} if root else set()), edges
 
 
 def cycles(nodes, edges):
@@ -227,8 +230,12 @@ def test_the_scanner_sees_the_references_it_must():
     # reference (a plain path, a `use crate::{...}` group, `super::` from a submodule
     # file, a name re-exported at the root).
     nodes, edges = module_graph()
-    assert {"batch", "engine", "plant", "expr", "expr::program", "expr::native"} <= nodes
-    for edge in [("engine", "rollout"), ("batch", "laws"), ("expr::native", "expr::graph"), ("lifted", "reachability"), ("expr", "expr::avx2")]:
+    assert {"batch", "engine", "plant", "lane_group"} <= nodes
+    for edge in [("engine", "rollout"), ("batch", "laws"), ("lifted", "reachability"), ("batch", "lane_group")]:
+        assert edge in edges, f"{edge} not found: the scanner misses references"
+    nodes, edges = module_graph(EXPR, root="lib")
+    assert {"lib", "program", "native", "avx2", "lane_batch"} <= nodes
+    for edge in [("native", "graph"), ("lib", "avx2"), ("lane_batch", "lib"), ("lib", "program")]:
         assert edge in edges, f"{edge} not found: the scanner misses references"
 
 
@@ -245,3 +252,10 @@ def test_core_modules_import_each_other_in_no_circle_but_the_known_ones():
         for comp in found
     )
     assert not found, f"import circles among the core's modules:\n{detail}"
+
+
+def test_expression_modules_import_each_other_in_no_circle():
+    nodes, edges = module_graph(EXPR, root="lib")
+    found = cycles(nodes, edges)
+    detail = "\n".join(f"  {' -> '.join(comp)}: " + ", ".join(f"{a} -> {b} ({edges[(a, b)][0]})" for (a, b) in sorted(edges) if a in comp and b in comp) for comp in found)
+    assert not found, f"import circles among ilc-expr's modules:\n{detail}"

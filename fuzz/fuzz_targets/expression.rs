@@ -4,7 +4,7 @@
 //! give outputs and Jacobians without panicking, whatever the numbers.
 #![no_main]
 
-use ilc_core::expr::{ExpressionPlant, ExpressionPlantSpec};
+use ilc_expr::{ExpressionPlant, ExpressionPlantSpec};
 use ilc_core::nalgebra::DMatrix;
 use ilc_core::Plant;
 use libfuzzer_sys::fuzz_target;

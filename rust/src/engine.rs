@@ -187,7 +187,6 @@ macro_rules! on_builtin {
             Some(Builtin::SingleLink($p)) => $run,
             Some(Builtin::LinearTimeVarying($p)) => $run,
             Some(Builtin::TwoLinkArm($p)) => $run,
-            Some(Builtin::Expression($p)) => $run,
             None => {
                 let $p = $plant;
                 $run
@@ -255,7 +254,12 @@ impl LearningResult {
 /// few small shapes, (0, 0, 0) ("read them at run time") for the others. The small
 /// shapes get their own copy of a loop: the same source, so the same operations, with
 /// the inner loops unrolled and without bounds checks. Pair with [`known_dim`].
+/// `by_shape!(dims, f(args))` for an `f` with no other generic parameters.
+#[macro_export]
 macro_rules! by_shape {
+    ($dims:expr, $f:ident($($arg:expr),*)) => {
+        $crate::by_shape!($dims, $f::<>($($arg),*))
+    };
     ($dims:expr, $f:ident::<$($g:ty),*>($($arg:expr),*)) => {
         match $dims {
             (1, 1, 1) => $f::<$($g,)* 1, 1, 1>($($arg),*),
@@ -267,11 +271,10 @@ macro_rules! by_shape {
         }
     };
 }
-pub(crate) use by_shape;
 
 /// A dimension of a [`by_shape`] copy: the constant, or `dim` where it is 0.
 #[inline(always)]
-pub(crate) const fn known_dim(fixed: usize, dim: usize) -> usize {
+pub const fn known_dim(fixed: usize, dim: usize) -> usize {
     if fixed == 0 {
         dim
     } else {

@@ -33,7 +33,8 @@ pub enum IlcError {
     Interrupted { completed: usize },
 }
 
-pub(crate) fn check_len(what: &'static str, got: usize, expected: usize) -> Result<(), IlcError> {
+/// `Ok` when `what` has `expected` values, else [`IlcError::DimensionMismatch`].
+pub fn check_len(what: &'static str, got: usize, expected: usize) -> Result<(), IlcError> {
     if got == expected {
         Ok(())
     } else {
@@ -41,7 +42,8 @@ pub(crate) fn check_len(what: &'static str, got: usize, expected: usize) -> Resu
     }
 }
 
-pub(crate) fn check_finite(what: &'static str, values: &[f64]) -> Result<(), IlcError> {
+/// `Ok` when every value is finite, else [`IlcError::InvalidParameter`] naming the first.
+pub fn check_finite(what: &'static str, values: &[f64]) -> Result<(), IlcError> {
     match values.iter().position(|v| !v.is_finite()) {
         None => Ok(()),
         Some(i) => Err(IlcError::InvalidParameter { what, message: format!("must be finite, element {i} is {}", values[i]) }),
@@ -56,7 +58,8 @@ pub(crate) fn check_finite_at(what: &'static str, k: usize, values: &[f64]) -> R
     }
 }
 
-pub(crate) fn check_positive(what: &'static str, value: f64) -> Result<(), IlcError> {
+/// `Ok` when `value` is finite and > 0, else [`IlcError::InvalidParameter`].
+pub fn check_positive(what: &'static str, value: f64) -> Result<(), IlcError> {
     if value.is_finite() && value > 0.0 {
         Ok(())
     } else {

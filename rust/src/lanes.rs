@@ -1,10 +1,9 @@
 //! Lanes: [`LANES`] plants or realizations evaluated side by side (structure of arrays,
 //! the lane innermost), and the choice of instruction set for lane code.
 //!
-//! A leaf module: the batch, the plants' lane kernels and the expression programs all
-//! use it, and it uses none of them. It is one of the three modules allowed `unsafe`
-//! (with plants/single_link_avx2.rs and expr/exec.rs): the call into code compiled for
-//! AVX2.
+//! A leaf module: the batch, the plants' lane kernels and ilc-expr's programs all use
+//! it, and it uses none of them. It is one of the two modules allowed `unsafe` (with
+//! plants/single_link_avx2.rs): the call into code compiled for AVX2.
 
 /// Realizations per lane group of the vectorised kernels.
 pub const LANES: usize = 16;

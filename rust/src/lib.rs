@@ -42,9 +42,9 @@
 
 // Range checks are written `!(x < limit)` on purpose, so that NaN fails them too.
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
-// `unsafe` lives in three modules only (lanes: the call into AVX2-compiled lane code;
-// plants::single_link_avx2: the single link's AVX2 lane kernel; expr::exec: mapping
-// and calling generated code), each block with its invariant.
+// `unsafe` lives in two modules only (lanes: the call into AVX2-compiled lane code;
+// plants::single_link_avx2: the single link's AVX2 lane kernel), each block with its
+// invariant. (ilc-expr's exec module maps and calls generated code.)
 #![deny(unsafe_code)]
 
 pub use nalgebra;
@@ -54,9 +54,9 @@ mod condition;
 mod constants;
 mod engine;
 mod error;
-pub mod expr;
+pub mod lane_group;
 #[allow(unsafe_code)]
-mod lanes;
+pub mod lanes;
 pub mod laws;
 mod lifted;
 mod noise;
@@ -75,9 +75,11 @@ pub use constants::{
     condition_over_region, estimate_constants, gain_bound, plant_constants, ExactConstants, PlantConstants, RegionCondition, StateBox,
 };
 pub use engine::{
-    learn, learn_cancellable, learn_general, learn_until_stopped, History, LearningResult, LearningSetup, Region, RegionExit, RunOptions, Stopped,
+    known_dim, learn, learn_cancellable, learn_general, learn_until_stopped, History, LearningResult, LearningSetup, Region, RegionExit, RunOptions,
+    Stopped,
 };
-pub use error::{check_memory, product, IlcError};
+pub use error::{check_finite, check_len, check_memory, check_positive, product, IlcError};
+pub use lane_group::LaneBatch;
 pub use lanes::LANES;
 pub use laws::{update, Law, LawState, LearningGain, PType};
 pub use lifted::{LiftedReport, LiftedSystem, Linearization};

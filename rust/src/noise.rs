@@ -246,13 +246,14 @@ impl Disturbance {
     }
 
     /// Whether w, v and the initial-state error are all zero (nothing to draw).
-    pub(crate) fn is_zero(&self) -> bool {
+    pub fn is_zero(&self) -> bool {
         self.w.is_zero() && self.v.is_zero() && self.x0.is_zero()
     }
 
     /// Writes trial `trial` (of this run) of `signal`, drawn with `seed`, into `out`
-    /// (`dim` values per time step); `None` when that signal is zero.
-    pub(crate) fn fill<'a>(&self, signal: Signal, seed: u64, trial: usize, dim: usize, out: &'a mut [f64]) -> Option<&'a [f64]> {
+    /// (`dim` values per time step); `None` when that signal is zero. Lane kernels draw
+    /// each lane's with its seed ([`crate::lane_group::LaneGroup::seed`]).
+    pub fn fill<'a>(&self, signal: Signal, seed: u64, trial: usize, dim: usize, out: &'a mut [f64]) -> Option<&'a [f64]> {
         let noise = match signal {
             Signal::State => &self.w,
             Signal::Output => &self.v,

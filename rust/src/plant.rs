@@ -10,6 +10,8 @@
 
 use nalgebra::DMatrix;
 
+use crate::lane_group::LaneBatch;
+
 /// A plant of the form (1)-(2). Implement it for your own model.
 ///
 /// All vectors are plain slices so that any storage works (arrays, `Vec`, nalgebra
@@ -81,18 +83,24 @@ pub trait Plant {
     fn builtin(&self) -> Option<Builtin<'_>> {
         None
     }
+
+    /// The plant's own lane kernel for batches under law (3), if it has one
+    /// ([`crate::lane_group`]; the expression plants of ilc-expr do). A wrapper that
+    /// changes the plant's numbers must keep the default, `None`.
+    fn lane_batch(&self) -> Option<&dyn LaneBatch> {
+        None
+    }
 }
 
 /// A reference to a built-in plant (see [`Plant::builtin`]). The single link has fused
-/// kernels of law (3) for single runs and batches, expression plants lane kernels for
-/// batches; they give the general engine's numbers bit for bit.
+/// kernels of law (3) for single runs and batches; they give the general engine's
+/// numbers bit for bit.
 #[derive(Debug, Clone, Copy)]
 #[non_exhaustive]
 pub enum Builtin<'a> {
     SingleLink(&'a crate::plants::SingleLink),
     LinearTimeVarying(&'a crate::plants::LinearTimeVarying),
     TwoLinkArm(&'a crate::plants::TwoLinkArm),
-    Expression(&'a crate::expr::ExpressionPlant),
 }
 
 impl<P: Plant + ?Sized> Plant for &P {
@@ -131,6 +139,9 @@ impl<P: Plant + ?Sized> Plant for &P {
     }
     fn builtin(&self) -> Option<Builtin<'_>> {
         (**self).builtin()
+    }
+    fn lane_batch(&self) -> Option<&dyn LaneBatch> {
+        (**self).lane_batch()
     }
     fn input_limits(&self) -> Option<&crate::plants::InputLimits> {
         (**self).input_limits()

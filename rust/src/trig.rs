@@ -28,7 +28,7 @@ pub fn in_kernel_range(x: f64) -> bool {
 
 /// fdlibm's constants, as printed there.
 #[allow(clippy::approx_constant, clippy::excessive_precision)]
-pub(crate) mod consts {
+pub mod consts {
     pub const FRAC_2_PI: f64 = 6.36619772367581382433e-01;
     /// 1.5 * 2^52: adding it rounds to an integer, whose low bits are the quadrant.
     pub const SHIFT: f64 = 6755399441055744.0;
@@ -60,9 +60,9 @@ use consts::*;
 /// The arithmetic the kernels are written in, so that they are written once: evaluated
 /// here on f64 ([`F64`]; the lane forms run it lane by lane, in loops that vectorise),
 /// and emitted as code by the expression plants' Cranelift translation
-/// (expr/native.rs) and AVX2 encoder (expr/avx2.rs), with the same operations in the
+/// (ilc-expr's native.rs) and AVX2 encoder (ilc-expr's avx2.rs), with the same operations in the
 /// same order, hence the same bits. Only a constant can fail (the encoder's pool).
-pub(crate) trait Arith {
+pub trait Arith {
     type V: Copy;
     type Error;
     fn constant(&mut self, c: f64) -> Result<Self::V, Self::Error>;
@@ -72,7 +72,7 @@ pub(crate) trait Arith {
 }
 
 /// [`Arith`] evaluated on f64.
-pub(crate) struct F64;
+pub struct F64;
 
 impl Arith for F64 {
     type V = f64;
@@ -97,7 +97,7 @@ impl Arith for F64 {
 
 /// The value of an infallible [`Arith`] computation.
 #[inline(always)]
-pub(crate) fn value<T>(v: Result<T, std::convert::Infallible>) -> T {
+pub fn value<T>(v: Result<T, std::convert::Infallible>) -> T {
     match v {
         Ok(v) => v,
         Err(never) => match never {},
@@ -107,7 +107,7 @@ pub(crate) fn value<T>(v: Result<T, std::convert::Infallible>) -> T {
 /// Cody-Waite reduction: (x 2/pi + SHIFT, whose low bits are the quadrant k mod 4, and
 /// r = x - k pi/2).
 #[inline(always)]
-pub(crate) fn reduce_with<A: Arith>(a: &mut A, x: A::V) -> Result<(A::V, A::V), A::Error> {
+pub fn reduce_with<A: Arith>(a: &mut A, x: A::V) -> Result<(A::V, A::V), A::Error> {
     let (frac, shifter) = (a.constant(FRAC_2_PI)?, a.constant(SHIFT)?);
     let scaled = a.mul(x, frac);
     let shifted = a.add(scaled, shifter);
@@ -124,7 +124,7 @@ pub(crate) fn reduce_with<A: Arith>(a: &mut A, x: A::V) -> Result<(A::V, A::V), 
 /// c[0] + z c[1] + ... + z^5 c[5] in Estrin's form: half the latency of Horner's (one
 /// plant's step is a chain through sin), the same accuracy for these small terms.
 #[inline(always)]
-pub(crate) fn poly_with<A: Arith>(a: &mut A, z: A::V, c: &[f64; 6]) -> Result<A::V, A::Error> {
+pub fn poly_with<A: Arith>(a: &mut A, z: A::V, c: &[f64; 6]) -> Result<A::V, A::Error> {
     let z2 = a.mul(z, z);
     let pair = |a: &mut A, lo: f64, hi: f64| -> Result<A::V, A::Error> {
         let (lo, hi) = (a.constant(lo)?, a.constant(hi)?);
@@ -142,7 +142,7 @@ pub(crate) fn poly_with<A: Arith>(a: &mut A, z: A::V, c: &[f64; 6]) -> Result<A:
 
 /// sin r = r + (z r) poly(z, S), z = r^2.
 #[inline(always)]
-pub(crate) fn sin_kernel_with<A: Arith>(a: &mut A, r: A::V, z: A::V) -> Result<A::V, A::Error> {
+pub fn sin_kernel_with<A: Arith>(a: &mut A, r: A::V, z: A::V) -> Result<A::V, A::Error> {
     let p = poly_with(a, z, &S)?;
     let zr = a.mul(z, r);
     let t = a.mul(zr, p);
@@ -151,7 +151,7 @@ pub(crate) fn sin_kernel_with<A: Arith>(a: &mut A, r: A::V, z: A::V) -> Result<A
 
 /// cos r = w + (((1 - w) - z/2) + z (z poly(z, C))), w = 1 - z/2.
 #[inline(always)]
-pub(crate) fn cos_kernel_with<A: Arith>(a: &mut A, z: A::V) -> Result<A::V, A::Error> {
+pub fn cos_kernel_with<A: Arith>(a: &mut A, z: A::V) -> Result<A::V, A::Error> {
     let (half, one) = (a.constant(0.5)?, a.constant(1.0)?);
     let hz = a.mul(half, z);
     let w = a.sub(one, hz);

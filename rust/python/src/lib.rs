@@ -19,6 +19,7 @@ use ilc_core::{
     BatchOptions, BatchResult, BatchSetup, Builtin, Disturbance, IlcError, Law, LearningGain, LearningResult, LearningSetup, Noise, PType, Plant,
     ProofConstants, Region, RunOptions, StateBox,
 };
+use ilc_expr::{ExpressionPlant, ExpressionPlantSpec};
 use numpy::{IntoPyArray, PyArrayDyn, PyReadonlyArrayDyn, PyUntypedArrayMethods};
 use pyo3::exceptions::PyTypeError;
 use pyo3::prelude::*;
@@ -270,6 +271,7 @@ fn array<'py>(py: Python<'py>, v: Vec<f64>, shape: &[usize]) -> PyResult<Bound<'
 /// A plant of the core, or one whose step calls Python.
 enum NativePlant {
     Builtin(BuiltinPlant),
+    Expression(Box<ExpressionPlant>),
     Callback(CallbackPlant),
     /// A plant with known inputs (`inner` is the plant it wraps).
     Known {
@@ -287,7 +289,7 @@ impl NativePlant {
     /// Whether the plant, or the plant it wraps, calls Python.
     fn calls_python(&self) -> bool {
         match self {
-            NativePlant::Builtin(_) => false,
+            NativePlant::Builtin(_) | NativePlant::Expression(_) => false,
             NativePlant::Callback(_) => true,
             NativePlant::Known { inner, .. } | NativePlant::Saturated { inner, .. } => inner.calls_python(),
         }
@@ -296,7 +298,7 @@ impl NativePlant {
     /// The exception a Python callback raised during the last call, if any.
     fn callback_error(&self) -> Option<PyErr> {
         match self {
-            NativePlant::Builtin(_) => None,
+            NativePlant::Builtin(_) | NativePlant::Expression(_) => None,
             NativePlant::Callback(c) => c.take_error(),
             NativePlant::Known { inner, .. } | NativePlant::Saturated { inner, .. } => inner.callback_error(),
         }
@@ -307,6 +309,7 @@ macro_rules! native {
     ($self:expr, $p:ident => $e:expr) => {
         match $self {
             NativePlant::Builtin($p) => $e,
+            NativePlant::Expression($p) => $e,
             NativePlant::Callback($p) => $e,
             NativePlant::Known { plant: $p, .. } => $e,
             NativePlant::Saturated { plant: $p, .. } => $e,
@@ -350,6 +353,9 @@ impl Plant for NativePlant {
     }
     fn builtin(&self) -> Option<Builtin<'_>> {
         native!(self, p => p.builtin())
+    }
+    fn lane_batch(&self) -> Option<&dyn ilc_core::LaneBatch> {
+        native!(self, p => p.lane_batch())
     }
     fn input_limits(&self) -> Option<&ilc_core::plants::InputLimits> {
         native!(self, p => p.input_limits())
@@ -439,7 +445,7 @@ impl PyPlant {
         Ok(PyPlant::builtin(BuiltinPlant::TwoLinkArm(core(py, TwoLinkArm::new(p))?)))
     }
 
-    /// A plant of expressions (see `ilc_core::expr`): f (p strings), b (p x r), a (m x p)
+    /// A plant of expressions (see the `ilc_expr` crate): f (p strings), b (p x r), a (m x p)
     /// over the named states, parameters, k and t.
     #[staticmethod]
     #[allow(clippy::too_many_arguments)]
@@ -453,8 +459,8 @@ impl PyPlant {
         b: Vec<Vec<String>>,
         a: Vec<Vec<String>>,
     ) -> PyResult<Self> {
-        let spec = ilc_core::expr::ExpressionPlantSpec { states, inputs, parameters, dt, f, b, a };
-        Ok(PyPlant::builtin(BuiltinPlant::Expression(Box::new(core(py, ilc_core::expr::ExpressionPlant::new(&spec))?))))
+        let spec = ExpressionPlantSpec { states, inputs, parameters, dt, f, b, a };
+        Ok(PyPlant { plant: Arc::new(NativePlant::Expression(Box::new(core(py, ExpressionPlant::new(&spec))?))) })
     }
 
     /// A plant of Python functions: `f(x, k)` (p,), `b(x, k)` (p, r), `a(k)` (m, p).
@@ -986,7 +992,12 @@ fn learn<'py>(
     // A model of Python functions is called on this thread, like such a plant.
     let callback_model = matches!(law.model.as_deref(), Some(NativePlant::Callback(_)));
     let estimate = if callback_model { 0.0 } else { work_estimate(plant, 1, trials, setup.u0.len() / r.max(1)) };
-    match interruptible(py, estimate, |cancel| ilc_core::learn_until_stopped(&*plant.plant, &setup, &options, cancel))? {
+    // An expression plant runs as itself, so that the engine calls its steps directly.
+    let run = |cancel: &AtomicBool| match &*plant.plant {
+        NativePlant::Expression(e) => ilc_core::learn_until_stopped(&**e, &setup, &options, cancel),
+        other => ilc_core::learn_until_stopped(other, &setup, &options, cancel),
+    };
+    match interruptible(py, estimate, run)? {
         // A kept callback error always wins: a run must not succeed past a failed call.
         Outcome::Done(Ok(result)) => match plant.callback_error().or_else(|| law.callback_error()) {
             Some(err) => Err(err),
@@ -1067,7 +1078,7 @@ fn plant_constants<'py>(
     let boxed = region(lo, hi, samples, seed);
     let c = py.detach(|| match &*plant.plant {
         NativePlant::Builtin(p) => ilc_core::plant_constants(p, horizon, boxed.as_ref()),
-        NativePlant::Callback(_) | NativePlant::Known { .. } | NativePlant::Saturated { .. } => match boxed.as_ref() {
+        NativePlant::Expression(_) | NativePlant::Callback(_) | NativePlant::Known { .. } | NativePlant::Saturated { .. } => match boxed.as_ref() {
             Some(region) => ilc_core::estimate_constants(&*plant.plant, horizon, region),
             None => Err(IlcError::InvalidParameter {
                 what: "region",

@@ -6,8 +6,9 @@
 
 use std::sync::atomic::{AtomicBool, Ordering};
 
-use super::{BatchOptions, BatchResult, BatchSetup, GroupMetrics};
+use super::{BatchOptions, BatchResult, BatchSetup};
 use crate::error::IlcError;
+use crate::lane_group::GroupMetrics;
 use crate::laws::{LawState, Next, Problem, Trial};
 use crate::noise::Signal;
 
@@ -178,15 +179,8 @@ pub fn learn_batch_stepwise(
             metrics.record(i, j, &max_abs[j * big_b..(j + 1) * big_b]);
         }
     }
-    Ok(BatchResult {
-        realizations: big_b,
-        trials: t,
-        batch_max_abs_error: metrics.max,
-        max_abs_error: metrics.per,
-        next_input: u,
-        vectorized: false,
-        saturated: vec![0; t],
-    })
+    let (batch_max_abs_error, max_abs_error) = metrics.into_parts();
+    Ok(BatchResult { realizations: big_b, trials: t, batch_max_abs_error, max_abs_error, next_input: u, vectorized: false, saturated: vec![0; t] })
 }
 
 fn divergence(setup: &BatchSetup, b: usize, trial: usize, step: usize, what: &'static str) -> IlcError {

@@ -33,8 +33,6 @@ pub enum BuiltinPlant {
     LinearTimeVarying(LinearTimeVarying),
     /// [`TwoLinkArm`].
     TwoLinkArm(TwoLinkArm),
-    /// [`crate::expr::ExpressionPlant`]: a plant given as expressions.
-    Expression(Box<crate::expr::ExpressionPlant>),
 }
 
 macro_rules! dispatch {
@@ -43,7 +41,6 @@ macro_rules! dispatch {
             BuiltinPlant::SingleLink($p) => $e,
             BuiltinPlant::LinearTimeVarying($p) => $e,
             BuiltinPlant::TwoLinkArm($p) => $e,
-            BuiltinPlant::Expression($p) => $e,
         }
     };
 }

@@ -120,26 +120,10 @@ impl SingleLink {
         self.jm + self.jl / (self.n * self.n)
     }
 
-    /// The constants the step uses, (1/n, dt, dt/J, Bt, M g l / n), for kernels that
-    /// repeat its arithmetic.
-    pub(crate) fn step_constants(&self) -> (f64, f64, f64, f64, f64) {
+    /// The constants the step uses, (1/n, dt, dt/J, Bt, M g l / n), for kernels and
+    /// models that repeat its arithmetic (ilc-expr's `ExpressionPlantSpec::single_link`).
+    pub fn step_constants(&self) -> (f64, f64, f64, f64, f64) {
         (self.inv_n, self.dt, self.dt_over_j, self.damping, self.gravity_torque)
-    }
-
-    /// This plant written as expressions (eqs. 23-26) over the constants its step
-    /// uses, so an [`crate::expr::ExpressionPlant`] of it computes the same arithmetic
-    /// bit for bit.
-    pub fn expression_spec(&self) -> crate::expr::ExpressionPlantSpec {
-        crate::expr::ExpressionPlantSpec::new(self.dt)
-            .states(["x1", "x2"])
-            .inputs(["u"])
-            .parameter("inv_n", self.inv_n)
-            .parameter("dt_over_j", self.dt_over_j)
-            .parameter("damping", self.damping)
-            .parameter("gravity_torque", self.gravity_torque)
-            .f(["x1 + dt*x2", "x2 + dt_over_j*(-damping*x2 - gravity_torque*sin(x1*inv_n))"])
-            .b([["0"], ["dt_over_j"]])
-            .a([["inv_n", "0"], ["0", "inv_n"]])
     }
 
     /// The state x = n y that produces link output y (the inverse of eq. 26).

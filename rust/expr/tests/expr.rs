@@ -4,11 +4,11 @@
 
 use std::f64::consts::PI;
 
-use ilc_core::expr::{ExpressionPlant, ExpressionPlantSpec};
 use ilc_core::nalgebra::DMatrix;
 use ilc_core::plants::{SingleLink, SingleLinkParams};
 use ilc_core::PType;
 use ilc_core::{learn, single_link_reference, Disturbance, IlcError, LearningGain, LearningResult, LearningSetup, Plant, RunOptions, LANES};
+use ilc_expr::{ExpressionPlant, ExpressionPlantSpec};
 use std::sync::Arc;
 
 // ---------------------------------------------------------------------------------------
@@ -670,7 +670,7 @@ fn learn_single_link<P: Plant>(plant: &P, builtin: &SingleLink) -> LearningResul
 fn single_link_with_derived_constants_is_bit_identical() {
     let params = SingleLinkParams::REPRODUCTION;
     let builtin = SingleLink::new(params).unwrap();
-    let spec = builtin.expression_spec();
+    let spec = ExpressionPlantSpec::single_link(&builtin);
     // Its constants are the physical ones derived as eqs. (21)-(26) say, bit for bit.
     let p = &params;
     let derived = [
@@ -763,7 +763,7 @@ fn plants_run_in_parallel() {
     use rayon::prelude::*;
     let params = SingleLinkParams::REPRODUCTION;
     let builtin = SingleLink::new(params).unwrap();
-    let plant = ExpressionPlant::new(&builtin.expression_spec()).unwrap();
+    let plant = ExpressionPlant::new(&ExpressionPlantSpec::single_link(&builtin)).unwrap();
     let want = learn_single_link(&plant, &builtin);
     let all: Vec<LearningResult> = (0..4).into_par_iter().map(|_| learn_single_link(&plant, &builtin)).collect();
     assert!(all.iter().all(|r| *r == want));
@@ -773,7 +773,7 @@ fn plants_run_in_parallel() {
 fn very_large_plants_fall_back_to_finite_differences() {
     // p^2 (1 + r) above MAX_DERIVATIVE_ENTRIES: no symbolic Jacobian is built.
     let p = 1100;
-    assert!(p * p * 2 > ilc_core::expr::MAX_DERIVATIVE_ENTRIES);
+    assert!(p * p * 2 > ilc_expr::MAX_DERIVATIVE_ENTRIES);
     let states: Vec<String> = (0..p).map(|i| format!("x{i}")).collect();
     let f: Vec<String> = (0..p).map(|i| format!("x{i} + dt*sin(x{})", (i + 1) % p)).collect();
     let b: Vec<Vec<&str>> = (0..p).map(|i| vec![if i == 0 { "1" } else { "0" }]).collect();
@@ -802,4 +802,37 @@ fn whitespace_is_pythons_and_line_breaks_are_allowed() {
     assert_eq!(eval("x\t*\x0c2\n+\r\n1"), 7.0);
     assert_eq!(f_error("x1\u{a0}+ 1"), "f[1]: unexpected character '\\u{a0}' (U+00A0, not ASCII) at position 2");
     assert_eq!(f_error("x1 +\u{2003}1"), "f[1]: unexpected character '\\u{2003}' (U+2003, not ASCII) at position 4");
+}
+
+/// The engine's per-step form of law (3) on an expression plant gives the general
+/// engine's numbers bit for bit (tests/core_engine.rs checks the core's own plants), with
+/// and without noise and history, constant and time-varying gains.
+#[test]
+fn the_per_step_form_gives_the_general_engines_numbers() {
+    use ilc_core::{learn_general, learn_until_stopped};
+    use std::sync::atomic::AtomicBool;
+    let builtin = SingleLink::new(SingleLinkParams::REPRODUCTION).unwrap();
+    let plant = ExpressionPlant::new(&ExpressionPlantSpec::single_link(&builtin)).unwrap();
+    let (reference, x0) = single_link_reference(&builtin, 60, PI / 2.0).unwrap();
+    let constant = LearningGain::Constant(DMatrix::from_row_slice(1, 2, &[2.0, 2.0]));
+    let varying = LearningGain::TimeVarying((0..60).map(|k| DMatrix::from_row_slice(1, 2, &[1.5 + 0.01 * k as f64, 2.0])).collect());
+    let noisy = Disturbance::uniform(1e-3, 1e-4, 1e-3, 7);
+    let cancel = AtomicBool::new(false);
+    for gain in [constant, varying] {
+        for disturbance in [Disturbance::default(), noisy.clone()] {
+            let setup = LearningSetup {
+                reference: reference.clone(),
+                x0: x0.to_vec(),
+                u0: (0..60).map(|k| 0.01 * k as f64).collect(),
+                law: Arc::new(PType::new(gain.clone())),
+                disturbance,
+                region: None,
+            };
+            for (keep_history, alpha) in [(false, 1.0), (true, 1.2)] {
+                let options = RunOptions { trials: 7, keep_history, alpha };
+                let fast = learn_until_stopped(&plant, &setup, &options, &cancel);
+                assert_eq!(fast, learn_general(&plant, &setup, &options, &cancel), "history {keep_history}, alpha {alpha}");
+            }
+        }
+    }
 }

@@ -16,12 +16,15 @@
 //! register file is shared between threads: programs are `Send + Sync`.
 
 use std::cell::RefCell;
+#[cfg(all(feature = "native", any(target_arch = "x86_64", target_arch = "aarch64")))]
 use std::sync::{Arc, OnceLock};
 
 use super::graph::{max, min, select, Bin, Graph, Id, Node, Un, Var};
-pub(crate) use super::ins::{Ins, ProgramParts, Reg, ACC};
-pub(crate) use crate::lanes::Lane;
-use crate::lanes::LANES;
+#[cfg(all(feature = "avx2-trials", target_arch = "x86_64", unix))]
+pub(crate) use super::ins::ProgramParts;
+pub(crate) use super::ins::{Ins, Reg, ACC};
+pub(crate) use ilc_core::lanes::Lane;
+use ilc_core::lanes::LANES;
 
 /// Largest scalar register file kept on the stack (2 KB).
 pub(crate) const STACK_REGS: usize = 256;
@@ -393,7 +396,7 @@ pub(crate) struct Program {
 #[derive(Clone, Default)]
 struct NativeCode {
     hot: bool,
-    #[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
+    #[cfg(all(feature = "native", any(target_arch = "x86_64", target_arch = "aarch64")))]
     code: Arc<OnceLock<Option<super::exec::Native>>>,
 }
 
@@ -411,6 +414,7 @@ impl std::fmt::Debug for NativeCode {
 
 /// Largest program compiled to native code (compilation time grows with size; a
 /// program this long already spends its time in arithmetic, not dispatch).
+#[cfg(all(feature = "native", any(target_arch = "x86_64", target_arch = "aarch64")))]
 const NATIVE_MAX_INSTRUCTIONS: usize = 20_000;
 
 /// Length of the scalar register file for `nregs` registers: a power of two with the
@@ -476,7 +480,7 @@ impl Program {
     }
 
     /// The native code, compiled now if this is the first call.
-    #[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
+    #[cfg(all(feature = "native", any(target_arch = "x86_64", target_arch = "aarch64")))]
     #[inline]
     fn native(&self) -> Option<&super::exec::Native> {
         if !self.native.hot {
@@ -497,9 +501,9 @@ impl Program {
 
     /// Whether evaluations run native code (compiling it now if needed).
     pub(crate) fn is_native(&self) -> bool {
-        #[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
+        #[cfg(all(feature = "native", any(target_arch = "x86_64", target_arch = "aarch64")))]
         return self.native().is_some();
-        #[cfg(not(any(target_arch = "x86_64", target_arch = "aarch64")))]
+        #[cfg(not(all(feature = "native", any(target_arch = "x86_64", target_arch = "aarch64"))))]
         return false;
     }
 
@@ -516,7 +520,7 @@ impl Program {
     }
 
     /// What the AVX2 trial kernel compiles.
-    #[cfg(all(target_arch = "x86_64", unix))]
+    #[cfg(all(feature = "avx2-trials", target_arch = "x86_64", unix))]
     pub(crate) fn kernel_parts(&self) -> ProgramParts<'_> {
         ProgramParts { code: &self.code, outputs: &self.outputs, consts: self.consts.len(), reads_u: self.uses[USES_U] }
     }
@@ -542,7 +546,7 @@ impl Program {
     /// output, else the interpreter.
     #[inline]
     pub(crate) fn eval_into(&self, k: usize, t: f64, x: &[f64], u: &[f64], out: &mut [f64]) {
-        #[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
+        #[cfg(all(feature = "native", any(target_arch = "x86_64", target_arch = "aarch64")))]
         if let Some(native) = self.native() {
             if native.eval(&self.consts, x, u, k as f64, t, out) {
                 return;
@@ -630,7 +634,7 @@ impl Program {
     /// [`Program::consts_for`]) or `None` for this program's own, broadcast.
     #[inline]
     pub(crate) fn eval_lanes_into(&self, consts: Option<&[Lane]>, k: usize, t: f64, x: &[Lane], u: &[Lane], out: &mut [Lane]) {
-        #[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
+        #[cfg(all(feature = "native", any(target_arch = "x86_64", target_arch = "aarch64")))]
         if let Some(native) = self.native() {
             // `false` also for a sin argument outside the lane kernel's range.
             if native.eval_lanes(consts.unwrap_or(&self.lane_consts), x, u, k as f64, t, out) {
@@ -655,7 +659,7 @@ impl Program {
         with_scratch(&LANE_SCRATCH, self.nregs, [0.0; LANES], |regs| {
             // Compiled for AVX2 too (4 lanes per instruction instead of 2); the same
             // operations without FMA, so the same bits.
-            crate::lanes::run(LaneEval { program: self, regs, consts, k, t, x, u, emit: &mut emit })
+            ilc_core::lanes::run(LaneEval { program: self, regs, consts, k, t, x, u, emit: &mut emit })
         })
     }
 
@@ -698,7 +702,7 @@ impl Program {
     }
 }
 
-/// One lane evaluation, as a [`crate::lanes::Kernel`].
+/// One lane evaluation, as a [`ilc_core::lanes::Kernel`].
 struct LaneEval<'a, F> {
     program: &'a Program,
     regs: &'a mut [Lane],
@@ -710,7 +714,7 @@ struct LaneEval<'a, F> {
     emit: &'a mut F,
 }
 
-impl<F: FnMut(usize, &Lane)> crate::lanes::Kernel for LaneEval<'_, F> {
+impl<F: FnMut(usize, &Lane)> ilc_core::lanes::Kernel for LaneEval<'_, F> {
     type Output = ();
     #[inline(always)]
     fn run_portable(self) {
@@ -897,12 +901,12 @@ fn exec_lanes<R: LaneRegs + ?Sized>(code: &[Ins], r: &mut R) {
             // Branch-free, so that these vectorise (the same bits as Un::apply).
             Ins::Sin(d, a) => {
                 let mut o = [0.0; LANES];
-                crate::trig::sin_lanes(&r.get(a as usize), &mut o);
+                ilc_core::trig::sin_lanes(&r.get(a as usize), &mut o);
                 r.set(d as usize, o)
             }
             Ins::Cos(d, a) => {
                 let mut o = [0.0; LANES];
-                crate::trig::cos_lanes(&r.get(a as usize), &mut o);
+                ilc_core::trig::cos_lanes(&r.get(a as usize), &mut o);
                 r.set(d as usize, o)
             }
             Ins::Tan(d, a) => u!(Un::Tan, d, a),

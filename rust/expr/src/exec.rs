@@ -4,19 +4,19 @@
 //! program (native.rs) and the AVX2 trial assembler (avx2.rs); this module maps their
 //! bytes executable, casts them to the signature they were generated for, and calls them
 //! only after checking that every slice is as long as the code reads or writes.
-//! (The crate denies `unsafe` elsewhere; this module is allowed it in expr/mod.rs.)
-#[cfg(all(target_arch = "x86_64", unix))]
+//! (The crate denies `unsafe` elsewhere; this module is allowed it in lib.rs.)
+#[cfg(all(feature = "avx2-trials", target_arch = "x86_64", unix))]
 use super::avx2::{self, Shape};
 use super::ins::Ins;
-#[cfg(all(target_arch = "x86_64", unix))]
+#[cfg(all(feature = "avx2-trials", target_arch = "x86_64", unix))]
 use super::ins::ProgramParts;
 use super::native::{self, Layout};
-use crate::lanes::Lane;
+use ilc_core::lanes::Lane;
 
 /// `f(consts, x, u, k, t, out)` for one plant: `consts[i]`, `x[i]`, `u[i]` and
 /// `out[i]` are f64.
 type ScalarFn = unsafe extern "C" fn(*const f64, *const f64, *const f64, f64, f64, *mut f64);
-/// The same for [`LANES`](crate::lanes::LANES) plants: every pointer is to rows of [`Lane`]s. Returns 0 if
+/// The same for [`LANES`](ilc_core::lanes::LANES) plants: every pointer is to rows of [`Lane`]s. Returns 0 if
 /// a `sin` or `cos` argument was outside the kernel's range (`out` is then not right).
 type LaneFn = unsafe extern "C" fn(*const Lane, *const Lane, *const Lane, f64, f64, *mut Lane) -> i8;
 
@@ -40,7 +40,7 @@ impl Native {
     /// Compiles `code` (register operands, no [`super::ins::ACC`]) whose results
     /// are the registers `outputs`; `None` where native code is not available.
     pub(crate) fn compile(code: &[Ins], outputs: &[u16], layout: Layout) -> Option<Native> {
-        if crate::lanes::portable() {
+        if ilc_core::lanes::portable() {
             return None;
         }
         let isa = native::isa()?;
@@ -79,7 +79,7 @@ impl Native {
         true
     }
 
-    /// Evaluates [`LANES`](crate::lanes::LANES) plants, as [`Native::eval`]; also `false` (with `out`
+    /// Evaluates [`LANES`](ilc_core::lanes::LANES) plants, as [`Native::eval`]; also `false` (with `out`
     /// overwritten) when an argument of `sin` or `cos` is outside the kernel's range.
     #[inline]
     pub(crate) fn eval_lanes(&self, consts: &[Lane], x: &[Lane], u: &[Lane], k: f64, t: f64, out: &mut [Lane]) -> bool {
@@ -91,11 +91,11 @@ impl Native {
     }
 }
 
-#[cfg(all(target_arch = "x86_64", unix))]
+#[cfg(all(feature = "avx2-trials", target_arch = "x86_64", unix))]
 type TrialFn = unsafe extern "C" fn(*mut avx2::Args) -> u32;
 
-/// One trial of a lane group's [`LANES`](crate::lanes::LANES) plants, as machine code.
-#[cfg(all(target_arch = "x86_64", unix))]
+/// One trial of a lane group's [`LANES`](ilc_core::lanes::LANES) plants, as machine code.
+#[cfg(all(feature = "avx2-trials", target_arch = "x86_64", unix))]
 pub(crate) struct TrialKernel {
     _code: memmap2::Mmap,
     f: TrialFn,
@@ -105,14 +105,14 @@ pub(crate) struct TrialKernel {
     output_consts: usize,
 }
 
-#[cfg(all(target_arch = "x86_64", unix))]
+#[cfg(all(feature = "avx2-trials", target_arch = "x86_64", unix))]
 impl std::fmt::Debug for TrialKernel {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("TrialKernel").field("shape", &self.shape).finish()
     }
 }
 
-#[cfg(all(target_arch = "x86_64", unix))]
+#[cfg(all(feature = "avx2-trials", target_arch = "x86_64", unix))]
 /// One trial's data, lane rows time-major (as the per-step path keeps them).
 pub(crate) struct TrialData<'a> {
     /// p rows: x(0) in; then x(k) alternately here and in `x_next`.
@@ -141,12 +141,12 @@ pub(crate) struct TrialData<'a> {
     pub marks: &'a mut [Lane],
 }
 
-#[cfg(all(target_arch = "x86_64", unix))]
+#[cfg(all(feature = "avx2-trials", target_arch = "x86_64", unix))]
 impl TrialKernel {
     /// The kernel for these programs, or `None` where there is none (no AVX2, a
     /// function call in a program, a plant too large for 32-bit offsets).
     pub(crate) fn compile(step: ProgramParts, output: ProgramParts, shape: Shape) -> Option<TrialKernel> {
-        if !crate::lanes::avx2() {
+        if !ilc_core::lanes::avx2() {
             return None;
         }
         let (code, pool) = avx2::assemble_trial(&step, &output, shape)?;

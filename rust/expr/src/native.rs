@@ -8,7 +8,7 @@
 //! - one plant: registers become machine registers, `sin` and the other functions
 //!   call the interpreter's own definitions ([`Un::apply`], [`Bin::apply`]);
 //! - [`LANES`] plants: a loop over pairs of lanes in 128-bit vectors; `sin` and `cos`
-//!   are [`crate::trig::sin_lanes`]'s branch-free kernel written in vector
+//!   are [`ilc_core::trig::sin_lanes`]'s branch-free kernel written in vector
 //!   instructions (the same operations, so the same bits), without calls; the function
 //!   says whether any argument was outside the kernel's range (other than +-0, whose
 //!   values are fixed), and then the interpreter evaluates the group again (as
@@ -32,8 +32,8 @@ use cranelift_frontend::{FunctionBuilder, FunctionBuilderContext};
 
 use super::graph::{Bin, Un};
 use super::ins::Ins;
-use crate::lanes::LANES;
-use crate::trig::{cos_kernel_with, reduce_with, sin_kernel_with, value, Arith, SIN_LIMIT, SIN_TINY};
+use ilc_core::lanes::LANES;
+use ilc_core::trig::{cos_kernel_with, reduce_with, sin_kernel_with, value, Arith, SIN_LIMIT, SIN_TINY};
 
 /// Where a program's registers come from: `[constants | x | u | k | t | temporaries]`.
 #[derive(Clone, Copy, Debug)]
@@ -404,7 +404,7 @@ impl Emitter<'_> {
         Ok(self.call(f as usize, &[a]))
     }
 
-    /// [`crate::trig`]'s `lanes` for a pair: both kernels, selected by the quadrant
+    /// [`ilc_core::trig`]'s `lanes` for a pair: both kernels, selected by the quadrant
     /// (`shift` 1 for cos); arguments outside the kernel's range are noted in
     /// `outside`.
     fn sin_lanes(&mut self, x: Value, shift: i64) -> Value {
@@ -451,7 +451,7 @@ impl Emitter<'_> {
     }
 }
 
-/// The sin/cos kernels of [`crate::trig`], emitted as Cranelift instructions.
+/// The sin/cos kernels of [`ilc_core::trig`], emitted as Cranelift instructions.
 impl Arith for Emitter<'_> {
     type V = Value;
     type Error = std::convert::Infallible;

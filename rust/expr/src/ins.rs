@@ -1,4 +1,4 @@
-//! The instruction set of the register programs (rust/src/expr/program.rs), which the
+//! The instruction set of the register programs (program.rs), which the
 //! interpreters, the Cranelift translation (native.rs) and the AVX2 encoder (avx2.rs)
 //! read: a leaf, so that none of them depends on another for it.
 
@@ -41,6 +41,7 @@ pub(crate) enum Ins {
 }
 
 /// A program's parts as the kernel needs them.
+#[cfg(all(feature = "avx2-trials", target_arch = "x86_64", unix))]
 pub(crate) struct ProgramParts<'a> {
     pub code: &'a [Ins],
     pub outputs: &'a [Reg],

@@ -10,7 +10,7 @@
 //! between steps.
 //!
 //! The instructions are the programs' own, in their order, each rounded once (no
-//! fused multiply-add), with `sin` and `cos` as [`crate::trig`]'s branch-free kernel,
+//! fused multiply-add), with `sin` and `cos` as [`ilc_core::trig`]'s branch-free kernel,
 //! exactly as [`super::native`] writes them, and the other functions (tan, exp, log,
 //! tanh, sign, pow, atan2) called lane by lane, the same functions native code calls:
 //! so the bits are the per-step path's (the tests compare them). A trial in which a
@@ -26,9 +26,9 @@
 
 use super::graph::Un;
 use super::ins::{Ins, ProgramParts, Reg};
-use crate::lanes::Lane;
-use crate::lanes::LANES;
-use crate::trig::{cos_kernel_with, reduce_with, sin_kernel_with, Arith, SIN_LIMIT, SIN_TINY};
+use ilc_core::lanes::Lane;
+use ilc_core::lanes::LANES;
+use ilc_core::trig::{cos_kernel_with, reduce_with, sin_kernel_with, Arith, SIN_LIMIT, SIN_TINY};
 
 // ------------------------------------------------------------------ the assembler
 
@@ -409,7 +409,7 @@ impl Body {
         self.push(Op::Blend { f: q, t: p, mask })
     }
 
-    /// [`crate::trig`]'s lane sin (`shift` 0) or cos (1), operation for operation as
+    /// [`ilc_core::trig`]'s lane sin (`shift` 0) or cos (1), operation for operation as
     /// native.rs's `sin_lanes`.
     fn sin(&mut self, pool: &mut Pool, x: V, shift: u64) -> Result<V, String> {
         let (shifted, r) = reduce_with(&mut Emit { body: self, pool }, x)?;
@@ -835,7 +835,7 @@ fn emit_body(asm: &mut Asm, body: &Body) -> Result<u32, String> {
     Ok(al.slots)
 }
 
-/// The sin/cos kernels of [`crate::trig`], emitted into a body (constants from the pool).
+/// The sin/cos kernels of [`ilc_core::trig`], emitted into a body (constants from the pool).
 struct Emit<'a> {
     body: &'a mut Body,
     pool: &'a mut Pool,

@@ -15,17 +15,17 @@
 //! bounds, timed in turn (median of 5 pairs, and the median of the pairs' ratios); the
 //! two give the same next inputs (checked).
 //!
-//! Run: `cargo run --release --example expr_speed`.
+//! Run: `cargo run --release -p ilc-expr --example expr_speed`.
 
 use std::hint::black_box;
 use std::sync::atomic::AtomicBool;
 use std::time::Instant;
 
-use ilc_core::expr::{ExpressionPlant, ExpressionPlantSpec};
 use ilc_core::nalgebra::DMatrix;
 use ilc_core::plants::{SingleLink, SingleLinkParams};
 use ilc_core::PType;
 use ilc_core::{learn_batch, rollout, single_link_reference, BatchOptions, BatchSetup, Disturbance, LearningGain, Plant, LANES};
+use ilc_expr::{ExpressionPlant, ExpressionPlantSpec};
 use std::sync::Arc;
 
 const N: usize = 60;
@@ -192,7 +192,7 @@ fn time_batches(builtin: &SingleLink, expression: &ExpressionPlant, disturbance:
 fn main() -> Result<(), ilc_core::IlcError> {
     let params = SingleLinkParams::REPRODUCTION;
     let builtin = SingleLink::new(params)?;
-    let derived = ExpressionPlant::new(&builtin.expression_spec())?;
+    let derived = ExpressionPlant::new(&ExpressionPlantSpec::single_link(&builtin))?;
     let raw = ExpressionPlant::new(&raw_spec(&params))?;
     println!("step program, derived constants: {:?}", derived.step_program_size());
     println!("step program, raw constants:     {:?}", raw.step_program_size());

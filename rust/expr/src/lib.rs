@@ -1,5 +1,16 @@
-//! Expression plants: a nonlinear plant (1)-(2) given as strings, compiled once into
-//! straight-line register programs and evaluated at native speed.
+//! # ilc-expr
+//!
+//! Expression plants for [`ilc_core`]: a nonlinear plant (1)-(2) given as strings,
+//! compiled once into straight-line register programs and evaluated at native speed.
+//! A crate of its own so that the core builds without a code generator.
+//!
+//! Features (both on by default; the Python wheel enables both):
+//! * `native`: the step and output programs as machine code (Cranelift) where it has a
+//!   backend (x86-64, aarch64). Without it, the interpreter runs them, with the same
+//!   bits, and Cranelift is not compiled.
+//! * `avx2-trials` (implies `native`): in a batch on x86-64 with AVX2 (Unix), a lane
+//!   group's whole trial as one function of AVX2 code from the crate's own encoder
+//!   (`avx2.rs`). Without it, lane groups run step by step, with the same bits.
 //!
 //! ```text
 //! x(k+1) = f(x, k) + B(x, k) u(k)        (1)
@@ -13,7 +24,7 @@
 //! ([`ExpressionPlant::step_lanes`], [`ExpressionPlant::lanes`] for per-lane parameters).
 //!
 //! ```
-//! use ilc_core::expr::{ExpressionPlant, ExpressionPlantSpec};
+//! use ilc_expr::{ExpressionPlant, ExpressionPlantSpec};
 //! use ilc_core::Plant;
 //!
 //! // A damped pendulum driven by a torque, Euler-discretised.
@@ -78,7 +89,7 @@
 //! # Evaluation
 //!
 //! All numbers are f64 (where Python's integers are exact, `2**60 + 1 - 2**60` is 0
-//! here). `sin` and `cos` are the core's ([`crate::trig`], as in the built-in single
+//! here). `sin` and `cos` are the core's ([`ilc_core::trig`], as in the built-in single
 //! link, within about an ulp of libm's), every other operation the Rust `f64` method
 //! (`f64::powf`, `f64::exp`, ..., which call the platform's libm, as CPython's `math`
 //! module does), evaluated in the order
@@ -122,17 +133,22 @@
 //! results the scalar interpreter passes in a CPU register. When A depends on neither k
 //! nor t, [`Plant::output`] skips the interpreter and computes `y = A x` directly, over
 //! the same entries in the same order (the same bits).
-//! `cargo run --release --example expr_speed` compares with the built-in
-//! [`crate::plants::SingleLink`].
+//! `cargo run --release -p ilc-expr --example expr_speed` compares with the built-in
+//! [`ilc_core::plants::SingleLink`].
 
-#[cfg(all(target_arch = "x86_64", unix))]
+// `unsafe` lives in one module only (exec: mapping and calling generated code), each
+// block with its invariant.
+#![deny(unsafe_code)]
+
+#[cfg(all(feature = "avx2-trials", target_arch = "x86_64", unix))]
 pub(crate) mod avx2;
-#[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
+#[cfg(all(feature = "native", any(target_arch = "x86_64", target_arch = "aarch64")))]
 #[allow(unsafe_code)]
 mod exec;
 mod graph;
 mod ins;
-#[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
+mod lane_batch;
+#[cfg(all(feature = "native", any(target_arch = "x86_64", target_arch = "aarch64")))]
 mod native;
 mod parse;
 mod program;
@@ -140,14 +156,14 @@ mod program;
 use std::collections::HashMap;
 use std::fmt;
 
-use nalgebra::DMatrix;
+use ilc_core::nalgebra::DMatrix;
 
 use self::graph::{Bin, Graph, Id, Node, Var};
 use self::parse::{Context, Symbol, FUNCTIONS};
 use self::program::Program;
-use crate::error::{check_positive, IlcError};
-use crate::lanes::{Lane, LANES};
-use crate::plant::Plant;
+use ilc_core::lanes::{Lane, LANES};
+use ilc_core::Plant;
+use ilc_core::{check_positive, IlcError};
 
 /// The strings and values that define an [`ExpressionPlant`].
 ///
@@ -220,6 +236,23 @@ impl ExpressionPlantSpec {
         self.a = rows.into_iter().map(|row| row.into_iter().map(Into::into).collect()).collect();
         self
     }
+
+    /// The built-in single link (eqs. 23-26) written as expressions over the constants
+    /// its step uses, so that an [`ExpressionPlant`] of it computes the same arithmetic
+    /// bit for bit.
+    pub fn single_link(link: &ilc_core::plants::SingleLink) -> Self {
+        let (inv_n, dt, dt_over_j, damping, gravity_torque) = link.step_constants();
+        ExpressionPlantSpec::new(dt)
+            .states(["x1", "x2"])
+            .inputs(["u"])
+            .parameter("inv_n", inv_n)
+            .parameter("dt_over_j", dt_over_j)
+            .parameter("damping", damping)
+            .parameter("gravity_torque", gravity_torque)
+            .f(["x1 + dt*x2", "x2 + dt_over_j*(-damping*x2 - gravity_torque*sin(x1*inv_n))"])
+            .b([["0"], ["dt_over_j"]])
+            .a([["inv_n", "0"], ["0", "inv_n"]])
+    }
 }
 
 /// Sizes of a compiled program, for diagnostics.
@@ -259,7 +292,7 @@ pub struct ExpressionPlant {
     input_jacobian: Option<Program>,
     /// Batch trials as AVX2 code, one per (w, v) noise combination: compiled on first
     /// use, shared by clones (they do not depend on parameter values).
-    #[cfg(all(target_arch = "x86_64", unix))]
+    #[cfg(all(feature = "avx2-trials", target_arch = "x86_64", unix))]
     trial_kernels: std::sync::Arc<[std::sync::OnceLock<Option<exec::TrialKernel>>; 4]>,
 }
 
@@ -525,7 +558,7 @@ impl ExpressionPlant {
             jacobian: if symbolic { Some(compile(&jac)?) } else { None },
             input_jacobian: if symbolic { Some(compile(&djb)?) } else { None },
             params,
-            #[cfg(all(target_arch = "x86_64", unix))]
+            #[cfg(all(feature = "avx2-trials", target_arch = "x86_64", unix))]
             trial_kernels: Default::default(),
         })
     }
@@ -567,8 +600,8 @@ impl ExpressionPlant {
     /// [`IlcError::DimensionMismatch`] for the wrong number of values,
     /// [`IlcError::InvalidParameter`] for a non-finite one.
     pub fn set_parameters(&mut self, values: &[f64]) -> Result<(), IlcError> {
-        crate::error::check_len("parameters", values.len(), self.params.len())?;
-        crate::error::check_finite("parameters", values)?;
+        ilc_core::check_len("parameters", values.len(), self.params.len())?;
+        ilc_core::check_finite("parameters", values)?;
         self.params.copy_from_slice(values);
         for ((_, v), &nv) in self.spec.parameters.iter_mut().zip(values) {
             *v = nv;
@@ -598,7 +631,7 @@ impl ExpressionPlant {
 
     /// The AVX2 trial kernel for a lane group with or without state noise w and output
     /// noise v (compiled now if this is the first call); `None` where there is none.
-    #[cfg(all(target_arch = "x86_64", unix))]
+    #[cfg(all(feature = "avx2-trials", target_arch = "x86_64", unix))]
     pub(crate) fn trial_kernel(&self, has_w: bool, has_v: bool) -> Option<&exec::TrialKernel> {
         let shape = avx2::Shape { p: self.p, r: self.r, m: self.m, has_w, has_v };
         self.trial_kernels[usize::from(has_w) * 2 + usize::from(has_v)]
@@ -674,7 +707,7 @@ impl ExpressionPlant {
     /// [`IlcError::DimensionMismatch`] unless there is one row per parameter,
     /// [`IlcError::InvalidParameter`] for a non-finite value.
     pub fn lanes(&self, values: &[[f64; LANES]]) -> Result<LanePlants<'_>, IlcError> {
-        crate::error::check_len("parameters", values.len(), self.params.len())?;
+        ilc_core::check_len("parameters", values.len(), self.params.len())?;
         for (i, row) in values.iter().enumerate() {
             if let Some(l) = row.iter().position(|v| !v.is_finite()) {
                 return Err(invalid("parameters", format!("parameter '{}' of lane {l} must be finite, got {}", self.spec.parameters[i].0, row[l])));
@@ -724,6 +757,7 @@ impl LanePlants<'_> {
 /// (step, output, error, law (3)) as one function of AVX2 code (`avx2.rs`), where there
 /// is one. Owned here so that the batch does not reach into the encoder.
 #[derive(Debug)]
+#[cfg_attr(not(all(feature = "avx2-trials", target_arch = "x86_64", unix)), allow(dead_code))]
 pub(crate) struct FusedTrial {
     /// L(k), column-major, for k = 0..n.
     gains: Vec<f64>,
@@ -768,7 +802,7 @@ impl FusedTrial {
         max_abs: &mut [Lane],
         bad: &mut [Option<usize>; LANES],
     ) -> bool {
-        #[cfg(all(target_arch = "x86_64", unix))]
+        #[cfg(all(feature = "avx2-trials", target_arch = "x86_64", unix))]
         {
             let Some(kernel) = kernel_of.trial_kernel(has_w, has_v) else { return false };
             let m = max_abs.len();
@@ -799,7 +833,7 @@ impl FusedTrial {
             }
             true
         }
-        #[cfg(not(all(target_arch = "x86_64", unix)))]
+        #[cfg(not(all(feature = "avx2-trials", target_arch = "x86_64", unix)))]
         {
             let _ = (kernel_of, lanes, has_w, has_v, x0, u, wv, reference, max_abs, bad);
             false
@@ -877,14 +911,14 @@ impl Plant for ExpressionPlant {
         self.b_depends_on_state
     }
 
-    /// Batches get lane kernels of law (3) (batch.rs).
-    fn builtin(&self) -> Option<crate::plant::Builtin<'_>> {
-        Some(crate::plant::Builtin::Expression(self))
+    /// Batches get lane kernels of law (3) (lane_batch.rs).
+    fn lane_batch(&self) -> Option<&dyn ilc_core::LaneBatch> {
+        Some(self)
     }
 
     fn state_jacobian(&self, k: usize, x: &[f64], u: &[f64], out: &mut DMatrix<f64>) {
         let Some(program) = &self.jacobian else {
-            crate::plant::finite_difference_jacobian(self, k, x, u, out);
+            ilc_core::finite_difference_jacobian(self, k, x, u, out);
             return;
         };
         let out = out.as_mut_slice();
@@ -1018,8 +1052,13 @@ mod tests {
         }
         // Not a comparison of the interpreter with itself: on these machines every
         // program was native code (unless the portable switch turned it off).
-        #[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
-        if crate::lanes::portable() {
+        #[cfg(not(all(feature = "native", any(target_arch = "x86_64", target_arch = "aarch64"))))]
+        {
+            assert_eq!(native, 0, "native code ran without the native feature");
+            eprintln!("skipped: the native-code half of the comparison (built without native code: the interpreter only)");
+        }
+        #[cfg(all(feature = "native", any(target_arch = "x86_64", target_arch = "aarch64")))]
+        if ilc_core::lanes::portable() {
             assert_eq!(native, 0, "ILC_PORTABLE=1 but native code ran");
             eprintln!("skipped: the native-code half of the comparison (ILC_PORTABLE=1: the interpreter only)");
         } else {
@@ -1027,3 +1066,9 @@ mod tests {
         }
     }
 }
+
+/// The crate's readme (README.md), so that `cargo test --doc` compiles and runs its
+/// example.
+#[doc = include_str!("../README.md")]
+#[cfg(doctest)]
+pub struct ReadmeDoctests;

@@ -66,8 +66,8 @@ impl Un {
     pub(crate) fn apply(self, a: f64) -> f64 {
         match self {
             Un::Neg => -a,
-            Un::Sin => crate::trig::sin(a),
-            Un::Cos => crate::trig::cos(a),
+            Un::Sin => ilc_core::trig::sin(a),
+            Un::Cos => ilc_core::trig::cos(a),
             Un::Tan => a.tan(),
             Un::Exp => a.exp(),
             Un::Log => a.ln(),
