@@ -8,50 +8,27 @@
 //!
 //! The crate denies `unsafe` elsewhere; this module is allowed it (plants/mod.rs).
 
-use super::single_link_lanes::LinkLanes;
-use crate::lanes::LANES;
+use super::single_link_lanes::LaneTrial;
+use crate::lanes::{Kernel, LANES};
 use crate::trig::in_kernel_range;
 use crate::trig::{SIN_LIMIT, SIN_TINY};
 
-/// One trial of the lane kernel in AVX2 code, if [`crate::lanes::avx2`] allows it.
-#[allow(clippy::too_many_arguments)]
-pub(super) fn trial(
-    c: &LinkLanes,
-    reference: &[f64],
-    gains: &[[f64; 2]],
-    u: &mut [[f64; LANES]],
-    x1: &mut [f64; LANES],
-    x2: &mut [f64; LANES],
-    noisy: bool,
-    w: &[[[f64; LANES]; 2]],
-    v: &[[[f64; LANES]; 2]],
-    metrics: &mut [f64],
-) -> Option<Option<(usize, usize)>> {
+/// One trial of the lane kernel in AVX2 code where [`crate::lanes::avx2`] allows it
+/// (else the portable loop).
+pub(super) fn trial(trial: LaneTrial<'_>) -> Option<(usize, usize)> {
     if !crate::lanes::avx2() {
-        return None;
+        return trial.run_portable();
     }
     // SAFETY: `trial_avx2` only requires the CPU to support AVX2, which lanes::avx2()
     // checked (is_x86_feature_detected); every access in it is to the slices passed in,
     // within the lengths it reads them at (u.len() steps, LANES lanes per row).
-    Some(unsafe { trial_avx2(c, reference, gains, u, x1, x2, noisy, w, v, metrics) })
+    unsafe { trial_avx2(trial) }
 }
 
 #[target_feature(enable = "avx2")]
-#[allow(clippy::too_many_arguments)]
-unsafe fn trial_avx2(
-    c: &LinkLanes,
-    reference: &[f64],
-    gains: &[[f64; 2]],
-    u: &mut [[f64; LANES]],
-    x1: &mut [f64; LANES],
-    x2: &mut [f64; LANES],
-    noisy: bool,
-    w: &[[[f64; LANES]; 2]],
-    v: &[[[f64; LANES]; 2]],
-    metrics: &mut [f64],
-) -> Option<(usize, usize)> {
+unsafe fn trial_avx2(trial: LaneTrial<'_>) -> Option<(usize, usize)> {
     // SAFETY: AVX2 is available (the caller checked).
-    unsafe { avx2::trial_quads(c, reference, gains, u, x1, x2, noisy, w, v, metrics) }
+    unsafe { avx2::trial_quads(trial) }
 }
 
 mod avx2 {
@@ -100,19 +77,8 @@ mod avx2 {
     /// All LANES lanes as Q groups of 4, interleaved at every step so that the Q
     /// dependency chains (x1 -> sin -> x2) overlap in the pipeline.
     #[target_feature(enable = "avx2")]
-    #[allow(clippy::too_many_arguments)]
-    pub(super) unsafe fn trial_quads(
-        c: &LinkLanes,
-        reference: &[f64],
-        gains: &[[f64; 2]],
-        u: &mut [[f64; LANES]],
-        x1s: &mut [f64; LANES],
-        x2s: &mut [f64; LANES],
-        noisy: bool,
-        w: &[[[f64; LANES]; 2]],
-        v: &[[[f64; LANES]; 2]],
-        metrics: &mut [f64],
-    ) -> Option<(usize, usize)> {
+    pub(super) unsafe fn trial_quads(trial: LaneTrial<'_>) -> Option<(usize, usize)> {
+        let LaneTrial { c, reference, gains, u, x1: x1s, x2: x2s, noisy, w, v, metrics } = trial;
         unsafe {
             let n = u.len();
             let abs_mask = _mm256_castsi256_pd(_mm256_set1_epi64x(i64::MAX));

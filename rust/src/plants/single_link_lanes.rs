@@ -47,12 +47,11 @@ impl LaneTrial<'_> {
     /// kernel where AVX2 is allowed, else the portable loop. Returns the first
     /// (lane, k) with a non-finite error, if any.
     pub(crate) fn run(self) -> Option<(usize, usize)> {
-        let LaneTrial { c, reference, gains, u, x1, x2, noisy, w, v, metrics } = self;
         #[cfg(target_arch = "x86_64")]
-        if let Some(found) = super::single_link_avx2::trial(c, reference, gains, u, x1, x2, noisy, w, v, metrics) {
-            return found;
+        if crate::lanes::avx2() {
+            return super::single_link_avx2::trial(self);
         }
-        trial_lanes(c, reference, gains, u, x1, x2, noisy, w, v, metrics)
+        trial_lanes(self)
     }
 }
 
@@ -61,8 +60,7 @@ impl Kernel for LaneTrial<'_> {
 
     #[inline(always)]
     fn run_portable(self) -> Option<(usize, usize)> {
-        let LaneTrial { c, reference, gains, u, x1, x2, noisy, w, v, metrics } = self;
-        trial_lanes(c, reference, gains, u, x1, x2, noisy, w, v, metrics)
+        trial_lanes(self)
     }
 }
 
@@ -71,19 +69,8 @@ impl Kernel for LaneTrial<'_> {
 /// `update`, in the same order, lane by lane. Returns the first (lane, k) with a
 /// non-finite error, if any.
 #[inline(always)]
-#[allow(clippy::too_many_arguments)]
-fn trial_lanes(
-    c: &LinkLanes,
-    reference: &[f64],
-    gains: &[[f64; 2]],
-    u: &mut [[f64; LANES]],
-    x1: &mut [f64; LANES],
-    x2: &mut [f64; LANES],
-    noisy: bool,
-    w: &[[[f64; LANES]; 2]],
-    v: &[[[f64; LANES]; 2]],
-    metrics: &mut [f64],
-) -> Option<(usize, usize)> {
+fn trial_lanes(trial: LaneTrial<'_>) -> Option<(usize, usize)> {
+    let LaneTrial { c, reference, gains, u, x1, x2, noisy, w, v, metrics } = trial;
     let n = u.len();
     let mut max1 = [0.0_f64; LANES];
     let mut max2 = [0.0_f64; LANES];
