@@ -395,7 +395,7 @@ class BatchRun:
 
     def _run_here(self) -> BatchResult:
         d = self.disturbance
-        args = (
+        spec = _core.BatchSpec(
             self._native_law(), self.realizations, self.first_realization,
             np.ascontiguousarray(self.reference.T), self.x0, np.ascontiguousarray(np.swapaxes(self.u0, -1, -2)),
             self.trials, self.per_realization,
@@ -403,9 +403,9 @@ class BatchRun:
         )
         plant = self.plants[0]
         if isinstance(plant, VectorizedPlant):
-            out = _core.learn_batch_vectorized(plant.f, plant.B, plant.A, plant.dims, *args)
+            out = _core.learn_batch_vectorized(plant.f, plant.B, plant.A, plant.dims, spec)
         else:
-            out = _core.learn_batch([p._native() for p in self.plants], *args)
+            out = _core.learn_batch([p._native() for p in self.plants], spec)
         return BatchResult(
             batch_max_abs_error=out["batch_max_abs_error"],
             max_abs_error=out["max_abs_error"],

@@ -1365,44 +1365,74 @@ fn inverse_gain<'py>(
     array(py, flat, &[horizon, r, m])
 }
 
-/// B realizations in parallel. Returns a dict: batch_max_abs_error (T, m),
-/// max_abs_error (B, T, m) or None, next_input (B, n, r), vectorized.
+/// What both batch entries take besides the plant, converted once: the law, B and the
+/// first realization's number, y_d, x_d(0), u_0, T, whether per-realization metrics are
+/// kept, and the disturbance (bounds, seed, first trial). `ilc.BatchRun` builds one per
+/// run.
+#[pyclass(frozen, module = "ilc._core", name = "BatchSpec")]
+struct PyBatchSpec {
+    setup: BatchSetup,
+    options: BatchOptions,
+}
+
+#[pymethods]
+impl PyBatchSpec {
+    #[new]
+    #[pyo3(signature = (law, realizations, first_realization, reference, x0, u0, trials, per_realization, b_w, b_v, b_x0, seed, first_trial=0))]
+    #[allow(clippy::too_many_arguments)]
+    fn new(
+        law: &PyLaw,
+        realizations: usize,
+        first_realization: u64,
+        reference: PyReadonlyArrayDyn<'_, f64>,
+        x0: PyReadonlyArrayDyn<'_, f64>,
+        u0: PyReadonlyArrayDyn<'_, f64>,
+        trials: usize,
+        per_realization: bool,
+        b_w: f64,
+        b_v: f64,
+        b_x0: f64,
+        seed: u64,
+        first_trial: u64,
+    ) -> Self {
+        let setup = BatchSetup {
+            realizations,
+            first_realization,
+            reference: to_vec(&reference),
+            x0: to_vec(&x0),
+            u0: to_vec(&u0),
+            law: law.law.clone(),
+            disturbance: Disturbance { first_trial, ..Disturbance::uniform(b_w, b_v, b_x0, seed) },
+        };
+        PyBatchSpec { setup, options: BatchOptions { trials, per_realization } }
+    }
+}
+
+impl PyBatchSpec {
+    /// n, the horizon, for a plant of m outputs.
+    fn horizon(&self, m: usize) -> usize {
+        (self.setup.reference.len() / m.max(1)).saturating_sub(1)
+    }
+}
+
+/// B realizations of `spec` in parallel. Returns a dict: batch_max_abs_error (T, m),
+/// max_abs_error (B, T, m) or None, next_input (B, n, r), vectorized, saturated.
 #[pyfunction]
-#[pyo3(signature = (plants, law, realizations, first_realization, reference, x0, u0, trials, per_realization, b_w, b_v, b_x0, seed, first_trial=0))]
-#[allow(clippy::too_many_arguments)]
-fn learn_batch<'py>(
-    py: Python<'py>,
-    plants: Vec<PyRef<'py, PyPlant>>,
-    law: &PyLaw,
-    realizations: usize,
-    first_realization: u64,
-    reference: PyReadonlyArrayDyn<'_, f64>,
-    x0: PyReadonlyArrayDyn<'_, f64>,
-    u0: PyReadonlyArrayDyn<'_, f64>,
-    trials: usize,
-    per_realization: bool,
-    b_w: f64,
-    b_v: f64,
-    b_x0: f64,
-    seed: u64,
-    first_trial: u64,
-) -> PyResult<Bound<'py, PyDict>> {
+fn learn_batch<'py>(py: Python<'py>, plants: Vec<PyRef<'py, PyPlant>>, spec: &PyBatchSpec) -> PyResult<Bound<'py, PyDict>> {
     if plants.is_empty() {
         return Err(to_py_err(py, IlcError::InvalidParameter { what: "plants", message: "at least one plant is needed".into() }));
     }
     let (_, r, m) = plants[0].dims();
     let natives: Vec<&NativePlant> = plants.iter().map(|p| p.batch_plant(py, "plants")).collect::<PyResult<_>>()?;
-    let setup = batch_setup(law, (realizations, first_realization), (&reference, &x0, &u0), (b_w, b_v, b_x0, seed, first_trial));
-    let n = (setup.reference.len() / m.max(1)).saturating_sub(1);
-    let options = BatchOptions { trials, per_realization };
-    let res = match interruptible(py, work_estimate(&plants[0], realizations, trials, n), |cancel| {
-        on_own_pool(|| ilc_core::learn_batch(&natives, &setup, &options, cancel)).and_then(|r| r)
+    let (setup, options, n) = (&spec.setup, &spec.options, spec.horizon(m));
+    let res = match interruptible(py, work_estimate(&plants[0], setup.realizations, options.trials, n), |cancel| {
+        on_own_pool(|| ilc_core::learn_batch(&natives, setup, options, cancel)).and_then(|r| r)
     })? {
         Outcome::Done(result) => core(py, result)?,
         // A batch completes its trials for all realizations at the end only.
         Outcome::Signalled(signal, _) => return Err(signal),
     };
-    batch_dict(py, res, (realizations, trials, n, r, m))
+    batch_dict(py, res, (setup.realizations, options.trials, n, r, m))
 }
 
 /// The process that started rayon's global pool (0: none yet). A process forked from it
@@ -1445,59 +1475,23 @@ fn on_own_pool<T: Send>(work: impl FnOnce() -> T + Send) -> Result<T, IlcError> 
 /// The batch of `learn_batch` with a plant of vectorised Python functions (see
 /// vectorized.rs), on this thread with the GIL held; Ctrl-C stops it between steps.
 #[pyfunction]
-#[pyo3(signature = (f, b, a, dims, law, realizations, first_realization, reference, x0, u0, trials, per_realization, b_w, b_v, b_x0, seed, first_trial=0))]
-#[allow(clippy::too_many_arguments)]
 fn learn_batch_vectorized<'py>(
     py: Python<'py>,
     f: Bound<'py, PyAny>,
     b: Bound<'py, PyAny>,
     a: Bound<'py, PyAny>,
     dims: (usize, usize, usize),
-    law: &PyLaw,
-    realizations: usize,
-    first_realization: u64,
-    reference: PyReadonlyArrayDyn<'_, f64>,
-    x0: PyReadonlyArrayDyn<'_, f64>,
-    u0: PyReadonlyArrayDyn<'_, f64>,
-    trials: usize,
-    per_realization: bool,
-    b_w: f64,
-    b_v: f64,
-    b_x0: f64,
-    seed: u64,
-    first_trial: u64,
+    spec: &PyBatchSpec,
 ) -> PyResult<Bound<'py, PyDict>> {
     let (_, r, m) = dims;
-    let setup = batch_setup(law, (realizations, first_realization), (&reference, &x0, &u0), (b_w, b_v, b_x0, seed, first_trial));
-    let n = (setup.reference.len() / m.max(1)).saturating_sub(1);
-    let options = BatchOptions { trials, per_realization };
+    let (setup, options, n) = (&spec.setup, &spec.options, spec.horizon(m));
+    let realizations = setup.realizations;
     let mut plant = vectorized::VectorizedCallback { py, f, b, a, dims, realizations, error: None };
-    let result = ilc_core::learn_batch_stepwise(&mut plant, &setup, &options, &AtomicBool::new(false));
+    let result = ilc_core::learn_batch_stepwise(&mut plant, setup, options, &AtomicBool::new(false));
     if let Some(err) = plant.error.take() {
         return Err(err);
     }
-    batch_dict(py, core(py, result)?, (realizations, trials, n, r, m))
-}
-
-type Arrays<'a, 'py> = (&'a PyReadonlyArrayDyn<'py, f64>, &'a PyReadonlyArrayDyn<'py, f64>, &'a PyReadonlyArrayDyn<'py, f64>);
-
-/// A batch's setup from the arguments both batch entries take: the law, (B, first
-/// realization), (reference, x0, u0) and (b_w, b_v, b_x0, seed, first trial).
-fn batch_setup(
-    law: &PyLaw,
-    (realizations, first_realization): (usize, u64),
-    (reference, x0, u0): Arrays<'_, '_>,
-    (b_w, b_v, b_x0, seed, first_trial): (f64, f64, f64, u64, u64),
-) -> BatchSetup {
-    BatchSetup {
-        realizations,
-        first_realization,
-        reference: to_vec(reference),
-        x0: to_vec(x0),
-        u0: to_vec(u0),
-        law: law.law.clone(),
-        disturbance: Disturbance { first_trial, ..Disturbance::uniform(b_w, b_v, b_x0, seed) },
-    }
+    batch_dict(py, core(py, result)?, (realizations, options.trials, n, r, m))
 }
 
 /// A batch's result as the dict `ilc.BatchRun` reads.
@@ -1525,6 +1519,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyPlant>()?;
     m.add_class::<PyLaw>()?;
     m.add_class::<PyLawRun>()?;
+    m.add_class::<PyBatchSpec>()?;
     m.add_function(wrap_pyfunction!(all_finite, m)?)?;
     m.add_function(wrap_pyfunction!(butterworth, m)?)?;
     m.add_function(wrap_pyfunction!(markov, m)?)?;
