@@ -116,12 +116,12 @@
 //!
 //! # Speed
 //!
-//! The step and output programs run as machine code where Cranelift has a backend
-//! (x86-64, aarch64): compiled on their first evaluation, instruction for instruction,
-//! so with the interpreter's bits (see `native.rs`; [`ExpressionPlant::runs_native_code`]
-//! says which runs). In a batch on x86-64 with AVX2, a lane group's whole trial (step,
-//! output, error, law (3)) runs as one function of 256-bit code (`avx2.rs`), with the
-//! same bits. The rest of this section is about the interpreter, which runs
+//! With the `native` feature, the step and output programs run as machine code where
+//! Cranelift has a backend (x86-64, aarch64): compiled on their first evaluation,
+//! instruction for instruction, so with the interpreter's bits (see `native.rs`;
+//! [`ExpressionPlant::runs_native_code`] says which runs). With `avx2-trials`, in a batch
+//! on x86-64 with AVX2, a lane group's whole trial (step, output, error, law (3)) runs as
+//! one function of 256-bit code (`avx2.rs`), with the same bits. The rest of this section is about the interpreter, which runs
 //! elsewhere, for the other programs (derivatives, B, A) and for lane groups with a
 //! `sin` argument of magnitude 1e5 or more.
 //!
@@ -623,7 +623,7 @@ impl ExpressionPlant {
     }
 
     /// Whether the step and output run as native code (compiled on their first
-    /// evaluation, here if not yet): true where Cranelift has a backend (x86-64,
+    /// evaluation, here if not yet): true with the `native` feature where Cranelift has a backend (x86-64,
     /// aarch64), false where the interpreter runs them. Both give the same bits.
     pub fn runs_native_code(&self) -> bool {
         self.step.is_native() && self.output.is_native()
