@@ -41,12 +41,12 @@ def _run(**kw):
 
 
 def test_learn_metrics_only():
-    _keys(_core.learn(*_run(keep_history=False)._native_args), types.LearnOutput)
+    _keys(_core.learn(LINK._native(), _run(keep_history=False)._native_spec), types.LearnOutput)
 
 
 def test_learn_with_history_and_a_region_left():
     run = _run(keep_history=True, region=(np.array([-1e-3, -1e-3]), np.array([1e-3, 1e-3])))
-    out = _core.learn(*run._native_args)
+    out = _core.learn(LINK._native(), run._native_spec)
     _keys(out, types.LearnOutput, frozenset({"u", "x", "y", "e", "left_region"}))
     assert len(out["left_region"]) == 6
 

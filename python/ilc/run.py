@@ -121,16 +121,17 @@ class LearningRun:
         object.__setattr__(self, "first_trial", _validate.integer("first_trial", self.first_trial))
         if self.region is not None:
             object.__setattr__(self, "region", _validate.region(self.region, p))
-        # The arguments of the native call, converted once and positional (keywords
-        # cost a measurable part of a short call): run() only calls it. Not a field:
-        # neither pickled nor part of the run's description.
+        # The run's specification for the core (ilc._core.RunSpec), converted once from
+        # these arguments (kept for the groups of trials of a logged run, _part):
+        # run() only passes it. Neither is a field: neither pickled nor part of the
+        # run's description.
         self._native_args: tuple[Any, ...]
+        self._native_spec: Any
         noise = self.disturbance._core_args(p, m, n, self.trials)
         object.__setattr__(
             self,
             "_native_args",
             (
-                self.plant._native(),
                 native_law,
                 np.ascontiguousarray(ref.T),
                 self.x0,
@@ -146,6 +147,7 @@ class LearningRun:
                 self.region,
             ),
         )
+        object.__setattr__(self, "_native_spec", _core.RunSpec(*self._native_args))
 
     def __reduce__(self) -> tuple[type[LearningRun], tuple[Any, ...]]:
         # Rebuilt from the fields (and checked again); the native arguments are not pickled.
@@ -200,16 +202,16 @@ class LearningRun:
         n = self.horizon
         noise = disturbance._core_args(p, m, n, count)
         args = list(self._native_args)
-        args[4], args[5] = np.ascontiguousarray(u0.T), count
-        args[8], args[9], args[10], args[11] = noise["w"], noise["v"], noise["x0_error"], noise["seed"]
-        args[12] = self.first_trial + first
+        args[3], args[4] = np.ascontiguousarray(u0.T), count
+        args[7], args[8], args[9], args[10] = noise["w"], noise["v"], noise["x0_error"], noise["seed"]
+        args[11] = self.first_trial + first
         part.__dict__.update(u0=u0, trials=count, disturbance=disturbance, first_trial=self.first_trial + first,
-                             _native_args=tuple(args))
+                             _native_args=tuple(args), _native_spec=_core.RunSpec(*args))
         return part
 
     def _run_native(self, warn: bool) -> LearningResult:
         try:
-            out = _core.learn(*self._native_args)
+            out = _core.learn(self.plant._native(), self._native_spec)
         except (IlcError, KeyboardInterrupt) as exc:
             partial = getattr(exc, "partial", None)
             if partial is not None:

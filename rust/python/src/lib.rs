@@ -957,45 +957,63 @@ fn update<'py>(
     array(py, u, &shape)
 }
 
-/// T trials of rollout and the law. Returns a dict of arrays (time-major).
+/// What a single run takes besides the plant, converted once: the law, y_d, x_d(0), u_0,
+/// T, whether the history is kept, alpha, the disturbance (w, v, x0 error: None, a
+/// bound, or arrays; seed; first trial) and the region. `ilc.LearningRun` builds one
+/// per run (and per group of trials of a logged run).
+#[pyclass(frozen, module = "ilc._core", name = "RunSpec")]
+struct PyRunSpec {
+    law: Py<PyLaw>,
+    setup: LearningSetup,
+    options: RunOptions,
+}
+
+#[pymethods]
+impl PyRunSpec {
+    #[new]
+    #[pyo3(signature = (law, reference, x0, u0, trials, keep_history, alpha, w=None, v=None, x0_error=None, seed=0, first_trial=0, region=None))]
+    #[allow(clippy::too_many_arguments)]
+    fn new(
+        law: Bound<'_, PyLaw>,
+        reference: PyReadonlyArrayDyn<'_, f64>,
+        x0: PyReadonlyArrayDyn<'_, f64>,
+        u0: PyReadonlyArrayDyn<'_, f64>,
+        trials: usize,
+        keep_history: bool,
+        alpha: f64,
+        w: Option<&Bound<'_, PyAny>>,
+        v: Option<&Bound<'_, PyAny>>,
+        x0_error: Option<&Bound<'_, PyAny>>,
+        seed: u64,
+        first_trial: u64,
+        region: Option<(PyReadonlyArrayDyn<'_, f64>, PyReadonlyArrayDyn<'_, f64>)>,
+    ) -> PyResult<Self> {
+        let setup = LearningSetup {
+            reference: to_vec(&reference),
+            x0: to_vec(&x0),
+            u0: to_vec(&u0),
+            law: law.get().law.clone(),
+            disturbance: Disturbance { w: noise(w, 3)?, v: noise(v, 3)?, x0: noise(x0_error, 2)?, seed, first_trial },
+            region: region.map(|(lower, upper)| Region { lower: to_vec(&lower), upper: to_vec(&upper) }),
+        };
+        Ok(PyRunSpec { law: law.unbind(), setup, options: RunOptions { trials, keep_history, alpha } })
+    }
+}
+
+/// T trials of rollout and the law of `spec` on `plant`. Returns a dict of arrays
+/// (time-major).
 #[pyfunction]
-#[pyo3(signature = (plant, law, reference, x0, u0, trials, keep_history, alpha, w=None, v=None, x0_error=None, seed=0, first_trial=0, region=None))]
-#[allow(clippy::too_many_arguments)]
-fn learn<'py>(
-    py: Python<'py>,
-    plant: &PyPlant,
-    law: &PyLaw,
-    reference: PyReadonlyArrayDyn<'_, f64>,
-    x0: PyReadonlyArrayDyn<'_, f64>,
-    u0: PyReadonlyArrayDyn<'_, f64>,
-    trials: usize,
-    keep_history: bool,
-    alpha: f64,
-    w: Option<&Bound<'py, PyAny>>,
-    v: Option<&Bound<'py, PyAny>>,
-    x0_error: Option<&Bound<'py, PyAny>>,
-    seed: u64,
-    first_trial: u64,
-    region: Option<(PyReadonlyArrayDyn<'_, f64>, PyReadonlyArrayDyn<'_, f64>)>,
-) -> PyResult<Bound<'py, PyDict>> {
+fn learn<'py>(py: Python<'py>, plant: &PyPlant, spec: &PyRunSpec) -> PyResult<Bound<'py, PyDict>> {
     let (p, r, m) = plant.dims();
-    let setup = LearningSetup {
-        reference: to_vec(&reference),
-        x0: to_vec(&x0),
-        u0: to_vec(&u0),
-        law: law.law.clone(),
-        disturbance: Disturbance { w: noise(w, 3)?, v: noise(v, 3)?, x0: noise(x0_error, 2)?, seed, first_trial },
-        region: region.map(|(lower, upper)| Region { lower: to_vec(&lower), upper: to_vec(&upper) }),
-    };
-    let options = RunOptions { trials, keep_history, alpha };
+    let (law, setup, options) = (spec.law.get(), &spec.setup, &spec.options);
     let dims = (p, r, m);
     // A model of Python functions is called on this thread, like such a plant.
     let callback_model = matches!(law.model.as_deref(), Some(NativePlant::Callback(_)));
-    let estimate = if callback_model { 0.0 } else { work_estimate(plant, 1, trials, setup.u0.len() / r.max(1)) };
+    let estimate = if callback_model { 0.0 } else { work_estimate(plant, 1, options.trials, setup.u0.len() / r.max(1)) };
     // An expression plant runs as itself, so that the engine calls its steps directly.
     let run = |cancel: &AtomicBool| match &*plant.plant {
-        NativePlant::Expression(e) => ilc_core::learn_until_stopped(&**e, &setup, &options, cancel),
-        other => ilc_core::learn_until_stopped(other, &setup, &options, cancel),
+        NativePlant::Expression(e) => ilc_core::learn_until_stopped(&**e, setup, options, cancel),
+        other => ilc_core::learn_until_stopped(other, setup, options, cancel),
     };
     match interruptible(py, estimate, run)? {
         // A kept callback error always wins: a run must not succeed past a failed call.
@@ -1519,6 +1537,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyPlant>()?;
     m.add_class::<PyLaw>()?;
     m.add_class::<PyLawRun>()?;
+    m.add_class::<PyRunSpec>()?;
     m.add_class::<PyBatchSpec>()?;
     m.add_function(wrap_pyfunction!(all_finite, m)?)?;
     m.add_function(wrap_pyfunction!(butterworth, m)?)?;
