@@ -3,7 +3,7 @@
 
 use ilc_core::nalgebra::DMatrix;
 use ilc_core::plants::{SingleLink, SingleLinkParams, TwoLinkArm, TwoLinkArmParams};
-use ilc_core::{alpha_norm, condition_rho, euclidean, sup_norm, LearningGain, Plant};
+use ilc_core::{alpha_norm, condition_rho, condition_rho_at_start, euclidean, sup_norm, IlcError, LearningGain, Plant};
 
 #[test]
 fn alpha_and_sup_norms_match_hand_values() {
@@ -104,6 +104,27 @@ fn two_link_condition_depends_on_the_state_and_is_not_exact() {
     let lambda_max = m.symmetric_eigenvalues().max();
     let report = condition_rho(&plant, &gain, &at_star, n_steps).unwrap();
     assert!((report.min_singular_value - p.dt / lambda_max).abs() < 1e-15, "{}", report.min_singular_value);
+}
+
+/// A run's check before its first trial (x(k) = x0 at every k) is the report of x0
+/// repeated, to the bit, on a plant whose B depends on x and on one whose B does not;
+/// a wrong or non-finite x0 is refused by name.
+#[test]
+fn condition_at_the_start_state_is_that_of_the_repeated_state() {
+    let arm = TwoLinkArm::new(TwoLinkArmParams::DEFAULT).unwrap();
+    let gain = LearningGain::Constant(DMatrix::from_row_slice(2, 4, &[3.0, 0.1, 0.0, 0.2, -0.4, 5.0, 0.3, 0.0]));
+    let x0 = [0.3, -0.7, 0.1, 0.0];
+    for n in [1, 2, 17] {
+        assert_eq!(condition_rho_at_start(&arm, &gain, &x0, n).unwrap(), condition_rho(&arm, &gain, &x0.repeat(n + 1), n).unwrap());
+    }
+    let link = SingleLink::new(SingleLinkParams::REPRODUCTION).unwrap();
+    let paper = LearningGain::Constant(DMatrix::from_row_slice(1, 2, &[2.0, 2.0]));
+    let start = [0.01, -0.2];
+    assert_eq!(condition_rho_at_start(&link, &paper, &start, 60).unwrap(), condition_rho(&link, &paper, &start.repeat(61), 60).unwrap());
+    let short = condition_rho_at_start(&arm, &gain, &x0[..3], 5).unwrap_err();
+    assert!(matches!(short, IlcError::DimensionMismatch { what: "x0", .. }), "{short:?}");
+    let nan = condition_rho_at_start(&link, &paper, &[f64::NAN, 0.0], 5).unwrap_err();
+    assert!(nan.to_string().starts_with("x0"), "{nan}");
 }
 
 /// The Euclidean norm does not overflow or underflow where the norm itself is a

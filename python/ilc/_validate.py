@@ -19,7 +19,7 @@ from .errors import ArgumentTypeError, DimensionError, ParameterError
 
 def array(name: str, value: Any, shape: tuple[int | None, ...] | None = None, labels: str = "") -> np.ndarray:
     """``value`` as a finite float64 array; with ``shape``, of that shape (None: any size)."""
-    if type(value) is np.ndarray and value.dtype == _FLOAT64 and (value.flags.c_contiguous or value.flags.f_contiguous):
+    if type(value) is np.ndarray and value.dtype == _FLOAT64 and ((flags := value.flags).c_contiguous or flags.f_contiguous):
         # Already what the core takes, in C or Fortran order (the common case, and in a
         # short run the checks' conversions cost as much as the arithmetic): only its
         # shape and values to check. Other strides (a broadcast view of 10**12 values,

@@ -439,7 +439,7 @@ def _first_markov_nonzero(plant: Plant, x0: np.ndarray, u0: np.ndarray) -> bool:
     """Whether every A(k+1) B(x0, k) is nonzero (relative degree 1), in one evaluation."""
     _, r, m = plant.dims
     n = u0.shape[1]
-    report = _core.condition_rho(plant._native(), np.zeros((r, m)), np.ascontiguousarray(np.repeat(x0[None, :], n + 1, axis=0)), n)
+    report = _core.condition_rho_at_start(plant._native(), np.zeros((r, m)), x0, n)
     return report["zero_step"] is None
 
 

@@ -86,12 +86,16 @@ class Plant:
 
     def __getstate__(self) -> dict:
         # The Rust plant is rebuilt after unpickling.
-        return {k: v for k, v in self.__dict__.items() if k != "_compiled"}
+        return {k: v for k, v in self.__dict__.items() if k not in ("_compiled", "_dims")}
 
     @property
     def dims(self) -> tuple[int, int, int]:
         """(p, r, m): the state, input and output dimensions."""
-        return self._native().dims
+        dims = self.__dict__.get("_dims")  # read once: a run's checks ask for it often
+        if dims is None:
+            dims = self._native().dims
+            object.__setattr__(self, "_dims", dims)
+        return dims
 
     def input_matrix(self, k: int, x: Any) -> np.ndarray:
         """B(x, k), a p x r array."""

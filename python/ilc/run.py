@@ -133,9 +133,9 @@ class LearningRun:
             "_native_args",
             (
                 native_law,
-                np.ascontiguousarray(ref.T),
+                ref.T,  # time-major views: the core copies them in that order
                 self.x0,
-                np.ascontiguousarray(u0.T),
+                u0.T,
                 self.trials,
                 self.keep_history,
                 self.alpha,
@@ -350,11 +350,9 @@ def _checked_law(plant: Plant, law: Law, x0: np.ndarray, u0: np.ndarray,
     degree_note = ""
     # Condition (4) as the core computes it (exact where B does not depend on x, as for
     # the single link; else along x0, where a failure means the sup fails too).
-    p, r, m = plant.dims
-    _validate.check_memory("reference", f"the states of condition (4) ((n+1) x p = {n + 1} x {p})", (n + 1) * p)
-    states = np.ascontiguousarray(np.repeat(x0[None, :], n + 1, axis=0))
+    _, r, m = plant.dims
     try:
-        report = _core.condition_rho(plant._native(), np.ascontiguousarray(gain if gain is not None else np.zeros((r, m))), states, n)
+        report = _core.condition_rho_at_start(plant._native(), gain if gain is not None else np.zeros((r, m)), x0, n)
     except IlcError:
         return law._native_for(plant, n, u0, given or 1)  # the run itself reports what is wrong
     d = 1 if report["zero_step"] is None else relative_degree_of(plant, x0, u0)

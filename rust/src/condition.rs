@@ -29,13 +29,33 @@ pub struct ConditionReport {
 /// x(0..n-1) are used) for a horizon of n steps.
 pub fn condition_rho<P: Plant + ?Sized>(plant: &P, gain: &LearningGain, states: &[f64], horizon: usize) -> Result<ConditionReport, IlcError> {
     crate::rollout::check_dims(plant)?;
-    let (p, r, m) = (plant.state_dim(), plant.input_dim(), plant.output_dim());
-    crate::rollout::check_horizon(plant, horizon)?;
-    gain.validate(r, m, horizon)?;
+    let p = plant.state_dim();
     if states.len() != (horizon + 1) * p {
         check_len("states", states.len(), horizon * p)?;
     }
     check_finite("states", states)?;
+    condition_along(plant, gain, horizon, |k| &states[k * p..(k + 1) * p])
+}
+
+/// Condition (4) with x(k) = x0 at every k: what a run checks before its first trial
+/// (exact where B does not depend on x; else along x0, where a failure means the sup
+/// fails too). The same numbers as [`condition_rho`] of x0 repeated n times.
+pub fn condition_rho_at_start<P: Plant + ?Sized>(plant: &P, gain: &LearningGain, x0: &[f64], horizon: usize) -> Result<ConditionReport, IlcError> {
+    crate::rollout::check_dims(plant)?;
+    check_len("x0", x0.len(), plant.state_dim())?;
+    check_finite("x0", x0)?;
+    condition_along(plant, gain, horizon, |_| x0)
+}
+
+fn condition_along<'s, P: Plant + ?Sized>(
+    plant: &P,
+    gain: &LearningGain,
+    horizon: usize,
+    state: impl Fn(usize) -> &'s [f64],
+) -> Result<ConditionReport, IlcError> {
+    let (p, r, m) = (plant.state_dim(), plant.input_dim(), plant.output_dim());
+    crate::rollout::check_horizon(plant, horizon)?;
+    gain.validate(r, m, horizon)?;
     let mut a = DMatrix::zeros(m, p);
     let mut b = DMatrix::zeros(p, r);
     let identity = DMatrix::<f64>::identity(r, r);
@@ -52,7 +72,7 @@ pub fn condition_rho<P: Plant + ?Sized>(plant: &P, gain: &LearningGain, states: 
     let (mut previous_a, mut previous_b) = (DMatrix::from_element(m, p, f64::NAN), DMatrix::from_element(p, r, f64::NAN));
     for k in 0..horizon {
         plant.output_matrix(k + 1, &mut a);
-        plant.input_matrix(k, &states[k * p..(k + 1) * p], &mut b);
+        plant.input_matrix(k, state(k), &mut b);
         if k > 0 && a == previous_a && b == previous_b && gain.at(k) == gain.at(k - 1) {
             continue;
         }

@@ -70,7 +70,7 @@ mod theory;
 pub mod trig;
 
 pub use batch::{learn_batch, learn_batch_stepwise, BatchOptions, BatchPlant, BatchResult, BatchSetup};
-pub use condition::{condition_rho, relative_degree, ConditionReport};
+pub use condition::{condition_rho, condition_rho_at_start, relative_degree, ConditionReport};
 pub use constants::{
     condition_over_region, estimate_constants, gain_bound, plant_constants, ExactConstants, PlantConstants, RegionCondition, StateBox,
 };

@@ -22,6 +22,7 @@ use ilc_core::{
 use ilc_expr::{ExpressionPlant, ExpressionPlantSpec};
 use numpy::{IntoPyArray, PyArrayDyn, PyReadonlyArrayDyn, PyUntypedArrayMethods};
 use pyo3::exceptions::PyTypeError;
+use pyo3::intern;
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyFloat, PyInt};
 use std::sync::atomic::{AtomicBool, AtomicU32, Ordering};
@@ -166,22 +167,22 @@ fn interruptible<T: Send>(py: Python<'_>, estimate: f64, work: impl FnOnce(&Atom
 fn learning_dict<'py>(py: Python<'py>, result: LearningResult, (p, r, m): (usize, usize, usize)) -> PyResult<Bound<'py, PyDict>> {
     let (t, n) = (result.trials, result.horizon);
     let out = PyDict::new(py);
-    out.set_item("max_abs_error", array(py, result.max_abs_error, &[t, m])?)?;
-    out.set_item("sup_norm_error", array(py, result.sup_norm_error, &[t])?)?;
-    out.set_item("alpha_norm_error", array(py, result.alpha_norm_error, &[t])?)?;
-    out.set_item("error_norm", array(py, result.error_norm, &[t])?)?;
-    out.set_item("experiments", result.experiments)?;
-    out.set_item("next_input", array(py, result.next_input, &[n, r])?)?;
+    out.set_item(intern!(py, "max_abs_error"), array(py, result.max_abs_error, &[t, m])?)?;
+    out.set_item(intern!(py, "sup_norm_error"), array(py, result.sup_norm_error, &[t])?)?;
+    out.set_item(intern!(py, "alpha_norm_error"), array(py, result.alpha_norm_error, &[t])?)?;
+    out.set_item(intern!(py, "error_norm"), array(py, result.error_norm, &[t])?)?;
+    out.set_item(intern!(py, "experiments"), result.experiments)?;
+    out.set_item(intern!(py, "next_input"), array(py, result.next_input, &[n, r])?)?;
     let saturated: Vec<i64> = result.saturated.iter().map(|&c| c as i64).collect();
-    out.set_item("saturated", numpy::PyArray1::from_vec(py, saturated))?;
+    out.set_item(intern!(py, "saturated"), numpy::PyArray1::from_vec(py, saturated))?;
     if let Some(h) = result.history {
-        out.set_item("u", array(py, h.u, &[t, n, r])?)?;
-        out.set_item("x", array(py, h.x, &[t, n + 1, p])?)?;
-        out.set_item("y", array(py, h.y, &[t, n + 1, m])?)?;
-        out.set_item("e", array(py, h.e, &[t, n + 1, m])?)?;
+        out.set_item(intern!(py, "u"), array(py, h.u, &[t, n, r])?)?;
+        out.set_item(intern!(py, "x"), array(py, h.x, &[t, n + 1, p])?)?;
+        out.set_item(intern!(py, "y"), array(py, h.y, &[t, n + 1, m])?)?;
+        out.set_item(intern!(py, "e"), array(py, h.e, &[t, n + 1, m])?)?;
     }
     if let Some(exit) = result.left_region {
-        out.set_item("left_region", (exit.trial, exit.step, exit.state, exit.value, exit.lower, exit.upper))?;
+        out.set_item(intern!(py, "left_region"), (exit.trial, exit.step, exit.state, exit.value, exit.lower, exit.upper))?;
     }
     Ok(out)
 }
@@ -1048,12 +1049,30 @@ fn condition_rho<'py>(
     horizon: usize,
 ) -> PyResult<Bound<'py, PyDict>> {
     let report = plant.checked(py, ilc_core::condition_rho(&*plant.plant, &gain(&learning_gain)?, &to_vec(&states), horizon))?;
+    condition_dict(py, report)
+}
+
+/// Condition (4) with x(k) = x0 (p,) at every k, as a run checks it before its first
+/// trial. Returns the dict of `condition_rho`.
+#[pyfunction]
+fn condition_rho_at_start<'py>(
+    py: Python<'py>,
+    plant: &PyPlant,
+    learning_gain: PyReadonlyArrayDyn<'_, f64>,
+    x0: PyReadonlyArrayDyn<'_, f64>,
+    horizon: usize,
+) -> PyResult<Bound<'py, PyDict>> {
+    let report = plant.checked(py, ilc_core::condition_rho_at_start(&*plant.plant, &gain(&learning_gain)?, &to_vec(&x0), horizon))?;
+    condition_dict(py, report)
+}
+
+fn condition_dict(py: Python<'_>, report: ilc_core::ConditionReport) -> PyResult<Bound<'_, PyDict>> {
     let out = PyDict::new(py);
-    out.set_item("rho", report.rho)?;
-    out.set_item("worst_step", report.worst_step)?;
-    out.set_item("exact", report.exact)?;
-    out.set_item("min_singular_value", report.min_singular_value)?;
-    out.set_item("zero_step", report.zero_step)?;
+    out.set_item(intern!(py, "rho"), report.rho)?;
+    out.set_item(intern!(py, "worst_step"), report.worst_step)?;
+    out.set_item(intern!(py, "exact"), report.exact)?;
+    out.set_item(intern!(py, "min_singular_value"), report.min_singular_value)?;
+    out.set_item(intern!(py, "zero_step"), report.zero_step)?;
     Ok(out)
 }
 
@@ -1548,6 +1567,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(learn, m)?)?;
     m.add_function(wrap_pyfunction!(alpha_norm, m)?)?;
     m.add_function(wrap_pyfunction!(condition_rho, m)?)?;
+    m.add_function(wrap_pyfunction!(condition_rho_at_start, m)?)?;
     m.add_function(wrap_pyfunction!(single_link_reference, m)?)?;
     m.add_function(wrap_pyfunction!(plant_constants, m)?)?;
     m.add_function(wrap_pyfunction!(condition_over_region, m)?)?;
