@@ -10,7 +10,10 @@
 # Exits non-zero when anything fails.
 set -euo pipefail
 cd "$(dirname "$0")/.."
+# Each stage's start, in seconds since this script began (where a slow CI spends its time).
+stage() { echo "=== ${SECONDS}s: $*"; }
 
+stage "wheel into .venv-test"
 python3 -m venv --clear .venv-test
 . .venv-test/bin/activate
 python -m pip install --quiet --upgrade pip
@@ -18,18 +21,22 @@ python -m pip install --quiet ".[test]"
 
 # The Python types: the package (pyproject's [tool.mypy]) and the compiled core's stub
 # against the installed module (a stub that drifts from the core fails here).
+stage "type checks"
 python -m mypy
 python -m mypy.stubtest ilc._core
 
 # Style and lints of every Rust crate of the workspace (rustfmt.toml; no clippy warning).
+stage "rustfmt, clippy"
 cargo fmt --all --check
 cargo clippy --locked --workspace --all-targets -- -D warnings
 # ilc-expr without Cranelift and the AVX2 encoder (its features off) builds, lint-free.
 cargo clippy --locked -p ilc-expr --no-default-features --all-targets -- -D warnings
+stage "cargo test"
 cargo test --locked
 # The portable paths (ILC_PORTABLE=1: no AVX2 code, no generated code; docs/performance.md),
 # which other machines take, tested on this one too: the core's batch and lane tests
 # again (built by the line above), and all of ilc-expr's built without its features.
+stage "portable cargo tests"
 ILC_PORTABLE=1 cargo test --locked -p ilc-core --lib -- batch:: trig:: plants::single_link_lanes
 ILC_PORTABLE=1 cargo test --locked -p ilc-core --test core_batch
 ILC_PORTABLE=1 cargo test --locked -p ilc-expr --no-default-features
@@ -39,8 +46,12 @@ if cargo tree --locked -p ilc-core -e normal,build | grep -E -q "pyo3|cranelift"
     echo "ilc-core depends on pyo3 or Cranelift (cargo tree -p ilc-core)" >&2
     exit 1
 fi
+stage "embedded example, criterion --test"
 cargo run --locked --release --example embedded_simulation
 cargo bench --locked --bench rollout -- --test
 
-python -m pytest -p no:cacheprovider tests
+stage "pytest"
+python -m pytest -p no:cacheprovider --durations=10 tests
+stage "portable pytest"
 ILC_PORTABLE=1 python -m pytest -p no:cacheprovider -q tests/test_expression_plants.py tests/test_batch.py
+stage "done"

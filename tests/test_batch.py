@@ -135,4 +135,6 @@ def test_ctrl_c_stops_a_long_batch_quickly():
     _, err = proc.communicate(timeout=10)
     elapsed = time.monotonic() - sent
     assert "KeyboardInterrupt" in err
-    assert elapsed < 1.0, elapsed
+    # The run would take minutes; the answer comes within a trial of a group (ms) plus the
+    # interpreter's exit, which took over 1 s on a loaded 2-core machine: 3 s is the bound.
+    assert elapsed < 3.0, elapsed

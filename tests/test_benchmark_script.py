@@ -141,3 +141,14 @@ def test_the_lifted_transient_benchmark_runs_and_reports_the_peak():
     rows = [line.split() for line in proc.stdout.splitlines()[2:] if line[:1].isdigit()]
     assert [int(r[0]) for r in rows] == [5, 20] and all(float(r[3]) >= 1.0 for r in rows)
     assert "ns per plant-step with the transient prediction" in proc.stdout
+
+
+def test_the_short_call_benchmark_checks_its_numbers_and_reports_the_construction():
+    script = SCRIPT.parent / "short_call.py"
+    proc = subprocess.run([sys.executable, str(script), "--quick"], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    rows = {line.split("  ")[1].strip(): line for line in proc.stdout.splitlines() if line.startswith("  ilc")}
+    assert set(rows) == {"ilc run() (built once)", "ilc built and run"}, proc.stdout
+    assert ("numba @njit" in proc.stdout) == HAS_NUMBA, proc.stdout
+    construction = float(proc.stdout.split("construction (law and run, checked): ")[1].split()[0])
+    assert math.isfinite(construction), proc.stdout
