@@ -132,6 +132,19 @@ impl SingleLink {
     }
 }
 
+/// The link's Euler step (eqs. 21-25 discretised): x(k+1) from x(k) = (x1, x2), u(k)
+/// and sin(x1 / n), with c = (dt, dt/J, Bt, M g l / n), the last four of
+/// [`SingleLink::step_constants`]. The sine comes in as an argument so that each path
+/// computes it its own way (one call, or a lane group's at once); the rest is written
+/// here once. `Plant::step`, the fused learning kernel (single_link_fused.rs) and the
+/// lane kernel (single_link_lanes.rs) all evaluate it, so they agree bit for bit; the
+/// AVX2 kernel (single_link_avx2.rs) is its transcription into intrinsics, in the same
+/// order, and the batch tests (tests/core_batch.rs) hold it to single runs' numbers.
+#[inline(always)]
+pub(crate) fn euler_step((dt, dt_over_j, damping, gravity_torque): (f64, f64, f64, f64), [x1, x2]: [f64; 2], sin_x1: f64, u: f64) -> [f64; 2] {
+    [x1 + dt * x2, x2 + dt_over_j * (-damping * x2 - gravity_torque * sin_x1) + dt_over_j * u]
+}
+
 impl Plant for SingleLink {
     fn state_dim(&self) -> usize {
         2
@@ -145,9 +158,9 @@ impl Plant for SingleLink {
 
     #[inline]
     fn step(&self, _k: usize, x: &[f64], u: &[f64], x_next: &mut [f64]) {
-        let (x1, x2) = (x[0], x[1]);
-        x_next[0] = x1 + self.dt * x2;
-        x_next[1] = x2 + self.dt_over_j * (-self.damping * x2 - self.gravity_torque * crate::trig::sin(x1 * self.inv_n)) + self.dt_over_j * u[0];
+        let c = (self.dt, self.dt_over_j, self.damping, self.gravity_torque);
+        let next = euler_step(c, [x[0], x[1]], crate::trig::sin(x[0] * self.inv_n), u[0]);
+        x_next[..2].copy_from_slice(&next);
     }
 
     #[inline]

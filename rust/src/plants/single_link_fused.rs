@@ -164,8 +164,7 @@ impl LinkNoise {
                 h.u[k] = u[k];
             }
             // Plant::step of SingleLink, then w.
-            let [x1, x2] = x;
-            s.x = [x1 + dt * x2, x2 + dt_over_j * (-damping * x2 - gravity_torque * crate::trig::sin(x1 * inv_n)) + dt_over_j * u[k]];
+            s.x = super::single_link::euler_step((dt, dt_over_j, damping, gravity_torque), x, crate::trig::sin(x[0] * inv_n), u[k]);
             if self.has_w {
                 s.x[0] += self.w[2 * k];
                 s.x[1] += self.w[2 * k + 1];

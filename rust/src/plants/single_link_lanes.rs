@@ -5,6 +5,7 @@
 //! bit for bit. The loops vectorise across lanes; where AVX2 is allowed the
 //! hand-written AVX2 form of the same kernel runs instead (single_link_avx2.rs).
 
+use super::single_link::euler_step;
 use super::SingleLink;
 use crate::lanes::{Kernel, LANES};
 use crate::trig::sin_lanes;
@@ -110,9 +111,7 @@ fn trial_lanes(trial: LaneTrial<'_>) -> Option<(usize, usize)> {
         sin_lanes(&arg, &mut s);
         let uk = &u[k];
         for l in 0..LANES {
-            let (a, b) = (x1[l], x2[l]);
-            x1[l] = a + c.dt[l] * b;
-            x2[l] = b + c.dt_over_j[l] * (-c.damping[l] * b - c.gravity_torque[l] * s[l]) + c.dt_over_j[l] * uk[l];
+            [x1[l], x2[l]] = euler_step((c.dt[l], c.dt_over_j[l], c.damping[l], c.gravity_torque[l]), [x1[l], x2[l]], s[l], uk[l]);
             if noisy {
                 x1[l] += w[k][0][l];
                 x2[l] += w[k][1][l];
