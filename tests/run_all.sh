@@ -17,7 +17,10 @@ stage "wheel into .venv-test"
 python3 -m venv --clear .venv-test
 . .venv-test/bin/activate
 python -m pip install --quiet --upgrade pip
-python -m pip install --quiet ".[test]"
+# The wheel built with 16 codegen units and no LTO: the same code (Rust's floating point
+# does not depend on them), in much less time than the release profile's one unit and
+# thin LTO, which the install command and the speed tables use.
+CARGO_PROFILE_RELEASE_CODEGEN_UNITS=16 CARGO_PROFILE_RELEASE_LTO=false python -m pip install --quiet ".[test]"
 
 # The Python types: the package (pyproject's [tool.mypy]) and the compiled core's stub
 # against the installed module (a stub that drifts from the core fails here).
@@ -46,9 +49,11 @@ if cargo tree --locked -p ilc-core -e normal,build | grep -E -q "pyo3|cranelift"
     echo "ilc-core depends on pyo3 or Cranelift (cargo tree -p ilc-core)" >&2
     exit 1
 fi
+# The embedding example and one pass of each criterion group (their checks of the numbers
+# included), in the test profile that `cargo test` has just built: no release build.
 stage "embedded example, criterion --test"
-cargo run --locked --release --example embedded_simulation
-cargo bench --locked --bench rollout -- --test
+cargo run --locked --example embedded_simulation
+cargo test --locked --bench rollout -- --test
 
 stage "pytest"
 python -m pytest -p no:cacheprovider --durations=10 tests
