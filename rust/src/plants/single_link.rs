@@ -132,7 +132,7 @@ impl SingleLink {
     }
 }
 
-/// The link's Euler step (eqs. 21-25 discretised): x(k+1) from x(k) = (x1, x2), u(k)
+/// The link's step (eqs. (21)-(26) by Euler's method): x(k+1) from x(k) = (x1, x2), u(k)
 /// and sin(x1 / n), with c = (dt, dt/J, Bt, M g l / n), the last four of
 /// [`SingleLink::step_constants`]. The sine comes in as an argument so that each path
 /// computes it its own way (one call, or a lane group's at once); the rest is written
