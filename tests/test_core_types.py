@@ -71,6 +71,13 @@ def test_condition_rho():
     _keys(_core.condition_rho(LINK._native(), GAIN, np.repeat(x0[None, :], N + 1, axis=0), N), types.ConditionOutput)
 
 
+def test_condition_rho_at_start():
+    _, x0 = _reference()
+    out = _core.condition_rho_at_start(LINK._native(), GAIN, x0, N)
+    _keys(out, types.ConditionOutput)
+    assert out == _core.condition_rho(LINK._native(), GAIN, np.repeat(x0[None, :], N + 1, axis=0), N)
+
+
 def test_condition_over_region():
     out = _core.condition_over_region(LINK._native(), GAIN, N, np.array([-1.0, -1.0]), np.array([1.0, 1.0]), 16, 0)
     _keys(out, types.RegionConditionOutput)
