@@ -70,10 +70,13 @@ fn condition_along<'s, P: Plant + ?Sized>(
     // gave (a time-invariant plant along x0, the single link along any states): its two
     // SVDs are not computed again. The same numbers, once instead of n times.
     let (mut previous_a, mut previous_b) = (DMatrix::from_element(m, p, f64::NAN), DMatrix::from_element(p, r, f64::NAN));
+    // (Compared as slices, and a constant gain by address: the matrices' own `==` cost
+    // more than the rest of the step.)
+    let same_gain = |k: usize| std::ptr::eq(gain.at(k), gain.at(k - 1)) || gain.at(k) == gain.at(k - 1);
     for k in 0..horizon {
         plant.output_matrix(k + 1, &mut a);
         plant.input_matrix(k, state(k), &mut b);
-        if k > 0 && a == previous_a && b == previous_b && gain.at(k) == gain.at(k - 1) {
+        if k > 0 && a.as_slice() == previous_a.as_slice() && b.as_slice() == previous_b.as_slice() && same_gain(k) {
             continue;
         }
         previous_a.copy_from(&a);

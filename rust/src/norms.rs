@@ -89,7 +89,15 @@ pub(crate) fn singular_values(what: &'static str, k: usize, m: &nalgebra::DMatri
         return Ok(nalgebra::DVector::zeros(m.nrows().min(m.ncols())));
     }
     let scale = scale_below(largest);
-    Ok(svd(what, k, m / scale, false)?.singular_values * scale)
+    let scaled = m / scale;
+    if scaled.shape() == (1, 1) {
+        // A 1 x 1 matrix's singular value is its magnitude: what the SVD gives, bit for
+        // bit (a test checks it), without the decomposition's allocations. (Condition (4)
+        // of a single-input plant takes one per step it evaluates. A longer row or column
+        // is left to the SVD, whose length can differ from `norm()`'s in the last bit.)
+        return Ok(nalgebra::DVector::from_element(1, scaled[(0, 0)].abs() * scale));
+    }
+    Ok(svd(what, k, scaled, false)?.singular_values * scale)
 }
 
 /// nalgebra's SVD with an iteration limit (its own has none): no convergence is an
@@ -179,4 +187,35 @@ pub(crate) fn spectral_radius(what: &'static str, k: usize, m: &nalgebra::DMatri
         .or_else(|| radius(m - &identity, 1.0))
         .or_else(|| radius(reversed, 0.0))
         .ok_or_else(|| IlcError::InvalidParameter { what, message: format!("the eigenvalues at k = {k} did not converge") })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::DMatrix;
+
+    /// The shortcut for a 1 x 1 matrix gives the SVD's singular value bit for bit, over
+    /// magnitudes from 1e-300 to 1e300 and both signs; a row or a column of 2 to 6 gives
+    /// the SVD's own (no shortcut).
+    #[test]
+    fn a_one_by_one_matrix_has_the_singular_value_of_its_svd() {
+        let mut state = 0x2545_f491_4f6c_dd1d_u64;
+        let mut next = move || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            (state >> 11) as f64 / (1u64 << 53) as f64 - 0.5
+        };
+        for case in 0..6000 {
+            let len = if case % 2 == 0 { 1 } else { 2 + case % 5 };
+            let exponent = (case % 61) as i32 * 10 - 300;
+            let values: Vec<f64> = (0..len).map(|_| next() * 10f64.powi(exponent)).collect();
+            for m in [DMatrix::from_row_slice(1, len, &values), DMatrix::from_column_slice(len, 1, &values)] {
+                let scale = scale_below(m.amax());
+                let by_svd = svd("m", 0, &m / scale, false).unwrap().singular_values * scale;
+                let shortcut = singular_values("m", 0, &m).unwrap();
+                assert_eq!(shortcut.as_slice(), by_svd.as_slice(), "case {case}: {:e} {:e}", shortcut[0], by_svd[0]);
+            }
+        }
+    }
 }
