@@ -219,3 +219,23 @@ def test_the_side_by_side_table_of_the_docs_runs(capfd):
     table = capfd.readouterr().out.splitlines()
     assert len(table) == 7 and table[2].startswith("| single link (paper) | rho-optimal | 0 | 0 | 1 | 1 |")
     assert "diverged in trial 2" in table[3]
+
+
+def test_the_largest_norm_of_a_stack_is_that_of_each_matrix_in_turn():
+    """_validate.largest_norm (condition (4) along a design check's trials, and its analogue
+    for relative degree d) takes one stacked SVD call: the same number as numpy's 2-norm of
+    each matrix in turn, bit for bit, and the first non-finite matrix named by its index."""
+    from ilc import _validate
+
+    rng = np.random.default_rng(11)
+    for _ in range(500):
+        rows, cols, count = rng.integers(1, 6), rng.integers(1, 6), rng.integers(1, 30)
+        stack = rng.normal(size=(count, rows, cols)) * 10.0 ** rng.integers(-150, 150)
+        by_matrix = max(float(np.linalg.norm(m, 2)) for m in stack)
+        assert _validate.largest_norm("M", iter(stack)) == by_matrix
+    assert _validate.largest_norm("M", iter([])) == 0.0
+    stack = np.ones((4, 2, 2))
+    stack[2, 1, 0] = np.nan
+    stack[3, 0, 0] = np.inf
+    with pytest.raises(ilc.ParameterError, match=r"^M: not finite at state = 2$"):
+        _validate.largest_norm("M", iter(stack), "state")

@@ -100,12 +100,16 @@ def _finite(name: str, a: np.ndarray) -> np.ndarray:
 def largest_norm(what: str, matrices: Any, index: str = "k") -> float:
     """max_k ||M(k)||_2 over a sequence of matrices; a matrix that is not finite is a
     ``ParameterError`` naming ``what`` and its position (a maximum would drop a NaN)."""
-    worst = 0.0
-    for k, m in enumerate(matrices):
-        if not np.all(np.isfinite(m)):
-            raise ParameterError(f"{what}: not finite at {index} = {k}")
-        worst = max(worst, float(np.linalg.norm(m, 2)))
-    return worst
+    # One stacked SVD call: numpy's norm of a stack runs the same LAPACK routine on each
+    # matrix as its norm of one (the same numbers, a test checks it), without a Python
+    # call per matrix (a design check takes one per trial and step).
+    stack = np.array(list(matrices), dtype=float)
+    if stack.size == 0:
+        return 0.0
+    finite = np.isfinite(stack).reshape(len(stack), -1).all(axis=1)
+    if not finite.all():
+        raise ParameterError(f"{what}: not finite at {index} = {int(np.argmin(finite))}")
+    return max(0.0, float(np.linalg.norm(stack, 2, axis=(1, 2)).max()))
 
 
 def real(name: str, value: Any, *, minimum: float | None = None, positive: bool = False) -> float:
