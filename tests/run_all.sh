@@ -12,6 +12,9 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 # Each stage's start, in seconds since this script began (where a slow CI spends its time).
 stage() { echo "=== ${SECONDS}s: $*"; }
+# The Rust test builds without incremental state and with line tables as their only debug
+# information: a fresh clone compiles once, and backtraces still give file and line.
+export CARGO_INCREMENTAL=0 CARGO_PROFILE_DEV_DEBUG=line-tables-only
 
 stage "wheel into .venv-test"
 python3 -m venv --clear .venv-test
@@ -55,8 +58,10 @@ stage "embedded example, criterion --test"
 cargo run --locked --example embedded_simulation
 cargo test --locked --bench rollout -- --test
 
+# pytest on every core (pytest-xdist), each test file on one worker (its module fixtures
+# built once).
 stage "pytest"
-python -m pytest -p no:cacheprovider --durations=10 tests
+python -m pytest -p no:cacheprovider -n auto --dist loadfile --durations=10 tests
 stage "portable pytest"
 ILC_PORTABLE=1 python -m pytest -p no:cacheprovider -q tests/test_expression_plants.py tests/test_batch.py
 stage "done"
