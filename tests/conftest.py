@@ -1,9 +1,20 @@
 import dataclasses
+import sys
 
 import pytest
 
 import ilc
 import numpy_reference as ref
+
+
+@pytest.fixture(autouse=True)
+def _no_figure_left_open():
+    """Every test starts without open matplotlib figures, whatever ran before it on its
+    worker (python-control's plot draws into the current figure): the figures a test made
+    are closed after it."""
+    yield
+    if "matplotlib.pyplot" in sys.modules:
+        sys.modules["matplotlib.pyplot"].close("all")
 
 
 @pytest.fixture

@@ -59,9 +59,10 @@ cargo run --locked --example embedded_simulation
 cargo test --locked --bench rollout -- --test
 
 # pytest on every core (pytest-xdist), each test file on one worker (its module fixtures
-# built once).
+# built once), with one BLAS thread per worker: two workers' busy-waiting OpenBLAS
+# threads on two cores made the design tests three times slower.
 stage "pytest"
-python -m pytest -p no:cacheprovider -n auto --dist loadfile --durations=10 tests
+OPENBLAS_NUM_THREADS=1 python -m pytest -p no:cacheprovider -n auto --dist loadfile --durations=10 tests
 stage "portable pytest"
 ILC_PORTABLE=1 python -m pytest -p no:cacheprovider -q tests/test_expression_plants.py tests/test_batch.py
 stage "done"
