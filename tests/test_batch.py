@@ -138,3 +138,59 @@ def test_ctrl_c_stops_a_long_batch_quickly():
     # The run would take minutes; the answer comes within a trial of a group (ms) plus the
     # interpreter's exit, which took over 1 s on a loaded 2-core machine: 3 s is the bound.
     assert elapsed < 3.0, elapsed
+
+
+def _condition_warnings(record):
+    return [str(w.message) for w in record if issubclass(w.category, ilc.theory.ConditionWarning)]
+
+
+def _rho_by_hand(plant, gain):
+    """|1 - L A(k+1) B|, the same at every k for the single link (B does not depend on x)."""
+    x = np.zeros(2)
+    return abs(1.0 - (gain @ plant.output_matrix(1) @ plant.input_matrix(0, x)).item())
+
+
+def test_a_batch_warns_when_condition_4_fails_as_a_single_run_does(paper):
+    """A batch of law (3) whose gain fails condition (4) gives the ConditionWarning a
+    LearningRun of its plant gives, once: not again for its chunks or its groups of
+    trials; a gain that satisfies it gives none."""
+    import warnings
+
+    link, law, y_d, x0 = paper
+    bad = ilc.LearningLaw([[2.0, 400.0]])
+    with warnings.catch_warnings(record=True) as single:
+        warnings.simplefilter("always")
+        ilc.LearningRun(link, bad, y_d, x0, trials=5, transient_warning=None)
+    with warnings.catch_warnings(record=True) as batch:
+        warnings.simplefilter("always")
+        run = ilc.BatchRun(link, bad, y_d, x0, realizations=4, trials=5, transient_warning=None)
+    rho = _rho_by_hand(link, bad.learning_gain)
+    assert _condition_warnings(batch) == _condition_warnings(single) == [
+        f"condition (4) fails for this plant and law: rho = {rho:.6g} >= 1; the learning may diverge"]
+    with warnings.catch_warnings(record=True) as parts:
+        warnings.simplefilter("always")
+        run.chunk(1, 2)
+        assert run.run(progress=True).batch_max_abs_error.shape == (5, 2)  # in groups of trials
+    assert _condition_warnings(parts) == []
+    with warnings.catch_warnings(record=True) as good:
+        warnings.simplefilter("always")
+        ilc.BatchRun(link, law, y_d, x0, realizations=4, trials=5)
+    assert _condition_warnings(good) == []
+
+
+def test_a_batch_of_plants_names_how_many_fail_condition_4_and_the_worst():
+    """Plants that differ: the warning counts the distinct plants that fail condition (4)
+    and names the realization of the worst, whose rho is its single run's."""
+    import warnings
+
+    heavy, light = ilc.SingleLink(Jl=0.5), ilc.SingleLink(Jl=0.05)
+    y_d, x0 = heavy.reference()
+    law = ilc.LearningLaw([[0.0, 6.0]])
+    rho = {"heavy": _rho_by_hand(heavy, law.learning_gain), "light": _rho_by_hand(light, law.learning_gain)}
+    assert rho["heavy"] < 1.0 <= rho["light"]  # the lighter link's A(k+1) B is larger
+    with warnings.catch_warnings(record=True) as record:
+        warnings.simplefilter("always")
+        ilc.BatchRun([heavy, heavy, light, light], law, y_d, x0, trials=3, first_realization=10, transient_warning=None)
+    assert _condition_warnings(record) == [
+        f"1 of the 2 distinct plants of this batch; the worst, realization 12: condition (4) fails for this plant and law: "
+        f"rho = {rho['light']:.6g} >= 1; the learning may diverge"]

@@ -8,6 +8,7 @@ disturbances, however the batch is split, so the numbers do not depend on the sp
 
 from __future__ import annotations
 
+import contextvars
 import warnings
 from concurrent.futures import Executor
 from dataclasses import dataclass, field, replace
@@ -17,6 +18,7 @@ import numpy as np
 
 from . import _core, _validate
 from .disturbance import NO_DISTURBANCE, Disturbance
+from .errors import IlcError
 from .law import Law, LearningLaw, relative_degree_of
 from .plants import Plant, VectorizedPlant
 
@@ -129,9 +131,13 @@ def _joined_run(parts: list[BatchResult], joined: BatchResult) -> BatchResult:
     plant = runs[0].plant if one else tuple(q for r in runs for q in (r.plants * r.realizations if len(r.plants) == 1 else r.plants))
     u0 = runs[0].u0 if all(r.u0.ndim == 2 for r in runs) else np.concatenate(
         [np.broadcast_to(r.u0, (r.realizations,) + r.u0.shape[-2:]) for r in runs])
-    object.__setattr__(joined, "run", replace(runs[0], plant=plant, realizations=sum(r.realizations for r in runs), u0=u0,
-                                          transient_warning=None))
+    object.__setattr__(joined, "run", runs[0]._derived(plant=plant, realizations=sum(r.realizations for r in runs), u0=u0))
     return joined
+
+
+# Set while a batch builds a part of itself (BatchRun._derived): the part's checks are the
+# batch's, made once when it was built.
+_DERIVED = contextvars.ContextVar("_DERIVED", default=False)
 
 
 @dataclass(frozen=True, eq=False)
@@ -158,6 +164,8 @@ class BatchRun:
     them grow the error past ``transient_warning`` times the first trial's, and the
     worst; one ``theory.ReachabilityWarning`` the largest floor of an unreachable
     reference. None: nothing predicted (a :class:`~ilc.VectorizedPlant` is not).
+    Whatever ``transient_warning``, law (3) or the PD law failing condition (4) for some
+    distinct plant gives one ``theory.ConditionWarning`` (relative degree 1).
     """
 
     plant: Any
@@ -218,6 +226,48 @@ class BatchRun:
         if self.transient_warning is not None:
             object.__setattr__(self, "transient_warning", _validate.real("transient_warning", self.transient_warning, minimum=1.0))
             self._warn_transient(self.transient_warning)
+        if not _DERIVED.get():
+            self._warn_condition()
+
+    def _derived(self, **changes: Any) -> "BatchRun":
+        """This batch with ``changes``: a chunk, a group of trials, chunks joined. Its
+        warnings are this batch's, not predicted or checked again."""
+        token = _DERIVED.set(True)
+        try:
+            return replace(self, transient_warning=None, **changes)
+        finally:
+            _DERIVED.reset(token)
+
+    def _warn_condition(self) -> None:
+        """One ``theory.ConditionWarning`` when law (3) or the PD law fails condition (4)
+        for some distinct plant of the batch, as a :class:`~ilc.LearningRun` of it would
+        (exact where B does not depend on x, else at x0), naming how many fail and the
+        worst. Batches of relative degree above 1 are not checked here."""
+        from .law import PDLaw
+        from .run import _condition_failure
+        from .warning_types import ConditionWarning
+
+        n = self.reference.shape[1] - 1
+        law = self.law
+        gain = law.learning_gain if isinstance(law, LearningLaw) else law.condition_gain(n) if isinstance(law, PDLaw) else None
+        if gain is None or isinstance(self.plants[0], VectorizedPlant) or self._relative_degree() != 1:
+            return
+        first: dict[int, tuple[int, Plant]] = {}  # each distinct plant and its first realization
+        for b, plant in enumerate(self.plants):
+            first.setdefault(id(plant), (b, plant))
+        failing = []
+        for b, plant in first.values():
+            try:
+                report = _core.condition_rho_at_start(plant._native(), gain, self.x0, n)
+            except IlcError:
+                continue  # the batch itself reports what is wrong with the plant
+            if report["zero_step"] is None and not report["rho"] < 1.0:
+                failing.append((report["rho"], b))
+        if failing:
+            rho, b = max(failing)
+            which = "" if len(first) == 1 else (f"{len(failing)} of the {len(first)} distinct plants of this batch; "
+                                                f"the worst, realization {self.first_realization + b}: ")
+            warnings.warn(which + _condition_failure(rho), ConditionWarning, stacklevel=4)
 
     def _warn_transient(self, factor: float) -> None:
         """The warnings of ``transient_warning`` = ``factor`` (see the class)."""
@@ -272,8 +322,8 @@ class BatchRun:
         plants = self.plants
         part = plants if len(plants) == 1 else plants[start:start + count]
         u0 = self.u0[start:start + count] if self.u0.ndim == 3 else self.u0
-        return replace(self, plant=part if len(part) > 1 else part[0], realizations=count, u0=u0,
-                       first_realization=self.first_realization + start, transient_warning=None)  # predicted by the batch
+        return self._derived(plant=part if len(part) > 1 else part[0], realizations=count, u0=u0,
+                             first_realization=self.first_realization + start)
 
     def run(self, executor: Executor | None = None, chunk_size: int | None = None, log: Any = None,
             resume: bool = False, progress: bool = False) -> BatchResult:
@@ -341,8 +391,7 @@ class BatchRun:
 
         def group(first: int, count: int, inputs: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
             u0 = self.u0 if inputs is None else inputs.reshape(b, r, n)
-            res = replace(self, u0=u0, trials=count, first_trial=self.first_trial + first,
-                          transient_warning=None)._run_once(executor, chunk_size)  # predicted by the batch
+            res = self._derived(u0=u0, trials=count, first_trial=self.first_trial + first)._run_once(executor, chunk_size)
             rows = np.column_stack([res.batch_max_abs_error, res.saturated])
             if res.max_abs_error is not None:  # per_realization
                 rows = np.concatenate([rows, res.max_abs_error.transpose(1, 0, 2).reshape(count, b * m)], axis=1)

@@ -330,6 +330,13 @@ def _not_in_groups(law: Law, batch: bool = False) -> str | None:
     return None
 
 
+def _condition_failure(rho: float, d: int = 1) -> str:
+    """The ConditionWarning of a run (or a batch) whose law fails condition (4), or its
+    analogue for relative degree d, with ``rho``."""
+    what = "condition (4)" if d == 1 else f"condition (4) for relative degree {d} (||I - L(k) A(k+{d}) F..F B||)"
+    return f"{what} fails for this plant and law: rho = {rho:.6g} >= 1; the learning may diverge"
+
+
 def _checked_law(plant: Plant, law: Law, x0: np.ndarray, u0: np.ndarray,
                  transient: tuple[np.ndarray, int, float | None]) -> Any:
     """The Rust law of a run, after a warning (ilc.theory.ConditionWarning) when law (3)
@@ -374,9 +381,7 @@ def _checked_law(plant: Plant, law: Law, x0: np.ndarray, u0: np.ndarray,
     if rho is not None and not rho < 1.0:
         from .theory import ConditionWarning
 
-        what = "condition (4)" if d == 1 else f"condition (4) for relative degree {d} (||I - L(k) A(k+{d}) F..F B||)"
-        warnings.warn(f"{what} fails for this plant and law: rho = {rho:.6g} >= 1; the learning may diverge{degree_note}",
-                      ConditionWarning, stacklevel=4)
+        warnings.warn(_condition_failure(rho, d) + degree_note, ConditionWarning, stacklevel=4)
     reference, trials, factor = transient
     if factor is not None and isinstance(law, LearningLaw) and trials > 1:
         from .theory import TransientWarning, _transient
