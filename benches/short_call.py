@@ -13,6 +13,13 @@ one first (within compare.py's 1e-9); the script exits with status 1 if any diff
 
     python benches/short_call.py            # 9 rounds
     python benches/short_call.py --quick    # 3 short rounds (the test's)
+
+``--build-only N`` builds the law and the run N times (one more before, outside the
+count) and exits, for an instruction count of the construction alone, deterministic
+where times are not (docs/performance.md):
+
+    valgrind --tool=callgrind --callgrind-out-file=/dev/null python benches/short_call.py --build-only 2000
+    (minus the same with --build-only 0, divided by 2000)
 """
 
 from __future__ import annotations
@@ -36,14 +43,24 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--rounds", type=int, default=9, help="rounds of the three, the median is reported (default 9)")
     p.add_argument("--calls", type=int, default=200, help="calls of each per round (default 200)")
     p.add_argument("--quick", action="store_true", help="3 rounds of 5 calls")
+    p.add_argument("--build-only", type=int, default=None, metavar="N",
+                   help="build the law and the run N times and exit (for an instruction count)")
     a = p.parse_args(argv)
     rounds, calls = (3, 5) if a.quick else (a.rounds, a.calls)
     if rounds < 1 or calls < 1:
         p.error("--rounds and --calls must be >= 1")
+    if a.build_only is not None and a.build_only < 0:
+        p.error("--build-only must be >= 0")
     plant = ilc.SingleLink()
     y_d, x0 = plant.reference(horizon=60)
     pb = C.Problem(plant, C.Link.of(plant), np.ascontiguousarray(y_d), np.asarray(x0, dtype=float))
     trials = 50
+    if a.build_only is not None:
+        for _ in range(a.build_only + 1):  # (the first outside the count: its imports and caches)
+            run = ilc.LearningRun(pb.plant, ilc.LearningLaw([list(C.GAIN)]), pb.y_d, pb.x0, trials=trials,
+                                  keep_history=False, transient_warning=None)
+        print(f"built {a.build_only + 1} runs of horizon {run.horizon}")
+        return 0
     kinds = {}
     if C.numba is not None:  # without numba (pip install numba), ilc's two alone
         C.numba_njit(pb, 2)  # compiles outside the timing

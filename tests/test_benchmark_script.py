@@ -152,3 +152,6 @@ def test_the_short_call_benchmark_checks_its_numbers_and_reports_the_constructio
     assert ("numba @njit" in proc.stdout) == HAS_NUMBA, proc.stdout
     construction = float(proc.stdout.split("construction (law and run, checked): ")[1].split()[0])
     assert math.isfinite(construction), proc.stdout
+    # --build-only: the construction alone, for an instruction count
+    proc = subprocess.run([sys.executable, str(script), "--build-only", "2"], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0 and proc.stdout.strip() == "built 3 runs of horizon 60", proc.stdout + proc.stderr
