@@ -269,10 +269,16 @@ def ilc_single(pb: Problem, trials: int) -> tuple[np.ndarray, np.ndarray]:
     return res.max_abs_error[None], res.next_input.reshape(1, -1)
 
 
+def unpredicted_run(pb: Problem, trials: int) -> ilc.LearningRun:
+    """The law and the run built (and checked) without the transient prediction: the
+    work numba's loop does."""
+    return ilc.LearningRun(pb.plant, ilc.LearningLaw([list(GAIN)]), pb.y_d, pb.x0, trials=trials,
+                           keep_history=False, transient_warning=None)
+
+
 def ilc_single_unpredicted(pb: Problem, trials: int) -> tuple[np.ndarray, np.ndarray]:
-    # built in the call without the transient prediction: the work numba's loop does
-    res = ilc.LearningRun(pb.plant, ilc.LearningLaw([list(GAIN)]), pb.y_d, pb.x0, trials=trials,
-                          keep_history=False, transient_warning=None).run()
+    # built in the call
+    res = unpredicted_run(pb, trials).run()
     return res.max_abs_error[None], res.next_input.reshape(1, -1)
 
 

@@ -57,8 +57,7 @@ def main(argv: list[str] | None = None) -> int:
     trials = 50
     if a.build_only is not None:
         for _ in range(a.build_only + 1):  # (the first outside the count: its imports and caches)
-            run = ilc.LearningRun(pb.plant, ilc.LearningLaw([list(C.GAIN)]), pb.y_d, pb.x0, trials=trials,
-                                  keep_history=False, transient_warning=None)
+            run = C.unpredicted_run(pb, trials)
         print(f"built {a.build_only + 1} runs of horizon {run.horizon}")
         return 0
     kinds = {}

@@ -109,7 +109,7 @@ def largest_norm(what: str, matrices: Any, index: str = "k") -> float:
     finite = np.isfinite(stack).reshape(len(stack), -1).all(axis=1)
     if not finite.all():
         raise ParameterError(f"{what}: not finite at {index} = {int(np.argmin(finite))}")
-    return max(0.0, float(np.linalg.norm(stack, 2, axis=(1, 2)).max()))
+    return float(np.linalg.norm(stack, 2, axis=(1, 2)).max())
 
 
 def real(name: str, value: Any, *, minimum: float | None = None, positive: bool = False) -> float:

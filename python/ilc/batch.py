@@ -19,7 +19,7 @@ import numpy as np
 from . import _core, _validate
 from .disturbance import NO_DISTURBANCE, Disturbance
 from .errors import IlcError
-from .law import Law, LearningLaw, relative_degree_of
+from .law import Law, LearningLaw, condition_gain_of, relative_degree_of
 from .plants import Plant, VectorizedPlant
 
 if TYPE_CHECKING:  # matplotlib is optional
@@ -243,13 +243,11 @@ class BatchRun:
         for some distinct plant of the batch, as a :class:`~ilc.LearningRun` of it would
         (exact where B does not depend on x, else at x0), naming how many fail and the
         worst. Batches of relative degree above 1 are not checked here."""
-        from .law import PDLaw
         from .run import _condition_failure
         from .warning_types import ConditionWarning
 
         n = self.reference.shape[1] - 1
-        law = self.law
-        gain = law.learning_gain if isinstance(law, LearningLaw) else law.condition_gain(n) if isinstance(law, PDLaw) else None
+        gain = condition_gain_of(self.law, n)
         if gain is None or isinstance(self.plants[0], VectorizedPlant) or self._relative_degree() != 1:
             return
         first: dict[int, tuple[int, Plant]] = {}  # each distinct plant and its first realization

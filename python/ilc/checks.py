@@ -210,14 +210,12 @@ def _map_fields(M: np.ndarray, live: list[int], max_power: int) -> dict[str, Any
 def _criterion(plant: Plant, law: Law, ref: np.ndarray, x0: np.ndarray, u: np.ndarray) -> tuple[str, float | None, bool | None, str]:
     n = ref.shape[1] - 1
     if isinstance(law, (LearningLaw, PDLaw)):
-        from .law import relative_degree_of
+        from .law import condition_gain_of, markov_rho, relative_degree_of
 
-        gain = law.learning_gain if isinstance(law, LearningLaw) else law.condition_gain(n)
+        gain = condition_gain_of(law, n)
+        assert gain is not None  # law (3) or the PD law
         d = law.relative_degree or relative_degree_of(plant, x0, u)
-        x, _ = plant.rollout(x0, u)
-        markov = _core.markov(plant._native(), np.ascontiguousarray(x.T), np.ascontiguousarray(u.T), d)
-        gains = np.broadcast_to(gain, (n,) + gain.shape[-2:])[: markov.shape[0]]
-        rho = _validate.largest_norm("I - L(k) A(k+d) F..F B", (np.eye(gain.shape[-2]) - g @ mk for g, mk in zip(gains, markov)))
+        rho = markov_rho(plant, gain, x0, u, d)
         name = "condition (4): max_k ||I - L(k) A(k+1) B||" if d == 1 else f"condition (4) for d = {d}: max_k ||I - L(k) A(k+{d}) F..F B||"
         if isinstance(law, PDLaw):
             name += " with L = Γp + Γd"

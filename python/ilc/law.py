@@ -94,6 +94,26 @@ def _degree(value: Any) -> int | None:
     return None if value is None else _validate.integer("relative_degree", value, minimum=1)
 
 
+def condition_gain_of(law: Any, n: int) -> np.ndarray | None:
+    """The gain condition (4) reads for ``law`` over a horizon of n: law (3)'s L, the PD
+    law's Γp + Γd; None for the other laws."""
+    if isinstance(law, LearningLaw):
+        return law.learning_gain
+    if isinstance(law, PDLaw):
+        return law.condition_gain(n)
+    return None
+
+
+def markov_rho(plant: Any, gain: np.ndarray, x0: np.ndarray, u: np.ndarray, d: int) -> float:
+    """max_k ||I - L(k) A(k+d) F..F B(x(k), k)||, condition (4)'s analogue for relative
+    degree d, along the trial of input u (r, n) from x0."""
+    n = u.shape[1]
+    x, _ = plant.rollout(x0, u)
+    markov = _core.markov(plant._native(), np.ascontiguousarray(x.T), np.ascontiguousarray(u.T), d)
+    gains = np.broadcast_to(gain, (n,) + gain.shape[-2:])[: markov.shape[0]]
+    return _validate.largest_norm("I - L(k) A(k+d) F..F B", (np.eye(gain.shape[-2]) - g @ mk for g, mk in zip(gains, markov)))
+
+
 def relative_degree_of(plant: Any, x0: np.ndarray, u0: np.ndarray) -> int:
     """The relative degree d of ``plant`` along its trial with input u0 (r, n) from x0:
     the smallest d with A(k+d) F_{k+d-1}..F_{k+1} B(x(k), k) != 0 for every k. Raises

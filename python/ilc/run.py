@@ -12,7 +12,7 @@ from . import _core, _validate
 from ._core_types import LearnOutput
 from .errors import IlcError
 from .disturbance import NO_DISTURBANCE, Disturbance
-from .law import Law, LearningLaw, PDLaw, relative_degree_of
+from .law import Law, LearningLaw, condition_gain_of, markov_rho, relative_degree_of
 from .learning_result import LearningResult, RegionExit  # (and importable from here, as they were)
 from .plants import Plant
 
@@ -349,7 +349,7 @@ def _checked_law(plant: Plant, law: Law, x0: np.ndarray, u0: np.ndarray,
     factor): law (3)'s predicted transient is warned (ilc.theory.TransientWarning) when it
     exceeds factor times the first error (factor None: not predicted)."""
     n = u0.shape[1]
-    gain = law.learning_gain if isinstance(law, LearningLaw) else law.condition_gain(n) if isinstance(law, PDLaw) else None
+    gain = condition_gain_of(law, n)
     given = getattr(law, "relative_degree", None)
     if not (gain is not None or law._degree_needed()):
         return law._native_for(plant, n, u0, given or 1)
@@ -372,10 +372,7 @@ def _checked_law(plant: Plant, law: Law, x0: np.ndarray, u0: np.ndarray,
     d = given or d
     if gain is not None and rho is None:
         try:
-            x, _ = plant.rollout(x0, u0)
-            markov = _core.markov(plant._native(), np.ascontiguousarray(x.T), np.ascontiguousarray(u0.T), d)
-            gains = np.broadcast_to(gain, (n,) + gain.shape[-2:])[: markov.shape[0]]
-            rho = _validate.largest_norm("I - L(k) A(k+d) F..F B", (np.eye(gain.shape[-2]) - g @ mk for g, mk in zip(gains, markov)))
+            rho = markov_rho(plant, gain, x0, u0, d)
         except IlcError:
             pass  # the run itself reports what is wrong
     if rho is not None and not rho < 1.0:
