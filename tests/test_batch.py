@@ -180,7 +180,8 @@ def test_a_batch_warns_when_condition_4_fails_as_a_single_run_does(paper):
 
 def test_a_batch_of_plants_names_how_many_fail_condition_4_and_the_worst():
     """Plants that differ: the warning counts the distinct plants that fail condition (4)
-    and names the realization of the worst, whose rho is its single run's."""
+    and names the realization of the worst (the first of equal ones), whose rho is its
+    single run's."""
     import warnings
 
     heavy, light = ilc.SingleLink(Jl=0.5), ilc.SingleLink(Jl=0.05)
@@ -193,4 +194,12 @@ def test_a_batch_of_plants_names_how_many_fail_condition_4_and_the_worst():
         ilc.BatchRun([heavy, heavy, light, light], law, y_d, x0, trials=3, first_realization=10, transient_warning=None)
     assert _condition_warnings(record) == [
         f"1 of the 2 distinct plants of this batch; the worst, realization 12: condition (4) fails for this plant and law: "
+        f"rho = {rho['light']:.6g} >= 1; the learning may diverge"]
+    # Equal plants that are distinct objects tie on rho: the first of them is named.
+    with warnings.catch_warnings(record=True) as record:
+        warnings.simplefilter("always")
+        ilc.BatchRun([ilc.SingleLink(Jl=0.05), ilc.SingleLink(Jl=0.05)], law, y_d, x0, trials=3, first_realization=10,
+                     transient_warning=None)
+    assert _condition_warnings(record) == [
+        f"2 of the 2 distinct plants of this batch; the worst, realization 10: condition (4) fails for this plant and law: "
         f"rho = {rho['light']:.6g} >= 1; the learning may diverge"]

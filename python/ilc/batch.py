@@ -262,7 +262,7 @@ class BatchRun:
             if report["zero_step"] is None and not report["rho"] < 1.0:
                 failing.append((report["rho"], b))
         if failing:
-            rho, b = max(failing)
+            rho, b = max(failing, key=lambda f: f[0])  # (the first of equal rhos, as _warn_transient)
             which = "" if len(first) == 1 else (f"{len(failing)} of the {len(first)} distinct plants of this batch; "
                                                 f"the worst, realization {self.first_realization + b}: ")
             warnings.warn(which + _condition_failure(rho), ConditionWarning, stacklevel=4)
