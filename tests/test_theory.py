@@ -118,6 +118,29 @@ def test_rank_failure_is_an_error():
         theory.inverse_gain(plant, np.zeros((2, 11)), 0.5)
 
 
+def test_analyze_says_why_law_3_has_no_rest_point(link):
+    """A gain with L A(k+1) B = 0 (L = [1, 0] reads only the angle, which u(k) does not
+    move at k+1): law (3) has no rest point, and the report says so with
+    law_rest_point's reason instead of leaving rest_point None silently; the paper's
+    gain has one and no such line."""
+    import warnings
+
+    y, x0 = link.reference(horizon=60)
+    blind = ilc.LearningLaw([[1.0, 0.0]])
+    with pytest.raises(ilc.ParameterError) as raised:
+        theory.law_rest_point(link, blind, y, x0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", theory.ConditionWarning)  # rho = 1: no bounds, warned
+        report = theory.analyze(link, blind, y, x0, lifted_power=0)
+    assert report.rest_point is None
+    assert report.rest_point_failure == str(raised.value)
+    assert "singular at k = 0" in report.rest_point_failure
+    assert f"  law (3) has no rest point: {raised.value}" in report.lines()
+    paper = theory.analyze(link, ilc.LearningLaw([[2.0, 2.0]]), y, x0, lifted_power=0)
+    assert paper.rest_point is not None and paper.rest_point_failure is None
+    assert not any("no rest point" in line for line in paper.lines())
+
+
 def test_unreachable_reference_floor_is_the_rest_point(link):
     # the analytic rate of (28) is not reachable by the Euler model (docs/theory.md, Reachability)
     k = np.arange(61)

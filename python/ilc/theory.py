@@ -614,6 +614,9 @@ class TheoryReport:
     rest_point: Inversion | None
     bounds: Bounds | None
     lifted: LiftedReport | None
+    #: Why ``rest_point`` is None: law_rest_point's message (L(k) A(k+1) B singular, so
+    #: law (3) has no rest point); None when it was found.
+    rest_point_failure: str | None = None
     #: The plant's ``norm_units()``: :meth:`lines` shows norms over the outputs (the
     #: residual, the floor, the bound on dy) times the factor, labelled with the units.
     output_units: tuple[float, str] = (1.0, "")
@@ -660,6 +663,8 @@ class TheoryReport:
         if self.rest_point is not None and not self.inversion.reachable() and not self.inversion.unstable:
             out.append(f"  law (3) comes to rest with error floor max_k ||e(k)|| = {factor * self.rest_point.max_residual:.3g}"
                        f"{' ' + unit if unit else ''}")
+        if self.rest_point_failure is not None:
+            out.append(f"  law (3) has no rest point: {self.rest_point_failure}")
         b = self.bounds
         if b is None:
             out.append("bounds: none (rho >= 1: the theorem does not apply)")
@@ -700,11 +705,11 @@ def analyze(plant: Plant, law: LearningLaw, reference: Any, x0: Any, disturbance
     reachability of the reference and the lifted view, all before running anything."""
     lifted_power = _validate.integer("lifted_power", lifted_power)
     constants, inv, cond = proof_constants(plant, law, reference, x0, disturbance, region)
-    rest = None
+    rest, rest_failure = None, None
     try:
         rest = law_rest_point(plant, law, reference, x0)
-    except ParameterError:
-        pass
+    except ParameterError as exc:  # L(k) A(k+1) B singular: said in the report, not raised (the rest still holds)
+        rest_failure = str(exc)
     bounds = None
     if constants.rho < 1.0:
         bounds = constants.bounds(alpha)
@@ -713,6 +718,7 @@ def analyze(plant: Plant, law: LearningLaw, reference: Any, x0: Any, disturbance
     lifted = None
     if lifted_power > 0:
         lifted = lifted_analysis(plant, law, inv.x, inv.u, max_power=lifted_power)
-    return TheoryReport(constants=constants, condition=cond, inversion=inv, rest_point=rest, bounds=bounds, lifted=lifted,
+    return TheoryReport(constants=constants, condition=cond, inversion=inv, rest_point=rest, rest_point_failure=rest_failure,
+                        bounds=bounds, lifted=lifted,
                         output_units=plant.norm_units(), input_units=_units_of(plant.input_label(j) for j in range(plant.dims[1])),
                         state_units=_units_of(plant.state_label(j) for j in range(plant.dims[0])))
