@@ -248,7 +248,8 @@ def test_bounds_hold_in_simulation(make):
             continue  # rho_hat >= 1 for every alpha: the theorem gives nothing to check
         cases += 1
         T = 150
-        res = ilc.LearningRun(plant, law, y_d, x0, trials=T, disturbance=dist).run()
+        # (the bounds hold in every trial, whatever transient comes first: not predicted)
+        res = ilc.LearningRun(plant, law, y_d, x0, trials=T, disturbance=dist, transient_warning=None).run()
         m = theory.measured_alpha_norms(res, inv, b.alpha)
         du, dx, dy = m["du_alpha"], m["dx_alpha"], m["dy_alpha"]
         tol = 1e-9 * (1 + du[0])
@@ -274,7 +275,9 @@ def test_errors_vanish_without_disturbance(make):
         c, inv, _ = theory.proof_constants(plant, law, y_d, x0)
         b = c.bounds()
         assert b.eps == 0 and b.bound_du_alpha == b.bound_dx_alpha == b.bound_dy_alpha == 0
-        res = ilc.LearningRun(plant, law, y_d, x0, trials=300).run()
+        # (the transient some of these random plants go through before the errors
+        # vanish is not what this test checks: no prediction, no TransientWarning)
+        res = ilc.LearningRun(plant, law, y_d, x0, trials=300, transient_warning=None).run()
         m = theory.measured_alpha_norms(res, inv, b.alpha)
         scale = 1 + max(np.abs(inv.u).max(), np.abs(inv.x).max())
         for key in ("du_alpha", "dx_alpha", "dy_alpha"):
