@@ -708,7 +708,7 @@ def analyze(plant: Plant, law: LearningLaw, reference: Any, x0: Any, disturbance
     rest, rest_failure = None, None
     try:
         rest = law_rest_point(plant, law, reference, x0)
-    except ParameterError as exc:  # L(k) A(k+1) B singular: said in the report, not raised (the rest still holds)
+    except ParameterError as exc:  # L(k) A(k+1) B singular: reported, not raised (the other findings stand)
         rest_failure = str(exc)
     bounds = None
     if constants.rho < 1.0:
