@@ -203,3 +203,25 @@ def test_a_batch_of_plants_names_how_many_fail_condition_4_and_the_worst():
     assert _condition_warnings(record) == [
         f"2 of the 2 distinct plants of this batch; the worst, realization 10: condition (4) fails for this plant and law: "
         f"rho = {rho['light']:.6g} >= 1; the learning may diverge"]
+
+
+def test_a_batch_finds_its_relative_degree_once(paper, monkeypatch):
+    """Its transient prediction, its condition check and its law read one relative
+    degree, found when the batch is built: condition (4) at x0 is evaluated once for the
+    degree and once for the check, and not again when it runs."""
+    import ilc.batch
+
+    link, law, y_d, x0 = paper
+    calls = []
+    evaluate = ilc.batch.condition_at_start
+
+    def counted(*args):
+        calls.append(args[1] is None)  # True: the probe for the relative degree
+        return evaluate(*args)
+
+    monkeypatch.setattr(ilc.batch, "condition_at_start", counted)
+    run = ilc.BatchRun(link, law, y_d, x0, realizations=3, trials=4)
+    assert calls == [True, False]
+    res = run.run()
+    assert calls == [True, False]
+    np.testing.assert_array_equal(res.next_input[0], ilc.LearningRun(link, law, y_d, x0, trials=4).run().next_input)

@@ -9,6 +9,7 @@ disturbances, however the batch is split, so the numbers do not depend on the sp
 from __future__ import annotations
 
 import contextvars
+import functools
 import warnings
 from concurrent.futures import Executor
 from dataclasses import dataclass, field, replace
@@ -19,6 +20,7 @@ import numpy as np
 from . import _core, _validate
 from .disturbance import NO_DISTURBANCE, Disturbance
 from .errors import IlcError
+from .condition import at_start as condition_at_start
 from .law import Law, LearningLaw, condition_gain_of, relative_degree_of
 from .plants import Plant, VectorizedPlant
 
@@ -248,7 +250,7 @@ class BatchRun:
 
         n = self.reference.shape[1] - 1
         gain = condition_gain_of(self.law, n)
-        if gain is None or isinstance(self.plants[0], VectorizedPlant) or self._relative_degree() != 1:
+        if gain is None or isinstance(self.plants[0], VectorizedPlant) or self._relative_degree != 1:
             return
         first: dict[int, tuple[int, Plant]] = {}  # each distinct plant and its first realization
         for b, plant in enumerate(self.plants):
@@ -256,11 +258,11 @@ class BatchRun:
         failing = []
         for b, plant in first.values():
             try:
-                report = _core.condition_rho_at_start(plant._native(), gain, self.x0, n)
+                rho, zero_step = condition_at_start(plant, gain, self.x0, n)
             except IlcError:
                 continue  # the batch itself reports what is wrong with the plant
-            if report["zero_step"] is None and not report["rho"] < 1.0:
-                failing.append((report["rho"], b))
+            if zero_step is None and rho is not None and not rho < 1.0:
+                failing.append((rho, b))
         if failing:
             rho, b = max(failing, key=lambda f: f[0])  # (the first of equal rhos, as _warn_transient)
             which = "" if len(first) == 1 else (f"{len(failing)} of the {len(first)} distinct plants of this batch; "
@@ -276,7 +278,7 @@ class BatchRun:
 
         if not isinstance(self.law, LearningLaw) or self.trials < 2 or isinstance(self.plants[0], VectorizedPlant):
             return
-        n, d = self.reference.shape[1] - 1, self._relative_degree()
+        n, d = self.reference.shape[1] - 1, self._relative_degree
         gain = self.law.checked_gain(n)
         # One prediction per distinct (plant, first input): realization b has plant b (or
         # the one plant) and u0[b] (or the one u0).
@@ -464,13 +466,16 @@ class BatchRun:
         )
 
 
+    @functools.cached_property
     def _relative_degree(self) -> int:
-        """The law's relative degree, or where it needs one found, the first plant's."""
+        """The law's relative degree, or where it needs one found, the first plant's:
+        found once per batch (its warnings and its law read it), from one evaluation
+        of condition (4) at x0 unless some A(k+1) B(x0, k) is 0."""
         plant, u0 = self.plants[0], (self.u0[0] if self.u0.ndim == 3 else self.u0)
         d = getattr(self.law, "relative_degree", None) or 1
         if self.law._degree_needed():
             try:
-                if not _first_markov_nonzero(plant, self.x0, u0):
+                if condition_at_start(plant, None, self.x0, u0.shape[1])[1] is not None:
                     d = relative_degree_of(plant, self.x0, u0)
             except Exception:  # noqa: BLE001 - a probe: the batch itself reports what is wrong with the plant
                 pass
@@ -479,15 +484,9 @@ class BatchRun:
     def _native_law(self) -> Any:
         """The Rust law of the batch (its relative degree found from the first plant)."""
         u0 = self.u0[0] if self.u0.ndim == 3 else self.u0
-        return self.law._native_for(self.plants[0], self.reference.shape[1] - 1, u0, self._relative_degree())
+        return self.law._native_for(self.plants[0], self.reference.shape[1] - 1, u0, self._relative_degree)
 
 
-def _first_markov_nonzero(plant: Plant, x0: np.ndarray, u0: np.ndarray) -> bool:
-    """Whether every A(k+1) B(x0, k) is nonzero (relative degree 1), in one evaluation."""
-    _, r, m = plant.dims
-    n = u0.shape[1]
-    report = _core.condition_rho_at_start(plant._native(), np.zeros((r, m)), x0, n)
-    return report["zero_step"] is None
 
 
 #: Batches of more plant-steps than this run in groups of trials (see BatchRun.run).

@@ -10,6 +10,7 @@ import numpy as np
 
 from . import _core, _validate
 from ._core_types import LearnOutput
+from .condition import at_start as condition_at_start
 from .errors import IlcError
 from .disturbance import NO_DISTURBANCE, Disturbance
 from .law import Law, LearningLaw, condition_gain_of, markov_rho, relative_degree_of
@@ -357,16 +358,15 @@ def _checked_law(plant: Plant, law: Law, x0: np.ndarray, u0: np.ndarray,
     degree_note = ""
     # Condition (4) as the core computes it (exact where B does not depend on x, as for
     # the single link; else along x0, where a failure means the sup fails too).
-    _, r, m = plant.dims
     try:
-        report = _core.condition_rho_at_start(plant._native(), gain if gain is not None else np.zeros((r, m)), x0, n)
+        rho_at_x0, zero_step = condition_at_start(plant, gain, x0, n)
     except IlcError:
         return law._native_for(plant, n, u0, given or 1)  # the run itself reports what is wrong
-    d = 1 if report["zero_step"] is None else relative_degree_of(plant, x0, u0)
-    if gain is not None and (given or d) == 1:
-        rho = report["rho"]
+    d = 1 if zero_step is None else relative_degree_of(plant, x0, u0)
+    if (given or d) == 1:
+        rho = rho_at_x0
     if given == 1 and d > 1:
-        degree_note = (f"; A(k+1) B = 0 at k = {report['zero_step']}: the plant's relative degree is {d} (u(k) first "
+        degree_note = (f"; A(k+1) B = 0 at k = {zero_step}: the plant's relative degree is {d} (u(k) first "
                        f"moves the output at k + {d}): measure a rate, or pair u(k) with e(k+{d}) "
                        f"(relative_degree={d}, or None to find it)")
     d = given or d
