@@ -32,13 +32,6 @@ def records():
     return adversarial.run_range(SEED, 0, CASES)
 
 
-#: Cases that finish or time out depending on the machine's speed and load (a timeout
-#: is a defect in the slice): not counted, and skipped as known defects, with why.
-SLOW: dict[int, str] = {
-    1371: "design.q_cutoff on a 3-state LTI plant takes 3-20 s (31 criterion evaluations of 2049 frequencies in Python)",
-}
-
-
 def test_the_slice_ran_every_case(records):
     assert [r["i"] for r in records] == list(range(CASES))
     outcomes = {r["outcome"] for r in records}
@@ -46,16 +39,18 @@ def test_the_slice_ran_every_case(records):
 
 
 def test_the_slice_has_no_new_defects(records):
-    new = [r for r in records if r["outcome"].startswith("DEFECT") and r["i"] not in KNOWN and r["i"] not in SLOW]
+    new = [r for r in records if r["outcome"].startswith("DEFECT") and r["i"] not in KNOWN]
     lines = [f"case {r['i']} ({r['family']}): {r['outcome']} {r.get('exception', '')}: {r.get('message', r.get('where', ''))[:200]}"
              f"\n    replay: python fuzz/adversarial.py --seed {SEED} --replay {r['i']}" for r in new]
     assert not new, f"{len(new)} new defect(s):\n" + "\n".join(lines)
 
 
-@pytest.mark.parametrize("index", [pytest.param(i, marks=pytest.mark.xfail(strict=True, reason=why), id=f"case-{i}")
-                                   for i, why in sorted(KNOWN.items())]
-                         + [pytest.param(i, marks=pytest.mark.skip(reason=f"slow, not decided by the code: {why}"), id=f"case-{i}")
-                            for i, why in sorted(SLOW.items())])
-def test_known_defect(index):
-    (rec,) = adversarial.run_range(SEED, index, index + 1)
-    assert not rec["outcome"].startswith("DEFECT"), rec
+# (Defined only while some defect is known: an empty parameter list would be a skip.
+# Case 1371, design.q_cutoff on a 3-state plant, timed out on slow machines until the
+# bisection stopped recomputing the plant's side of the criterion: 3-20 s, now 0.3 s.)
+if KNOWN:
+    @pytest.mark.parametrize("index", [pytest.param(i, marks=pytest.mark.xfail(strict=True, reason=why), id=f"case-{i}")
+                                       for i, why in sorted(KNOWN.items())])
+    def test_known_defect(index):
+        (rec,) = adversarial.run_range(SEED, index, index + 1)
+        assert not rec["outcome"].startswith("DEFECT"), rec

@@ -104,6 +104,9 @@ def test_the_q_cutoff_meets_the_criterion_and_makes_a_diverging_law_converge():
     ref = (np.sin(2 * np.pi * t / t[-1]) ** 2)[None, :]
     d = design.q_cutoff(plant, [[1.0]], ref, np.zeros(2), lead=2, margin=0.05, dt=dt)
     assert abs(d.criterion - 0.95) < 1e-6 and 0 < d.cutoff < 50
+    # The bisection's criterion (the plant's side computed once) is the checks module's
+    # for the designed law, to the bit.
+    assert d.criterion == ilc.checks._criterion(plant, d.law, ref, np.zeros(2), np.zeros((1, 300)))[1]
     # The same criterion from the checks module, at the cutoff and above it.
     above = ilc.checks.check_law(plant, ilc.FilteredLaw(learning_gain=[[1.0]], lead=2, q_order=2, q_cutoff=1.5 * d.cutoff, dt=dt),
                                  ref, np.zeros(2), max_dim=0)

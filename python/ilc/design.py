@@ -514,12 +514,25 @@ def q_cutoff(plant: Plant, learning_gain: Any, reference: Any, x0: Any, *, lead:
     nyquist = 0.5 / step
     base = FilteredLaw(learning_gain=learning_gain, lead=lead, q_order=q_order, dt=step)
     base._check(plant, ref.shape[1] - 1)  # the gain's shape against the plant's (r, m)
-    u0 = np.zeros((r, ref.shape[1] - 1))
+    # The plant's side of the criterion, ||I - L e^(jw lead) G(e^jw)|| per frequency, does
+    # not depend on the cutoff: computed once, not in each of the bisection's 31
+    # evaluations. Each is then checks._criterion's value for that cutoff's law: the same
+    # operations on the same 2049 frequencies (a test compares them).
+    w = np.linspace(0.0, math.pi, 2049)
+    G = _response(abc, w)
+    L = base.learning_gain[None] * np.exp(1j * w * (base.lead or 1))[:, None, None]
+    pole_free = bool(np.isfinite(G).all())
+    plant_side = np.array([np.linalg.norm(np.eye(r) - L[i] @ G[i], 2) if np.all(np.isfinite(G[i])) else np.inf for i in range(len(w))])
+
+    def filter_side(law: FilteredLaw) -> np.ndarray:
+        """|Q(e^jw)|^2 of ``law``'s Q (a cutoff is set: never the default)."""
+        q_b, q_a = law.q_filter(plant) or (np.ones(1), np.ones(1))
+        return np.abs(_filter_response(q_b, q_a, w)) ** 2
 
     def value(cutoff: float) -> float:
-        law = replace(base, q_cutoff=cutoff)
-        v = _criterion(plant, law, ref, x0, u0)[1]
-        return math.inf if v is None else float(v)
+        if not pole_free:  # a pole on the unit circle: the criterion fails there (checks._criterion)
+            return math.inf
+        return max((filter_side(replace(base, q_cutoff=cutoff)) * plant_side).tolist())
 
     target = 1.0 - margin
     top = 0.99 * nyquist  # a Butterworth design closer to Nyquist is ill-conditioned
@@ -538,16 +551,10 @@ def q_cutoff(plant: Plant, learning_gain: Any, reference: Any, x0: Any, *, lead:
                                            "(|1 - L G| > 1 already at low frequency: lower the gain or change the lead)")
         cutoff = lo
     law = replace(base, q_cutoff=cutoff)
-    w = np.linspace(0.0, math.pi, 2049)
-    G = _response(abc, w)
-    d = law.lead or 1
-    L = law.learning_gain[None] * np.exp(1j * w * d)[:, None, None]
-    plant_side = np.array([np.linalg.norm(np.eye(r) - L[i] @ G[i], 2) if np.all(np.isfinite(G[i])) else np.inf for i in range(len(w))])
-    q_b, q_a = law.q_filter(plant) or (np.ones(1), np.ones(1))  # a cutoff is set: never the default
     with np.errstate(divide="ignore"):
-        filter_side = 1.0 / np.abs(_filter_response(q_b, q_a, w)) ** 2
+        inverse_filter_side = 1.0 / filter_side(law)
     return FilterDesign(law=law, cutoff=cutoff, criterion=value(cutoff), margin=margin, frequency=w, plant_side=plant_side,
-                        filter_side=filter_side, plant=plant, reference=ref, x0=x0)
+                        filter_side=inverse_filter_side, plant=plant, reference=ref, x0=x0)
 
 
 # --------------------------------------------------------------------------- gradient, norm-optimal
