@@ -38,6 +38,9 @@ from ilc.config import load_config
 
 pytestmark = [
     pytest.mark.filterwarnings("ignore::ilc.theory.ConditionWarning"),  # rho >= 1 is a result, not an error
+    # (so are a growing transient and an unreachable reference of drawn plants and gains)
+    pytest.mark.filterwarnings("ignore::ilc.theory.TransientWarning"),
+    pytest.mark.filterwarnings("ignore::ilc.theory.ReachabilityWarning"),
     pytest.mark.filterwarnings("ignore:No artists with labels:UserWarning"),  # plot(trials=[])
     pytest.mark.filterwarnings("ignore:overflow encountered:RuntimeWarning"),  # norms of given 1e300 disturbances
 ]
