@@ -18,9 +18,9 @@ from typing import TYPE_CHECKING, Any, Callable, Sequence
 import numpy as np
 
 from . import _core, _validate
+from .condition import at_start as condition_at_start
 from .disturbance import NO_DISTURBANCE, Disturbance
 from .errors import IlcError
-from .condition import at_start as condition_at_start
 from .law import Law, LearningLaw, condition_gain_of, relative_degree_of
 from .plants import Plant, VectorizedPlant
 
@@ -485,8 +485,6 @@ class BatchRun:
         """The Rust law of the batch (its relative degree found from the first plant)."""
         u0 = self.u0[0] if self.u0.ndim == 3 else self.u0
         return self.law._native_for(self.plants[0], self.reference.shape[1] - 1, u0, self._relative_degree)
-
-
 
 
 #: Batches of more plant-steps than this run in groups of trials (see BatchRun.run).
