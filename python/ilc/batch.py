@@ -18,7 +18,7 @@ from typing import TYPE_CHECKING, Any, Callable, Sequence
 import numpy as np
 
 from . import _core, _validate
-from .condition import at_start as condition_at_start
+from .condition import _at_start as condition_at_start
 from .disturbance import NO_DISTURBANCE, Disturbance
 from .errors import IlcError
 from .law import Law, LearningLaw, condition_gain_of, relative_degree_of

@@ -61,12 +61,13 @@ def condition_rho(plant: Plant, law: LearningLaw, states: Any) -> ConditionRepor
     return ConditionReport(**out)
 
 
-def at_start(plant: Plant, gain: np.ndarray | None, x0: np.ndarray, n: int) -> tuple[float | None, int | None]:
+def _at_start(plant: Plant, gain: np.ndarray | None, x0: np.ndarray, n: int) -> tuple[float | None, int | None]:
     """Condition (4) as a run or a batch checks it before its first trial, in one
     evaluation by the core over k = 0..n-1 at x0 (exact where B does not depend on x):
     (rho of ``gain``, or None without one; the first k where A(k+1) B(x0, k) = 0, or
     None: relative degree 1 there). Raises :class:`~ilc.IlcError` for a plant that the
-    core refuses (the run itself then reports it, with its trials)."""
+    core refuses (the run itself then reports it, with its trials). Internal: the
+    arguments are the run's, already checked."""
     _, r, m = plant.dims
     report = _core.condition_rho_at_start(plant._native(), np.zeros((r, m)) if gain is None else gain, x0, n)
     return (None if gain is None else report["rho"]), report["zero_step"]

@@ -10,7 +10,7 @@ import numpy as np
 
 from . import _core, _validate
 from ._core_types import LearnOutput
-from .condition import at_start as condition_at_start
+from .condition import _at_start as condition_at_start
 from .errors import IlcError
 from .disturbance import NO_DISTURBANCE, Disturbance
 from .law import Law, LearningLaw, condition_gain_of, markov_rho, relative_degree_of
