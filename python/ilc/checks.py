@@ -96,6 +96,13 @@ def _response(abc: tuple[np.ndarray, np.ndarray, np.ndarray], w: np.ndarray) -> 
     return out
 
 
+def _plant_side(G: np.ndarray, L: np.ndarray) -> np.ndarray:
+    """||I - L(e^jw) G(e^jw)|| for each frequency of G and L (len(w), ., .): the plant's
+    side of Norrlöf's criterion; infinite where G is (a pole on the unit circle)."""
+    eye = np.eye(L.shape[1])
+    return np.array([np.linalg.norm(eye - L[i] @ G[i], 2) if np.all(np.isfinite(G[i])) else np.inf for i in range(len(G))])
+
+
 def _filter_response(b: np.ndarray, a: np.ndarray, w: np.ndarray) -> np.ndarray:
     z = np.exp(-1j * w)
     return np.polyval(np.asarray(b)[::-1], z) / np.polyval(np.asarray(a)[::-1], z)
@@ -242,10 +249,10 @@ def _criterion(plant: Plant, law: Law, ref: np.ndarray, x0: np.ndarray, u: np.nd
             if mabc is None:
                 return "sup_w |Q|^2 ||I - L G||", None, None, "the model is not LTI"
             L = law.inverse_gamma * np.linalg.pinv(_response(mabc, w))
-        r = L.shape[1]
         poles = [i for i in range(len(w)) if not np.all(np.isfinite(G[i]))]
         finite = [i for i in range(len(w)) if i not in poles]
-        worst = max(float(Q2[i] * np.linalg.norm(np.eye(r) - L[i] @ G[i], 2)) for i in finite) if finite else np.inf
+        side = _plant_side(G, L)
+        worst = max(float(Q2[i] * side[i]) for i in finite) if finite else np.inf
         note = "LTI plant, 2049 frequencies"
         if poles:
             worst = np.inf

@@ -25,7 +25,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from . import _validate
-from .checks import _criterion, _filter_response, _lti, _response
+from .checks import _criterion, _filter_response, _lti, _plant_side, _response
 from .errors import DivergenceError
 from .law import FilteredLaw, GradientLaw, LearningLaw, NormOptimalLaw, PDLaw
 from .plants import Plant
@@ -508,7 +508,7 @@ def q_cutoff(plant: Plant, learning_gain: Any, reference: Any, x0: Any, *, lead:
     if step is None:
         raise _validate.ParameterError("dt: the cutoff is in Hz; give the sampling interval (this plant has no dt)")
     step = _validate.real("dt", step, positive=True)
-    _, r, m = plant.dims
+    m = plant.dims[2]
     ref = _validate.array("reference", reference, (m, None), "(m, n+1)")
     x0 = _validate.array("x0", x0, (plant.dims[0],), "(p,)")
     nyquist = 0.5 / step
@@ -522,7 +522,7 @@ def q_cutoff(plant: Plant, learning_gain: Any, reference: Any, x0: Any, *, lead:
     G = _response(abc, w)
     L = base.learning_gain[None] * np.exp(1j * w * (base.lead or 1))[:, None, None]
     pole_free = bool(np.isfinite(G).all())
-    plant_side = np.array([np.linalg.norm(np.eye(r) - L[i] @ G[i], 2) if np.all(np.isfinite(G[i])) else np.inf for i in range(len(w))])
+    plant_side = _plant_side(G, L)
 
     def filter_side(law: FilteredLaw) -> np.ndarray:
         """|Q(e^jw)|^2 of ``law``'s Q (a cutoff is set: never the default)."""
