@@ -189,8 +189,25 @@ pub fn butterworth(order: usize, cutoff: f64, dt: f64) -> Result<IirFilter, IlcE
     };
     let zeros = vec![Complex::new(-1.0, 0.0); order];
     let b: Vec<f64> = poly(&zeros).iter().map(|v| v * k).collect();
-    IirFilter::new("q filter", &b, &poly(&digital))
+    let a = poly(&digital);
+    // A low cutoff puts the poles next to z = 1, where the coefficients of (b, a) cancel in
+    // round-off: the filter passes less than the signal's mean (order 8 at 1% of Nyquist is
+    // off by 5e-3). Refused, as a Q that does not pass w = 0 stops the learning there.
+    let dc = b.iter().sum::<f64>() / a.iter().sum::<f64>();
+    if !((dc - 1.0).abs() <= DC_GAIN_TOLERANCE) {
+        return Err(IlcError::InvalidParameter {
+            what: "q_cutoff",
+            message: format!(
+                "{cutoff} Hz is too low for a Butterworth of order {order} at dt = {dt}: its coefficients lose the \
+                 filter to round-off (its gain at w = 0 is {dc:e}, not 1); raise the cutoff or lower the order"
+            ),
+        });
+    }
+    IirFilter::new("q filter", &b, &a)
 }
+
+/// How far from 1 [`butterworth`]'s gain at w = 0 may be before the design is refused.
+pub const DC_GAIN_TOLERANCE: f64 = 1e-6;
 
 /// How the zero-phase filter Q treats the ends of the trial.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -386,5 +403,24 @@ impl LawState for FilteredRun {
             next.iter_mut().zip(b.iter()).for_each(|(v, b)| *v += b);
         }
         Ok(Next::Trial)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn butterworth_refuses_coefficients_that_lose_the_gain_at_w_0() {
+        // order 8 at 1% of Nyquist: sum(b) / sum(a) is 1 - 5e-3 in (b, a) form (scipy's too)
+        match butterworth(8, 0.5, 0.01) {
+            Err(IlcError::InvalidParameter { what, message }) => {
+                assert_eq!(what, "q_cutoff");
+                assert!(message.contains("too low for a Butterworth of order 8"), "{message}");
+            }
+            other => panic!("expected a refusal, got {other:?}"),
+        }
+        assert!(butterworth(4, 0.5, 0.01).is_ok());
+        assert!(butterworth(8, 5.0, 0.01).is_ok());
     }
 }
