@@ -126,6 +126,61 @@ def test_the_q_cutoff_meets_the_criterion_and_makes_a_diverging_law_converge():
     assert len(fig.axes[0].lines) == 4
 
 
+def mass_spring_damper(m=0.5, k=20.0, c=0.4, dt=0.01):
+    """Position of a mass on a spring: DC gain 1/k."""
+    return ilc.from_control(control.c2d(control.ss([[0, 1], [-k / m, -c / m]], [[0], [1 / m]], [[1, 0]], [[0]]), dt))
+
+
+def test_the_q_design_refuses_a_gain_no_q_can_help():
+    # Every Butterworth Q passes w = 0, so the criterion is never below |1 - L G(1)|:
+    # here |1 - 40 / 20| = 1 > 0.95. The bisection used to chase a cutoff of 7e-7 Hz,
+    # whose Q lost its DC gain to round-off and stopped all learning.
+    t = np.arange(201) * 0.01
+    ref = (0.01 * np.sin(np.pi * t / 2) ** 2)[None, :]
+    with pytest.raises(ilc.ParameterError, match=r"learning_gain: \|\|I - L G\(1\)\|\| = 1 at w = 0"):
+        design.q_cutoff(mass_spring_damper(), [[40.0]], ref, np.zeros(2), lead=1)
+    d = design.q_cutoff(mass_spring_damper(), [[4.0]], ref, np.zeros(2), lead=1)  # |1 - 4 / 20| = 0.8 at w = 0
+    assert abs(d.criterion - 0.95) < 1e-6 and d.plant_side[0] == pytest.approx(0.8, abs=1e-12)
+
+
+def test_a_butterworth_whose_coefficients_lose_its_dc_gain_is_refused():
+    from scipy.signal import butter
+
+    # scipy's (b, a) of the same design is off at w = 0 as well: it is the form, not the code.
+    b, a = butter(8, 0.5, fs=100.0)
+    assert abs(b.sum() / a.sum() - 1) > 1e-3
+    with pytest.raises(ilc.ParameterError, match="q_cutoff: 0.5 Hz is too low for a Butterworth of order 8"):
+        ilc.FilteredLaw(learning_gain=[[1.0]], q_order=8, q_cutoff=0.5, dt=0.01).q_filter()
+    b, a = ilc.FilteredLaw(learning_gain=[[1.0]], q_order=4, q_cutoff=0.5, dt=0.01).q_filter()
+    assert abs(b.sum() / a.sum() - 1) < 1e-6  # order 4 at 1% of Nyquist still passes it
+
+
+def test_the_q_design_gives_the_error_energy_above_its_cutoff():
+    plant, dt, n = lag_plant(), 0.01, 300
+    k = np.arange(n + 1)
+    # Two DFT bins of e_0(1..n) (x0 = 0, so y_0 = 0 and e_0 = y_d): 1 Hz and 5 Hz around
+    # the cutoff of 1.85 Hz. Their shares of the energy are a^2 / (a_1^2 + a_2^2).
+    def ref(a_low, a_high):
+        return (a_low * np.sin(2 * np.pi * 3 * k / n) + a_high * np.sin(2 * np.pi * 15 * k / n))[None, :]
+
+    d = design.q_cutoff(plant, [[1.0]], ref(1.0, 0.5), np.zeros(2), lead=2, dt=dt)
+    assert 1.0 < d.cutoff < 5.0
+    assert abs(d.error_above_cutoff - 0.25 / 1.25) < 1e-12
+    assert "20% of the first trial's error energy lies above the cutoff" in d.lines()[0]
+    with pytest.warns(ilc.theory.FilterWarning, match="80% of the first trial's error energy lies above the cutoff"):
+        high = design.q_cutoff(plant, [[1.0]], ref(0.5, 1.0), np.zeros(2), lead=2, dt=dt)
+    assert high.cutoff == d.cutoff and abs(high.error_above_cutoff - 0.8) < 1e-12
+
+
+def test_a_q_check_whose_input_never_moved_measures_no_contraction():
+    # A zero reference from rest: e_0 = 0, so the input stays at 0 and has no ratios.
+    d = design.q_cutoff(lag_plant(), [[1.0]], np.zeros((1, 51)), np.zeros(2), lead=2, dt=0.01)
+    assert d.error_above_cutoff == 0.0
+    check = d.check(10)
+    assert check.measured_contraction is None and np.all(check.error_norm == 0)
+    assert "not measured: the input did not move" in check.lines()[0]
+
+
 def test_the_q_design_needs_an_lti_plant_and_a_sampling_interval():
     with pytest.raises(ilc.ParameterError, match="LTI"):
         design.q_cutoff(LINK, [[2.0, 2.0]], YD, XD0, dt=0.05)
@@ -147,6 +202,25 @@ def test_ilc_design_prints_the_design_next_to_its_run(tmp_path, capfd):
     assert "rho = 0 (exact" in out and "trials to 1e-6" in out
     report = json.loads((tmp_path / "d.json").read_text())
     assert report["design"] == "p_gain" and abs(report["learning_gain"][0][1] - 3.4) < 1e-9
+
+
+def test_ilc_design_finds_the_q_cutoff_of_a_filtered_law(tmp_path, capfd):
+    lag = lag_plant()
+    t = np.arange(301) * 0.01
+    ref = (np.sin(2 * np.pi * t / t[-1]) ** 2)[None, :]
+    cfg = tmp_path / "lag.toml"
+    # repr of a float is the shortest decimal that reads back as the same double
+    cfg.write_text(f'[plant]\nmodel = "linear_time_varying"\nA = {lag.A.tolist()}\nB = {lag.B.tolist()}\nC = {lag.C.tolist()}\n'
+                   f'dt = 0.01\n[reference]\nvalues = {ref.tolist()}\nx0 = [0.0, 0.0]\n'
+                   '[law]\ntype = "filtered"\nlearning_gain = [[1.0]]\nlead = 2\nq_order = 2\n[run]\ntrials = 60\n')
+    assert main(["design", str(cfg), "--no-plot", "--json", str(tmp_path / "d.json")]) == 0
+    out = capfd.readouterr().out
+    assert "Q filter: Butterworth order 2, cutoff 1.8453 Hz" in out and "contraction per trial" in out
+    report = json.loads((tmp_path / "d.json").read_text())
+    same = design.q_cutoff(lag, [[1.0]], ref, np.zeros(2), lead=2)
+    assert report["design"] == "q_cutoff" and report["cutoff_hz"] == same.cutoff and report["criterion"] == same.criterion
+    assert report["error_above_cutoff"] == same.error_above_cutoff < 0.01
+    assert report["measured_contraction"] <= report["criterion"] and len(report["error_norm"]) == 60
 
 
 def ramp_oscillator():

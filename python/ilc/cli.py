@@ -187,7 +187,8 @@ def _design(config: Any, args: argparse.Namespace) -> dict[str, Any]:
             except ImportError as exc:
                 print(f"ilc: no figure ({exc})", file=sys.stderr)
         return {"design": "q_cutoff", "cutoff_hz": filt.cutoff, "criterion": filt.criterion, "margin": filt.margin,
-                "measured_contraction": measured.measured_contraction, "error_norm": measured.error_norm.tolist()}
+                "error_above_cutoff": filt.error_above_cutoff, "measured_contraction": measured.measured_contraction,
+                "error_norm": measured.error_norm.tolist()}
     if isinstance(law, (GradientLaw, NormOptimalLaw)):
         if isinstance(law, GradientLaw):
             chosen = design.gradient_step(plant, reference, x0, rate=args.rate, trials=config.run.trials)

@@ -29,6 +29,7 @@ from .checks import _criterion, _filter_response, _lti, _plant_side, _response
 from .errors import DivergenceError
 from .law import FilteredLaw, GradientLaw, LearningLaw, NormOptimalLaw, PDLaw
 from .plants import Plant
+from .warning_types import FilterWarning
 from .theory import invert_reference, lifted_analysis
 
 if TYPE_CHECKING:  # matplotlib is optional
@@ -418,12 +419,15 @@ class FilterDesign:
     """A Q-filter cutoff for an LTI plant: ``law`` (the gain and lead with a Butterworth Q
     of ``q_order`` at ``cutoff`` Hz), ``criterion`` = sup_w |Q(e^jw)|^2 ||I - L(e^jw) G(e^jw)||
     (below 1 - margin), ``frequency`` (rad/sample) with ``plant_side`` ||I - L G|| and
-    ``filter_side`` 1/|Q|^2: the criterion holds where the first is below the second."""
+    ``filter_side`` 1/|Q|^2: the criterion holds where the first is below the second.
+    ``error_above_cutoff`` is the share of the first trial's error energy (u_0 = 0, the
+    DFT of e_0(1..n)) above the cutoff, which Q keeps the law from learning."""
 
     law: FilteredLaw
     cutoff: float
     criterion: float
     margin: float
+    error_above_cutoff: float
     frequency: np.ndarray = field(repr=False)
     plant_side: np.ndarray = field(repr=False)
     filter_side: np.ndarray = field(repr=False)
@@ -433,7 +437,8 @@ class FilterDesign:
 
     def lines(self) -> list[str]:
         return [f"Q filter: Butterworth order {self.law.q_order}, cutoff {self.cutoff:.6g} Hz; "
-                f"sup_w |Q|^2 ||I - L G|| = {self.criterion:.6g} (<= 1 - margin = {1 - self.margin:.6g})"]
+                f"sup_w |Q|^2 ||I - L G|| = {self.criterion:.6g} (<= 1 - margin = {1 - self.margin:.6g}); "
+                f"{round(100 * self.error_above_cutoff, 3):.3g}% of the first trial's error energy lies above the cutoff"]
 
     def plot(self, path: Any = None) -> Figure:
         """||I - L G|| and 1/|Q|^2 over frequency (log-log): the criterion holds where
@@ -460,30 +465,37 @@ class FilterDesign:
 
     def check(self, trials: int = 100) -> "FilterCheck":
         """Runs the design (no disturbance, u_0 = 0) and measures the per-trial contraction of
-        the input's distance to its limit, max_i ||u_{i+1} - u_inf|| / ||u_i - u_inf|| (u_inf the
-        last trial's next input), next to the criterion that bounds it for long horizons."""
+        the law's update, max_i ||u_{i+2} - u_{i+1}|| / ||u_{i+1} - u_i|| over the trials (u_T the
+        last trial's next input), next to the criterion that bounds it for long horizons: the
+        updates follow u_{i+2} - u_{i+1} = M (u_{i+1} - u_i), M the law's map of one trial, so
+        no estimate of the limit enters (a limit taken from the last trial would bias the
+        last ratios of a short run). An input that never moves has nothing to measure: None."""
         from .run import LearningRun
 
         trials = _validate.integer("trials", trials, minimum=3)
         result = LearningRun(self.plant, self.law, self.reference, self.x0, trials=trials, keep_history=True).run()
-        limit = result.next_input
-        d = np.linalg.norm((result.u - limit[None]).reshape(trials, -1), axis=1)
-        keep = d[:-1] > 1e-8 * d[0]
+        inputs = np.concatenate([result.u, result.next_input[None]]).reshape(trials + 1, -1)
+        d = np.linalg.norm(np.diff(inputs, axis=0), axis=1)
+        keep = d[:-1] > 1e-8 * d[0]  # (below that, round-off would make up the ratio)
         ratios = d[1:][keep] / d[:-1][keep]
-        return FilterCheck(criterion=self.criterion, measured_contraction=float(ratios.max()) if ratios.size else 0.0,
+        return FilterCheck(criterion=self.criterion, measured_contraction=float(ratios.max()) if ratios.size else None,
                            error_norm=result.error_norm)
 
 
 @dataclass(frozen=True, eq=False)
 class FilterCheck:
     """The Q design's criterion (predicted worst contraction per trial, for long horizons)
-    next to the measured worst contraction of the input's distance to its limit."""
+    next to the measured worst contraction of the law's update from one trial to the next
+    (None when the input did not move)."""
 
     criterion: float
-    measured_contraction: float
+    measured_contraction: float | None
     error_norm: np.ndarray = field(repr=False)
 
     def lines(self) -> list[str]:
+        if self.measured_contraction is None:
+            return [f"contraction per trial: predicted {self.criterion:.4g}, not measured: the input did not move "
+                    "(Q passes none of what the law learns)"]
         return [f"{'':26}{'predicted':>12}{'measured':>12}",
                 f"{'contraction per trial':26}{self.criterion:>12.4g}{self.measured_contraction:>12.4g}"]
 
@@ -494,7 +506,11 @@ def q_cutoff(plant: Plant, learning_gain: Any, reference: Any, x0: Any, *, lead:
     filtered law Q[u + L e(k + lead)] meets Norrlöf's criterion
     sup_w |Q(e^jw)|^2 ||I - L e^(jw lead) G(e^jw)|| <= 1 - margin on the LTI ``plant``
     (bisection over (0, 0.99 Nyquist); the criterion grows with the cutoff). Where it holds
-    up to 0.99 Nyquist, that is the cutoff, and Q could be left out."""
+    up to 0.99 Nyquist, that is the cutoff, and Q could be left out.
+
+    Refused when no Q can meet it: every Butterworth Q passes w = 0, so the criterion is
+    never below ||I - L G(1)||. Warns (``FilterWarning``) when more than half the first
+    trial's error energy lies above the cutoff: the law then learns less than half of it."""
     if not isinstance(plant, Plant):
         raise _validate.ArgumentTypeError(f"plant: expected an ilc plant, got {type(plant).__name__}")
     abc = _lti(plant)
@@ -523,6 +539,10 @@ def q_cutoff(plant: Plant, learning_gain: Any, reference: Any, x0: Any, *, lead:
     L = base.learning_gain[None] * np.exp(1j * w * (base.lead or 1))[:, None, None]
     pole_free = bool(np.isfinite(G).all())
     plant_side = _plant_side(G, L)
+    target = 1.0 - margin
+    if pole_free and plant_side[0] > target:
+        raise _validate.ParameterError(f"learning_gain: ||I - L G(1)|| = {plant_side[0]:.6g} at w = 0, above 1 - margin = {target:.6g}, "
+                                       "and every Q passes w = 0: lower the gain or change the lead")
 
     def filter_side(law: FilteredLaw) -> np.ndarray:
         """|Q(e^jw)|^2 of ``law``'s Q (a cutoff is set: never the default)."""
@@ -532,9 +552,12 @@ def q_cutoff(plant: Plant, learning_gain: Any, reference: Any, x0: Any, *, lead:
     def value(cutoff: float) -> float:
         if not pole_free:  # a pole on the unit circle: the criterion fails there (checks._criterion)
             return math.inf
-        return max((filter_side(replace(base, q_cutoff=cutoff)) * plant_side).tolist())
+        try:
+            side = filter_side(replace(base, q_cutoff=cutoff))
+        except _validate.ParameterError:  # a cutoff too low for Q's coefficients (law.q_filter): no Q
+            return math.inf
+        return max((side * plant_side).tolist())
 
-    target = 1.0 - margin
     top = 0.99 * nyquist  # a Butterworth design closer to Nyquist is ill-conditioned
     if value(top) <= target:
         cutoff = top
@@ -548,13 +571,29 @@ def q_cutoff(plant: Plant, learning_gain: Any, reference: Any, x0: Any, *, lead:
                 hi = mid
         if lo == 0.0:
             raise _validate.ParameterError(f"margin: no cutoff meets the criterion with margin {margin} "
-                                           "(|1 - L G| > 1 already at low frequency: lower the gain or change the lead)")
+                                           f"(||I - L G|| exceeds {target:.6g} just above w = 0, where a Butterworth Q "
+                                           "cannot be built: lower the gain or change the lead)")
         cutoff = lo
     law = replace(base, q_cutoff=cutoff)
     with np.errstate(divide="ignore"):
         inverse_filter_side = 1.0 / filter_side(law)
-    return FilterDesign(law=law, cutoff=cutoff, criterion=value(cutoff), margin=margin, frequency=w, plant_side=plant_side,
-                        filter_side=inverse_filter_side, plant=plant, reference=ref, x0=x0)
+    above = _error_above(plant, ref, x0, cutoff, step)
+    if above > 0.5:
+        warnings.warn(f"q_cutoff: {100 * above:.3g}% of the first trial's error energy lies above the cutoff "
+                      f"{cutoff:.6g} Hz, where Q keeps the law from learning it", FilterWarning, stacklevel=2)
+    return FilterDesign(law=law, cutoff=cutoff, criterion=value(cutoff), margin=margin, error_above_cutoff=above, frequency=w,
+                        plant_side=plant_side, filter_side=inverse_filter_side, plant=plant, reference=ref, x0=x0)
+
+
+def _error_above(plant: Plant, ref: np.ndarray, x0: np.ndarray, cutoff: float, dt: float) -> float:
+    """The share of the energy of e_0(1..n) = y_d - y_0 (u_0 = 0) at DFT frequencies above
+    ``cutoff`` Hz (0 for an error that is zero)."""
+    n = ref.shape[1] - 1
+    e0 = ref[:, 1:] - plant.rollout(x0, np.zeros((plant.dims[1], n)))[1][:, 1:]
+    power = np.abs(np.fft.rfft(e0, axis=1)) ** 2
+    power[:, 1:(n + 1) // 2] *= 2  # the one-sided spectrum: the bins other than 0 and n/2 count twice
+    total = float(power.sum())
+    return float(power[:, np.fft.rfftfreq(n, dt) > cutoff].sum()) / total if total > 0 else 0.0
 
 
 # --------------------------------------------------------------------------- gradient, norm-optimal

@@ -25,7 +25,7 @@ from .norms import alpha_norm
 from .plants import Plant, _units_of
 from .learning_result import LearningResult
 # The warnings, by their documented names (ilc.theory.ConditionWarning, ...).
-from .warning_types import ConditionWarning, ReachabilityWarning, RegionWarning, TransientWarning
+from .warning_types import ConditionWarning, FilterWarning, ReachabilityWarning, RegionWarning, TransientWarning
 
 
 # --------------------------------------------------------------------------- A1

@@ -21,3 +21,8 @@ class ReachabilityWarning(UserWarning):
 class RegionWarning(ConditionWarning):
     """A run's state left the region over which the constants of the proof and
     condition (4) were estimated (see :class:`~ilc.run.RegionExit`)."""
+
+
+class FilterWarning(UserWarning):
+    """A Q-filter design (:func:`~ilc.design.q_cutoff`) whose cutoff lies below most of the
+    first trial's error energy: Q keeps the law from learning it."""
