@@ -29,8 +29,7 @@ from .checks import _criterion, _filter_response, _lti, _plant_side, _response
 from .errors import DivergenceError
 from .law import FilteredLaw, GradientLaw, LearningLaw, NormOptimalLaw, PDLaw
 from .plants import Plant
-from .warning_types import FilterWarning
-from .theory import invert_reference, lifted_analysis
+from .theory import FilterWarning, invert_reference, lifted_analysis
 
 if TYPE_CHECKING:  # matplotlib is optional
     from matplotlib.figure import Figure
@@ -495,7 +494,7 @@ class FilterCheck:
     def lines(self) -> list[str]:
         if self.measured_contraction is None:
             return [f"contraction per trial: predicted {self.criterion:.4g}, not measured: the input did not move "
-                    "(Q passes none of what the law learns)"]
+                    "(no error to learn, or a Q that passes none of it)"]
         return [f"{'':26}{'predicted':>12}{'measured':>12}",
                 f"{'contraction per trial':26}{self.criterion:>12.4g}{self.measured_contraction:>12.4g}"]
 
@@ -554,8 +553,10 @@ def q_cutoff(plant: Plant, learning_gain: Any, reference: Any, x0: Any, *, lead:
             return math.inf
         try:
             side = filter_side(replace(base, q_cutoff=cutoff))
-        except _validate.ParameterError:  # a cutoff too low for Q's coefficients (law.q_filter): no Q
-            return math.inf
+        except _validate.ParameterError as exc:
+            if not str(exc).startswith("q_cutoff:"):
+                raise
+            return math.inf  # a cutoff too low for Q's coefficients (ilc._core.butterworth): no Q
         return max((side * plant_side).tolist())
 
     top = 0.99 * nyquist  # a Butterworth design closer to Nyquist is ill-conditioned
