@@ -118,3 +118,25 @@ def test_condition_single_link_closed_form(link):
     # the position gain does not enter condition (4) (docs/maths.md, condition (4) for the single link)
     assert ilc.condition_rho(link, ilc.LearningLaw([[50.0, 2.0]]), link.n * y).rho == pytest.approx(closed, rel=1e-14)
     assert ilc.condition_rho(link, ilc.LearningLaw([[2.0, 10.0]]), link.n * y).rho > 1
+
+
+def test_the_core_reads_arrays_of_every_memory_order_alike():
+    # The core copies its arrays in C order; a Fortran-ordered matrix (the `.T` views the
+    # Python side passes as time-major) is copied as a transpose, other strides
+    # element by element: the same values in each case, bit for bit.
+    from ilc import _core
+
+    arm = ilc.TwoLinkArm()
+    u = np.random.default_rng(5).normal(size=(40, 2))  # time-major (n, r)
+    x0 = np.array([0.1, -0.2, 0.0, 0.3])
+    want = _core.rollout(arm._native(), x0, np.ascontiguousarray(u))
+    for same in (np.asfortranarray(u), u.T.copy().T, np.ascontiguousarray(u[::-1])[::-1], np.repeat(u, 2, axis=0)[::2]):
+        assert not same.flags.c_contiguous
+        got = _core.rollout(arm._native(), x0, same)
+        assert all(np.array_equal(a, b) for a, b in zip(got, want))
+    # and the run's y_d, passed as reference.T, against a C-ordered copy of it
+    link = ilc.SingleLink()
+    y_d, xd0 = link.reference(horizon=30)
+    runs = [ilc.LearningRun(link, ilc.LearningLaw([[2.0, 2.0]]), r, xd0, trials=3, transient_warning=None).run()
+            for r in (y_d, np.asfortranarray(y_d))]
+    assert np.array_equal(runs[0].e, runs[1].e) and np.array_equal(runs[0].next_input, runs[1].next_input)

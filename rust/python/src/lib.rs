@@ -199,8 +199,24 @@ fn with_partial(py: Python<'_>, err: PyErr, completed: Option<Box<LearningResult
     err
 }
 
+/// The array's values in C (row-major) order, as the core takes them.
 fn to_vec(a: &PyReadonlyArrayDyn<'_, f64>) -> Vec<f64> {
-    a.as_array().iter().copied().collect()
+    let v = a.as_array();
+    if let Some(values) = v.as_slice() {
+        return values.to_vec();
+    }
+    // A Fortran-ordered matrix, such as the `.T` of a signal that Python passes as time-major:
+    // its memory holds the transpose row by row, so the copy is a transpose, where the
+    // generic iterator costs about 100 instructions an element (12,700 a run's y_d).
+    if let (2, Some(columns)) = (v.ndim(), v.t().as_slice()) {
+        let (rows, cols) = (v.shape()[0], v.shape()[1]);
+        let mut out = Vec::with_capacity(rows * cols);
+        for i in 0..rows {
+            out.extend((0..cols).map(|j| columns[j * rows + i]));
+        }
+        return out;
+    }
+    v.iter().copied().collect()
 }
 
 fn matrix(a: &PyReadonlyArrayDyn<'_, f64>, what: &str) -> PyResult<DMatrix<f64>> {
