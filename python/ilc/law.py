@@ -144,8 +144,9 @@ class LearningLaw(Law):
     relative_degree: int | None = None
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "learning_gain", _gain("learning_gain", self.learning_gain))
-        object.__setattr__(self, "relative_degree", _degree(self.relative_degree))
+        # one update of __dict__ (the fields are frozen): object.__setattr__ per field costs
+        # a short run as much as a check
+        self.__dict__.update(learning_gain=_gain("learning_gain", self.learning_gain), relative_degree=_degree(self.relative_degree))
 
     def _native(self, d: int = 1) -> _core.Law:
         """The Rust law for relative degree d, built once per (immutable) law object."""

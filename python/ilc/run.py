@@ -107,48 +107,32 @@ class LearningRun:
         n = ref.shape[1] - 1
         if n < 1:
             raise _validate.DimensionError(f"reference: needs at least 2 time steps (n >= 1), got shape {ref.shape}")
-        object.__setattr__(self, "reference", ref)
-        object.__setattr__(self, "x0", _validate.array("x0", self.x0, (p,), "(p,)"))
+        # The checked values are written into the instance's __dict__ at the end, in one
+        # update: a frozen dataclass's object.__setattr__ per field costs, in a short
+        # run, as much as a check.
+        x0 = _validate.array("x0", self.x0, (p,), "(p,)")
         u0 = np.zeros((r, n)) if self.u0 is None else _validate.array("u0", self.u0, (r, n), "(r, n)")
-        object.__setattr__(self, "u0", u0)
         self.law._check(self.plant, n)
-        object.__setattr__(self, "trials", _validate.integer("trials", self.trials, minimum=1))
-        object.__setattr__(self, "alpha", _validate.real("alpha", self.alpha, minimum=1.0))
+        trials = _validate.integer("trials", self.trials, minimum=1)
+        alpha = _validate.real("alpha", self.alpha, minimum=1.0)
         if not isinstance(self.keep_history, bool):
             raise _validate.ArgumentTypeError(f"keep_history: expected a bool, got {type(self.keep_history).__name__}")
-        if self.transient_warning is not None:
-            object.__setattr__(self, "transient_warning", _validate.real("transient_warning", self.transient_warning, minimum=1.0))
-        native_law = _checked_law(self.plant, self.law, self.x0, u0, (ref, self.trials, self.transient_warning))
-        object.__setattr__(self, "first_trial", _validate.integer("first_trial", self.first_trial))
-        if self.region is not None:
-            object.__setattr__(self, "region", _validate.region(self.region, p))
+        factor = None if self.transient_warning is None else _validate.real("transient_warning", self.transient_warning, minimum=1.0)
+        native_law = _checked_law(self.plant, self.law, x0, u0, (ref, trials, factor))
+        first_trial = _validate.integer("first_trial", self.first_trial)
+        region = None if self.region is None else _validate.region(self.region, p)
         # The run's specification for the core (ilc._core.RunSpec), converted once from
         # these arguments (kept for the groups of trials of a logged run, _part):
         # run() only passes it. Neither is a field: neither pickled nor part of the
         # run's description.
         self._native_args: tuple[Any, ...]
         self._native_spec: Any
-        noise = self.disturbance._core_args(p, m, n, self.trials)
-        object.__setattr__(
-            self,
-            "_native_args",
-            (
-                native_law,
-                ref.T,  # time-major views: the core copies them in that order
-                self.x0,
-                u0.T,
-                self.trials,
-                self.keep_history,
-                self.alpha,
-                noise["w"],
-                noise["v"],
-                noise["x0_error"],
-                noise["seed"],
-                self.first_trial,
-                self.region,
-            ),
-        )
-        object.__setattr__(self, "_native_spec", _core.RunSpec(*self._native_args))
+        noise = self.disturbance._core_args(p, m, n, trials)
+        # time-major views of y_d and u_0: the core copies them in that order
+        args = (native_law, ref.T, x0, u0.T, trials, self.keep_history, alpha, noise["w"], noise["v"], noise["x0_error"],
+                noise["seed"], first_trial, region)
+        self.__dict__.update(reference=ref, x0=x0, u0=u0, trials=trials, alpha=alpha, transient_warning=factor,
+                             first_trial=first_trial, region=region, _native_args=args, _native_spec=_core.RunSpec(*args))
 
     def __reduce__(self) -> tuple[type[LearningRun], tuple[Any, ...]]:
         # Rebuilt from the fields (and checked again); the native arguments are not pickled.
