@@ -144,8 +144,7 @@ class LearningLaw(Law):
     relative_degree: int | None = None
 
     def __post_init__(self) -> None:
-        # one update of __dict__ (the fields are frozen): object.__setattr__ per field costs
-        # a short run as much as a check
+        # one update of __dict__, rather than a frozen dataclass's object.__setattr__ per field
         self.__dict__.update(learning_gain=_gain("learning_gain", self.learning_gain), relative_degree=_degree(self.relative_degree))
 
     def _native(self, d: int = 1) -> _core.Law:

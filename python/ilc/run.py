@@ -107,9 +107,8 @@ class LearningRun:
         n = ref.shape[1] - 1
         if n < 1:
             raise _validate.DimensionError(f"reference: needs at least 2 time steps (n >= 1), got shape {ref.shape}")
-        # The checked values are written into the instance's __dict__ at the end, in one
-        # update: a frozen dataclass's object.__setattr__ per field costs, in a short
-        # run, as much as a check.
+        # The checked values go into the instance's __dict__ at the end, in one update
+        # rather than a frozen dataclass's object.__setattr__ per field.
         x0 = _validate.array("x0", self.x0, (p,), "(p,)")
         u0 = np.zeros((r, n)) if self.u0 is None else _validate.array("u0", self.u0, (r, n), "(r, n)")
         self.law._check(self.plant, n)
