@@ -170,6 +170,9 @@ def test_the_q_design_gives_the_error_energy_above_its_cutoff():
     with pytest.warns(ilc.theory.FilterWarning, match="80% of the first trial's error energy lies above the cutoff"):
         high = design.q_cutoff(plant, [[1.0]], ref(0.5, 1.0), np.zeros(2), lead=2, dt=dt)
     assert high.cutoff == d.cutoff and abs(high.error_above_cutoff - 0.8) < 1e-12
+    # an error whose squares overflow has the same share (scaled first)
+    huge = design.q_cutoff(plant, [[1.0]], 1e200 * ref(1.0, 0.5), np.zeros(2), lead=2, dt=dt)
+    assert abs(huge.error_above_cutoff - 0.2) < 1e-12
 
 
 def test_a_q_check_whose_input_never_moved_measures_no_contraction():

@@ -591,7 +591,9 @@ def _error_above(plant: Plant, ref: np.ndarray, x0: np.ndarray, cutoff: float, d
     ``cutoff`` Hz (0 for an error that is zero)."""
     n = ref.shape[1] - 1
     e0 = ref[:, 1:] - plant.rollout(x0, np.zeros((plant.dims[1], n)))[1][:, 1:]
-    power = np.abs(np.fft.rfft(e0, axis=1)) ** 2
+    scale = float(np.abs(e0).max(initial=0.0))
+    # scaled, so that the squares of a large error do not overflow (the share is the same)
+    power = np.abs(np.fft.rfft(e0 / scale if scale > 0 else e0, axis=1)) ** 2
     power[:, 1:(n + 1) // 2] *= 2  # the one-sided spectrum: the bins other than 0 and n/2 count twice
     total = float(power.sum())
     return float(power[:, np.fft.rfftfreq(n, dt) > cutoff].sum()) / total if total > 0 else 0.0
