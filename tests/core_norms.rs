@@ -2,7 +2,7 @@
 //! form for SingleLink and its state dependence for TwoLinkArm.
 
 use ilc_core::nalgebra::DMatrix;
-use ilc_core::plants::{SingleLink, SingleLinkParams, TwoLinkArm, TwoLinkArmParams};
+use ilc_core::plants::{LinearTimeVarying, MatrixSequence, SingleLink, SingleLinkParams, TwoLinkArm, TwoLinkArmParams};
 use ilc_core::{alpha_norm, condition_rho, condition_rho_at_start, euclidean, sup_norm, IlcError, LearningGain, Plant};
 
 #[test]
@@ -125,6 +125,74 @@ fn condition_at_the_start_state_is_that_of_the_repeated_state() {
     assert!(matches!(short, IlcError::DimensionMismatch { what: "x0", .. }), "{short:?}");
     let nan = condition_rho_at_start(&link, &paper, &[f64::NAN, 0.0], 5).unwrap_err();
     assert!(nan.to_string().starts_with("x0"), "{nan}");
+}
+
+/// A plant as `P` in every number, but not declaring its matrices time-invariant: its
+/// condition (4) is evaluated at every k.
+struct Undeclared<P>(P);
+
+impl<P: Plant> Plant for Undeclared<P> {
+    fn state_dim(&self) -> usize {
+        self.0.state_dim()
+    }
+    fn input_dim(&self) -> usize {
+        self.0.input_dim()
+    }
+    fn output_dim(&self) -> usize {
+        self.0.output_dim()
+    }
+    fn step(&self, k: usize, x: &[f64], u: &[f64], x_next: &mut [f64]) {
+        self.0.step(k, x, u, x_next)
+    }
+    fn output(&self, k: usize, x: &[f64], y: &mut [f64]) {
+        self.0.output(k, x, y)
+    }
+    fn input_matrix(&self, k: usize, x: &[f64], out: &mut DMatrix<f64>) {
+        self.0.input_matrix(k, x, out)
+    }
+    fn output_matrix(&self, k: usize, out: &mut DMatrix<f64>) {
+        self.0.output_matrix(k, out)
+    }
+    fn input_matrix_depends_on_state(&self) -> bool {
+        self.0.input_matrix_depends_on_state()
+    }
+}
+
+/// A time-invariant plant's condition (4) is evaluated at k = 0 alone where every step
+/// repeats it; the report is the one of the evaluation at every k, to the bit. A
+/// time-varying gain is still evaluated at every k (its worst step found).
+#[test]
+fn time_invariant_plants_give_the_report_of_every_step() {
+    let link = SingleLink::new(SingleLinkParams::REPRODUCTION).unwrap();
+    let arm = TwoLinkArm::new(TwoLinkArmParams::DEFAULT).unwrap();
+    assert!(link.matrices_time_invariant() && arm.matrices_time_invariant());
+    let m = |r: usize, c: usize, v: &[f64]| MatrixSequence::Constant(DMatrix::from_row_slice(r, c, v));
+    let lti = LinearTimeVarying::new(m(1, 1, &[0.9]), m(1, 1, &[0.5]), m(1, 1, &[1.0])).unwrap();
+    let ltv = LinearTimeVarying::new(m(1, 1, &[0.9]), MatrixSequence::PerStep(vec![DMatrix::from_element(1, 1, 0.5); 3]), m(1, 1, &[1.0])).unwrap();
+    assert!(lti.matrices_time_invariant() && !ltv.matrices_time_invariant());
+    let unit = LearningGain::Constant(DMatrix::from_element(1, 1, 1.0));
+    assert_eq!(condition_rho_at_start(&lti, &unit, &[0.0], 3).unwrap(), condition_rho_at_start(&ltv, &unit, &[0.0], 3).unwrap());
+    let paper = LearningGain::Constant(DMatrix::from_row_slice(1, 2, &[2.0, 2.0]));
+    let start = [0.01, -0.2];
+    let states: Vec<f64> = (0..61).flat_map(|k| [0.05 * k as f64, -0.01 * k as f64]).collect();
+    for n in [1, 2, 60] {
+        let fast = condition_rho_at_start(&link, &paper, &start, n).unwrap();
+        assert_eq!(fast, condition_rho_at_start(&Undeclared(link.clone()), &paper, &start, n).unwrap());
+        // B free of x: any states, one step.
+        let along = condition_rho(&link, &paper, &states[..2 * (n + 1)], n).unwrap();
+        assert_eq!(along, condition_rho(&Undeclared(link.clone()), &paper, &states[..2 * (n + 1)], n).unwrap());
+        assert_eq!((along.rho, along.worst_step), (fast.rho, 0));
+    }
+    let gain = LearningGain::Constant(DMatrix::from_row_slice(2, 4, &[3.0, 0.1, 0.0, 0.2, -0.4, 5.0, 0.3, 0.0]));
+    let x0 = [0.3, -0.7, 0.1, 0.0];
+    assert_eq!(condition_rho_at_start(&arm, &gain, &x0, 17).unwrap(), condition_rho_at_start(&Undeclared(arm.clone()), &gain, &x0, 17).unwrap());
+    // L(k) = [2, 2 + 0.01 |k - 5|]: A(k+1) B = (0, c), c = dt/(J n) with 2c < 1, so
+    // 1 - L(k) A B = 1 - L_2(k) c is largest where L_2 is smallest: at k = 5, where L(5)
+    // is the paper's gain and rho is the constant gain's to the bit.
+    let varying = LearningGain::TimeVarying((0..60).map(|k| DMatrix::from_row_slice(1, 2, &[2.0, 2.0 + 0.01 * (k as f64 - 5.0).abs()])).collect());
+    let report = condition_rho_at_start(&link, &varying, &start, 60).unwrap();
+    assert_eq!(report, condition_rho_at_start(&Undeclared(link.clone()), &varying, &start, 60).unwrap());
+    assert_eq!((report.rho, report.worst_step), (condition_rho_at_start(&link, &paper, &start, 60).unwrap().rho, 5));
 }
 
 /// The Euclidean norm does not overflow or underflow where the norm itself is a

@@ -34,7 +34,7 @@ pub fn condition_rho<P: Plant + ?Sized>(plant: &P, gain: &LearningGain, states: 
         check_len("states", states.len(), horizon * p)?;
     }
     check_finite("states", states)?;
-    condition_along(plant, gain, horizon, |k| &states[k * p..(k + 1) * p])
+    condition_along(plant, gain, horizon, false, |k| &states[k * p..(k + 1) * p])
 }
 
 /// Condition (4) with x(k) = x0 at every k: what a run checks before its first trial
@@ -44,13 +44,15 @@ pub fn condition_rho_at_start<P: Plant + ?Sized>(plant: &P, gain: &LearningGain,
     crate::rollout::check_dims(plant)?;
     check_len("x0", x0.len(), plant.state_dim())?;
     check_finite("x0", x0)?;
-    condition_along(plant, gain, horizon, |_| x0)
+    condition_along(plant, gain, horizon, true, |_| x0)
 }
 
+/// `fixed_state`: `state` gives the same x at every k.
 fn condition_along<'s, P: Plant + ?Sized>(
     plant: &P,
     gain: &LearningGain,
     horizon: usize,
+    fixed_state: bool,
     state: impl Fn(usize) -> &'s [f64],
 ) -> Result<ConditionReport, IlcError> {
     let (p, r, m) = (plant.state_dim(), plant.input_dim(), plant.output_dim());
@@ -73,7 +75,13 @@ fn condition_along<'s, P: Plant + ?Sized>(
     // (Compared as slices, and a constant gain by address: the matrices' own `==` cost
     // more than the rest of the step.)
     let same_gain = |k: usize| std::ptr::eq(gain.at(k), gain.at(k - 1)) || gain.at(k) == gain.at(k - 1);
-    for k in 0..horizon {
+    // Where every step repeats the first (a time-invariant plant, one state or a B free
+    // of x, one gain), the loop below would skip all but k = 0: it is not run through.
+    // This spares a run's check the evaluation of A(k+1) and B at each k (about 16,000
+    // of the 143,000 instructions of building a run of the single link, n = 60).
+    let repeats =
+        plant.matrices_time_invariant() && (fixed_state || !plant.input_matrix_depends_on_state()) && matches!(gain, LearningGain::Constant(_));
+    for k in 0..if repeats { horizon.min(1) } else { horizon } {
         plant.output_matrix(k + 1, &mut a);
         plant.input_matrix(k, state(k), &mut b);
         if k > 0 && a.as_slice() == previous_a.as_slice() && b.as_slice() == previous_b.as_slice() && same_gain(k) {

@@ -47,6 +47,13 @@ pub trait Plant {
         true
     }
 
+    /// Whether A(k) and B(x, k) are the same at every k (a time-invariant plant, or one
+    /// whose time-varying part is in f alone): condition (4) at a fixed state, or at
+    /// any states when B does not depend on x, is then that of one step. Default false.
+    fn matrices_time_invariant(&self) -> bool {
+        false
+    }
+
     /// Writes the Jacobian d/dx [f(x, k) + B(x, k) u] (p x p) into `out`.
     ///
     /// The default is a central finite difference of [`Plant::step`] (step

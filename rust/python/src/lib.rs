@@ -359,6 +359,9 @@ impl Plant for NativePlant {
     fn input_matrix_depends_on_state(&self) -> bool {
         native!(self, p => p.input_matrix_depends_on_state())
     }
+    fn matrices_time_invariant(&self) -> bool {
+        native!(self, p => p.matrices_time_invariant())
+    }
     fn max_horizon(&self) -> Option<usize> {
         native!(self, p => p.max_horizon())
     }

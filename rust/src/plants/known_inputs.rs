@@ -126,6 +126,9 @@ impl Plant for KnownInputs {
     fn input_matrix_depends_on_state(&self) -> bool {
         self.plant.input_matrix_depends_on_state()
     }
+    fn matrices_time_invariant(&self) -> bool {
+        self.plant.matrices_time_invariant()
+    }
     fn state_jacobian(&self, k: usize, x: &[f64], u: &[f64], out: &mut DMatrix<f64>) {
         // k may be one past the known steps only in the analysis of a longer horizon,
         // which max_horizon refuses.

@@ -141,6 +141,10 @@ impl Plant for LinearTimeVarying {
         false
     }
 
+    fn matrices_time_invariant(&self) -> bool {
+        matches!((&self.b, &self.c), (MatrixSequence::Constant(_), MatrixSequence::Constant(_)))
+    }
+
     fn state_jacobian(&self, k: usize, _x: &[f64], _u: &[f64], out: &mut DMatrix<f64>) {
         out.copy_from(self.a.at(k));
     }

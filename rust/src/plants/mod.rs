@@ -72,6 +72,9 @@ impl Plant for BuiltinPlant {
     fn input_matrix_depends_on_state(&self) -> bool {
         dispatch!(self, p => p.input_matrix_depends_on_state())
     }
+    fn matrices_time_invariant(&self) -> bool {
+        dispatch!(self, p => p.matrices_time_invariant())
+    }
     fn max_horizon(&self) -> Option<usize> {
         dispatch!(self, p => p.max_horizon())
     }

@@ -150,6 +150,9 @@ impl Plant for Saturated {
     fn input_matrix_depends_on_state(&self) -> bool {
         self.plant.input_matrix_depends_on_state()
     }
+    fn matrices_time_invariant(&self) -> bool {
+        self.plant.matrices_time_invariant()
+    }
     fn state_jacobian(&self, k: usize, x: &[f64], u: &[f64], out: &mut DMatrix<f64>) {
         self.with_clipped(u, |u| self.plant.state_jacobian(k, x, u, out))
     }

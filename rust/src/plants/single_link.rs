@@ -184,6 +184,10 @@ impl Plant for SingleLink {
         false
     }
 
+    fn matrices_time_invariant(&self) -> bool {
+        true
+    }
+
     /// Runs get the fused kernel of law (3) (single_link_fused.rs), batches its lanes.
     fn builtin(&self) -> Option<crate::plant::Builtin<'_>> {
         Some(crate::plant::Builtin::SingleLink(self))

@@ -165,4 +165,8 @@ impl Plant for TwoLinkArm {
     fn output_matrix(&self, _k: usize, out: &mut DMatrix<f64>) {
         out.fill_with_identity();
     }
+
+    fn matrices_time_invariant(&self) -> bool {
+        true
+    }
 }
