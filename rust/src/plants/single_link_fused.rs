@@ -256,6 +256,25 @@ fn single_link_kernel<const NOISY: bool, const KEEP: bool, const UNIT_ALPHA: boo
     let mut noise: [LinkNoise; WAVE] = std::array::from_fn(|_| LinkNoise::new(NOISY, n));
 
     let mut i = 0;
+    if !NOISY && !KEEP && UNIT_ALPHA && t >= LANE_TRIALS {
+        // Groups of LANE_TRIALS trials as lanes (see `wave_group`); the rest in pairs.
+        let tables = WaveTables::new(&run);
+        let x0 = [setup.x0[0], setup.x0[1]];
+        while t - i >= LANE_TRIALS {
+            if cancel.load(Ordering::Relaxed) {
+                break; // (the pairs' loop below reports the interruption)
+            }
+            let group = crate::lanes::run(WaveGroup { run: &run, tables: &tables, x0, u: &mut u });
+            let inputs_finite = u.iter().all(|v| v.is_finite());
+            for (w, trial) in group.iter().enumerate() {
+                if !(trial.finite && inputs_finite) || crate::norms::needs_scaling(trial.sup, &trial.max) {
+                    return causal_shape::<_, 2, 1, 2>(link, n, setup, CausalForm { gain, relative_degree: 1 }, options, cancel);
+                }
+                trial.finish::<true>(i + w, &mut metrics);
+            }
+            i += LANE_TRIALS;
+        }
+    }
     while i < t {
         if cancel.load(Ordering::Relaxed) {
             let mut result = metrics.result(t, n, Vec::new(), KEEP.then_some(h));
@@ -304,6 +323,118 @@ fn single_link_kernel<const NOISY: bool, const KEEP: bool, const UNIT_ALPHA: boo
     Ok(metrics.result(t, n, u, KEEP.then_some(h)))
 }
 
+/// Trials side by side in the lanes of one vector in the fused kernel's common case (no
+/// disturbance, no history, alpha = 1).
+const LANE_TRIALS: usize = 8;
+/// Lane l runs trial i + l, LANE_LAG steps behind lane l - 1.
+const LANE_LAG: usize = 2;
+
+/// y_d(k) and L(k-1) of each lane at each wave j (lane l is at k = j - LANE_LAG l), laid
+/// out per wave so that a wave reads them as vectors; built once per run. Outside
+/// 0 <= k <= n a lane's entries repeat an end's, and are not used.
+struct WaveTables {
+    reference: Vec<[[f64; LANE_TRIALS]; 2]>,
+    gains: Vec<[[f64; LANE_TRIALS]; 2]>,
+}
+
+impl WaveTables {
+    fn new(run: &LinkRun) -> Self {
+        let n = run.n;
+        let waves = n + 1 + LANE_LAG * (LANE_TRIALS - 1);
+        let mut tables = WaveTables { reference: vec![[[0.0; LANE_TRIALS]; 2]; waves], gains: vec![[[0.0; LANE_TRIALS]; 2]; waves] };
+        for (j, (reference, gains)) in tables.reference.iter_mut().zip(&mut tables.gains).enumerate() {
+            for l in 0..LANE_TRIALS {
+                let k = j.saturating_sub(LANE_LAG * l).min(n);
+                let gain = run.gains[k.max(1) - 1];
+                for c in 0..2 {
+                    reference[c][l] = run.reference[2 * k + c];
+                    gains[c][l] = gain[c];
+                }
+            }
+        }
+        tables
+    }
+}
+
+/// One group of LANE_TRIALS trials, from the inputs `u` of its first (left holding the
+/// inputs of the trial after its last), for [`crate::lanes::run`].
+struct WaveGroup<'a> {
+    run: &'a LinkRun<'a>,
+    tables: &'a WaveTables,
+    x0: [f64; 2],
+    u: &'a mut [f64],
+}
+
+impl crate::lanes::Kernel for WaveGroup<'_> {
+    type Output = [LinkState; LANE_TRIALS];
+
+    #[inline(always)]
+    fn run_portable(self) -> Self::Output {
+        wave_group(self)
+    }
+}
+
+/// One group of trials as a wavefront in lanes: at wave j, lane l is at k = j - 2l of
+/// trial i + l. The input lane l steps with, u_{i+l}(k), is what lane l - 1 made at the
+/// wave before (it made u_{i+l}(k) once it had e(k+1), at its k + 1 = j - 1 - 2(l - 1)),
+/// so the lanes pass their inputs along in registers; lane 0 reads its input from `u`
+/// and the last lane writes the next trial's there. Every lane performs the operations
+/// of [`LinkNoise::visit`] at each of its k, in the same order, so that each trial's
+/// numbers are those of the pairs and the general engine, bit for bit (the tests
+/// compare them); a lane outside 0 <= k <= n computes values that are not kept. Where a
+/// plant's step is one chain of dependent operations through `sin`, LANE_TRIALS chains
+/// advance in one vector's operations.
+#[inline(always)]
+fn wave_group(group: WaveGroup) -> [LinkState; LANE_TRIALS] {
+    const L: usize = LANE_TRIALS;
+    let WaveGroup { run, tables, x0, u } = group;
+    let n = run.n;
+    let (inv_n, dt, dt_over_j, damping, gravity_torque) = run.consts;
+    let (mut x1, mut x2) = ([x0[0]; L], [x0[1]; L]);
+    let (mut max0, mut max1, mut sup, mut sum) = ([0.0_f64; L], [0.0_f64; L], [0.0_f64; L], [0.0_f64; L]);
+    // Each lane's u_t(k - 1) (the input of its last step) and u_{t+1}(k - 1) (law (3)'s).
+    let (mut used, mut made) = ([0.0_f64; L], [0.0_f64; L]);
+    let (mut arg, mut sine) = ([0.0_f64; L], [0.0_f64; L]);
+    let last_lag = (LANE_LAG * (L - 1)) as i64;
+    for (j, (reference, gains)) in tables.reference.iter().zip(&tables.gains).enumerate() {
+        let k: [i64; L] = std::array::from_fn(|l| j as i64 - (LANE_LAG * l) as i64);
+        let mut input = [0.0_f64; L];
+        input[0] = if j < n { u[j] } else { 0.0 };
+        input[1..].copy_from_slice(&made[..L - 1]);
+        for l in 0..L {
+            let active = 0 <= k[l] && k[l] <= n as i64;
+            let y = [x1[l] * inv_n, x2[l] * inv_n];
+            let e0 = reference[0][l] - y[0];
+            let e1 = reference[1][l] - y[1];
+            made[l] = (used[l] + gains[0][l] * e0) + gains[1][l] * e1;
+            let (a0, a1) = (e0.abs(), e1.abs());
+            max0[l] = if active && a0 > max0[l] { a0 } else { max0[l] };
+            max1[l] = if active && a1 > max1[l] { a1 } else { max1[l] };
+            let square = e0 * e0 + e1 * e1;
+            sup[l] = if active && square > sup[l] { square } else { sup[l] };
+            sum[l] = if active { sum[l] + square } else { sum[l] };
+            // (a lane not yet started sits at x0, which may be 0: its sin is not needed,
+            // and 1 keeps it off the C library's path)
+            arg[l] = if active { y[0] } else { 1.0 };
+        }
+        crate::trig::sin_lanes(&arg, &mut sine);
+        for l in 0..L {
+            let next = super::single_link::euler_step((dt, dt_over_j, damping, gravity_torque), [x1[l], x2[l]], sine[l], input[l]);
+            let stepping = 0 <= k[l] && k[l] < n as i64;
+            x1[l] = if stepping { next[0] } else { x1[l] };
+            x2[l] = if stepping { next[1] } else { x2[l] };
+            used[l] = input[l];
+        }
+        let k_last = j as i64 - last_lag;
+        if 1 <= k_last && k_last <= n as i64 {
+            u[k_last as usize - 1] = made[L - 1];
+        }
+    }
+    // e(0) = y_d(0) - A x0 is the same in every trial of the group (no disturbance).
+    let finite = (run.reference[0] - x0[0] * inv_n).is_finite() && (run.reference[1] - x0[1] * inv_n).is_finite();
+    std::array::from_fn(|l| LinkState { x: [x1[l], x2[l]], max: [max0[l], max1[l]], sup: sup[l], alpha_sup: 0.0, sum: sum[l], finite })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -338,7 +469,8 @@ mod tests {
         let cancel = AtomicBool::new(false);
         for gain in [constant, varying] {
             for source in 0..3 {
-                for trials in [1, 3, 4, 5, 7] {
+                // (8 and more: groups of LANE_TRIALS in lanes, then pairs, where the run has no disturbance)
+                for trials in [1, 3, 4, 5, 7, 8, 9, 16, 19] {
                     let disturbance = [Disturbance::default(), Disturbance::uniform(1e-3, 1e-4, 1e-3, 7), given(trials)][source].clone();
                     for (keep_history, alpha) in [(false, 1.0), (true, 1.0), (false, 1.3), (true, 1.3)] {
                         let (link, s) = setup(gain.clone(), disturbance.clone());
