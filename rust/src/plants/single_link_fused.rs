@@ -258,13 +258,13 @@ fn single_link_kernel<const NOISY: bool, const KEEP: bool, const UNIT_ALPHA: boo
     let mut i = 0;
     if !NOISY && !KEEP && UNIT_ALPHA && t >= LANE_TRIALS {
         // Groups of LANE_TRIALS trials as lanes (see `wave_group`); the rest in pairs.
-        let tables = WaveTables::new(&run);
+        let inputs = WaveInputs::new(&run, matches!(gain, LearningGain::Constant(_)));
         let x0 = [setup.x0[0], setup.x0[1]];
         while t - i >= LANE_TRIALS {
             if cancel.load(Ordering::Relaxed) {
                 break; // (the pairs' loop below reports the interruption)
             }
-            let group = crate::lanes::run(WaveGroup { run: &run, tables: &tables, x0, u: &mut u });
+            let group = crate::lanes::run(WaveGroup { run: &run, inputs: &inputs, x0, u: &mut u });
             let inputs_finite = u.iter().all(|v| v.is_finite());
             for (w, trial) in group.iter().enumerate() {
                 if !(trial.finite && inputs_finite) || crate::norms::needs_scaling(trial.sup, &trial.max) {
@@ -326,33 +326,62 @@ fn single_link_kernel<const NOISY: bool, const KEEP: bool, const UNIT_ALPHA: boo
 /// Trials side by side in the lanes of one vector in the fused kernel's common case (no
 /// disturbance, no history, alpha = 1).
 const LANE_TRIALS: usize = 8;
-/// Lane l runs trial i + l, LANE_LAG steps behind lane l - 1.
+/// Each trial of a group runs LANE_LAG steps behind the one before.
 const LANE_LAG: usize = 2;
+/// How far the group's last trial is behind its first.
+const LANE_SPAN: usize = LANE_LAG * (LANE_TRIALS - 1);
 
-/// y_d(k) and L(k-1) of each lane at each wave j (lane l is at k = j - LANE_LAG l), laid
-/// out per wave so that a wave reads them as vectors; built once per run. Outside
-/// 0 <= k <= n a lane's entries repeat an end's, and are not used.
-struct WaveTables {
-    reference: Vec<[[f64; LANE_TRIALS]; 2]>,
-    gains: Vec<[[f64; LANE_TRIALS]; 2]>,
+/// A per-step pair (y_d(k), or L(k-1)) as the lanes of one wave read it: at wave j the
+/// lane in position p runs trial i + LANE_TRIALS - 1 - p, at k = j - LANE_SPAN + 2p (k
+/// clamped to 0..=n: a lane outside reads an end's value and does not use it). The
+/// series padded by LANE_SPAN at both ends and split by parity, so that the values of
+/// wave j (indices j + 2p of the padded series) are one contiguous slice.
+struct LaneSeries {
+    /// [parity][pair component]
+    parts: [[Vec<f64>; 2]; 2],
 }
 
-impl WaveTables {
-    fn new(run: &LinkRun) -> Self {
-        let n = run.n;
-        let waves = n + 1 + LANE_LAG * (LANE_TRIALS - 1);
-        let mut tables = WaveTables { reference: vec![[[0.0; LANE_TRIALS]; 2]; waves], gains: vec![[[0.0; LANE_TRIALS]; 2]; waves] };
-        for (j, (reference, gains)) in tables.reference.iter_mut().zip(&mut tables.gains).enumerate() {
-            for l in 0..LANE_TRIALS {
-                let k = j.saturating_sub(LANE_LAG * l).min(n);
-                let gain = run.gains[k.max(1) - 1];
-                for c in 0..2 {
-                    reference[c][l] = run.reference[2 * k + c];
-                    gains[c][l] = gain[c];
-                }
-            }
+impl LaneSeries {
+    fn new(n: usize, value: impl Fn(usize) -> [f64; 2]) -> Self {
+        let len = n + 1 + 2 * LANE_SPAN;
+        let mut parts: [[Vec<f64>; 2]; 2] = std::array::from_fn(|parity| std::array::from_fn(|_| vec![0.0; (len + 1 - parity) / 2]));
+        for q in 0..len {
+            let v = value(q.saturating_sub(LANE_SPAN).min(n));
+            let [first, second] = &mut parts[q % 2];
+            (first[q / 2], second[q / 2]) = (v[0], v[1]);
         }
-        tables
+        LaneSeries { parts }
+    }
+
+    /// The values of the lanes at wave j (0 <= j <= n + LANE_SPAN).
+    #[inline(always)]
+    fn at(&self, j: usize) -> [[f64; LANE_TRIALS]; 2] {
+        let mut out = [[0.0; LANE_TRIALS]; 2];
+        for (lanes, part) in out.iter_mut().zip(&self.parts[j % 2]) {
+            lanes.copy_from_slice(&part[j / 2..j / 2 + LANE_TRIALS]);
+        }
+        out
+    }
+}
+
+/// What the wave groups of a run read: y_d and L(k-1) per lane.
+struct WaveInputs {
+    reference: LaneSeries,
+    gains: WaveGains,
+}
+
+/// L(k-1) per lane, or a constant gain as itself.
+enum WaveGains {
+    Constant([f64; 2]),
+    PerStep(LaneSeries),
+}
+
+impl WaveInputs {
+    fn new(run: &LinkRun, constant_gain: bool) -> Self {
+        let n = run.n;
+        let gains =
+            if constant_gain { WaveGains::Constant(run.gains[0]) } else { WaveGains::PerStep(LaneSeries::new(n, |k| run.gains[k.max(1) - 1])) };
+        WaveInputs { reference: LaneSeries::new(n, |k| [run.reference[2 * k], run.reference[2 * k + 1]]), gains }
     }
 }
 
@@ -360,7 +389,7 @@ impl WaveTables {
 /// inputs of the trial after its last), for [`crate::lanes::run`].
 struct WaveGroup<'a> {
     run: &'a LinkRun<'a>,
-    tables: &'a WaveTables,
+    inputs: &'a WaveInputs,
     x0: [f64; 2],
     u: &'a mut [f64],
 }
@@ -374,20 +403,20 @@ impl crate::lanes::Kernel for WaveGroup<'_> {
     }
 }
 
-/// One group of trials as a wavefront in lanes: at wave j, lane l is at k = j - 2l of
-/// trial i + l. The input lane l steps with, u_{i+l}(k), is what lane l - 1 made at the
-/// wave before (it made u_{i+l}(k) once it had e(k+1), at its k + 1 = j - 1 - 2(l - 1)),
-/// so the lanes pass their inputs along in registers; lane 0 reads its input from `u`
-/// and the last lane writes the next trial's there. Every lane performs the operations
-/// of [`LinkNoise::visit`] at each of its k, in the same order, so that each trial's
-/// numbers are those of the pairs and the general engine, bit for bit (the tests
-/// compare them); a lane outside 0 <= k <= n computes values that are not kept. Where a
-/// plant's step is one chain of dependent operations through `sin`, LANE_TRIALS chains
-/// advance in one vector's operations.
+/// One group of trials as a wavefront in lanes (see [`LaneSeries`] for which lane runs
+/// which trial at which k). The input a trial steps with, u_t(k), is what trial t - 1
+/// made at the wave before (it made u_t(k) once it had e(k+1), LANE_LAG steps ahead), so
+/// the lanes hand their inputs on in registers; the group's first trial reads its input
+/// from `u` and its last writes the next trial's there. Every lane performs the
+/// operations of [`LinkNoise::visit`] at each of its k, in the same order, so that each
+/// trial's numbers are those of the pairs and the general engine, bit for bit (the tests
+/// compare them); a lane outside 0 <= k <= n computes values that are not kept. One
+/// plant's step is a chain of dependent operations through `sin`; here LANE_TRIALS
+/// chains advance in the same vector operations.
 #[inline(always)]
 fn wave_group(group: WaveGroup) -> [LinkState; LANE_TRIALS] {
     const L: usize = LANE_TRIALS;
-    let WaveGroup { run, tables, x0, u } = group;
+    let WaveGroup { run, inputs, x0, u } = group;
     let n = run.n;
     let (inv_n, dt, dt_over_j, damping, gravity_torque) = run.consts;
     let (mut x1, mut x2) = ([x0[0]; L], [x0[1]; L]);
@@ -395,44 +424,51 @@ fn wave_group(group: WaveGroup) -> [LinkState; LANE_TRIALS] {
     // Each lane's u_t(k - 1) (the input of its last step) and u_{t+1}(k - 1) (law (3)'s).
     let (mut used, mut made) = ([0.0_f64; L], [0.0_f64; L]);
     let (mut arg, mut sine) = ([0.0_f64; L], [0.0_f64; L]);
-    let last_lag = (LANE_LAG * (L - 1)) as i64;
-    for (j, (reference, gains)) in tables.reference.iter().zip(&tables.gains).enumerate() {
-        let k: [i64; L] = std::array::from_fn(|l| j as i64 - (LANE_LAG * l) as i64);
+    for j in 0..=n + LANE_SPAN {
+        let k: [i64; L] = std::array::from_fn(|p| j as i64 - (LANE_SPAN - LANE_LAG * p) as i64);
+        let reference = inputs.reference.at(j);
+        let gains = match &inputs.gains {
+            WaveGains::Constant(g) => [[g[0]; L], [g[1]; L]],
+            WaveGains::PerStep(series) => series.at(j),
+        };
         let mut input = [0.0_f64; L];
-        input[0] = if j < n { u[j] } else { 0.0 };
-        input[1..].copy_from_slice(&made[..L - 1]);
-        for l in 0..L {
-            let active = 0 <= k[l] && k[l] <= n as i64;
-            let y = [x1[l] * inv_n, x2[l] * inv_n];
-            let e0 = reference[0][l] - y[0];
-            let e1 = reference[1][l] - y[1];
-            made[l] = (used[l] + gains[0][l] * e0) + gains[1][l] * e1;
+        input[..L - 1].copy_from_slice(&made[1..]);
+        input[L - 1] = if j < n { u[j] } else { 0.0 };
+        for p in 0..L {
+            let active = 0 <= k[p] && k[p] <= n as i64;
+            let y = [x1[p] * inv_n, x2[p] * inv_n];
+            let e0 = reference[0][p] - y[0];
+            let e1 = reference[1][p] - y[1];
+            made[p] = (used[p] + gains[0][p] * e0) + gains[1][p] * e1;
             let (a0, a1) = (e0.abs(), e1.abs());
-            max0[l] = if active && a0 > max0[l] { a0 } else { max0[l] };
-            max1[l] = if active && a1 > max1[l] { a1 } else { max1[l] };
+            max0[p] = if active && a0 > max0[p] { a0 } else { max0[p] };
+            max1[p] = if active && a1 > max1[p] { a1 } else { max1[p] };
             let square = e0 * e0 + e1 * e1;
-            sup[l] = if active && square > sup[l] { square } else { sup[l] };
-            sum[l] = if active { sum[l] + square } else { sum[l] };
+            sup[p] = if active && square > sup[p] { square } else { sup[p] };
+            sum[p] = if active { sum[p] + square } else { sum[p] };
             // (a lane not yet started sits at x0, which may be 0: its sin is not needed,
             // and 1 keeps it off the C library's path)
-            arg[l] = if active { y[0] } else { 1.0 };
+            arg[p] = if active { y[0] } else { 1.0 };
         }
         crate::trig::sin_lanes(&arg, &mut sine);
-        for l in 0..L {
-            let next = super::single_link::euler_step((dt, dt_over_j, damping, gravity_torque), [x1[l], x2[l]], sine[l], input[l]);
-            let stepping = 0 <= k[l] && k[l] < n as i64;
-            x1[l] = if stepping { next[0] } else { x1[l] };
-            x2[l] = if stepping { next[1] } else { x2[l] };
-            used[l] = input[l];
+        for p in 0..L {
+            let next = super::single_link::euler_step((dt, dt_over_j, damping, gravity_torque), [x1[p], x2[p]], sine[p], input[p]);
+            let stepping = 0 <= k[p] && k[p] < n as i64;
+            x1[p] = if stepping { next[0] } else { x1[p] };
+            x2[p] = if stepping { next[1] } else { x2[p] };
+            used[p] = input[p];
         }
-        let k_last = j as i64 - last_lag;
-        if 1 <= k_last && k_last <= n as i64 {
-            u[k_last as usize - 1] = made[L - 1];
+        if (1..=n as i64).contains(&k[0]) {
+            u[k[0] as usize - 1] = made[0];
         }
     }
     // e(0) = y_d(0) - A x0 is the same in every trial of the group (no disturbance).
     let finite = (run.reference[0] - x0[0] * inv_n).is_finite() && (run.reference[1] - x0[1] * inv_n).is_finite();
-    std::array::from_fn(|l| LinkState { x: [x1[l], x2[l]], max: [max0[l], max1[l]], sup: sup[l], alpha_sup: 0.0, sum: sum[l], finite })
+    // Trial i + w is in position L - 1 - w.
+    std::array::from_fn(|w| {
+        let p = L - 1 - w;
+        LinkState { x: [x1[p], x2[p]], max: [max0[p], max1[p]], sup: sup[p], alpha_sup: 0.0, sum: sum[p], finite }
+    })
 }
 
 #[cfg(test)]
