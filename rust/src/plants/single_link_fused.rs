@@ -256,21 +256,21 @@ fn single_link_kernel<const NOISY: bool, const KEEP: bool, const UNIT_ALPHA: boo
     let mut noise: [LinkNoise; WAVE] = std::array::from_fn(|_| LinkNoise::new(NOISY, n));
 
     let mut i = 0;
-    if !NOISY && !KEEP && UNIT_ALPHA && t >= LANE_TRIALS {
+    if !NOISY && t >= LANE_TRIALS {
         // Groups of LANE_TRIALS trials as lanes (see `wave_group`); the rest in pairs.
-        let inputs = WaveInputs::new(&run, matches!(gain, LearningGain::Constant(_)));
+        let inputs = WaveInputs::new(&run, matches!(gain, LearningGain::Constant(_)), UNIT_ALPHA);
         let x0 = [setup.x0[0], setup.x0[1]];
         while t - i >= LANE_TRIALS {
             if cancel.load(Ordering::Relaxed) {
                 break; // (the pairs' loop below reports the interruption)
             }
-            let group = crate::lanes::run(WaveGroup { run: &run, inputs: &inputs, x0, u: &mut u });
+            let group = crate::lanes::run(WaveGroup::<KEEP, UNIT_ALPHA> { run: &run, inputs: &inputs, x0, u: &mut u, history: &mut h, first: i });
             let inputs_finite = u.iter().all(|v| v.is_finite());
             for (w, trial) in group.iter().enumerate() {
                 if !(trial.finite && inputs_finite) || crate::norms::needs_scaling(trial.sup, &trial.max) {
                     return causal_shape::<_, 2, 1, 2>(link, n, setup, CausalForm { gain, relative_degree: 1 }, options, cancel);
                 }
-                trial.finish::<true>(i + w, &mut metrics);
+                trial.finish::<UNIT_ALPHA>(i + w, &mut metrics);
             }
             i += LANE_TRIALS;
         }
@@ -323,8 +323,8 @@ fn single_link_kernel<const NOISY: bool, const KEEP: bool, const UNIT_ALPHA: boo
     Ok(metrics.result(t, n, u, KEEP.then_some(h)))
 }
 
-/// Trials side by side in the lanes of one vector in the fused kernel's common case (no
-/// disturbance, no history, alpha = 1).
+/// Trials side by side in the lanes of one vector in the fused kernel's runs without
+/// disturbance.
 const LANE_TRIALS: usize = 8;
 /// Each trial of a group runs LANE_LAG steps behind the one before.
 const LANE_LAG: usize = 2;
@@ -364,10 +364,12 @@ impl LaneSeries {
     }
 }
 
-/// What the wave groups of a run read: y_d and L(k-1) per lane.
+/// What the wave groups of a run read: y_d, L(k-1) and (alpha > 1) alpha^-k per lane.
 struct WaveInputs {
     reference: LaneSeries,
     gains: WaveGains,
+    /// (alpha^-k, 0), or None for alpha = 1.
+    alpha_weights: Option<LaneSeries>,
 }
 
 /// L(k-1) per lane, or a constant gain as itself.
@@ -377,24 +379,28 @@ enum WaveGains {
 }
 
 impl WaveInputs {
-    fn new(run: &LinkRun, constant_gain: bool) -> Self {
+    fn new(run: &LinkRun, constant_gain: bool, unit_alpha: bool) -> Self {
         let n = run.n;
         let gains =
             if constant_gain { WaveGains::Constant(run.gains[0]) } else { WaveGains::PerStep(LaneSeries::new(n, |k| run.gains[k.max(1) - 1])) };
-        WaveInputs { reference: LaneSeries::new(n, |k| [run.reference[2 * k], run.reference[2 * k + 1]]), gains }
+        let alpha_weights = (!unit_alpha).then(|| LaneSeries::new(n, |k| [run.alpha_weights[k], 0.0]));
+        WaveInputs { reference: LaneSeries::new(n, |k| [run.reference[2 * k], run.reference[2 * k + 1]]), gains, alpha_weights }
     }
 }
 
-/// One group of LANE_TRIALS trials, from the inputs `u` of its first (left holding the
-/// inputs of the trial after its last), for [`crate::lanes::run`].
-struct WaveGroup<'a> {
+/// One group of LANE_TRIALS trials, trials `first`.. of the run, from the inputs `u` of
+/// its first (left holding the inputs of the trial after its last), for
+/// [`crate::lanes::run`]; `KEEP`: their rows of `history` are written.
+struct WaveGroup<'a, const KEEP: bool, const UNIT_ALPHA: bool> {
     run: &'a LinkRun<'a>,
     inputs: &'a WaveInputs,
     x0: [f64; 2],
     u: &'a mut [f64],
+    history: &'a mut History,
+    first: usize,
 }
 
-impl crate::lanes::Kernel for WaveGroup<'_> {
+impl<const KEEP: bool, const UNIT_ALPHA: bool> crate::lanes::Kernel for WaveGroup<'_, KEEP, UNIT_ALPHA> {
     type Output = [LinkState; LANE_TRIALS];
 
     #[inline(always)]
@@ -414,13 +420,13 @@ impl crate::lanes::Kernel for WaveGroup<'_> {
 /// plant's step is a chain of dependent operations through `sin`; here LANE_TRIALS
 /// chains advance in the same vector operations.
 #[inline(always)]
-fn wave_group(group: WaveGroup) -> [LinkState; LANE_TRIALS] {
+fn wave_group<const KEEP: bool, const UNIT_ALPHA: bool>(group: WaveGroup<KEEP, UNIT_ALPHA>) -> [LinkState; LANE_TRIALS] {
     const L: usize = LANE_TRIALS;
-    let WaveGroup { run, inputs, x0, u } = group;
+    let WaveGroup { run, inputs, x0, u, history, first } = group;
     let n = run.n;
     let (inv_n, dt, dt_over_j, damping, gravity_torque) = run.consts;
     let (mut x1, mut x2) = ([x0[0]; L], [x0[1]; L]);
-    let (mut max0, mut max1, mut sup, mut sum) = ([0.0_f64; L], [0.0_f64; L], [0.0_f64; L], [0.0_f64; L]);
+    let (mut max0, mut max1, mut sup, mut sum, mut alpha_sup) = ([0.0_f64; L], [0.0_f64; L], [0.0_f64; L], [0.0_f64; L], [0.0_f64; L]);
     // Each lane's u_t(k - 1) (the input of its last step) and u_{t+1}(k - 1) (law (3)'s).
     let (mut used, mut made) = ([0.0_f64; L], [0.0_f64; L]);
     let (mut arg, mut sine) = ([0.0_f64; L], [0.0_f64; L]);
@@ -431,9 +437,11 @@ fn wave_group(group: WaveGroup) -> [LinkState; LANE_TRIALS] {
             WaveGains::Constant(g) => [[g[0]; L], [g[1]; L]],
             WaveGains::PerStep(series) => series.at(j),
         };
+        let weights = if UNIT_ALPHA { None } else { inputs.alpha_weights.as_ref().map(|w| w.at(j)[0]) };
         let mut input = [0.0_f64; L];
         input[..L - 1].copy_from_slice(&made[1..]);
         input[L - 1] = if j < n { u[j] } else { 0.0 };
+        let (mut y_kept, mut e_kept) = ([[0.0_f64; 2]; L], [[0.0_f64; 2]; L]);
         for p in 0..L {
             let active = 0 <= k[p] && k[p] <= n as i64;
             let y = [x1[p] * inv_n, x2[p] * inv_n];
@@ -446,9 +454,32 @@ fn wave_group(group: WaveGroup) -> [LinkState; LANE_TRIALS] {
             let square = e0 * e0 + e1 * e1;
             sup[p] = if active && square > sup[p] { square } else { sup[p] };
             sum[p] = if active { sum[p] + square } else { sum[p] };
+            if !UNIT_ALPHA {
+                if let Some(w) = weights {
+                    alpha_sup[p] = if active { alpha_sup[p].max(square.sqrt() * w[p]) } else { alpha_sup[p] };
+                }
+            }
+            if KEEP {
+                (y_kept[p], e_kept[p]) = (y, [e0, e1]);
+            }
             // (a lane not yet started sits at x0, which may be 0: its sin is not needed,
             // and 1 keeps it off the C library's path)
             arg[p] = if active { y[0] } else { 1.0 };
+        }
+        if KEEP {
+            // Each trial's row at its own k (before the step: x(k), and u(k) if k < n).
+            for (p, &kp) in k.iter().enumerate() {
+                if 0 <= kp && kp <= n as i64 {
+                    let (trial, k) = (first + L - 1 - p, kp as usize);
+                    let at = trial * 2 * (n + 1) + 2 * k;
+                    history.x[at..at + 2].copy_from_slice(&[x1[p], x2[p]]);
+                    history.y[at..at + 2].copy_from_slice(&y_kept[p]);
+                    history.e[at..at + 2].copy_from_slice(&e_kept[p]);
+                    if k < n {
+                        history.u[trial * n + k] = input[p];
+                    }
+                }
+            }
         }
         crate::trig::sin_lanes(&arg, &mut sine);
         for p in 0..L {
@@ -467,7 +498,7 @@ fn wave_group(group: WaveGroup) -> [LinkState; LANE_TRIALS] {
     // Trial i + w is in position L - 1 - w.
     std::array::from_fn(|w| {
         let p = L - 1 - w;
-        LinkState { x: [x1[p], x2[p]], max: [max0[p], max1[p]], sup: sup[p], alpha_sup: 0.0, sum: sum[p], finite }
+        LinkState { x: [x1[p], x2[p]], max: [max0[p], max1[p]], sup: sup[p], alpha_sup: alpha_sup[p], sum: sum[p], finite }
     })
 }
 
