@@ -331,7 +331,7 @@ const LANE_LAG: usize = 2;
 /// How far the group's last trial is behind its first.
 const LANE_SPAN: usize = LANE_LAG * (LANE_TRIALS - 1);
 
-/// A per-step pair (y_d(k), or L(k-1)) as the lanes of one wave read it: at wave j the
+/// A per-step pair (y_d(k), L(k-1), or (alpha^-k, 0)) as the lanes of one wave read it: at wave j the
 /// lane in position p runs trial i + LANE_TRIALS - 1 - p, at k = j - LANE_SPAN + 2p (k
 /// clamped to 0..=n: a lane outside reads an end's value and does not use it). The
 /// series padded by LANE_SPAN at both ends and split by parity, so that the values of
@@ -548,6 +548,32 @@ mod tests {
                         assert_eq!(learn_until_stopped(&link, &s, &options, &cancel).unwrap(), fused, "the run takes the fused kernel");
                     }
                 }
+            }
+        }
+    }
+
+    /// Horizons shorter than a group's span (n < LANE_SPAN, where no wave has every lane
+    /// inside its trial) and around it: the lanes give the engine's numbers too.
+    #[test]
+    fn lanes_equal_the_general_engine_at_short_horizons() {
+        let link = SingleLink::new(SingleLinkParams::REPRODUCTION).unwrap();
+        let cancel = AtomicBool::new(false);
+        for n in [1, 2, 13, 14, 15, 16] {
+            let (reference, x0) = crate::single_link_reference(&link, n, std::f64::consts::FRAC_PI_2).unwrap();
+            let gain = LearningGain::Constant(DMatrix::from_row_slice(1, 2, &[2.0, 2.0]));
+            let u0 = (0..n).map(|k| 0.02 * k as f64 - 0.1).collect();
+            let s = LearningSetup {
+                reference,
+                x0: x0.to_vec(),
+                u0,
+                law: Arc::new(PType::new(gain.clone())),
+                disturbance: Disturbance::default(),
+                region: None,
+            };
+            for (trials, keep_history, alpha) in [(8, false, 1.0), (17, true, 1.2)] {
+                let options = RunOptions { trials, keep_history, alpha };
+                let fused = learn_single_link(&link, n, &s, &gain, &options, &cancel).unwrap();
+                assert_eq!(fused, learn_general(&link, &s, &options, &cancel).unwrap(), "n {n}, trials {trials}");
             }
         }
     }
