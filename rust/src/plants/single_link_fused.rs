@@ -331,32 +331,34 @@ const LANE_LAG: usize = 2;
 /// How far the group's last trial is behind its first.
 const LANE_SPAN: usize = LANE_LAG * (LANE_TRIALS - 1);
 
-/// A per-step pair (y_d(k), L(k-1), or (alpha^-k, 0)) as the lanes of one wave read it: at wave j the
-/// lane in position p runs trial i + LANE_TRIALS - 1 - p, at k = j - LANE_SPAN + 2p (k
-/// clamped to 0..=n: a lane outside reads an end's value and does not use it). The
-/// series padded by LANE_SPAN at both ends and split by parity, so that the values of
-/// wave j (indices j + 2p of the padded series) are one contiguous slice.
-struct LaneSeries {
-    /// [parity][pair component]
-    parts: [[Vec<f64>; 2]; 2],
+/// A per-step value of C components (y_d(k) and L(k-1): 2; alpha^-k: 1) as the lanes of
+/// one wave read it: at wave j the lane in position p runs trial i + LANE_TRIALS - 1 - p,
+/// at k = j - LANE_SPAN + 2p (k clamped to 0..=n: a lane outside reads an end's value and
+/// does not use it). The series padded by LANE_SPAN at both ends and split by parity, so
+/// that the values of wave j (indices j + 2p of the padded series) are one contiguous
+/// slice.
+struct LaneSeries<const C: usize> {
+    /// [parity][component]
+    parts: [[Vec<f64>; C]; 2],
 }
 
-impl LaneSeries {
-    fn new(n: usize, value: impl Fn(usize) -> [f64; 2]) -> Self {
+impl<const C: usize> LaneSeries<C> {
+    fn new(n: usize, value: impl Fn(usize) -> [f64; C]) -> Self {
         let len = n + 1 + 2 * LANE_SPAN;
-        let mut parts: [[Vec<f64>; 2]; 2] = std::array::from_fn(|parity| std::array::from_fn(|_| vec![0.0; (len + 1 - parity) / 2]));
+        let mut parts: [[Vec<f64>; C]; 2] = std::array::from_fn(|parity| std::array::from_fn(|_| vec![0.0; (len + 1 - parity) / 2]));
         for q in 0..len {
             let v = value(q.saturating_sub(LANE_SPAN).min(n));
-            let [first, second] = &mut parts[q % 2];
-            (first[q / 2], second[q / 2]) = (v[0], v[1]);
+            for (part, v) in parts[q % 2].iter_mut().zip(v) {
+                part[q / 2] = v;
+            }
         }
         LaneSeries { parts }
     }
 
     /// The values of the lanes at wave j (0 <= j <= n + LANE_SPAN).
     #[inline(always)]
-    fn at(&self, j: usize) -> [[f64; LANE_TRIALS]; 2] {
-        let mut out = [[0.0; LANE_TRIALS]; 2];
+    fn at(&self, j: usize) -> [[f64; LANE_TRIALS]; C] {
+        let mut out = [[0.0; LANE_TRIALS]; C];
         for (lanes, part) in out.iter_mut().zip(&self.parts[j % 2]) {
             lanes.copy_from_slice(&part[j / 2..j / 2 + LANE_TRIALS]);
         }
@@ -366,16 +368,16 @@ impl LaneSeries {
 
 /// What the wave groups of a run read: y_d, L(k-1) and (alpha > 1) alpha^-k per lane.
 struct WaveInputs {
-    reference: LaneSeries,
+    reference: LaneSeries<2>,
     gains: WaveGains,
-    /// (alpha^-k, 0), or None for alpha = 1.
-    alpha_weights: Option<LaneSeries>,
+    /// alpha^-k, or None for alpha = 1.
+    alpha_weights: Option<LaneSeries<1>>,
 }
 
 /// L(k-1) per lane, or a constant gain as itself.
 enum WaveGains {
     Constant([f64; 2]),
-    PerStep(LaneSeries),
+    PerStep(LaneSeries<2>),
 }
 
 impl WaveInputs {
@@ -383,7 +385,7 @@ impl WaveInputs {
         let n = run.n;
         let gains =
             if constant_gain { WaveGains::Constant(run.gains[0]) } else { WaveGains::PerStep(LaneSeries::new(n, |k| run.gains[k.max(1) - 1])) };
-        let alpha_weights = (!unit_alpha).then(|| LaneSeries::new(n, |k| [run.alpha_weights[k], 0.0]));
+        let alpha_weights = (!unit_alpha).then(|| LaneSeries::new(n, |k| [run.alpha_weights[k]]));
         WaveInputs { reference: LaneSeries::new(n, |k| [run.reference[2 * k], run.reference[2 * k + 1]]), gains, alpha_weights }
     }
 }
@@ -454,10 +456,8 @@ fn wave_group<const KEEP: bool, const UNIT_ALPHA: bool>(group: WaveGroup<KEEP, U
             let square = e0 * e0 + e1 * e1;
             sup[p] = if active && square > sup[p] { square } else { sup[p] };
             sum[p] = if active { sum[p] + square } else { sum[p] };
-            if !UNIT_ALPHA {
-                if let Some(w) = weights {
-                    alpha_sup[p] = if active { alpha_sup[p].max(square.sqrt() * w[p]) } else { alpha_sup[p] };
-                }
+            if let Some(w) = weights {
+                alpha_sup[p] = if active { alpha_sup[p].max(square.sqrt() * w[p]) } else { alpha_sup[p] };
             }
             if KEEP {
                 (y_kept[p], e_kept[p]) = (y, [e0, e1]);
