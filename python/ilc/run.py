@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import sys
 import warnings
 from dataclasses import dataclass, field, fields, replace
 from typing import Any, Callable, Literal
@@ -102,13 +103,18 @@ class LearningRun:
             raise _validate.ArgumentTypeError(
                 f"disturbance: expected an ilc.Disturbance, got {type(self.disturbance).__name__}"
             )
+        # The core's law and the run's specification (ilc._core.RunSpec), converted once
+        # here (the law kept for the groups of trials of a logged run, _part): run() only
+        # passes them. Neither is a field: neither pickled nor part of the run's description.
+        self._native_law: Any
+        self._native_spec: Any
+        if self._checked_p_type():
+            return
         p, r, m = self.plant.dims
         ref = _validate.array("reference", self.reference, (m, None), "(m, n+1)")
         n = ref.shape[1] - 1
         if n < 1:
             raise _validate.DimensionError(f"reference: needs at least 2 time steps (n >= 1), got shape {ref.shape}")
-        # The checked values go into the instance's __dict__ at the end, in one update
-        # rather than a frozen dataclass's object.__setattr__ per field.
         x0 = _validate.array("x0", self.x0, (p,), "(p,)")
         u0 = np.zeros((r, n)) if self.u0 is None else _validate.array("u0", self.u0, (r, n), "(r, n)")
         self.law._check(self.plant, n)
@@ -120,18 +126,48 @@ class LearningRun:
         native_law = _checked_law(self.plant, self.law, x0, u0, (ref, trials, factor))
         first_trial = _validate.integer("first_trial", self.first_trial)
         region = None if self.region is None else _validate.region(self.region, p)
-        # The run's specification for the core (ilc._core.RunSpec), converted once from
-        # these arguments (kept for the groups of trials of a logged run, _part):
-        # run() only passes it. Neither is a field: neither pickled nor part of the
-        # run's description.
-        self._native_args: tuple[Any, ...]
-        self._native_spec: Any
-        noise = self.disturbance._core_args(p, m, n, trials)
-        # time-major views of y_d and u_0: the core copies them in that order
-        args = (native_law, ref.T, x0, u0.T, trials, self.keep_history, alpha, noise["w"], noise["v"], noise["x0_error"],
-                noise["seed"], first_trial, region)
+        # The checked values go into the instance's __dict__ in one update rather than a
+        # frozen dataclass's object.__setattr__ per field.
         self.__dict__.update(reference=ref, x0=x0, u0=u0, trials=trials, alpha=alpha, transient_warning=factor,
-                             first_trial=first_trial, region=region, _native_args=args, _native_spec=_core.RunSpec(*args))
+                             first_trial=first_trial, region=region, _native_law=native_law)
+        self.__dict__["_native_spec"] = self._spec(u0, trials, self.disturbance, first_trial)
+
+    def _checked_p_type(self) -> bool:
+        """Law (3)'s common case (relative degree 1, no disturbance, no region, arrays that
+        are already finite float64 arrays of the right shapes) checked and converted in one
+        call into the core, where a short run's checks one by one would cost more than its
+        trials: the same checks, spec and warnings as the general path below, which takes
+        every other case (and says what is wrong). False: not that case."""
+        law, trials, alpha, keep, first = self.law, self.trials, self.alpha, self.keep_history, self.first_trial
+        if not (type(law) is LearningLaw and law.relative_degree in (None, 1) and self.disturbance is NO_DISTURBANCE
+                and self.region is None and type(trials) is int and 1 <= trials <= _validate.MAX_INTEGER
+                and type(alpha) is float and 1.0 <= alpha <= _FLOAT_MAX and type(keep) is bool
+                and type(first) is int and 0 <= first <= _validate.MAX_INTEGER and type(self.reference) is np.ndarray
+                and type(self.x0) is np.ndarray and (self.u0 is None or type(self.u0) is np.ndarray)):
+            return False
+        built = _core.RunSpec.for_p_type(self.plant._native(), law.learning_gain, self.reference, self.x0, self.u0,
+                                         trials, keep, alpha, first)
+        if built is None:
+            return False
+        spec, native_law, u0, rho = built
+        factor = None if self.transient_warning is None else _validate.real("transient_warning", self.transient_warning, minimum=1.0)
+        if not rho < 1.0:
+            from .theory import ConditionWarning
+
+            warnings.warn(_condition_failure(rho), ConditionWarning, stacklevel=4)
+        if factor is not None and trials > 1:
+            _warn_transient(self.plant, law.learning_gain, self.reference, self.x0, u0, 1, trials, factor)
+        self.__dict__.update(u0=u0, transient_warning=factor, _native_law=native_law, _native_spec=spec)
+        return True
+
+    def _spec(self, u0: np.ndarray, trials: int, disturbance: Disturbance, first_trial: int) -> Any:
+        """The core's specification of ``trials`` trials of this run from ``u0`` with
+        ``disturbance`` as trials ``first_trial``.. of the experiment."""
+        p, _, m = self.plant.dims
+        noise = disturbance._core_args(p, m, self.horizon, trials)
+        # time-major views of y_d and u_0: the core copies them in that order
+        return _core.RunSpec(self._native_law, self.reference.T, self.x0, u0.T, trials, self.keep_history, self.alpha,
+                             noise["w"], noise["v"], noise["x0_error"], noise["seed"], first_trial, self.region)
 
     def __reduce__(self) -> tuple[type[LearningRun], tuple[Any, ...]]:
         # Rebuilt from the fields (and checked again); the native arguments are not pickled.
@@ -182,15 +218,8 @@ class LearningRun:
         relative degree, its baseline and its warnings are this run's)."""
         part = object.__new__(type(self))
         part.__dict__.update(self.__dict__)
-        p, _, m = self.plant.dims
-        n = self.horizon
-        noise = disturbance._core_args(p, m, n, count)
-        args = list(self._native_args)
-        args[3], args[4] = np.ascontiguousarray(u0.T), count
-        args[7], args[8], args[9], args[10] = noise["w"], noise["v"], noise["x0_error"], noise["seed"]
-        args[11] = self.first_trial + first
         part.__dict__.update(u0=u0, trials=count, disturbance=disturbance, first_trial=self.first_trial + first,
-                             _native_args=tuple(args), _native_spec=_core.RunSpec(*args))
+                             _native_spec=self._spec(u0, count, disturbance, self.first_trial + first))
         return part
 
     def _run_native(self, warn: bool) -> LearningResult:
@@ -291,6 +320,8 @@ class LearningRun:
         return result
 
 
+_FLOAT_MAX = sys.float_info.max
+
 # The trials over which a run predicts its transient: one linearised sweep each, so the
 # prediction costs at most this many sweeps however long the run.
 TRANSIENT_TRIALS = 1000
@@ -364,17 +395,26 @@ def _checked_law(plant: Plant, law: Law, x0: np.ndarray, u0: np.ndarray,
         warnings.warn(_condition_failure(rho, d) + degree_note, ConditionWarning, stacklevel=4)
     reference, trials, factor = transient
     if factor is not None and isinstance(law, LearningLaw) and trials > 1:
-        from .theory import TransientWarning, _transient
-
-        try:
-            predicted = _transient(plant, law.learning_gain, reference, x0, u0, d, min(trials, TRANSIENT_TRIALS))
-        except Exception:  # noqa: BLE001 - a plant's own error too: the run reports it, with its trials
-            pass
-        else:
-            if predicted.growth > factor:
-                warnings.warn(predicted.message(factor), TransientWarning, stacklevel=4)
-            if predicted.floor:
-                from .theory import ReachabilityWarning
-
-                warnings.warn(predicted.floor_message(), ReachabilityWarning, stacklevel=4)
+        _warn_transient(plant, law.learning_gain, reference, x0, u0, d, trials, factor)
     return law._native_for(plant, n, u0, d)
+
+
+def _warn_transient(plant: Plant, gain: np.ndarray, reference: np.ndarray, x0: np.ndarray, u0: np.ndarray, d: int,
+                    trials: int, factor: float) -> None:
+    """Law (3)'s transient predicted over a run's first trials (at most TRANSIENT_TRIALS),
+    warned (ilc.theory.TransientWarning) when its largest error exceeds ``factor`` times
+    the first, and its error floor (ilc.theory.ReachabilityWarning) when the reference is
+    out of reach; nothing when the prediction itself fails (the run reports why). Called
+    by a run's construction: the warnings point at the caller of ``LearningRun(...)``."""
+    from .theory import TransientWarning, _transient
+
+    try:
+        predicted = _transient(plant, gain, reference, x0, u0, d, min(trials, TRANSIENT_TRIALS))
+    except Exception:  # noqa: BLE001 - a plant's own error too: the run reports it, with its trials
+        return
+    if predicted.growth > factor:
+        warnings.warn(predicted.message(factor), TransientWarning, stacklevel=5)
+    if predicted.floor:
+        from .theory import ReachabilityWarning
+
+        warnings.warn(predicted.floor_message(), ReachabilityWarning, stacklevel=5)

@@ -201,7 +201,11 @@ fn with_partial(py: Python<'_>, err: PyErr, completed: Option<Box<LearningResult
 
 /// The array's values in C (row-major) order, as the core takes them.
 fn to_vec(a: &PyReadonlyArrayDyn<'_, f64>) -> Vec<f64> {
-    let v = a.as_array();
+    view_to_vec(a.as_array())
+}
+
+/// The values of `v` in its logical (row-major) order.
+fn view_to_vec(v: numpy::ndarray::ArrayViewD<'_, f64>) -> Vec<f64> {
     if let Some(values) = v.as_slice() {
         return values.to_vec();
     }
@@ -988,6 +992,9 @@ struct PyRunSpec {
     options: RunOptions,
 }
 
+/// What `RunSpec.for_p_type` returns: the spec, its law, u0 and condition (4)'s rho.
+type CheckedRun<'py> = (PyRunSpec, Py<PyLaw>, Bound<'py, PyAny>, f64);
+
 #[pymethods]
 impl PyRunSpec {
     #[new]
@@ -1017,6 +1024,75 @@ impl PyRunSpec {
             region: region.map(|(lower, upper)| Region { lower: to_vec(&lower), upper: to_vec(&upper) }),
         };
         Ok(PyRunSpec { law: law.unbind(), setup, options: RunOptions { trials, keep_history, alpha } })
+    }
+
+    /// A run of law (3) with gain L and relative degree 1, without disturbance or region,
+    /// checked and converted in one call (a short run's checks one by one in Python cost
+    /// more than its trials). Returns (spec, the law, u0, condition (4)'s rho at x0) when
+    /// `reference` y_d (m, n+1) with n >= 1, `x0` (p,) and `u0` (r, n) (None: zeros) are
+    /// float64 arrays in C or Fortran order of those shapes with finite values, L is
+    /// (r, m) or (n, r, m), the plant calls no Python, and A(k+1) B(x0, k) != 0 at every
+    /// k (relative degree 1 at x0). Otherwise None: `ilc.LearningRun` then checks the
+    /// arguments one by one, with messages that name them, and builds the spec with `new`.
+    #[staticmethod]
+    #[allow(clippy::too_many_arguments)]
+    fn for_p_type<'py>(
+        py: Python<'py>,
+        plant: &PyPlant,
+        learning_gain: PyReadonlyArrayDyn<'py, f64>,
+        reference: &Bound<'py, PyAny>,
+        x0: &Bound<'py, PyAny>,
+        u0: &Bound<'py, PyAny>,
+        trials: usize,
+        keep_history: bool,
+        alpha: f64,
+        first_trial: u64,
+    ) -> PyResult<Option<CheckedRun<'py>>> {
+        // A float64 array in C or Fortran order with finite values (what the checks in
+        // Python accept as it is), of a shape that `fits`.
+        fn plain<'py>(a: &Bound<'py, PyAny>, fits: impl Fn(&[usize]) -> bool) -> Option<PyReadonlyArrayDyn<'py, f64>> {
+            let a = a.extract::<PyReadonlyArrayDyn<'py, f64>>().ok()?;
+            let ok = fits(a.shape()) && (a.is_c_contiguous() || a.is_fortran_contiguous()) && a.as_array().iter().all(|v| v.is_finite());
+            ok.then_some(a)
+        }
+        if plant.plant.calls_python() {
+            return Ok(None);
+        }
+        let (p, r, m) = plant.dims();
+        let Some(reference) = plain(reference, |s| s.len() == 2 && s[0] == m && s[1] >= 2) else { return Ok(None) };
+        let n = reference.shape()[1] - 1;
+        let Some(x0) = plain(x0, |s| s == [p]) else { return Ok(None) };
+        let (u0_values, u0) = if u0.is_none() {
+            (vec![0.0; n * r], numpy::PyArray2::<f64>::zeros(py, [r, n], false).into_any())
+        } else {
+            let Some(given) = plain(u0, |s| s == [r, n]) else { return Ok(None) };
+            (view_to_vec(given.as_array().reversed_axes()), u0.clone())
+        };
+        let fits = match learning_gain.shape() {
+            [rows, cols] => (*rows, *cols) == (r, m),
+            [steps, rows, cols] => (*steps, *rows, *cols) == (n, r, m),
+            _ => false,
+        };
+        if !fits {
+            return Ok(None);
+        }
+        let gain = gain(&learning_gain)?;
+        let x0 = to_vec(&x0);
+        let rho = match ilc_core::condition_rho_at_start(&*plant.plant, &gain, &x0, n) {
+            Ok(report) if report.zero_step.is_none() => report.rho,
+            _ => return Ok(None),
+        };
+        let law = Py::new(py, PyLaw::new(PType::new(gain)))?;
+        let setup = LearningSetup {
+            reference: view_to_vec(reference.as_array().reversed_axes()),
+            x0,
+            u0: u0_values,
+            law: law.get().law.clone(),
+            disturbance: Disturbance { w: Noise::Zero, v: Noise::Zero, x0: Noise::Zero, seed: 0, first_trial },
+            region: None,
+        };
+        let spec = PyRunSpec { law: law.clone_ref(py), setup, options: RunOptions { trials, keep_history, alpha } };
+        Ok(Some((spec, law, u0, rho)))
     }
 }
 
