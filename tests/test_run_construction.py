@@ -13,6 +13,7 @@ below is built both ways and compared.
 from __future__ import annotations
 
 import dataclasses
+import inspect
 import warnings
 
 import numpy as np
@@ -227,9 +228,25 @@ def test_one_call_and_checks_one_by_one_agree(case):
     _assert_same(*_both(plant, gain, reference, x0, u0, **kwargs))
 
 
-def test_its_warnings_point_at_the_caller():
+@pytest.mark.parametrize("given", [np.asarray, lambda a: np.asarray(a).tolist()], ids=["one call", "checks in Python"])
+def test_its_warnings_point_at_the_caller(given):
     y_d, x0 = LINK.reference(horizon=30)
-    with pytest.warns(ilc.theory.ConditionWarning, match=r"rho = ") as caught:
-        ilc.LearningRun(LINK, ilc.LearningLaw([[12.0, 12.0]]), np.ascontiguousarray(y_d), np.asarray(x0, float), trials=3,
-                          transient_warning=None)
-    assert all(w.filename == __file__ for w in caught)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        ilc.LearningRun(LINK, ilc.LearningLaw([[12.0, 12.0]]), given(y_d), given(x0), trials=3)
+    assert [w.category for w in caught] == [ilc.theory.ConditionWarning, ilc.theory.TransientWarning]
+    assert all(w.filename == __file__ for w in caught), [w.filename for w in caught]
+
+
+def test_the_constructor_takes_the_fields():
+    """LearningRun's own __init__ (one update of the fields) takes the dataclass's fields,
+    in their order, with their defaults."""
+    params = list(inspect.signature(ilc.LearningRun).parameters.values())
+    fields = dataclasses.fields(ilc.LearningRun)
+    assert [p.name for p in params] == [f.name for f in fields]
+    for p, f in zip(params, fields):
+        assert p.default == (inspect.Parameter.empty if f.default is dataclasses.MISSING else f.default), f.name
+        assert p.kind is inspect.Parameter.POSITIONAL_OR_KEYWORD
+    run = ilc.LearningRun(LINK, ilc.LearningLaw([[2.0, 2.0]]), *LINK.reference(horizon=5))
+    again = dataclasses.replace(run, trials=7)
+    assert again.trials == 7 and again.law is run.law and repr(again) == repr(run).replace("trials=50", "trials=7")

@@ -55,7 +55,7 @@ def _logged_result(run: LearningRun, rows: np.ndarray, next_input: np.ndarray, d
                           left_region=next((e for e in exits if e.trial < t), None), **hist)
 
 
-@dataclass(frozen=True, eq=False)
+@dataclass(frozen=True, eq=False, init=False)
 class LearningRun:
     """T trials of ``plant`` under ``law`` (any :class:`~ilc.Law`) towards ``reference``
     (m, n+1).
@@ -94,22 +94,30 @@ class LearningRun:
     region: Any = field(default=None, repr=False)
     transient_warning: float | None = 10.0
 
-    def __post_init__(self) -> None:
-        if not isinstance(self.plant, Plant):
-            raise _validate.ArgumentTypeError(f"plant: expected an ilc plant, got {type(self.plant).__name__}")
-        if not isinstance(self.law, Law):
-            raise _validate.ArgumentTypeError(f"law: expected an ilc law (ilc.LearningLaw, ilc.FilteredLaw, ...), got {type(self.law).__name__}")
-        if not isinstance(self.disturbance, Disturbance):
-            raise _validate.ArgumentTypeError(
-                f"disturbance: expected an ilc.Disturbance, got {type(self.disturbance).__name__}"
-            )
+    def __init__(self, plant: Plant, law: Law, reference: Any, x0: Any, trials: int = 50, u0: Any = None,
+                 disturbance: Disturbance = NO_DISTURBANCE, keep_history: bool = True, alpha: float = 1.0,
+                 first_trial: int = 0, region: Any = None, transient_warning: float | None = 10.0) -> None:
+        # The fields' own (a test checks that they agree), set in one update rather than
+        # the generated __init__'s object.__setattr__ per field of a frozen dataclass.
+        self.__dict__.update(plant=plant, law=law, reference=reference, x0=x0, trials=trials, u0=u0,
+                             disturbance=disturbance, keep_history=keep_history, alpha=alpha, first_trial=first_trial,
+                             region=region, transient_warning=transient_warning)
+        if not isinstance(plant, Plant):
+            raise _validate.ArgumentTypeError(f"plant: expected an ilc plant, got {type(plant).__name__}")
+        if not isinstance(law, Law):
+            raise _validate.ArgumentTypeError(f"law: expected an ilc law (ilc.LearningLaw, ilc.FilteredLaw, ...), got {type(law).__name__}")
+        if not isinstance(disturbance, Disturbance):
+            raise _validate.ArgumentTypeError(f"disturbance: expected an ilc.Disturbance, got {type(disturbance).__name__}")
         # The core's law and the run's specification (ilc._core.RunSpec), converted once
         # here (the law kept for the groups of trials of a logged run, _part): run() only
         # passes them. Neither is a field: neither pickled nor part of the run's description.
         self._native_law: Any
         self._native_spec: Any
-        if self._checked_p_type():
-            return
+        if not self._checked_p_type():
+            self._checked()
+
+    def _checked(self) -> None:
+        """Every argument checked and converted in Python, each error naming its argument."""
         p, r, m = self.plant.dims
         ref = _validate.array("reference", self.reference, (m, None), "(m, n+1)")
         n = ref.shape[1] - 1
@@ -154,9 +162,9 @@ class LearningRun:
         if not rho < 1.0:
             from .theory import ConditionWarning
 
-            warnings.warn(_condition_failure(rho), ConditionWarning, stacklevel=4)
+            warnings.warn(_condition_failure(rho), ConditionWarning, stacklevel=3)
         if factor is not None and trials > 1:
-            _warn_transient(self.plant, law.learning_gain, self.reference, self.x0, u0, 1, trials, factor)
+            _warn_transient(self.plant, law.learning_gain, self.reference, self.x0, u0, 1, trials, factor, stacklevel=4)
         self.__dict__.update(u0=u0, transient_warning=factor, _native_law=native_law, _native_spec=spec)
         return True
 
@@ -395,17 +403,18 @@ def _checked_law(plant: Plant, law: Law, x0: np.ndarray, u0: np.ndarray,
         warnings.warn(_condition_failure(rho, d) + degree_note, ConditionWarning, stacklevel=4)
     reference, trials, factor = transient
     if factor is not None and isinstance(law, LearningLaw) and trials > 1:
-        _warn_transient(plant, law.learning_gain, reference, x0, u0, d, trials, factor)
+        _warn_transient(plant, law.learning_gain, reference, x0, u0, d, trials, factor, stacklevel=5)
     return law._native_for(plant, n, u0, d)
 
 
 def _warn_transient(plant: Plant, gain: np.ndarray, reference: np.ndarray, x0: np.ndarray, u0: np.ndarray, d: int,
-                    trials: int, factor: float) -> None:
+                    trials: int, factor: float, stacklevel: int) -> None:
     """Law (3)'s transient predicted over a run's first trials (at most TRANSIENT_TRIALS),
     warned (ilc.theory.TransientWarning) when its largest error exceeds ``factor`` times
     the first, and its error floor (ilc.theory.ReachabilityWarning) when the reference is
     out of reach; nothing when the prediction itself fails (the run reports why). Called
-    by a run's construction: the warnings point at the caller of ``LearningRun(...)``."""
+    by a run's construction: ``stacklevel`` points the warnings at the caller of
+    ``LearningRun(...)``."""
     from .theory import TransientWarning, _transient
 
     try:
@@ -413,8 +422,8 @@ def _warn_transient(plant: Plant, gain: np.ndarray, reference: np.ndarray, x0: n
     except Exception:  # noqa: BLE001 - a plant's own error too: the run reports it, with its trials
         return
     if predicted.growth > factor:
-        warnings.warn(predicted.message(factor), TransientWarning, stacklevel=5)
+        warnings.warn(predicted.message(factor), TransientWarning, stacklevel=stacklevel)
     if predicted.floor:
         from .theory import ReachabilityWarning
 
-        warnings.warn(predicted.floor_message(), ReachabilityWarning, stacklevel=5)
+        warnings.warn(predicted.floor_message(), ReachabilityWarning, stacklevel=stacklevel)

@@ -20,7 +20,7 @@ use ilc_core::{
     ProofConstants, Region, RunOptions, StateBox,
 };
 use ilc_expr::{ExpressionPlant, ExpressionPlantSpec};
-use numpy::{IntoPyArray, PyArrayDyn, PyReadonlyArrayDyn, PyUntypedArrayMethods};
+use numpy::{IntoPyArray, PyArrayDyn, PyArrayMethods, PyReadonlyArrayDyn, PyUntypedArrayMethods};
 use pyo3::exceptions::PyTypeError;
 use pyo3::intern;
 use pyo3::prelude::*;
@@ -272,11 +272,19 @@ fn noise(value: Option<&Bound<'_, PyAny>>, per_trial_ndim: usize) -> PyResult<No
 /// Whether every value of a float64 array is finite: the boundary's check of each
 /// argument, in a fraction of the time of numpy's isfinite + all on small arrays.
 #[pyfunction]
-fn all_finite(a: PyReadonlyArrayDyn<'_, f64>) -> bool {
-    match a.as_slice() {
+fn all_finite(a: &Bound<'_, PyArrayDyn<f64>>) -> PyResult<bool> {
+    // A small contiguous array is read from a copy: a borrow of the array (numpy's
+    // borrow tracking) costs more than copying a few hundred values.
+    if a.len() <= 1024 {
+        if let Ok(values) = a.to_vec() {
+            return Ok(values.iter().all(|v| v.is_finite()));
+        }
+    }
+    let a = a.try_readonly()?;
+    Ok(match a.as_slice() {
         Ok(values) => values.iter().all(|v| v.is_finite()),
         Err(_) => a.as_array().iter().all(|v| v.is_finite()),
-    }
+    })
 }
 
 /// Two arrays returned together.
@@ -1039,7 +1047,7 @@ impl PyRunSpec {
     fn for_p_type<'py>(
         py: Python<'py>,
         plant: &PyPlant,
-        learning_gain: PyReadonlyArrayDyn<'py, f64>,
+        learning_gain: &Bound<'py, PyArrayDyn<f64>>,
         reference: &Bound<'py, PyAny>,
         x0: &Bound<'py, PyAny>,
         u0: &Bound<'py, PyAny>,
@@ -1048,43 +1056,60 @@ impl PyRunSpec {
         alpha: f64,
         first_trial: u64,
     ) -> PyResult<Option<CheckedRun<'py>>> {
-        // A float64 array in C or Fortran order with finite values (what the checks in
-        // Python accept as it is), of a shape that `fits`.
-        fn plain<'py>(a: &Bound<'py, PyAny>, fits: impl Fn(&[usize]) -> bool) -> Option<PyReadonlyArrayDyn<'py, f64>> {
-            let a = a.extract::<PyReadonlyArrayDyn<'py, f64>>().ok()?;
-            let ok = fits(a.shape()) && (a.is_c_contiguous() || a.is_fortran_contiguous()) && a.as_array().iter().all(|v| v.is_finite());
-            ok.then_some(a)
+        // The values of a float64 array in C or Fortran order (what the checks in Python
+        // accept as it is) of a shape that `fits`, if finite; 2-D ones time-major (their
+        // transpose). Copied without a borrow of the array (a short run's other cost).
+        fn plain(a: &Bound<'_, PyAny>, fits: impl Fn(&[usize]) -> bool) -> Option<Vec<f64>> {
+            let a = a.cast::<PyArrayDyn<f64>>().ok()?;
+            let shape = a.shape();
+            let values = a.to_vec().ok().filter(|v| fits(shape) && v.iter().all(|x| x.is_finite()))?;
+            Some(match shape {
+                // (a one-row or one-column matrix is in both orders)
+                &[rows, cols] if rows > 1 && cols > 1 && a.is_c_contiguous() => {
+                    let mut out = Vec::with_capacity(values.len());
+                    for j in 0..cols {
+                        out.extend((0..rows).map(|i| values[i * cols + j]));
+                    }
+                    out
+                }
+                _ => values,
+            })
         }
         if plant.plant.calls_python() {
             return Ok(None);
         }
         let (p, r, m) = plant.dims();
-        let Some(reference) = plain(reference, |s| s.len() == 2 && s[0] == m && s[1] >= 2) else { return Ok(None) };
-        let n = reference.shape()[1] - 1;
-        let Some(x0) = plain(x0, |s| s == [p]) else { return Ok(None) };
+        let Some(n) = reference.cast::<PyArrayDyn<f64>>().ok().and_then(|a| match a.shape() {
+            &[_, steps] if steps >= 2 => Some(steps - 1),
+            _ => None,
+        }) else {
+            return Ok(None);
+        };
+        let (Some(reference_values), Some(x0)) = (plain(reference, |s| s == [m, n + 1]), plain(x0, |s| s == [p])) else {
+            return Ok(None);
+        };
         let (u0_values, u0) = if u0.is_none() {
             (vec![0.0; n * r], numpy::PyArray2::<f64>::zeros(py, [r, n], false).into_any())
         } else {
             let Some(given) = plain(u0, |s| s == [r, n]) else { return Ok(None) };
-            (view_to_vec(given.as_array().reversed_axes()), u0.clone())
+            (given, u0.clone())
         };
-        let fits = match learning_gain.shape() {
-            [rows, cols] => (*rows, *cols) == (r, m),
-            [steps, rows, cols] => (*steps, *rows, *cols) == (n, r, m),
-            _ => false,
+        let gain = match (learning_gain.shape(), learning_gain.to_vec()) {
+            (&[rows, cols], Ok(v)) if (rows, cols) == (r, m) && learning_gain.is_c_contiguous() => {
+                LearningGain::Constant(DMatrix::from_row_slice(r, m, &v))
+            }
+            (&[steps, rows, cols], Ok(v)) if (steps, rows, cols) == (n, r, m) && learning_gain.is_c_contiguous() => {
+                LearningGain::TimeVarying(v.chunks_exact(r * m).map(|l| DMatrix::from_row_slice(r, m, l)).collect())
+            }
+            _ => return Ok(None),
         };
-        if !fits {
-            return Ok(None);
-        }
-        let gain = gain(&learning_gain)?;
-        let x0 = to_vec(&x0);
         let rho = match ilc_core::condition_rho_at_start(&*plant.plant, &gain, &x0, n) {
             Ok(report) if report.zero_step.is_none() => report.rho,
             _ => return Ok(None),
         };
         let law = Py::new(py, PyLaw::new(PType::new(gain)))?;
         let setup = LearningSetup {
-            reference: view_to_vec(reference.as_array().reversed_axes()),
+            reference: reference_values,
             x0,
             u0: u0_values,
             law: law.get().law.clone(),
