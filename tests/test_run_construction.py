@@ -238,15 +238,18 @@ def test_its_warnings_point_at_the_caller(given):
     assert all(w.filename == __file__ for w in caught), [w.filename for w in caught]
 
 
-def test_the_constructor_takes_the_fields():
-    """LearningRun's own __init__ (one update of the fields) takes the dataclass's fields,
-    in their order, with their defaults."""
-    params = list(inspect.signature(ilc.LearningRun).parameters.values())
-    fields = dataclasses.fields(ilc.LearningRun)
+@pytest.mark.parametrize("cls", [ilc.LearningRun, ilc.LearningLaw])
+def test_the_constructor_takes_the_fields(cls):
+    """The own __init__ of LearningRun and LearningLaw (one update of the fields) takes
+    the dataclass's fields, in their order, with their defaults."""
+    params = list(inspect.signature(cls).parameters.values())
+    fields = dataclasses.fields(cls)
     assert [p.name for p in params] == [f.name for f in fields]
     for p, f in zip(params, fields):
         assert p.default == (inspect.Parameter.empty if f.default is dataclasses.MISSING else f.default), f.name
         assert p.kind is inspect.Parameter.POSITIONAL_OR_KEYWORD
-    run = ilc.LearningRun(LINK, ilc.LearningLaw([[2.0, 2.0]]), *LINK.reference(horizon=5))
+    law = ilc.LearningLaw([[2.0, 2.0]])
+    assert dataclasses.replace(law, relative_degree=1).relative_degree == 1
+    run = ilc.LearningRun(LINK, law, *LINK.reference(horizon=5))
     again = dataclasses.replace(run, trials=7)
     assert again.trials == 7 and again.law is run.law and repr(again) == repr(run).replace("trials=50", "trials=7")

@@ -27,7 +27,9 @@ def array(name: str, value: Any, shape: tuple[int | None, ...] | None = None, la
         a = value
         if shape is not None:
             check_shape(name, a, shape, labels)
-        return _finite(name, a)
+        if _core.all_finite(a):  # (inline: a small array's check costs about a function call)
+            return a
+        raise _not_finite(name, a)
     if isinstance(value, (str, bytes)) or value is None:
         raise ArgumentTypeError(f"{name}: expected an array of numbers, got {type(value).__name__}")
     try:
@@ -40,7 +42,9 @@ def array(name: str, value: Any, shape: tuple[int | None, ...] | None = None, la
         check_shape(name, a, shape, labels)
     if a.dtype != _FLOAT64 or not a.flags.c_contiguous:
         a = floats(name, a)
-    return _finite(name, a)
+    if _core.all_finite(a):
+        return a
+    raise _not_finite(name, a)
 
 
 def floats(name: str, value: Any, dtype: Any = np.float64) -> np.ndarray:
@@ -90,11 +94,10 @@ def looks_transposed(got: tuple[int, ...], shape: tuple[int | None, ...], labels
     return got[1] == rows and got[0] != rows and (cols is None or got[0] == cols)
 
 
-def _finite(name: str, a: np.ndarray) -> np.ndarray:
-    if not _core.all_finite(a):
-        idx = tuple(int(i) for i in np.argwhere(~np.isfinite(a))[0])
-        raise ParameterError(f"{name}: must be finite, found {a[idx]} at index {idx}")
-    return a
+def _not_finite(name: str, a: np.ndarray) -> ParameterError:
+    """The error of an array ``a`` with a value that is not finite: the first such."""
+    idx = tuple(int(i) for i in np.argwhere(~np.isfinite(a))[0])
+    return ParameterError(f"{name}: must be finite, found {a[idx]} at index {idx}")
 
 
 def largest_norm(what: str, matrices: Any, index: str = "k") -> float:

@@ -131,7 +131,7 @@ def relative_degree_of(plant: Any, x0: np.ndarray, u0: np.ndarray) -> int:
     return d
 
 
-@dataclass(frozen=True, eq=False)
+@dataclass(frozen=True, eq=False, init=False)
 class LearningLaw(Law):
     """Law (3), the P-type law of the paper: ``u_{i+1}(k) = u_i(k) + L(k) e_i(k+d)``, with
     ``learning_gain`` an (r, m) array L, the same at every k, or an (n, r, m) array of
@@ -143,9 +143,11 @@ class LearningLaw(Law):
     learning_gain: Any
     relative_degree: int | None = None
 
-    def __post_init__(self) -> None:
-        # one update of __dict__, rather than a frozen dataclass's object.__setattr__ per field
-        self.__dict__.update(learning_gain=_gain("learning_gain", self.learning_gain), relative_degree=_degree(self.relative_degree))
+    def __init__(self, learning_gain: Any, relative_degree: int | None = None) -> None:
+        # The fields' own (a test checks that they agree), checked and set in one update
+        # rather than the generated __init__'s object.__setattr__ per field of a frozen
+        # dataclass and then its __post_init__.
+        self.__dict__.update(learning_gain=_gain("learning_gain", learning_gain), relative_degree=_degree(relative_degree))
 
     def _native(self, d: int = 1) -> _core.Law:
         """The Rust law for relative degree d, built once per (immutable) law object."""
