@@ -144,8 +144,8 @@ class LearningRun:
         """Law (3)'s common case (relative degree 1, no disturbance, no region, arrays that
         are already finite float64 arrays of the right shapes) checked and converted in one
         call into the core, where a short run's checks one by one would cost more than its
-        trials: the same checks, spec and warnings as the general path below, which takes
-        every other case (and says what is wrong). False: not that case."""
+        trials: the same checks, spec and warnings as :meth:`_checked`, which takes every
+        other case (and says what is wrong). False: not that case."""
         law, trials, alpha, keep, first = self.law, self.trials, self.alpha, self.keep_history, self.first_trial
         if not (type(law) is LearningLaw and law.relative_degree in (None, 1) and self.disturbance is NO_DISTURBANCE
                 and self.region is None and type(trials) is int and 1 <= trials <= _validate.MAX_INTEGER

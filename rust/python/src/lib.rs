@@ -201,11 +201,7 @@ fn with_partial(py: Python<'_>, err: PyErr, completed: Option<Box<LearningResult
 
 /// The array's values in C (row-major) order, as the core takes them.
 fn to_vec(a: &PyReadonlyArrayDyn<'_, f64>) -> Vec<f64> {
-    view_to_vec(a.as_array())
-}
-
-/// The values of `v` in its logical (row-major) order.
-fn view_to_vec(v: numpy::ndarray::ArrayViewD<'_, f64>) -> Vec<f64> {
+    let v = a.as_array();
     if let Some(values) = v.as_slice() {
         return values.to_vec();
     }
@@ -1039,7 +1035,7 @@ impl PyRunSpec {
     /// more than its trials). Returns (spec, the law, u0, condition (4)'s rho at x0) when
     /// `reference` y_d (m, n+1) with n >= 1, `x0` (p,) and `u0` (r, n) (None: zeros) are
     /// float64 arrays in C or Fortran order of those shapes with finite values, L is
-    /// (r, m) or (n, r, m), the plant calls no Python, and A(k+1) B(x0, k) != 0 at every
+    /// (r, m) or (n, r, m) in C order (as `LearningLaw` keeps it), the plant calls no Python, and A(k+1) B(x0, k) != 0 at every
     /// k (relative degree 1 at x0). Otherwise None: `ilc.LearningRun` then checks the
     /// arguments one by one, with messages that name them, and builds the spec with `new`.
     #[staticmethod]
@@ -1060,10 +1056,9 @@ impl PyRunSpec {
         // accept as it is) of a shape that `fits`, if finite; 2-D ones time-major (their
         // transpose). Copied without a borrow of the array (a short run's other cost).
         fn plain(a: &Bound<'_, PyAny>, fits: impl Fn(&[usize]) -> bool) -> Option<Vec<f64>> {
-            let a = a.cast::<PyArrayDyn<f64>>().ok()?;
-            let shape = a.shape();
-            let values = a.to_vec().ok().filter(|v| fits(shape) && v.iter().all(|x| x.is_finite()))?;
-            Some(match shape {
+            let a = a.cast::<PyArrayDyn<f64>>().ok().filter(|a| fits(a.shape()))?;
+            let values = a.to_vec().ok().filter(|v| v.iter().all(|x| x.is_finite()))?;
+            Some(match a.shape() {
                 // (a one-row or one-column matrix is in both orders)
                 &[rows, cols] if rows > 1 && cols > 1 && a.is_c_contiguous() => {
                     let mut out = Vec::with_capacity(values.len());
