@@ -124,7 +124,12 @@ def test_the_papers_run_is_checked_in_one_call():
     _assert_same(*_both(LINK, [[2.0, 2.0]], np.ascontiguousarray(y_d), np.asarray(x0, float), keep_history=False))
 
 
-@pytest.mark.parametrize("what", ["list reference", "int reference", "strided reference", "disturbance", "region",
+class _Signal(np.ndarray):
+    """A subclass of ndarray (the checks in Python give back a plain array)."""
+
+
+@pytest.mark.parametrize("what", ["list reference", "int reference", "strided reference", "subclass reference",
+                                  "subclass x0", "disturbance", "region",
                                   "degree 2", "python plant", "alpha int", "trials numpy", "gain (n, r, m) wrong n"])
 def test_the_one_call_refuses_what_it_does_not_take(what):
     """Each case the one call does not take goes to the checks in Python (and gives the
@@ -139,6 +144,10 @@ def test_the_one_call_refuses_what_it_does_not_take(what):
         y_d = np.round(y_d).astype(np.int64)
     elif what == "strided reference":
         y_d = np.repeat(y_d, 2, axis=1)[:, ::2]
+    elif what == "subclass reference":
+        y_d = y_d.view(_Signal)
+    elif what == "subclass x0":
+        x0 = x0.view(_Signal)
     elif what == "disturbance":
         kwargs["disturbance"] = ilc.Disturbance(b_w=1e-3, seed=3)
     elif what == "region":

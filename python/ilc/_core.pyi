@@ -107,8 +107,8 @@ class RunSpec:
                 w: float | _F | None = None, v: float | _F | None = None, x0_error: float | _F | None = None,
                 seed: int = 0, first_trial: int = 0, region: tuple[_F, _F] | None = None) -> RunSpec: ...
     @staticmethod
-    def for_p_type(plant: Plant, learning_gain: _F, reference: Any, x0: Any, u0: Any, trials: int, keep_history: bool,
-                   alpha: float, first_trial: int) -> tuple[RunSpec, Law, _F, float] | None: ...
+    def for_p_type(plant: Plant, learning_gain: _F, reference: Any, x0: Any, u0: Any, trials: Any, keep_history: Any,
+                   alpha: Any, first_trial: Any) -> tuple[RunSpec, Law, _F, float] | None: ...
 
 @final
 class BatchSpec:

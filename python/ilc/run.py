@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import sys
 import warnings
 from dataclasses import dataclass, field, fields, replace
 from typing import Any, Callable, Literal
@@ -146,15 +145,13 @@ class LearningRun:
         call into the core, where a short run's checks one by one would cost more than its
         trials: the same checks, spec and warnings as :meth:`_checked`, which takes every
         other case (and says what is wrong). False: not that case."""
-        law, trials, alpha, keep, first = self.law, self.trials, self.alpha, self.keep_history, self.first_trial
+        law = self.law
         if not (type(law) is LearningLaw and law.relative_degree in (None, 1) and self.disturbance is NO_DISTURBANCE
-                and self.region is None and type(trials) is int and 1 <= trials <= _validate.MAX_INTEGER
-                and type(alpha) is float and 1.0 <= alpha <= _FLOAT_MAX and type(keep) is bool
-                and type(first) is int and 0 <= first <= _validate.MAX_INTEGER and type(self.reference) is np.ndarray
-                and type(self.x0) is np.ndarray and (self.u0 is None or type(self.u0) is np.ndarray)):
+                and self.region is None):
             return False
+        # (None when an array or a scalar is not what the checks would take unchanged)
         built = _core.RunSpec.for_p_type(self.plant._native(), law.learning_gain, self.reference, self.x0, self.u0,
-                                         trials, keep, alpha, first)
+                                         self.trials, self.keep_history, self.alpha, self.first_trial)
         if built is None:
             return False
         spec, native_law, u0, rho = built
@@ -163,8 +160,8 @@ class LearningRun:
             from .theory import ConditionWarning
 
             warnings.warn(_condition_failure(rho), ConditionWarning, stacklevel=3)
-        if factor is not None and trials > 1:
-            _warn_transient(self.plant, law.learning_gain, self.reference, self.x0, u0, 1, trials, factor, stacklevel=4)
+        if factor is not None and self.trials > 1:
+            _warn_transient(self.plant, law.learning_gain, self.reference, self.x0, u0, 1, self.trials, factor, stacklevel=4)
         self.__dict__.update(u0=u0, transient_warning=factor, _native_law=native_law, _native_spec=spec)
         return True
 
@@ -327,8 +324,6 @@ class LearningRun:
             warnings.warn(fields["left_region"].message(), RegionWarning, stacklevel=4)
         return result
 
-
-_FLOAT_MAX = sys.float_info.max
 
 # The trials over which a run predicts its transient: one linearised sweep each, so the
 # prediction costs at most this many sweeps however long the run.

@@ -20,11 +20,11 @@ use ilc_core::{
     ProofConstants, Region, RunOptions, StateBox,
 };
 use ilc_expr::{ExpressionPlant, ExpressionPlantSpec};
-use numpy::{IntoPyArray, PyArrayDyn, PyArrayMethods, PyReadonlyArrayDyn, PyUntypedArrayMethods};
+use numpy::{IntoPyArray, PyArrayDyn, PyArrayMethods, PyReadonlyArrayDyn, PyUntypedArray, PyUntypedArrayMethods};
 use pyo3::exceptions::PyTypeError;
 use pyo3::intern;
 use pyo3::prelude::*;
-use pyo3::types::{PyDict, PyFloat, PyInt};
+use pyo3::types::{PyBool, PyDict, PyFloat, PyInt};
 use std::sync::atomic::{AtomicBool, AtomicU32, Ordering};
 use std::sync::mpsc::{self, RecvTimeoutError};
 use std::sync::Arc;
@@ -1034,9 +1034,12 @@ impl PyRunSpec {
     /// checked and converted in one call (a short run's checks one by one in Python cost
     /// more than its trials). Returns (spec, the law, u0, condition (4)'s rho at x0) when
     /// `reference` y_d (m, n+1) with n >= 1, `x0` (p,) and `u0` (r, n) (None: zeros) are
-    /// float64 arrays in C or Fortran order of those shapes with finite values, L is
-    /// (r, m) or (n, r, m) in C order (as `LearningLaw` keeps it), the plant calls no Python, and A(k+1) B(x0, k) != 0 at every
-    /// k (relative degree 1 at x0). Otherwise None: `ilc.LearningRun` then checks the
+    /// numpy arrays (not a subclass) of float64 in C or Fortran order of those shapes with
+    /// finite values, L is (r, m) or (n, r, m) in C order (as `LearningLaw` keeps it),
+    /// `trials` (>= 1) and `first_trial` are ints, `alpha` a finite float >= 1 and
+    /// `keep_history` a bool (those types exactly: what the checks in Python return
+    /// unchanged), the plant calls no Python, and A(k+1) B(x0, k) != 0 at every k
+    /// (relative degree 1 at x0). Otherwise None: `ilc.LearningRun` then checks the
     /// arguments one by one, with messages that name them, and builds the spec with `new`.
     #[staticmethod]
     #[allow(clippy::too_many_arguments)]
@@ -1047,15 +1050,18 @@ impl PyRunSpec {
         reference: &Bound<'py, PyAny>,
         x0: &Bound<'py, PyAny>,
         u0: &Bound<'py, PyAny>,
-        trials: usize,
-        keep_history: bool,
-        alpha: f64,
-        first_trial: u64,
+        trials: &Bound<'py, PyAny>,
+        keep_history: &Bound<'py, PyAny>,
+        alpha: &Bound<'py, PyAny>,
+        first_trial: &Bound<'py, PyAny>,
     ) -> PyResult<Option<CheckedRun<'py>>> {
         // The values of a float64 array in C or Fortran order (what the checks in Python
         // accept as it is) of a shape that `fits`, if finite; 2-D ones time-major (their
         // transpose). Copied without a borrow of the array (a short run's other cost).
         fn plain(a: &Bound<'_, PyAny>, fits: impl Fn(&[usize]) -> bool) -> Option<Vec<f64>> {
+            if !a.get_type().is(a.py().get_type::<PyUntypedArray>()) {
+                return None; // (a subclass of ndarray, such as np.matrix, is converted in Python)
+            }
             let a = a.cast::<PyArrayDyn<f64>>().ok().filter(|a| fits(a.shape()))?;
             let values = a.to_vec().ok().filter(|v| v.iter().all(|x| x.is_finite()))?;
             Some(match a.shape() {
@@ -1070,6 +1076,17 @@ impl PyRunSpec {
                 _ => values,
             })
         }
+        // The scalars as the checks in Python return them unchanged: an int (not a bool)
+        // in range, a finite float >= 1, a bool.
+        let exact = trials.is_exact_instance_of::<PyInt>()
+            && first_trial.is_exact_instance_of::<PyInt>()
+            && alpha.is_exact_instance_of::<PyFloat>()
+            && keep_history.is_exact_instance_of::<PyBool>();
+        let scalars = || Some((trials.extract::<usize>().ok()?, first_trial.extract::<u64>().ok()?, alpha.extract::<f64>().ok()?));
+        let Some((trials, first_trial, alpha)) = scalars().filter(|&(t, _, a)| exact && t >= 1 && (1.0..=f64::MAX).contains(&a)) else {
+            return Ok(None);
+        };
+        let keep_history = keep_history.is_truthy()?;
         if plant.plant.calls_python() {
             return Ok(None);
         }
