@@ -1035,7 +1035,7 @@ impl PyRunSpec {
     /// more than its trials). Returns (spec, the law, u0, condition (4)'s rho at x0) when
     /// `reference` y_d (m, n+1) with n >= 1, `x0` (p,) and `u0` (r, n) (None: zeros) are
     /// numpy arrays (not a subclass) of float64 in C or Fortran order of those shapes with
-    /// finite values, L is (r, m) or (n, r, m) in C order (as `LearningLaw` keeps it),
+    /// finite values, L is (r, m) or (n, r, m),
     /// `trials` (>= 1) and `first_trial` are ints, `alpha` a finite float >= 1 and
     /// `keep_history` a bool (those types exactly: what the checks in Python return
     /// unchanged), the plant calls no Python, and A(k+1) B(x0, k) != 0 at every k
@@ -1106,15 +1106,15 @@ impl PyRunSpec {
             let Some(given) = plain(u0, |s| s == [r, n]) else { return Ok(None) };
             (given, u0.clone())
         };
-        let gain = match (learning_gain.shape(), learning_gain.to_vec()) {
-            (&[rows, cols], Ok(v)) if (rows, cols) == (r, m) && learning_gain.is_c_contiguous() => {
-                LearningGain::Constant(DMatrix::from_row_slice(r, m, &v))
-            }
-            (&[steps, rows, cols], Ok(v)) if (steps, rows, cols) == (n, r, m) && learning_gain.is_c_contiguous() => {
-                LearningGain::TimeVarying(v.chunks_exact(r * m).map(|l| DMatrix::from_row_slice(r, m, l)).collect())
-            }
-            _ => return Ok(None),
+        let fits = match *learning_gain.shape() {
+            [rows, cols] => (rows, cols) == (r, m),
+            [steps, rows, cols] => (steps, rows, cols) == (n, r, m),
+            _ => false,
         };
+        if !fits {
+            return Ok(None);
+        }
+        let gain = gain(&learning_gain.try_readonly()?)?;
         let rho = match ilc_core::condition_rho_at_start(&*plant.plant, &gain, &x0, n) {
             Ok(report) if report.zero_step.is_none() => report.rho,
             _ => return Ok(None),
